@@ -1,0 +1,2 @@
+//! `dualvd`: the dualv daemon.
+fn main() {}

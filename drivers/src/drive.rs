@@ -1,0 +1,105 @@
+//! The `Drive` trait: the one interface between the control cycle and the actuators.
+//!
+//! The cycle is read → update → write (as in ros2_control): [`Drive::read`] returns the
+//! joint positions measured at the start of the period, the law computes, and
+//! [`Drive::write`] commands the torques that act until the next period. Bring-up
+//! ([`Drive::enable`]) and shut-down ([`Drive::disable`]) may block and allocate; `read`
+//! and `write` are called from the real-time thread and must do neither beyond the
+//! drive's own I/O. Errors are small `Copy` values so that reporting a fault in the cycle
+//! allocates nothing.
+
+use std::fmt;
+
+/// Number of actuated joints of the Dual-V.
+pub const AXES: usize = 4;
+
+/// What the drives measured at the start of one control period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointFeedback {
+    /// Joint positions (rad), encoder counts converted with the configured resolution.
+    pub position_rad: [f64; AXES],
+    /// Joint velocities (rad/s) when the drive reports them (CiA 402 0x606C); the
+    /// controller does not need them (it estimates the velocity itself).
+    pub velocity_rad_s: Option<[f64; AXES]>,
+}
+
+/// Coarse state of the drive group, for the supervisor and the telemetry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveStatus {
+    /// Powered, torque off.
+    Disabled,
+    /// Operation enabled: torque commands are applied.
+    Enabled,
+    /// A drive reported a fault or stopped answering; torque is off.
+    Fault(DriveError),
+}
+
+/// Why a drive operation failed. `axis` is 0-based (axis 0 is joint q1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveError {
+    /// The drive reported a fault (CiA 402 fault state, EMCY, or the mock's injected flag).
+    DriveFault { axis: usize, code: u16 },
+    /// No feedback from an axis for `missed_cycles` consecutive periods.
+    NoResponse { axis: usize, missed_cycles: u32 },
+    /// The bus itself failed (error frame, bus-off, socket error).
+    Bus { code: u32 },
+    /// A bring-up step failed (timeout, SDO abort, wrong mode, wrong rated torque).
+    BringUp { axis: usize, step: BringUpStep, code: u32 },
+    /// `read`/`write` called while the drives are not enabled.
+    NotEnabled,
+}
+
+/// The bring-up step that failed, for [`DriveError::BringUp`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BringUpStep {
+    BootUp,
+    SdoConfiguration,
+    PdoMapping,
+    ModeOfOperation,
+    RatedTorque,
+    NmtStart,
+    StateMachine,
+}
+
+impl fmt::Display for DriveError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            DriveError::DriveFault { axis, code } => {
+                write!(f, "drive fault on axis {} (error code 0x{code:04X})", axis + 1)
+            }
+            DriveError::NoResponse {
+                axis,
+                missed_cycles,
+            } => write!(
+                f,
+                "axis {} did not answer for {missed_cycles} cycles",
+                axis + 1
+            ),
+            DriveError::Bus { code } => write!(f, "bus error (code 0x{code:08X})"),
+            DriveError::BringUp { axis, step, code } => write!(
+                f,
+                "bring-up of axis {} failed at {step:?} (code 0x{code:08X})",
+                axis + 1
+            ),
+            DriveError::NotEnabled => write!(f, "drives are not enabled"),
+        }
+    }
+}
+
+impl std::error::Error for DriveError {}
+
+/// The actuator group of one robot.
+pub trait Drive: Send {
+    /// Bring the drives to operation enabled, torque zero. May block and allocate.
+    fn enable(&mut self) -> Result<(), DriveError>;
+    /// Torque off and drives disabled. Must be safe to call in any state, repeatedly.
+    fn disable(&mut self) -> Result<(), DriveError>;
+    /// Feedback for the current period. Real-time safe: no allocation, no lock.
+    fn read(&mut self) -> Result<JointFeedback, DriveError>;
+    /// Command joint torques (N·m) for the current period. Real-time safe.
+    fn write(&mut self, torque_nm: &[f64; AXES]) -> Result<(), DriveError>;
+    /// Current coarse state.
+    fn status(&self) -> DriveStatus;
+    /// Try to clear a drive fault (CiA 402 fault reset). The drives end disabled.
+    fn fault_reset(&mut self) -> Result<(), DriveError>;
+}

@@ -1,0 +1,6 @@
+//! Drives for dualv: the [`Drive`] trait the control cycle talks to, the loopback drive on
+//! the simulated plant, and (on Linux) the CiA 402 backend over SocketCAN.
+
+pub mod drive;
+
+pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback};
