@@ -3,6 +3,15 @@
 //! No I/O, no threads, no clocks and no heap allocation per step: every type on the hot
 //! path is a fixed-size nalgebra matrix. Equation numbers refer to the paper.
 
+pub mod dynamics;
+pub mod kinematics;
 pub mod params;
+pub mod projector;
+pub mod reference;
+pub mod trajectory;
 
+pub use kinematics::{Joints, Kinematics, KinematicsError, Pose};
 pub use params::{Gains, Geometry, LawKind, LawSettings, NominalModel};
+pub use projector::Projection;
+pub use reference::ReferenceState;
+pub use trajectory::{CartesianSample, QuinticMove, Trajectory};

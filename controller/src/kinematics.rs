@@ -1,0 +1,302 @@
+//! Closed-form kinematics of the Dual-V (controller-spec §1): IK per working mode, FK by
+//! two circle intersections with the redundant-encoder residual, the inverse Jacobian
+//! `Jm` (eq. 1) and `J̇m Ẋ`, plus the couplers' angular kinematics used by Γ3 and the plant.
+
+use nalgebra::{Matrix4x3, RowVector3, Vector2, Vector3, Vector4};
+
+use crate::params::Geometry;
+
+/// Operational pose `[x (m), y (m), θ (rad)]`.
+pub type Pose = Vector3<f64>;
+/// Actuated joint vector (rad, rad/s, N·m).
+pub type Joints = Vector4<f64>;
+
+/// Why a kinematic map has no (or no usable) solution.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum KinematicsError {
+    /// IK: plate joint out of reach of leg `leg` (0-based); `cos_value` is the acos argument.
+    Unreachable { leg: usize, cos_value: f64 },
+    /// FK: the two elbows of V `v` (0 = legs 1–2, 1 = legs 3–4) are farther apart than 2 l_d.
+    NoAssembly { v: usize },
+    /// The geometry itself is unusable (non-positive length, bad working mode...).
+    BadGeometry(&'static str),
+    /// `Jmᵀ Jm` is not invertible: a parallel singularity.
+    Singular,
+}
+
+impl std::fmt::Display for KinematicsError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            KinematicsError::Unreachable { leg, cos_value } => write!(
+                f,
+                "leg {} cannot reach its plate joint (acos argument {cos_value:.4}, must be in [-1, 1])",
+                leg + 1
+            ),
+            KinematicsError::NoAssembly { v } => write!(
+                f,
+                "forward kinematics: the elbows of legs {}-{} are more than two coupler lengths apart",
+                2 * v + 1,
+                2 * v + 2
+            ),
+            KinematicsError::BadGeometry(why) => write!(f, "bad geometry: {why}"),
+            KinematicsError::Singular => write!(f, "Jm^T Jm is singular (parallel singularity)"),
+        }
+    }
+}
+
+impl std::error::Error for KinematicsError {}
+
+/// The vectors of one leg at a given pose and joint angle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leg {
+    /// Crank direction `u_i = (cos q_i, sin q_i)`.
+    pub u: Vector2<f64>,
+    /// Coupler vector `δ_i = C_i − B_i` (|δ_i| = l_d).
+    pub delta: Vector2<f64>,
+    /// Plate-joint offset in the world frame `r_i = R(θ) c_i`.
+    pub r: Vector2<f64>,
+    /// Elbow `B_i`.
+    pub elbow: Vector2<f64>,
+    /// Plate joint `C_i`.
+    pub plate_joint: Vector2<f64>,
+}
+
+/// The four legs at one configuration.
+pub type Legs = [Leg; 4];
+
+/// Result of the forward kinematics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForwardSolution {
+    pub pose: Pose,
+    /// `|P1P2| − d` (m): zero for consistent encoders (redundant sensing check).
+    pub consistency_residual_m: f64,
+}
+
+/// Planar cross product `a × b = a_x b_y − a_y b_x`.
+#[inline]
+pub fn cross(a: &Vector2<f64>, b: &Vector2<f64>) -> f64 {
+    a.x * b.y - a.y * b.x
+}
+
+/// `E a` with `E = [[0, −1], [1, 0]]` (rotation by +90°).
+#[inline]
+pub fn perp(a: &Vector2<f64>) -> Vector2<f64> {
+    Vector2::new(-a.y, a.x)
+}
+
+#[inline]
+fn rotate(theta: f64, v: &Vector2<f64>) -> Vector2<f64> {
+    let (s, c) = theta.sin_cos();
+    Vector2::new(c * v.x - s * v.y, s * v.x + c * v.y)
+}
+
+/// Closed-form kinematics of one Dual-V geometry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kinematics {
+    geometry: Geometry,
+    base: [Vector2<f64>; 4],
+    /// `c_i` in the plate frame.
+    plate_local: [Vector2<f64>; 4],
+    /// FK branch (±1) of each V, fixed from the home pose so FK inverts IK.
+    fk_branch: [f64; 2],
+}
+
+impl Kinematics {
+    /// Build the maps, choosing the FK assembly branch of each V so that FK(IK(X)) = X at
+    /// the home pose X = 0 (and by continuity over the whole non-singular workspace).
+    pub fn new(geometry: &Geometry) -> Result<Self, KinematicsError> {
+        let lengths = [
+            geometry.plate_joint_spacing_m,
+            geometry.crank_length_m,
+            geometry.coupler_length_m,
+        ];
+        if lengths.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
+            return Err(KinematicsError::BadGeometry("lengths must be finite and > 0"));
+        }
+        if geometry.working_modes.iter().any(|m| *m != 1 && *m != -1) {
+            return Err(KinematicsError::BadGeometry("working modes must be -1 or +1"));
+        }
+        let half = geometry.plate_joint_spacing_m / 2.0;
+        let mut kin = Self {
+            geometry: *geometry,
+            base: geometry.base_joints_m.map(|a| Vector2::new(a[0], a[1])),
+            plate_local: [
+                Vector2::new(-half, 0.0),
+                Vector2::new(-half, 0.0),
+                Vector2::new(half, 0.0),
+                Vector2::new(half, 0.0),
+            ],
+            fk_branch: [1.0, 1.0],
+        };
+        let home = Pose::zeros();
+        let q = kin.inverse(&home)?;
+        let legs = kin.legs(&home, &q);
+        for v in 0..2 {
+            let (b1, b2) = (legs[2 * v].elbow, legs[2 * v + 1].elbow);
+            let mid = (b1 + b2) / 2.0;
+            let normal = perp(&(b2 - b1));
+            let side = (legs[2 * v].plate_joint - mid).dot(&normal);
+            kin.fk_branch[v] = if side >= 0.0 { 1.0 } else { -1.0 };
+        }
+        Ok(kin)
+    }
+
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Plate joint `C_i` and its offset `r_i` at a pose.
+    #[inline]
+    fn plate_joint(&self, pose: &Pose, leg: usize) -> (Vector2<f64>, Vector2<f64>) {
+        let r = rotate(pose.z, &self.plate_local[leg]);
+        (Vector2::new(pose.x, pose.y) + r, r)
+    }
+
+    /// Inverse kinematics: `q_i = atan2(C_i − A_i) + σ_i acos((l_p² + h² − l_d²) / (2 l_p h))`.
+    pub fn inverse(&self, pose: &Pose) -> Result<Joints, KinematicsError> {
+        let lp = self.geometry.crank_length_m;
+        let ld = self.geometry.coupler_length_m;
+        let mut q = Joints::zeros();
+        for leg in 0..4 {
+            let (c, _) = self.plate_joint(pose, leg);
+            let v = c - self.base[leg];
+            let h = v.norm();
+            let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
+            if !(-1.0..=1.0).contains(&cos_value) {
+                return Err(KinematicsError::Unreachable { leg, cos_value });
+            }
+            q[leg] = v.y.atan2(v.x) + f64::from(self.geometry.working_modes[leg]) * cos_value.acos();
+        }
+        Ok(q)
+    }
+
+    /// The leg vectors at a consistent (pose, joints) pair.
+    pub fn legs(&self, pose: &Pose, q: &Joints) -> Legs {
+        let lp = self.geometry.crank_length_m;
+        std::array::from_fn(|leg| {
+            let (c, r) = self.plate_joint(pose, leg);
+            let (s, co) = q[leg].sin_cos();
+            let u = Vector2::new(co, s);
+            let elbow = self.base[leg] + lp * u;
+            Leg {
+                u,
+                delta: c - elbow,
+                r,
+                elbow,
+                plate_joint: c,
+            }
+        })
+    }
+
+    /// Forward kinematics from the four joint angles. Each V gives one plate joint; the
+    /// pose is their midpoint and direction, and `|P1P2| − d` is returned as a check.
+    pub fn forward(&self, q: &Joints) -> Result<ForwardSolution, KinematicsError> {
+        let lp = self.geometry.crank_length_m;
+        let ld = self.geometry.coupler_length_m;
+        let elbow = |leg: usize| {
+            let (s, c) = q[leg].sin_cos();
+            self.base[leg] + lp * Vector2::new(c, s)
+        };
+        let mut joints = [Vector2::zeros(); 2];
+        for (v, joint) in joints.iter_mut().enumerate() {
+            let (b1, b2) = (elbow(2 * v), elbow(2 * v + 1));
+            let w = b2 - b1;
+            let dist = w.norm();
+            let half = dist / 2.0;
+            let h2 = ld * ld - half * half;
+            if !(h2 >= 0.0 && dist > 0.0) {
+                return Err(KinematicsError::NoAssembly { v });
+            }
+            *joint = (b1 + b2) / 2.0 + self.fk_branch[v] * h2.sqrt() * perp(&w) / dist;
+        }
+        let span = joints[1] - joints[0];
+        let mid = (joints[0] + joints[1]) / 2.0;
+        Ok(ForwardSolution {
+            pose: Pose::new(mid.x, mid.y, span.y.atan2(span.x)),
+            consistency_residual_m: span.norm() - self.geometry.plate_joint_spacing_m,
+        })
+    }
+
+    /// Inverse Jacobian `Jm` (q̇ = Jm Ẋ): row i = `[δx, δy, r × δ] / (l_p (u × δ))`.
+    pub fn inverse_jacobian(&self, legs: &Legs) -> Matrix4x3<f64> {
+        let lp = self.geometry.crank_length_m;
+        let mut jm = Matrix4x3::zeros();
+        for (i, leg) in legs.iter().enumerate() {
+            let den = lp * cross(&leg.u, &leg.delta);
+            jm.set_row(
+                i,
+                &(RowVector3::new(leg.delta.x, leg.delta.y, cross(&leg.r, &leg.delta)) / den),
+            );
+        }
+        jm
+    }
+
+    /// `J̇m Ẋ`: the joint acceleration at `Ẍ = 0`, from the second derivative of the
+    /// closure `|C_i − B_i|² = l_d²`:
+    /// `q̈ᵢ = (|δ̇|² − ω² δ·r + l_p q̇² δ·u) / (l_p u × δ)`.
+    pub fn jm_dot_xdot(&self, legs: &Legs, jm: &Matrix4x3<f64>, x_dot: &Pose) -> Joints {
+        let lp = self.geometry.crank_length_m;
+        let q_dot = jm * x_dot;
+        let omega = x_dot.z;
+        let p_dot = Vector2::new(x_dot.x, x_dot.y);
+        Joints::from_fn(|i, _| {
+            let leg = &legs[i];
+            let delta_dot = p_dot + omega * perp(&leg.r) - lp * q_dot[i] * perp(&leg.u);
+            (delta_dot.norm_squared() - omega * omega * leg.delta.dot(&leg.r)
+                + lp * q_dot[i] * q_dot[i] * leg.delta.dot(&leg.u))
+                / (lp * cross(&leg.u, &leg.delta))
+        })
+    }
+
+    /// Angular-velocity Jacobian of the couplers (φ̇ = J_φ Ẋ, φ_i = atan2 δ_i):
+    /// row i = `([−δy, δx, δ·r] − l_p (δ·u) Jm_i) / l_d²`.
+    pub fn coupler_jacobian(&self, legs: &Legs, jm: &Matrix4x3<f64>) -> Matrix4x3<f64> {
+        let lp = self.geometry.crank_length_m;
+        let ld2 = self.geometry.coupler_length_m.powi(2);
+        let mut j = Matrix4x3::zeros();
+        for (i, leg) in legs.iter().enumerate() {
+            let d = &leg.delta;
+            let row = RowVector3::new(-d.y, d.x, d.dot(&leg.r)) - lp * d.dot(&leg.u) * jm.row(i);
+            j.set_row(i, &(row / ld2));
+        }
+        j
+    }
+
+    /// Coupler angular acceleration at `Ẍ = 0`:
+    /// `φ̈ᵢ = (−ω² δ × r − l_p q̈ᵢ (δ·u) + l_p q̇ᵢ² δ × u) / l_d²`, with q̈ = J̇m Ẋ.
+    pub fn coupler_accel_bias(
+        &self,
+        legs: &Legs,
+        q_dot: &Joints,
+        jm_dot_xdot: &Joints,
+        omega: f64,
+    ) -> Vector4<f64> {
+        let lp = self.geometry.crank_length_m;
+        let ld2 = self.geometry.coupler_length_m.powi(2);
+        Vector4::from_fn(|i, _| {
+            let leg = &legs[i];
+            (-omega * omega * cross(&leg.delta, &leg.r) - lp * jm_dot_xdot[i] * leg.delta.dot(&leg.u)
+                + lp * q_dot[i] * q_dot[i] * cross(&leg.delta, &leg.u))
+                / ld2
+        })
+    }
+
+    /// Smallest angle (rad) between a crank and its coupler, away from 0 and π: the
+    /// distance to a serial singularity (leg stretched or folded).
+    pub fn serial_margin_rad(legs: &Legs) -> f64 {
+        legs.iter()
+            .map(|leg| {
+                let psi = cross(&leg.u, &leg.delta).atan2(leg.u.dot(&leg.delta)).abs();
+                psi.min(std::f64::consts::PI - psi)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Condition number `σmax / σmin` of `Jm` (SVD: offline validation only, never on the hot path).
+pub fn condition_number(jm: &Matrix4x3<f64>) -> f64 {
+    let sv = jm.singular_values();
+    let max = sv.max();
+    let min = sv.min();
+    if min > 0.0 { max / min } else { f64::INFINITY }
+}
