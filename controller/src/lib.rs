@@ -4,13 +4,18 @@
 //! path is a fixed-size nalgebra matrix. Equation numbers refer to the paper.
 
 pub mod dynamics;
+pub mod estimator;
 pub mod kinematics;
+pub mod laws;
+pub mod metrics;
 pub mod params;
 pub mod projector;
 pub mod reference;
 pub mod trajectory;
 
 pub use kinematics::{Joints, Kinematics, KinematicsError, Pose};
+pub use laws::{Controller, LawOutput};
+pub use metrics::{Criteria, CriteriaSummary};
 pub use params::{Gains, Geometry, LawKind, LawSettings, NominalModel};
 pub use projector::Projection;
 pub use reference::ReferenceState;

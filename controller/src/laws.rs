@@ -1,0 +1,272 @@
+//! The five control laws behind one interface, [`Controller::step`]: from the measured
+//! joints and the period's [`ReferenceState`] to joint torques. Joint space, n = 4.
+//!
+//! - `pd`: `Γ = R (Kp e1 + Kd ė1)`.
+//! - `computed-torque`: the nominal model (3) at the *measured* state with the
+//!   commanded acceleration `q̈d + 2ζω ė1 + ω² e1`, CAD plate parameters.
+//! - `rise` (8): `Γ = R Γ_RISE`, `Γ_RISE = (ks+1)(e2 − e2(t0)) + ∫ (ks+1) α2 e2 + β sgn(e2)`.
+//! - `rise-adaptive` (14) with law (11): `Γ = R (Γ_RISE + Y1d Θ1 + Y2d Θ̂2)`,
+//!   `dΘ̂2/dt = K Y2dᵀ e2`, exactly as the paper states it.
+//! - `rise-adaptive-torque`: the same feedforward with the spec's feedback-error-learning
+//!   variant `dΘ̂2/dt = K' Y2dᵀ R Γ_RISE`.
+//!
+//! Both adaptive laws integrate with the midpoint (trapezoidal) rule on the sampled
+//! integrand (paper §V) and optionally project Θ̂ onto configured bounds.
+//! The RISE integral is re-projected onto the range of `Jm` every step,
+//! `I ← R (I + Ts f)`: the part of `∫ β sgn(e2)` in the null space of `Jmᵀ` is fed back by
+//! no error and would wind up (spec §3), and projecting only the integrand is not enough
+//! because `R` turns with the pose.
+
+use nalgebra::{Matrix4, Vector2};
+
+use crate::dynamics;
+use crate::estimator::ErrorRateFilter;
+use crate::kinematics::{Joints, Kinematics, KinematicsError};
+use crate::params::{Gains, LawKind, LawSettings, NominalModel};
+use crate::projector::Projection;
+use crate::reference::ReferenceState;
+
+/// What one step computed, for the drive and for the telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LawOutput {
+    /// The torque to command (N·m), projected by R when configured.
+    pub torque_nm: Joints,
+    /// Γ_RISE (zero for the baselines).
+    pub rise_torque_nm: Joints,
+    /// The model-based part before projection (N·m).
+    pub feedforward_nm: Joints,
+    /// Θ̂2 = [m̂_tp (kg), Î_tp (kg·m²)] after this step (the CAD values for computed torque).
+    pub theta_hat: Vector2<f64>,
+    /// e1 = qd − q (rad).
+    pub e1: Joints,
+    /// e2 = ė1 + α1 e1 (rad/s).
+    pub e2: Joints,
+}
+
+/// `sgn` with sgn(0) = 0 (`f64::signum` gives 1 at +0).
+#[inline]
+fn sign(v: f64) -> f64 {
+    if v > 0.0 {
+        1.0
+    } else if v < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// Θ̂ integrator: trapezoid over the sampled integrand, optional box projection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Adaptation {
+    theta_hat: Vector2<f64>,
+    previous_rate: Option<Vector2<f64>>,
+}
+
+impl Adaptation {
+    fn new(gains: &Gains) -> Self {
+        Self {
+            theta_hat: Vector2::from(gains.theta_hat_initial),
+            previous_rate: None,
+        }
+    }
+
+    fn integrate(&mut self, rate: Vector2<f64>, period_s: f64, gains: &Gains) {
+        let previous = self.previous_rate.unwrap_or(rate);
+        self.theta_hat += (rate + previous) * (0.5 * period_s);
+        self.previous_rate = Some(rate);
+        if gains.project_theta_hat {
+            for i in 0..2 {
+                self.theta_hat[i] = self.theta_hat[i].clamp(gains.theta_hat_min[i], gains.theta_hat_max[i]);
+            }
+        }
+    }
+}
+
+/// RISE feedback (8) with the re-projected integral.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rise {
+    initial_e2: Option<Joints>,
+    integral: Joints,
+}
+
+impl Rise {
+    fn new() -> Self {
+        Self {
+            initial_e2: None,
+            integral: Joints::zeros(),
+        }
+    }
+
+    fn step(&mut self, e2: &Joints, projector: &Matrix4<f64>, gains: &Gains, period_s: f64) -> Joints {
+        let gain = gains.ks + 1.0;
+        let initial = *self.initial_e2.get_or_insert(*e2);
+        let integrand = e2 * (gain * gains.alpha2) + e2.map(sign) * gains.beta;
+        self.integral = projector * (self.integral + integrand * period_s);
+        (e2 - initial) * gain + self.integral
+    }
+}
+
+/// One control law with its state. Plain data: cloning a controller clones its state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Controller {
+    kind: LawKind,
+    gains: Gains,
+    settings: LawSettings,
+    model: NominalModel,
+    kin: Kinematics,
+    period_s: f64,
+    filter: ErrorRateFilter,
+    rise: Rise,
+    adaptation: Adaptation,
+}
+
+impl Controller {
+    pub fn new(
+        kind: LawKind,
+        gains: Gains,
+        settings: LawSettings,
+        model: NominalModel,
+        kin: Kinematics,
+    ) -> Self {
+        Self {
+            kind,
+            gains,
+            settings,
+            model,
+            kin,
+            period_s: 1.0 / settings.rate_hz,
+            filter: ErrorRateFilter::new(settings.rate_hz, settings.velocity_filter_hz),
+            rise: Rise::new(),
+            adaptation: Adaptation::new(&gains),
+        }
+    }
+
+    pub fn kind(&self) -> LawKind {
+        self.kind
+    }
+
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+
+    /// Current Θ̂2.
+    pub fn theta_hat(&self) -> Vector2<f64> {
+        self.adaptation.theta_hat
+    }
+
+    /// The RISE integral state (N·m), for boundedness checks.
+    pub fn rise_integral(&self) -> Joints {
+        self.rise.integral
+    }
+
+    /// Forget every integrator and filter (a new start from rest).
+    pub fn reset(&mut self) {
+        self.filter.reset();
+        self.rise = Rise::new();
+        self.adaptation = Adaptation::new(&self.gains);
+    }
+
+    /// One control period. Fails only when the computed-torque law cannot solve the
+    /// forward kinematics of the measured joints (the caller turns that into a fault).
+    pub fn step(
+        &mut self,
+        q_measured: &Joints,
+        reference: &ReferenceState,
+    ) -> Result<LawOutput, KinematicsError> {
+        let gains = self.gains;
+        let e1 = reference.q - q_measured;
+        let e1_dot = self.filter.update(&e1);
+        let e2 = e1_dot + e1 * gains.alpha1;
+        let projector = &reference.projection.projector;
+        let desired = &reference.cartesian;
+
+        let mut rise_torque = Joints::zeros();
+        let (raw, feedforward) = match self.kind {
+            LawKind::Pd => (e1 * gains.pd_kp + e1_dot * gains.pd_kd, Joints::zeros()),
+            LawKind::ComputedTorque => {
+                let torque = self.computed_torque(q_measured, reference, &e1, &e1_dot)?;
+                (torque, torque)
+            }
+            LawKind::Rise => {
+                rise_torque = self.rise.step(&e2, projector, &gains, self.period_s);
+                (rise_torque, Joints::zeros())
+            }
+            LawKind::RiseAdaptive | LawKind::RiseAdaptiveTorque => {
+                rise_torque = self.rise.step(&e2, projector, &gains, self.period_s);
+                let jm_t_pinv = &reference.projection.jm_t_pinv;
+                let regressor = dynamics::plate_regressor(jm_t_pinv, &desired.acceleration);
+                let known = dynamics::known_torque(
+                    &self.kin,
+                    &self.model,
+                    &reference.legs,
+                    &reference.jm,
+                    jm_t_pinv,
+                    &reference.jm_dot_xdot,
+                    &desired.velocity,
+                    &desired.acceleration,
+                );
+                let feedforward = known + regressor * self.adaptation.theta_hat;
+                let rate = if self.kind == LawKind::RiseAdaptive {
+                    (regressor.transpose() * e2).component_mul(&Vector2::from(gains.adapt_gain))
+                } else {
+                    (regressor.transpose() * (projector * rise_torque))
+                        .component_mul(&Vector2::from(gains.adapt_gain_torque))
+                };
+                self.adaptation.integrate(rate, self.period_s, &gains);
+                (rise_torque + feedforward, feedforward)
+            }
+        };
+        let torque = if self.settings.project_torque {
+            projector * raw
+        } else {
+            raw
+        };
+        let theta_hat = match self.kind {
+            LawKind::ComputedTorque => Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2),
+            _ => self.adaptation.theta_hat,
+        };
+        Ok(LawOutput {
+            torque_nm: torque,
+            rise_torque_nm: rise_torque,
+            feedforward_nm: feedforward,
+            theta_hat,
+            e1,
+            e2,
+        })
+    }
+
+    /// Nominal model at the measured pose with the commanded joint acceleration.
+    fn computed_torque(
+        &self,
+        q_measured: &Joints,
+        reference: &ReferenceState,
+        e1: &Joints,
+        e1_dot: &Joints,
+    ) -> Result<Joints, KinematicsError> {
+        let omega = 2.0 * std::f64::consts::PI * self.gains.ct_natural_frequency_hz;
+        let pose = self.kin.forward(q_measured)?.pose;
+        let legs = self.kin.legs(&pose, q_measured);
+        let jm = self.kin.inverse_jacobian(&legs);
+        let projection = Projection::new(&jm)?;
+        // (Jmᵀ)⁺ᵀ = (Jmᵀ Jm)⁻¹ Jmᵀ is the least-squares inverse of Jm.
+        let jm_left_inverse = projection.jm_t_pinv.transpose();
+        let q_dot = reference.q_dot - e1_dot;
+        let x_dot = jm_left_inverse * q_dot;
+        let jm_dot_xdot = self.kin.jm_dot_xdot(&legs, &jm, &x_dot);
+        let q_ddot_cmd =
+            reference.q_ddot + e1_dot * (2.0 * self.gains.ct_damping * omega) + e1 * (omega * omega);
+        let x_ddot = jm_left_inverse * (q_ddot_cmd - jm_dot_xdot);
+        let theta = Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2);
+        Ok(dynamics::inverse_dynamics(
+            &self.kin,
+            &self.model,
+            &legs,
+            &jm,
+            &projection.jm_t_pinv,
+            &jm_dot_xdot,
+            &x_dot,
+            &x_ddot,
+            &theta,
+        ))
+    }
+}
