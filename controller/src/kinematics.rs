@@ -188,6 +188,46 @@ impl Kinematics {
         })
     }
 
+    /// The leg vectors at a pose, in the configured working modes, without computing the
+    /// joint angles themselves (no atan2/acos/sin/cos per leg): the crank direction is
+    /// `v/h` turned by `±acos(c)`. The plant's hot path uses this.
+    pub fn legs_at_pose(&self, pose: &Pose) -> Result<Legs, KinematicsError> {
+        let lp = self.geometry.crank_length_m;
+        let ld = self.geometry.coupler_length_m;
+        let (s, c) = pose.z.sin_cos();
+        let p = Vector2::new(pose.x, pose.y);
+        let mut legs = [Leg {
+            u: Vector2::zeros(),
+            delta: Vector2::zeros(),
+            r: Vector2::zeros(),
+            elbow: Vector2::zeros(),
+            plate_joint: Vector2::zeros(),
+        }; 4];
+        for (i, leg) in legs.iter_mut().enumerate() {
+            let local = self.plate_local[i];
+            let r = Vector2::new(c * local.x - s * local.y, s * local.x + c * local.y);
+            let joint = p + r;
+            let v = joint - self.base[i];
+            let h = v.norm();
+            let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
+            if !(-1.0..=1.0).contains(&cos_value) {
+                return Err(KinematicsError::Unreachable { leg: i, cos_value });
+            }
+            let sin_value = f64::from(self.geometry.working_modes[i]) * (1.0 - cos_value * cos_value).sqrt();
+            let dir = v / h;
+            let u = Vector2::new(dir.x * cos_value - dir.y * sin_value, dir.y * cos_value + dir.x * sin_value);
+            let elbow = self.base[i] + lp * u;
+            *leg = Leg {
+                u,
+                delta: joint - elbow,
+                r,
+                elbow,
+                plate_joint: joint,
+            };
+        }
+        Ok(legs)
+    }
+
     /// Forward kinematics from the four joint angles. Each V gives one plate joint; the
     /// pose is their midpoint and direction, and `|P1P2| − d` is returned as a check.
     pub fn forward(&self, q: &Joints) -> Result<ForwardSolution, KinematicsError> {

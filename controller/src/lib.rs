@@ -11,6 +11,7 @@ pub mod metrics;
 pub mod params;
 pub mod projector;
 pub mod reference;
+pub mod stability;
 pub mod trajectory;
 
 pub use kinematics::{Joints, Kinematics, KinematicsError, Pose};

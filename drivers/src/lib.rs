@@ -2,5 +2,7 @@
 //! the simulated plant, and (on Linux) the CiA 402 backend over SocketCAN.
 
 pub mod drive;
+pub mod plant;
 
 pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback};
+pub use plant::{Plant, PlantParams, PlantState};

@@ -1,0 +1,324 @@
+//! The simulated Dual-V (controller-spec §2): the rigid-body "truth" behind the loopback
+//! drive. Plate (with the optional payload), four cranks with rotor and counter-mass
+//! inertia, four couplers as rigid bodies with their own mass and inertia; smoothed
+//! Coulomb and viscous friction, cogging, torque saturation, actuation delay, encoder
+//! quantization and seeded noise. It is deliberately *not* the controller's lumped model.
+//!
+//! Equations of motion in the operational coordinates `X` (Kane / virtual work): with
+//! every body's planar twist `v_b = J_b Ẋ` and constant inertia `M_b`,
+//! `M(X) Ẍ + Σ J_bᵀ M_b (J̇_b Ẋ) = Jmᵀ (Γ − Γ_friction − Γ_cogging)`, `M = Σ J_bᵀ M_b J_b`,
+//! integrated by fixed-step RK4 with the torque held over the control period.
+
+use dualv_controller::kinematics::{Kinematics, KinematicsError, Legs, Pose, perp};
+use dualv_controller::Joints;
+use nalgebra::{Matrix2x3, Matrix3, RowVector3, Vector2};
+use rand_chacha::ChaCha8Rng;
+use rand_core::{Rng, SeedableRng};
+
+/// Longest actuation delay the plant models (periods).
+pub const MAX_DELAY_PERIODS: usize = 8;
+
+/// Physical parameters of the simulated plant ("truth"), SI units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantParams {
+    /// Plate mass (kg), payload included when the scenario has one.
+    pub plate_mass_kg: f64,
+    /// Plate inertia about its centre (kg·m²), payload included.
+    pub plate_inertia_kgm2: f64,
+    /// Crank + rotor + counter-mass about the motor axis (kg·m²).
+    pub crank_inertia_kgm2: f64,
+    pub coupler_mass_kg: f64,
+    /// Coupler inertia about its centre of mass (kg·m²), which sits at mid-length.
+    pub coupler_inertia_kgm2: f64,
+    pub coulomb_friction_nm: f64,
+    /// Coulomb friction is `F tanh(q̇ / this)` (rad/s).
+    pub coulomb_smoothing_rad_s: f64,
+    pub viscous_friction_nms_per_rad: f64,
+    /// Cogging `A sin(N q)`.
+    pub cogging_amplitude_nm: f64,
+    pub cogging_periods_per_rev: f64,
+    /// Commanded torque is saturated at ± this (N·m).
+    pub torque_limit_nm: f64,
+    pub encoder_counts_per_rev: u32,
+    /// Uniform noise of ± this many counts on every reading (0 = none).
+    pub encoder_noise_counts: f64,
+    /// Periods between a torque command and its effect (0..=MAX_DELAY_PERIODS).
+    pub actuation_delay_periods: usize,
+    /// RK4 steps per control period.
+    pub substeps: u32,
+    pub seed: u64,
+}
+
+impl PlantParams {
+    /// The spec's default plant, scenario 1 (no payload).
+    pub fn dual_v_default() -> Self {
+        Self {
+            plate_mass_kg: 1.2,
+            plate_inertia_kgm2: 0.006,
+            crank_inertia_kgm2: 0.034,
+            coupler_mass_kg: 0.30,
+            coupler_inertia_kgm2: 0.0016,
+            coulomb_friction_nm: 0.2,
+            coulomb_smoothing_rad_s: 0.01,
+            viscous_friction_nms_per_rad: 0.3,
+            cogging_amplitude_nm: 0.05,
+            cogging_periods_per_rev: 32.0,
+            torque_limit_nm: 127.0,
+            encoder_counts_per_rev: 1 << 20,
+            encoder_noise_counts: 1.0,
+            actuation_delay_periods: 1,
+            substeps: 4,
+            seed: 42,
+        }
+    }
+
+    /// An ideal plant: no friction, cogging, delay, quantization or noise.
+    pub fn ideal(mut self) -> Self {
+        self.coulomb_friction_nm = 0.0;
+        self.viscous_friction_nms_per_rad = 0.0;
+        self.cogging_amplitude_nm = 0.0;
+        self.encoder_noise_counts = 0.0;
+        self.actuation_delay_periods = 0;
+        self
+    }
+
+    /// The plate's lumped equivalent (spec §2): `m_tp = m_p + 4 m_c/2`,
+    /// `I_tp = I_p + 4 (m_c/2) (d/2)²`: what the adaptation should find.
+    pub fn lumped_plate(&self, plate_joint_spacing_m: f64) -> (f64, f64) {
+        let half_couplers = 4.0 * self.coupler_mass_kg / 2.0;
+        (
+            self.plate_mass_kg + half_couplers,
+            self.plate_inertia_kgm2 + half_couplers * (plate_joint_spacing_m / 2.0).powi(2),
+        )
+    }
+}
+
+/// Position and velocity of the plate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantState {
+    pub pose: Pose,
+    pub velocity: Pose,
+}
+
+/// Mass matrix, velocity-product bias and kinematics at one state.
+struct Dynamics {
+    mass: Matrix3<f64>,
+    bias: Pose,
+    jm: nalgebra::Matrix4x3<f64>,
+    q_dot: Joints,
+}
+
+/// The rigid-body Dual-V.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    kin: Kinematics,
+    params: PlantParams,
+    period_s: f64,
+    state: PlantState,
+    /// Commands waiting out the actuation delay (ring of `delay + 1` slots).
+    delay_line: [Joints; MAX_DELAY_PERIODS + 1],
+    delay_head: usize,
+    rng: ChaCha8Rng,
+    time_s: f64,
+}
+
+impl Plant {
+    /// A plant at rest at `pose`.
+    pub fn new(
+        kin: Kinematics,
+        params: PlantParams,
+        rate_hz: f64,
+        pose: Pose,
+    ) -> Result<Self, KinematicsError> {
+        kin.legs_at_pose(&pose)?;
+        Ok(Self {
+            kin,
+            params: PlantParams {
+                actuation_delay_periods: params.actuation_delay_periods.min(MAX_DELAY_PERIODS),
+                substeps: params.substeps.max(1),
+                ..params
+            },
+            period_s: 1.0 / rate_hz,
+            state: PlantState {
+                pose,
+                velocity: Pose::zeros(),
+            },
+            delay_line: [Joints::zeros(); MAX_DELAY_PERIODS + 1],
+            delay_head: 0,
+            rng: ChaCha8Rng::seed_from_u64(params.seed),
+            time_s: 0.0,
+        })
+    }
+
+    pub fn params(&self) -> &PlantParams {
+        &self.params
+    }
+
+    pub fn state(&self) -> &PlantState {
+        &self.state
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    pub fn kinematics(&self) -> &Kinematics {
+        &self.kin
+    }
+
+    /// True joint angles (rad).
+    pub fn joint_positions(&self) -> Result<Joints, KinematicsError> {
+        self.kin.inverse(&self.state.pose)
+    }
+
+    /// What the encoders read: the true angle quantized to the configured counts per
+    /// revolution, plus uniform noise of ± `encoder_noise_counts` counts.
+    pub fn encoder_reading(&mut self) -> Result<Joints, KinematicsError> {
+        let q = self.joint_positions()?;
+        let counts_per_rad = f64::from(self.params.encoder_counts_per_rev) / std::f64::consts::TAU;
+        let noise = self.params.encoder_noise_counts;
+        Ok(q.map(|angle| {
+            let jitter = if noise > 0.0 {
+                let unit = (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+                noise * (2.0 * unit - 1.0)
+            } else {
+                0.0
+            };
+            (angle * counts_per_rad + jitter).round() / counts_per_rad
+        }))
+    }
+
+    /// Kinetic energy `½ Ẋᵀ M(X) Ẋ` (J).
+    pub fn kinetic_energy(&self) -> Result<f64, KinematicsError> {
+        let d = self.dynamics(&self.state)?;
+        Ok(0.5 * self.state.velocity.dot(&(d.mass * self.state.velocity)))
+    }
+
+    /// Joint velocities `Jm Ẋ` (rad/s).
+    pub fn joint_velocities(&self) -> Result<Joints, KinematicsError> {
+        Ok(self.dynamics(&self.state)?.q_dot)
+    }
+
+    /// Friction and cogging torque the motors lose at joint state (q, q̇).
+    pub fn loss_torque(&self, q: &Joints, q_dot: &Joints) -> Joints {
+        let p = &self.params;
+        Joints::from_fn(|i, _| {
+            p.coulomb_friction_nm * (q_dot[i] / p.coulomb_smoothing_rad_s).tanh()
+                + p.viscous_friction_nms_per_rad * q_dot[i]
+                + p.cogging_amplitude_nm * (p.cogging_periods_per_rev * q[i]).sin()
+        })
+    }
+
+    /// Saturate a command at the torque limit (non-finite values become zero torque).
+    pub fn saturate(&self, torque_nm: &Joints) -> Joints {
+        let limit = self.params.torque_limit_nm;
+        torque_nm.map(|t| if t.is_finite() { t.clamp(-limit, limit) } else { 0.0 })
+    }
+
+    /// Advance one control period with the commanded torque; the torque that acts is the
+    /// command of `actuation_delay_periods` periods ago, saturated.
+    pub fn step(&mut self, commanded_nm: &Joints) -> Result<(), KinematicsError> {
+        let slots = self.params.actuation_delay_periods + 1;
+        self.delay_line[self.delay_head] = self.saturate(commanded_nm);
+        let applied = self.delay_line[(self.delay_head + 1) % slots];
+        self.delay_head = (self.delay_head + 1) % slots;
+        self.advance(&applied, self.period_s)?;
+        self.time_s += self.period_s;
+        Ok(())
+    }
+
+    /// Integrate the motion for `duration_s` with the applied joint torque held constant
+    /// (no delay, no saturation), by RK4 in `substeps` steps.
+    pub fn advance(&mut self, applied_nm: &Joints, duration_s: f64) -> Result<(), KinematicsError> {
+        let h = duration_s / f64::from(self.params.substeps);
+        for _ in 0..self.params.substeps {
+            let s0 = self.state;
+            let k1 = self.acceleration(&s0, applied_nm)?;
+            let s1 = Self::offset(&s0, &s0.velocity, &k1, h / 2.0);
+            let k2 = self.acceleration(&s1, applied_nm)?;
+            let s2 = Self::offset(&s0, &s1.velocity, &k2, h / 2.0);
+            let k3 = self.acceleration(&s2, applied_nm)?;
+            let s3 = Self::offset(&s0, &s2.velocity, &k3, h);
+            let k4 = self.acceleration(&s3, applied_nm)?;
+            self.state = PlantState {
+                pose: s0.pose + (s0.velocity + 2.0 * s1.velocity + 2.0 * s2.velocity + s3.velocity) * (h / 6.0),
+                velocity: s0.velocity + (k1 + 2.0 * k2 + 2.0 * k3 + k4) * (h / 6.0),
+            };
+        }
+        Ok(())
+    }
+
+    fn offset(s: &PlantState, velocity: &Pose, acceleration: &Pose, h: f64) -> PlantState {
+        PlantState {
+            pose: s.pose + velocity * h,
+            velocity: s.velocity + acceleration * h,
+        }
+    }
+
+    /// Ẍ from the equations of motion.
+    fn acceleration(&self, s: &PlantState, applied_nm: &Joints) -> Result<Pose, KinematicsError> {
+        let d = self.dynamics(s)?;
+        let needs_q = self.params.cogging_amplitude_nm != 0.0;
+        let q = if needs_q { self.kin.inverse(&s.pose)? } else { Joints::zeros() };
+        let net = applied_nm - self.loss_torque(&q, &d.q_dot);
+        let force = d.jm.transpose() * net - d.bias;
+        d.mass
+            .cholesky()
+            .map(|c| c.solve(&force))
+            .ok_or(KinematicsError::Singular)
+    }
+
+    /// `M(X)` and `Σ J_bᵀ M_b J̇_b Ẋ` summed over the plate, cranks and couplers.
+    fn dynamics(&self, s: &PlantState) -> Result<Dynamics, KinematicsError> {
+        let p = &self.params;
+        let lp = self.kin.geometry().crank_length_m;
+        let legs: Legs = self.kin.legs_at_pose(&s.pose)?;
+        let jm = self.kin.inverse_jacobian(&legs);
+        let x_dot = &s.velocity;
+        let q_dot = jm * x_dot;
+        let jdx = self.kin.jm_dot_xdot(&legs, &jm, x_dot);
+        let j_phi = self.kin.coupler_jacobian(&legs, &jm);
+        let phi_bias = self.kin.coupler_accel_bias(&legs, &q_dot, &jdx, x_dot.z);
+        let omega = x_dot.z;
+
+        // Plate: twist = Ẋ, no velocity-product term in these coordinates.
+        let mut mass = Matrix3::from_diagonal(&Pose::new(p.plate_mass_kg, p.plate_mass_kg, p.plate_inertia_kgm2));
+        // Cranks: rotation about the motor axis, q̇ = Jm Ẋ.
+        mass += jm.transpose() * jm * p.crank_inertia_kgm2;
+        let mut bias = jm.transpose() * jdx * p.crank_inertia_kgm2;
+        // Couplers: centre of mass at mid-length, v_G = (Ḃ + Ċ)/2, ω = φ̇.
+        for (i, leg) in legs.iter().enumerate() {
+            let eu = perp(&leg.u);
+            let er = perp(&leg.r);
+            let jm_row: RowVector3<f64> = jm.row(i).into_owned();
+            let j_elbow: Matrix2x3<f64> = eu * jm_row * lp;
+            let j_joint = Matrix2x3::new(1.0, 0.0, er.x, 0.0, 1.0, er.y);
+            let j_com = (j_elbow + j_joint) * 0.5;
+            let a_elbow: Vector2<f64> = eu * (lp * jdx[i]) - leg.u * (lp * q_dot[i] * q_dot[i]);
+            let a_joint: Vector2<f64> = -leg.r * (omega * omega);
+            let a_com = (a_elbow + a_joint) * 0.5;
+            let j_rot = j_phi.row(i);
+            mass += j_com.transpose() * j_com * p.coupler_mass_kg
+                + j_rot.transpose() * j_rot * p.coupler_inertia_kgm2;
+            bias += j_com.transpose() * a_com * p.coupler_mass_kg
+                + j_rot.transpose() * (phi_bias[i] * p.coupler_inertia_kgm2);
+        }
+        Ok(Dynamics { mass, bias, jm, q_dot })
+    }
+
+    /// Put the plant at rest at `pose` (tests and resets).
+    pub fn reset_to(&mut self, pose: Pose) -> Result<(), KinematicsError> {
+        self.kin.legs_at_pose(&pose)?;
+        self.state = PlantState {
+            pose,
+            velocity: Pose::zeros(),
+        };
+        self.delay_line = [Joints::zeros(); MAX_DELAY_PERIODS + 1];
+        Ok(())
+    }
+
+    /// Overwrite the velocity (tests of energy conservation start from motion).
+    pub fn set_velocity(&mut self, velocity: Pose) {
+        self.state.velocity = velocity;
+    }
+}
