@@ -43,7 +43,10 @@ pub fn coupler_torque(
 /// the plate's lumped mass and inertia `Θ2 = [m_tp, I_tp]` need.
 pub fn plate_regressor(jm_t_pinv: &Matrix4x3<f64>, x_ddot: &Pose) -> Matrix4x2<f64> {
     let mut y = Matrix4x2::zeros();
-    y.set_column(0, &(jm_t_pinv.column(0) * x_ddot.x + jm_t_pinv.column(1) * x_ddot.y));
+    y.set_column(
+        0,
+        &(jm_t_pinv.column(0) * x_ddot.x + jm_t_pinv.column(1) * x_ddot.y),
+    );
     y.set_column(1, &(jm_t_pinv.column(2) * x_ddot.z));
     y
 }

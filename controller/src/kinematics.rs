@@ -111,10 +111,14 @@ impl Kinematics {
             geometry.coupler_length_m,
         ];
         if lengths.iter().any(|l| !(l.is_finite() && *l > 0.0)) {
-            return Err(KinematicsError::BadGeometry("lengths must be finite and > 0"));
+            return Err(KinematicsError::BadGeometry(
+                "lengths must be finite and > 0",
+            ));
         }
         if geometry.working_modes.iter().any(|m| *m != 1 && *m != -1) {
-            return Err(KinematicsError::BadGeometry("working modes must be -1 or +1"));
+            return Err(KinematicsError::BadGeometry(
+                "working modes must be -1 or +1",
+            ));
         }
         let half = geometry.plate_joint_spacing_m / 2.0;
         let mut kin = Self {
@@ -165,7 +169,8 @@ impl Kinematics {
             if !(-1.0..=1.0).contains(&cos_value) {
                 return Err(KinematicsError::Unreachable { leg, cos_value });
             }
-            q[leg] = v.y.atan2(v.x) + f64::from(self.geometry.working_modes[leg]) * cos_value.acos();
+            q[leg] =
+                v.y.atan2(v.x) + f64::from(self.geometry.working_modes[leg]) * cos_value.acos();
         }
         Ok(q)
     }
@@ -213,9 +218,13 @@ impl Kinematics {
             if !(-1.0..=1.0).contains(&cos_value) {
                 return Err(KinematicsError::Unreachable { leg: i, cos_value });
             }
-            let sin_value = f64::from(self.geometry.working_modes[i]) * (1.0 - cos_value * cos_value).sqrt();
+            let sin_value =
+                f64::from(self.geometry.working_modes[i]) * (1.0 - cos_value * cos_value).sqrt();
             let dir = v / h;
-            let u = Vector2::new(dir.x * cos_value - dir.y * sin_value, dir.y * cos_value + dir.x * sin_value);
+            let u = Vector2::new(
+                dir.x * cos_value - dir.y * sin_value,
+                dir.y * cos_value + dir.x * sin_value,
+            );
             let elbow = self.base[i] + lp * u;
             *leg = Leg {
                 u,
@@ -315,7 +324,8 @@ impl Kinematics {
         let ld2 = self.geometry.coupler_length_m.powi(2);
         Vector4::from_fn(|i, _| {
             let leg = &legs[i];
-            (-omega * omega * cross(&leg.delta, &leg.r) - lp * jm_dot_xdot[i] * leg.delta.dot(&leg.u)
+            (-omega * omega * cross(&leg.delta, &leg.r)
+                - lp * jm_dot_xdot[i] * leg.delta.dot(&leg.u)
                 + lp * q_dot[i] * q_dot[i] * cross(&leg.delta, &leg.u))
                 / ld2
         })

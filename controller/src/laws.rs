@@ -76,7 +76,8 @@ impl Adaptation {
         self.previous_rate = Some(rate);
         if gains.project_theta_hat {
             for i in 0..2 {
-                self.theta_hat[i] = self.theta_hat[i].clamp(gains.theta_hat_min[i], gains.theta_hat_max[i]);
+                self.theta_hat[i] =
+                    self.theta_hat[i].clamp(gains.theta_hat_min[i], gains.theta_hat_max[i]);
             }
         }
     }
@@ -97,7 +98,13 @@ impl Rise {
         }
     }
 
-    fn step(&mut self, e2: &Joints, projector: &Matrix4<f64>, gains: &Gains, period_s: f64) -> Joints {
+    fn step(
+        &mut self,
+        e2: &Joints,
+        projector: &Matrix4<f64>,
+        gains: &Gains,
+        period_s: f64,
+    ) -> Joints {
         let gain = gains.ks + 1.0;
         let initial = *self.initial_e2.get_or_insert(*e2);
         let integrand = e2 * (gain * gains.alpha2) + e2.map(sign) * gains.beta;
@@ -222,7 +229,9 @@ impl Controller {
             raw
         };
         let theta_hat = match self.kind {
-            LawKind::ComputedTorque => Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2),
+            LawKind::ComputedTorque => {
+                Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2)
+            }
             _ => self.adaptation.theta_hat,
         };
         Ok(LawOutput {
@@ -253,8 +262,9 @@ impl Controller {
         let q_dot = reference.q_dot - e1_dot;
         let x_dot = jm_left_inverse * q_dot;
         let jm_dot_xdot = self.kin.jm_dot_xdot(&legs, &jm, &x_dot);
-        let q_ddot_cmd =
-            reference.q_ddot + e1_dot * (2.0 * self.gains.ct_damping * omega) + e1 * (omega * omega);
+        let q_ddot_cmd = reference.q_ddot
+            + e1_dot * (2.0 * self.gains.ct_damping * omega)
+            + e1 * (omega * omega);
         let x_ddot = jm_left_inverse * (q_ddot_cmd - jm_dot_xdot);
         let theta = Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2);
         Ok(dynamics::inverse_dynamics(

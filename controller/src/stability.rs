@@ -259,9 +259,12 @@ pub fn analyse_with_decay(
         Some(eig) => eig
             .iter()
             .map(|&(re, im)| (re.hypot(im), im.atan2(re).abs()))
-            .fold((0.0_f64, 0.0_f64), |best, (r, arg)| {
-                if r > best.0 { (r, arg) } else { best }
-            }),
+            .fold(
+                (0.0_f64, 0.0_f64),
+                |best, (r, arg)| {
+                    if r > best.0 { (r, arg) } else { best }
+                },
+            ),
         None => (f64::NAN, f64::NAN),
     };
     let (min_damping_ratio, least_damped_frequency_hz) = match &eig {

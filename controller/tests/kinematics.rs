@@ -16,7 +16,11 @@ fn forward_inverts_inverse_over_random_workspace_poses() {
         let pose = random_pose(&mut rng);
         let q = kin.inverse(&pose).expect("reachable");
         let fk = kin.forward(&q).expect("assembles");
-        assert!((fk.pose - pose).amax() <= 1e-9, "pose {pose:?} -> {:?}", fk.pose);
+        assert!(
+            (fk.pose - pose).amax() <= 1e-9,
+            "pose {pose:?} -> {:?}",
+            fk.pose
+        );
         assert!(fk.consistency_residual_m.abs() <= 1e-12);
     }
 }
@@ -27,7 +31,11 @@ fn consistency_residual_sees_an_encoder_error() {
     let mut q = kin.inverse(&Pose::new(0.01, 0.02, 0.1)).expect("reachable");
     q[0] += 1e-3; // one encoder off by 1 mrad
     let fk = kin.forward(&q).expect("assembles");
-    assert!(fk.consistency_residual_m.abs() > 1e-5, "{}", fk.consistency_residual_m);
+    assert!(
+        fk.consistency_residual_m.abs() > 1e-5,
+        "{}",
+        fk.consistency_residual_m
+    );
 }
 
 #[test]
@@ -56,8 +64,16 @@ fn inverse_jacobian_matches_central_differences() {
 fn jm_dot_xdot_matches_the_derivative_of_jm_along_a_trajectory() {
     let kin = kinematics();
     let moves = [
-        QuinticMove { from: Pose::zeros(), to: Pose::new(0.02, 0.04, 15f64.to_radians()), duration_s: 0.8 },
-        QuinticMove { from: Pose::new(0.02, -0.04, 0.26), to: Pose::new(-0.02, 0.04, -0.26), duration_s: 0.8 },
+        QuinticMove {
+            from: Pose::zeros(),
+            to: Pose::new(0.02, 0.04, 15f64.to_radians()),
+            duration_s: 0.8,
+        },
+        QuinticMove {
+            from: Pose::new(0.02, -0.04, 0.26),
+            to: Pose::new(-0.02, 0.04, -0.26),
+            duration_s: 0.8,
+        },
     ];
     let h = 1e-6;
     let jm_at = |m: &QuinticMove, t: f64| {
@@ -75,7 +91,10 @@ fn jm_dot_xdot_matches_the_derivative_of_jm_along_a_trajectory() {
             let analytic = kin.jm_dot_xdot(&legs, &jm, &s.velocity);
             let numeric = (jm_at(m, t + h) - jm_at(m, t - h)) / (2.0 * h) * s.velocity;
             let scale = numeric.amax().max(1e-3);
-            assert!((analytic - numeric).amax() / scale < 1e-5, "t={t}: {analytic:?} vs {numeric:?}");
+            assert!(
+                (analytic - numeric).amax() / scale < 1e-5,
+                "t={t}: {analytic:?} vs {numeric:?}"
+            );
         }
     }
 }
@@ -83,7 +102,11 @@ fn jm_dot_xdot_matches_the_derivative_of_jm_along_a_trajectory() {
 #[test]
 fn coupler_angular_kinematics_match_finite_differences() {
     let kin = kinematics();
-    let m = QuinticMove { from: Pose::new(-0.02, -0.04, -0.2), to: Pose::new(0.02, 0.04, 0.26), duration_s: 0.8 };
+    let m = QuinticMove {
+        from: Pose::new(-0.02, -0.04, -0.2),
+        to: Pose::new(0.02, 0.04, 0.26),
+        duration_s: 0.8,
+    };
     let phi = |t: f64| {
         let pose = m.sample(t).pose;
         let q = kin.inverse(&pose).expect("reachable");
@@ -102,9 +125,13 @@ fn coupler_angular_kinematics_match_finite_differences() {
         let num_dot = (phi(t + h) - phi(t - h)) / (2.0 * h);
         assert!((phi_dot - num_dot).amax() < 1e-6 * num_dot.amax().max(1.0));
         let jdx = kin.jm_dot_xdot(&legs, &jm, &s.velocity);
-        let phi_ddot = j_phi * s.acceleration + kin.coupler_accel_bias(&legs, &(jm * s.velocity), &jdx, s.velocity.z);
+        let phi_ddot = j_phi * s.acceleration
+            + kin.coupler_accel_bias(&legs, &(jm * s.velocity), &jdx, s.velocity.z);
         let num_ddot = (phi(t + h) - 2.0 * phi(t) + phi(t - h)) / (h * h);
-        assert!((phi_ddot - num_ddot).amax() < 1e-3 * num_ddot.amax().max(1.0), "{phi_ddot:?} vs {num_ddot:?}");
+        assert!(
+            (phi_ddot - num_ddot).amax() < 1e-3 * num_ddot.amax().max(1.0),
+            "{phi_ddot:?} vs {num_ddot:?}"
+        );
     }
 }
 
@@ -122,7 +149,10 @@ fn projector_is_an_orthogonal_rank_3_projector_onto_the_range_of_jm() {
         assert!((r.transpose() - r).amax() < 1e-12, "symmetric");
         assert!((r * jm - jm).amax() < 1e-10 * jm.amax(), "R Jm = Jm");
         let internal = Matrix4::identity() - r;
-        assert!((jm.transpose() * internal).amax() < 1e-10 * jm.amax(), "Jm^T (I-R) = 0");
+        assert!(
+            (jm.transpose() * internal).amax() < 1e-10 * jm.amax(),
+            "Jm^T (I-R) = 0"
+        );
         assert!((r.trace() - 3.0).abs() < 1e-12, "rank 3");
         assert_eq!(r.rank(1e-9), 3);
         assert!((jm.transpose() * p.jm_t_pinv - nalgebra::Matrix3::identity()).amax() < 1e-10);
@@ -143,7 +173,11 @@ fn default_working_modes_keep_jm_well_conditioned_over_the_trajectory_box() {
         for j in 0..=n {
             for k in 0..=n {
                 let f = |a: usize, lo: f64, hi: f64| lo + (hi - lo) * a as f64 / n as f64;
-                let pose = Pose::new(f(i, -0.02, 0.02), f(j, -0.04, 0.04), f(k, -15f64, 15.0).to_radians());
+                let pose = Pose::new(
+                    f(i, -0.02, 0.02),
+                    f(j, -0.04, 0.04),
+                    f(k, -15f64, 15.0).to_radians(),
+                );
                 let q = kin.inverse(&pose).expect("reachable");
                 let c = condition_number(&kin.inverse_jacobian(&kin.legs(&pose, &q)));
                 worst = worst.max(c);
@@ -151,7 +185,10 @@ fn default_working_modes_keep_jm_well_conditioned_over_the_trajectory_box() {
         }
     }
     eprintln!("worst cond(Jm) over the box = {worst:.3}");
-    assert!((6.5..8.5).contains(&worst), "worst cond(Jm) over the box = {worst}");
+    assert!(
+        (6.5..8.5).contains(&worst),
+        "worst cond(Jm) over the box = {worst}"
+    );
 }
 
 #[test]
@@ -159,7 +196,11 @@ fn quintic_moves_start_and_end_at_rest_and_chain_continuously() {
     let o = Pose::zeros();
     let a = Pose::new(0.02, 0.04, 15f64.to_radians());
     let b = Pose::new(-0.02, 0.04, -15f64.to_radians());
-    let m = QuinticMove { from: o, to: a, duration_s: 0.8 };
+    let m = QuinticMove {
+        from: o,
+        to: a,
+        duration_s: 0.8,
+    };
     for (t, pose) in [(0.0, o), (0.8, a)] {
         let s = m.sample(t);
         assert!((s.pose - pose).amax() < 1e-15);
@@ -167,7 +208,10 @@ fn quintic_moves_start_and_end_at_rest_and_chain_continuously() {
     }
     let mid = m.sample(0.4);
     assert!((mid.pose - (o + a) / 2.0).amax() < 1e-15);
-    assert!((mid.velocity - (a - o) * 1.875 / 0.8).amax() < 1e-12, "peak speed 15/8 dX/T");
+    assert!(
+        (mid.velocity - (a - o) * 1.875 / 0.8).amax() < 1e-12,
+        "peak speed 15/8 dX/T"
+    );
     let traj = Trajectory::new(vec![o, a, o, b, o], 0.8, 3).expect("valid");
     assert!((traj.duration_s() - 9.6).abs() < 1e-12);
     let dt = 1e-7;
@@ -175,9 +219,18 @@ fn quintic_moves_start_and_end_at_rest_and_chain_continuously() {
         let t = k as f64 * 0.8;
         let before = traj.sample(t - dt);
         let after = traj.sample(t + dt);
-        assert!((before.pose - after.pose).amax() < 1e-9, "position continuous at {t}");
-        assert!((before.velocity - after.velocity).amax() < 1e-6, "velocity continuous at {t}");
-        assert!((before.acceleration - after.acceleration).amax() < 1e-3, "acceleration continuous at {t}");
+        assert!(
+            (before.pose - after.pose).amax() < 1e-9,
+            "position continuous at {t}"
+        );
+        assert!(
+            (before.velocity - after.velocity).amax() < 1e-6,
+            "velocity continuous at {t}"
+        );
+        assert!(
+            (before.acceleration - after.acceleration).amax() < 1e-3,
+            "acceleration continuous at {t}"
+        );
     }
     // The velocity is the derivative of the position, the acceleration of the velocity.
     let h = 1e-6;
@@ -197,8 +250,14 @@ fn serial_margin_and_bad_geometry_are_detected() {
     let pose = Pose::zeros();
     let q = kin.inverse(&pose).expect("reachable");
     let margin = dualv_controller::Kinematics::serial_margin_rad(&kin.legs(&pose, &q));
-    assert!(margin > 10f64.to_radians(), "home pose far from serial singularity: {margin}");
-    assert!(kin.inverse(&Pose::new(0.0, 0.5, 0.0)).is_err(), "out of reach");
+    assert!(
+        margin > 10f64.to_radians(),
+        "home pose far from serial singularity: {margin}"
+    );
+    assert!(
+        kin.inverse(&Pose::new(0.0, 0.5, 0.0)).is_err(),
+        "out of reach"
+    );
     let mut g = dualv_controller::Geometry::dual_v_default();
     g.crank_length_m = -1.0;
     assert!(dualv_controller::Kinematics::new(&g).is_err());
