@@ -156,9 +156,12 @@ impl Controller {
         &self.gains
     }
 
-    /// Current Θ̂2.
+    /// Current Θ̂2 (the CAD plate parameters for computed torque, which does not adapt).
     pub fn theta_hat(&self) -> Vector2<f64> {
-        self.adaptation.theta_hat
+        match self.kind {
+            LawKind::ComputedTorque => Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2),
+            _ => self.adaptation.theta_hat,
+        }
     }
 
     /// The RISE integral state (N·m), for boundedness checks.

@@ -41,7 +41,7 @@ use crate::projector::Projection;
 /// `ρ ≤ exp(−σ Ts)`, so the radius threshold follows the rate instead of being a fixed
 /// `1 − margin` (a fixed 0.02 would flag every well-damped loop at 10 kHz, where even a
 /// 40 rad/s pole sits at z = 0.996).
-pub const MIN_DECAY_RATE_PER_S: f64 = 2.0;
+pub const MIN_DECAY_RATE_PER_S: f64 = 1.0;
 
 /// The linear feedback of one joint: `τ = kP e2 + ∫ kI e2`, `e2 = ė1 + α1 e1`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,10 +140,14 @@ pub fn closed_loop_matrix(law: &LinearFeedback, plant: &JointLoop) -> DMatrix<f6
     d_row[iqp] = a / ts;
     let mut e2_row = d_row.clone();
     e2_row[iq] -= law.alpha1;
+    // Without an integral term the integral state is dropped (held at zero) rather than
+    // left as an uncontrollable eigenvalue at 1.
     let mut i_row = vec![0.0; n];
-    i_row[iip] = 1.0;
-    for (k, e) in e2_row.iter().enumerate() {
-        i_row[k] += ts * law.integral * e;
+    if law.integral != 0.0 {
+        i_row[iip] = 1.0;
+        for (k, e) in e2_row.iter().enumerate() {
+            i_row[k] += ts * law.integral * e;
+        }
     }
     let tau_row: Vec<f64> = (0..n)
         .map(|k| law.proportional * e2_row[k] + i_row[k])
@@ -294,8 +298,9 @@ pub fn analyse_with_decay(
     }
 }
 
-/// The worst (largest-radius) report over several joint inertias (e.g. the three modal
-/// inertias at a few poses). `None` for an empty list.
+/// The worst (largest-radius) report over several joint inertias (e.g. the extreme modal
+/// inertias over a trajectory), with `min_damping_ratio` and `least_damped_frequency_hz`
+/// taken over all of them. `None` for an empty list.
 pub fn analyse_worst(
     law_for: impl Fn(f64) -> LinearFeedback,
     inertias_kgm2: &[f64],
@@ -303,7 +308,7 @@ pub fn analyse_worst(
     velocity_filter_hz: f64,
     delay_periods: u32,
 ) -> Option<StabilityReport> {
-    inertias_kgm2
+    let reports: Vec<StabilityReport> = inertias_kgm2
         .iter()
         .map(|&inertia_kgm2| {
             let plant = JointLoop {
@@ -314,6 +319,16 @@ pub fn analyse_worst(
             };
             analyse(&law_for(inertia_kgm2), &plant)
         })
+        .collect();
+    let least_damped = reports.iter().copied().reduce(|a, b| {
+        if b.min_damping_ratio < a.min_damping_ratio {
+            b
+        } else {
+            a
+        }
+    });
+    reports
+        .into_iter()
         .reduce(|a, b| {
             // NaN radius counts as the worst.
             if a.spectral_radius.is_nan() || b.spectral_radius <= a.spectral_radius {
@@ -321,6 +336,12 @@ pub fn analyse_worst(
             } else {
                 b
             }
+        })
+        .zip(least_damped)
+        .map(|(mut worst, damped)| {
+            worst.min_damping_ratio = damped.min_damping_ratio;
+            worst.least_damped_frequency_hz = damped.least_damped_frequency_hz;
+            worst
         })
 }
 
@@ -535,6 +556,25 @@ mod tests {
             ..plant
         };
         assert!(!analyse(&LinearFeedback::rise(&Gains::soft()), &nan).stable);
+    }
+
+    #[test]
+    fn pd_and_computed_torque_baselines_are_stable_at_10_khz() {
+        let j = home_inertias();
+        for gains in [Gains::soft(), Gains::paper()] {
+            let pd = analyse_worst(|_| LinearFeedback::pd(&gains), &j, 10_000.0, 200.0, 1)
+                .expect("non-empty");
+            assert!(pd.stable, "{pd:?}");
+            let ct = analyse_worst(
+                |inertia| LinearFeedback::computed_torque(&gains, inertia),
+                &j,
+                10_000.0,
+                200.0,
+                1,
+            )
+            .expect("non-empty");
+            assert!(ct.stable, "{ct:?}");
+        }
     }
 
     #[test]

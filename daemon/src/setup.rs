@@ -1,0 +1,85 @@
+//! Wiring the configuration to the maths and the drives: the one place that turns a
+//! validated `Config` into controllers, plants and safety limits.
+
+use dualv_config::Config;
+use dualv_controller::{Controller, Kinematics, LawKind, LawSettings};
+use dualv_drivers::PlantParams;
+
+use crate::control::SafetyLimits;
+
+/// The plant's scenario (spec §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scenario {
+    /// Scenario 1: the plate alone.
+    Nominal,
+    /// Scenario 2: an unknown payload on the plate, known only to the plant.
+    Payload,
+}
+
+impl Scenario {
+    pub const ALL: [Scenario; 2] = [Scenario::Nominal, Scenario::Payload];
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Nominal => "nominal",
+            Scenario::Payload => "payload",
+        }
+    }
+}
+
+/// The simulated plant's parameters for a scenario.
+pub fn plant_params(cfg: &Config, scenario: Scenario) -> PlantParams {
+    let p = &cfg.plant;
+    let (extra_mass, extra_inertia) = match scenario {
+        Scenario::Nominal => (0.0, 0.0),
+        Scenario::Payload => (p.payload_mass_kg, p.payload_inertia_kgm2),
+    };
+    PlantParams {
+        plate_mass_kg: p.plate_mass_kg + extra_mass,
+        plate_inertia_kgm2: p.plate_inertia_kgm2 + extra_inertia,
+        crank_inertia_kgm2: p.crank_inertia_kgm2,
+        coupler_mass_kg: p.coupler_mass_kg,
+        coupler_inertia_kgm2: p.coupler_inertia_kgm2,
+        coulomb_friction_nm: p.coulomb_friction_nm,
+        coulomb_smoothing_rad_s: p.coulomb_smoothing_rad_s,
+        viscous_friction_nms_per_rad: p.viscous_friction_nms_per_rad,
+        cogging_amplitude_nm: p.cogging_amplitude_nm,
+        cogging_periods_per_rev: f64::from(p.cogging_periods_per_rev),
+        torque_limit_nm: cfg.limits.torque_nm,
+        encoder_counts_per_rev: u32::try_from(p.encoder_counts_per_rev).unwrap_or(u32::MAX),
+        encoder_noise_counts: p.encoder_noise_counts,
+        actuation_delay_periods: p.actuation_delay_periods as usize,
+        substeps: p.substeps,
+        seed: p.seed,
+    }
+}
+
+/// Safety limits in SI units.
+pub fn safety_limits(cfg: &Config) -> SafetyLimits {
+    let l = &cfg.limits;
+    SafetyLimits {
+        torque_nm: l.torque_nm,
+        joint_min_rad: l.joint_min_deg.map(f64::to_radians),
+        joint_max_rad: l.joint_max_deg.map(f64::to_radians),
+        workspace_min: [l.workspace_x_m[0], l.workspace_y_m[0], l.workspace_theta_deg[0].to_radians()],
+        workspace_max: [l.workspace_x_m[1], l.workspace_y_m[1], l.workspace_theta_deg[1].to_radians()],
+        following_error_rad: l.following_error_deg.to_radians(),
+        encoder_consistency_m: l.encoder_consistency_mm * 1e-3,
+    }
+}
+
+/// Kinematics of the configured geometry (validated at load, so this cannot fail for a
+/// loaded configuration; the error is still passed on rather than unwrapped).
+pub fn kinematics(cfg: &Config) -> Result<Kinematics, String> {
+    Kinematics::new(&cfg.geometry()).map_err(|e| e.to_string())
+}
+
+/// A controller for `law` with the named gain set.
+pub fn controller(cfg: &Config, law: LawKind, gains: &str, rate_hz: f64) -> Result<Controller, String> {
+    let gains = cfg.gain_set(gains).map_err(|e| e.to_string())?;
+    let settings = LawSettings {
+        rate_hz,
+        ..cfg.law_settings()
+    };
+    Ok(Controller::new(law, gains, settings, cfg.nominal_model(), kinematics(cfg)?))
+}
