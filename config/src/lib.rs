@@ -1,1 +1,134 @@
 //! The typed, validated configuration of one dualv robot.
+//!
+//! A configuration is one TOML file whose shape is `config/dual-v.toml` (embedded here as
+//! the default). Loading checks, and reports all at once:
+//! 1. the TOML syntax;
+//! 2. the schema: unknown keys (with the closest valid key), missing keys, wrong types;
+//! 3. the range of every value and the rules linking keys (`config/README.md`);
+//! 4. the semantics ([`Config::validate_semantics`]): the trajectory sampled every
+//!    millisecond stays reachable, inside the workspace and the joint ranges, away from
+//!    singularities and under the torque limit, and the selected gain set's linearised
+//!    joint loop is stable at the configured rate.
+//!
+//! Every error names the file, the dotted key, the line and column when known, the value
+//! and what is allowed.
+//!
+//! ```
+//! let cfg = dualv_config::Config::from_str(dualv_config::EMBEDDED_TOML, "dual-v.toml")
+//!     .expect("the shipped file is valid");
+//! assert_eq!(cfg.control.rate_hz, 10_000.0);
+//! let gains = cfg.gain_set("soft").expect("shipped");
+//! assert_eq!(gains.ks, 2.0);
+//! ```
+
+// Errors are built at start-up only, never in the control loop: their size does not matter.
+#![allow(clippy::result_large_err)]
+
+mod convert;
+mod error;
+mod parse;
+mod ranges;
+mod schema;
+mod semantics;
+mod source;
+
+use std::path::Path;
+
+pub use convert::{SafetyLimits, waypoint_pose};
+pub use error::{ConfigError, ConfigErrors, ErrorKind};
+pub use ranges::{PDO_MAX_BYTES, PDO_MAX_COUNT};
+pub use schema::{
+    CanSection, Config, ControlSection, GainSet, GeometrySection, LimitsSection, ModelSection,
+    OverrunPolicy, PdoObject, PlantSection, RealtimeSection, RobotSection, TrajectorySection,
+};
+pub use semantics::{
+    GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,
+};
+pub use source::Location;
+
+/// The shipped default configuration (`config/dual-v.toml`).
+pub const EMBEDDED_TOML: &str = include_str!("../dual-v.toml");
+
+/// The origin name errors use for [`EMBEDDED_TOML`].
+pub const EMBEDDED_ORIGIN: &str = "dual-v.toml (embedded default)";
+
+/// A complete `[can]` section with the defaults, for documentation, tests, and as the
+/// source of repairs when a user's `[can]` section lacks a key. Append it to a file (and
+/// lower `control.rate_hz` to what the bus carries) to run on the CAN backend.
+pub const CAN_EXAMPLE_TOML: &str = r#"[can]
+interface = "can0"
+bitrate_bps = 1000000
+max_bus_load_percent = 60.0
+node_ids = [1, 2, 3, 4]
+encoder_increments_per_rev = 1048576
+rated_torque_mnm = 127000
+boot_timeout_ms = 5000
+sdo_timeout_ms = 100
+pdo_timeout_cycles = 3
+heartbeat_producer_ms = 100
+heartbeat_consumer_ms = 300
+rpdo = [["controlword", "target_torque"]]
+tpdo = [["statusword", "position_actual"], ["velocity_actual"]]
+"#;
+
+impl Config {
+    /// Read, parse, range-check and semantically validate a file.
+    pub fn load(path: &Path) -> Result<Config, ConfigErrors> {
+        Self::load_with_report(path).map(|(cfg, _)| cfg)
+    }
+
+    /// [`Config::load`], also returning what the semantic validation measured.
+    pub fn load_with_report(path: &Path) -> Result<(Config, SemanticReport), ConfigErrors> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ConfigErrors::from(ConfigError::new(
+                &origin,
+                ErrorKind::Io,
+                format!("cannot read the configuration file: {e}"),
+            ))
+        })?;
+        Self::from_str_with_report(&text, &origin)
+    }
+
+    /// The file if one is given, the embedded default otherwise; fully validated.
+    pub fn load_or_default(path: Option<&Path>) -> Result<(Config, SemanticReport), ConfigErrors> {
+        match path {
+            Some(path) => Self::load_with_report(path),
+            None => Self::from_str_with_report(EMBEDDED_TOML, EMBEDDED_ORIGIN),
+        }
+    }
+
+    /// Parse, range-check and semantically validate TOML text; `origin` names it in errors.
+    #[allow(clippy::should_implement_trait)]
+    pub fn from_str(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
+        Self::from_str_with_report(text, origin).map(|(cfg, _)| cfg)
+    }
+
+    /// [`Config::from_str`], also returning the semantic report.
+    pub fn from_str_with_report(
+        text: &str,
+        origin: &str,
+    ) -> Result<(Config, SemanticReport), ConfigErrors> {
+        let cfg = Self::parse(text, origin)?;
+        let report = cfg.validate_semantics()?;
+        Ok((cfg, report))
+    }
+
+    /// Parse and range-check only (no trajectory or stability checks), e.g. to override
+    /// values before [`Config::validate_semantics`].
+    pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
+        parse::parse(text, origin)
+    }
+
+    /// The embedded default (parsed and range-checked; its semantics are checked by this
+    /// crate's tests).
+    ///
+    /// # Panics
+    /// Never for the shipped file: a broken `config/dual-v.toml` fails this crate's tests.
+    pub fn embedded_default() -> Config {
+        match Self::parse(EMBEDDED_TOML, EMBEDDED_ORIGIN) {
+            Ok(cfg) => cfg,
+            Err(errors) => panic!("the embedded config/dual-v.toml is invalid:\n{errors}"),
+        }
+    }
+}

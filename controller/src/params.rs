@@ -115,7 +115,7 @@ impl Gains {
 }
 
 /// Which control law runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum LawKind {
     /// Joint PD.
     Pd,

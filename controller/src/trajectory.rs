@@ -35,7 +35,7 @@ impl QuinticMove {
     /// Sample at `t_s` from the start of the move (clamped to [0, T]).
     pub fn sample(&self, t_s: f64) -> CartesianSample {
         let duration = self.duration_s;
-        if !(duration > 0.0) {
+        if duration.is_nan() || duration <= 0.0 {
             return CartesianSample::at_rest(self.to);
         }
         let s = (t_s / duration).clamp(0.0, 1.0);

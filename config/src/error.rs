@@ -1,0 +1,159 @@
+//! Configuration errors: each names the file, the dotted key, the line and column when
+//! known, the offending value and what is allowed.
+
+use std::fmt;
+
+use crate::source::Location;
+
+/// What class of problem a [`ConfigError`] reports (for programs; people read the message).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// The file could not be read.
+    Io,
+    /// Not valid TOML.
+    Syntax,
+    /// A key the schema does not know.
+    UnknownKey,
+    /// A required key or table is absent.
+    MissingKey,
+    /// Wrong TOML type, array length or integer width.
+    WrongType,
+    /// A number outside its allowed range.
+    OutOfRange,
+    /// A name (law, gain set, waypoint, overrun policy, PDO object) that does not exist.
+    UnknownName,
+    /// A value that breaks a rule linking several keys.
+    Invalid,
+    /// A waypoint or a trajectory sample out of reach, out of the workspace or the joint
+    /// ranges, or too close to a singularity.
+    Kinematics,
+    /// A feedforward torque above the torque limit.
+    Torque,
+    /// A gain set whose linearised joint loop is unstable at the configured rate.
+    Stability,
+}
+
+/// One problem found in a configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The file name (or origin) of the configuration.
+    pub origin: String,
+    /// Dotted key, e.g. `gains.soft.ks` or `limits.joint_min_deg[2]`.
+    pub key: Option<String>,
+    pub location: Option<Location>,
+    pub kind: ErrorKind,
+    /// The closest valid key or name, for unknown keys and names.
+    pub suggestion: Option<String>,
+    /// What is wrong, in words (without the `file:line:col:` prefix).
+    pub message: String,
+}
+
+impl ConfigError {
+    pub(crate) fn new(origin: &str, kind: ErrorKind, message: impl Into<String>) -> Self {
+        Self {
+            origin: origin.to_owned(),
+            key: None,
+            location: None,
+            kind,
+            suggestion: None,
+            message: message.into(),
+        }
+    }
+
+    pub(crate) fn with_key(mut self, key: impl Into<String>) -> Self {
+        self.key = Some(key.into());
+        self
+    }
+
+    pub(crate) fn at(mut self, location: Option<Location>) -> Self {
+        self.location = location;
+        self
+    }
+
+    pub(crate) fn suggest(mut self, suggestion: Option<String>) -> Self {
+        self.suggestion = suggestion;
+        self
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.location {
+            Some(location) => write!(f, "{}:{location}: {}", self.origin, self.message),
+            None => write!(f, "{}: {}", self.origin, self.message),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Every problem found in one configuration (never empty when returned as an error).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct ConfigErrors {
+    pub errors: Vec<ConfigError>,
+}
+
+impl ConfigErrors {
+    pub fn len(&self) -> usize {
+        self.errors.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.errors.is_empty()
+    }
+
+    pub fn iter(&self) -> std::slice::Iter<'_, ConfigError> {
+        self.errors.iter()
+    }
+
+    /// Whether some error has this kind.
+    pub fn has(&self, kind: ErrorKind) -> bool {
+        self.errors.iter().any(|e| e.kind == kind)
+    }
+}
+
+impl From<ConfigError> for ConfigErrors {
+    fn from(error: ConfigError) -> Self {
+        Self {
+            errors: vec![error],
+        }
+    }
+}
+
+impl fmt::Display for ConfigErrors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (i, error) in self.errors.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            write!(f, "{error}")?;
+        }
+        Ok(())
+    }
+}
+
+impl<'a> IntoIterator for &'a ConfigErrors {
+    type Item = &'a ConfigError;
+    type IntoIter = std::slice::Iter<'a, ConfigError>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.errors.iter()
+    }
+}
+
+/// The candidate closest to `given` (Jaro–Winkler ≥ 0.7), if any.
+pub(crate) fn closest<'a>(
+    given: &str,
+    candidates: impl IntoIterator<Item = &'a str>,
+) -> Option<String> {
+    candidates
+        .into_iter()
+        .map(|c| {
+            (
+                strsim::jaro_winkler(&given.to_lowercase(), &c.to_lowercase()),
+                c,
+            )
+        })
+        .filter(|(score, _)| *score >= 0.7)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, c)| c.to_owned())
+}

@@ -1,0 +1,310 @@
+//! The typed sections of a dualv configuration file. They mirror `config/dual-v.toml`
+//! key for key; every struct denies unknown keys. Units are SI unless the key says
+//! otherwise (`_deg`, `_mm`, `_hz`, `_ms`); conversions to the controller's plain
+//! structs (radians everywhere) live in `convert.rs`.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+
+use crate::source::SourceMap;
+
+/// A whole configuration file.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub robot: RobotSection,
+    pub control: ControlSection,
+    pub geometry: GeometrySection,
+    pub model: ModelSection,
+    pub plant: PlantSection,
+    pub limits: LimitsSection,
+    pub trajectory: TrajectorySection,
+    /// Named gain sets, `[gains.NAME]`.
+    pub gains: BTreeMap<String, GainSet>,
+    pub realtime: RealtimeSection,
+    /// The CiA 402 CAN backend; absent for the loopback (simulated) drive.
+    #[serde(default)]
+    pub can: Option<CanSection>,
+    /// Where the file came from and where each key sits in it (not a TOML key).
+    #[serde(skip)]
+    pub(crate) source: SourceMap,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    pub name: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlSection {
+    /// Control rate (Hz).
+    pub rate_hz: f64,
+    /// Law name, see `LawKind::name`.
+    pub law: String,
+    /// Default gain set, a key of `[gains]`.
+    pub gains: String,
+    /// Apply the projector R = Jm (Jmᵀ Jm)⁻¹ Jmᵀ to the output torque.
+    pub project_torque: bool,
+    /// Cut-off (Hz) of the first-order low-pass on the error's backward difference.
+    pub velocity_filter_hz: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometrySection {
+    pub base_joints_m: [[f64; 2]; 4],
+    pub plate_joint_spacing_m: f64,
+    pub crank_length_m: f64,
+    pub coupler_length_m: f64,
+    pub working_modes: [i8; 4],
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    pub crank_inertia_kgm2: f64,
+    pub coupler_mass_kg: f64,
+    pub coupler_inertia_kgm2: f64,
+    pub plate_mass_kg: f64,
+    pub plate_inertia_kgm2: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    pub plate_mass_kg: f64,
+    pub plate_inertia_kgm2: f64,
+    pub payload_mass_kg: f64,
+    pub payload_inertia_kgm2: f64,
+    pub crank_inertia_kgm2: f64,
+    pub coupler_mass_kg: f64,
+    pub coupler_inertia_kgm2: f64,
+    pub coulomb_friction_nm: f64,
+    pub coulomb_smoothing_rad_s: f64,
+    pub viscous_friction_nms_per_rad: f64,
+    pub cogging_amplitude_nm: f64,
+    pub cogging_periods_per_rev: u32,
+    pub encoder_counts_per_rev: u64,
+    pub encoder_noise_counts: f64,
+    pub actuation_delay_periods: u32,
+    pub substeps: u32,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsSection {
+    pub torque_nm: f64,
+    pub joint_min_deg: [f64; 4],
+    pub joint_max_deg: [f64; 4],
+    pub workspace_x_m: [f64; 2],
+    pub workspace_y_m: [f64; 2],
+    pub workspace_theta_deg: [f64; 2],
+    pub following_error_deg: f64,
+    pub encoder_consistency_mm: f64,
+    pub min_conditioning: f64,
+    pub serial_margin_deg: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectorySection {
+    pub move_duration_s: f64,
+    pub cycles: u32,
+    /// Waypoint names of one cycle, first and last included.
+    pub sequence: Vec<String>,
+    /// `NAME = [x_m, y_m, theta_deg]`.
+    pub waypoints: BTreeMap<String, [f64; 3]>,
+}
+
+/// One `[gains.NAME]` table; see `dualv_controller::Gains`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GainSet {
+    pub alpha1: f64,
+    pub ks: f64,
+    pub alpha2: f64,
+    pub beta: f64,
+    pub adapt_gain: [f64; 2],
+    pub adapt_gain_torque: [f64; 2],
+    pub theta_hat_initial: [f64; 2],
+    pub theta_hat_min: [f64; 2],
+    pub theta_hat_max: [f64; 2],
+    pub project_theta_hat: bool,
+    pub pd_kp: f64,
+    pub pd_kd: f64,
+    pub ct_natural_frequency_hz: f64,
+    pub ct_damping: f64,
+}
+
+/// What the control thread does after a missed period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum OverrunPolicy {
+    /// Drop the missed periods and resynchronise to the next boundary.
+    #[serde(rename = "skip")]
+    Skip,
+    /// Run the late period at once, keep the original schedule.
+    #[serde(rename = "run-late")]
+    RunLate,
+}
+
+impl OverrunPolicy {
+    pub fn name(self) -> &'static str {
+        match self {
+            OverrunPolicy::Skip => "skip",
+            OverrunPolicy::RunLate => "run-late",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// SCHED_FIFO priority of the control thread.
+    pub priority: u8,
+    /// CPU the control thread is pinned to; −1: no pinning.
+    pub cpu: i32,
+    pub lock_memory: bool,
+    pub overrun_policy: OverrunPolicy,
+    pub telemetry_ring_capacity: u32,
+    /// One telemetry record every N cycles.
+    pub telemetry_every: u32,
+    pub stop_ramp_s: f64,
+    pub approach_speed_m_s: f64,
+    pub approach_speed_deg_s: f64,
+    pub hold_s: f64,
+    pub watchdog_timeout_cycles: u32,
+}
+
+/// One object that can be mapped into a PDO (CiA 402).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Deserialize)]
+pub enum PdoObject {
+    /// 0x6040, u16 (RPDO).
+    #[serde(rename = "controlword")]
+    Controlword,
+    /// 0x6071, i16 per mille of the rated torque (RPDO).
+    #[serde(rename = "target_torque")]
+    TargetTorque,
+    /// 0x6041, u16 (TPDO).
+    #[serde(rename = "statusword")]
+    Statusword,
+    /// 0x6064, i32 increments (TPDO).
+    #[serde(rename = "position_actual")]
+    PositionActual,
+    /// 0x606C, i32 (TPDO).
+    #[serde(rename = "velocity_actual")]
+    VelocityActual,
+}
+
+impl PdoObject {
+    pub const RECEIVE: [PdoObject; 2] = [PdoObject::Controlword, PdoObject::TargetTorque];
+    pub const TRANSMIT: [PdoObject; 3] = [
+        PdoObject::Statusword,
+        PdoObject::PositionActual,
+        PdoObject::VelocityActual,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PdoObject::Controlword => "controlword",
+            PdoObject::TargetTorque => "target_torque",
+            PdoObject::Statusword => "statusword",
+            PdoObject::PositionActual => "position_actual",
+            PdoObject::VelocityActual => "velocity_actual",
+        }
+    }
+
+    /// Size in a PDO (bytes).
+    pub fn size_bytes(self) -> usize {
+        match self {
+            PdoObject::Controlword | PdoObject::TargetTorque | PdoObject::Statusword => 2,
+            PdoObject::PositionActual | PdoObject::VelocityActual => 4,
+        }
+    }
+
+    /// Object index and sub-index.
+    pub fn index(self) -> (u16, u8) {
+        match self {
+            PdoObject::Controlword => (0x6040, 0),
+            PdoObject::TargetTorque => (0x6071, 0),
+            PdoObject::Statusword => (0x6041, 0),
+            PdoObject::PositionActual => (0x6064, 0),
+            PdoObject::VelocityActual => (0x606C, 0),
+        }
+    }
+
+    /// The PDO mapping entry `index << 16 | sub << 8 | bits` (CiA 301).
+    pub fn mapping_entry(self) -> u32 {
+        let (index, sub) = self.index();
+        (u32::from(index) << 16) | (u32::from(sub) << 8) | (self.size_bytes() as u32 * 8)
+    }
+}
+
+fn default_bus_load() -> f64 {
+    60.0
+}
+fn default_boot_timeout_ms() -> u32 {
+    5000
+}
+fn default_sdo_timeout_ms() -> u32 {
+    100
+}
+fn default_pdo_timeout_cycles() -> u32 {
+    3
+}
+fn default_heartbeat_producer_ms() -> u32 {
+    100
+}
+fn default_heartbeat_consumer_ms() -> u32 {
+    300
+}
+fn default_rpdo() -> Vec<Vec<PdoObject>> {
+    vec![vec![PdoObject::Controlword, PdoObject::TargetTorque]]
+}
+fn default_tpdo() -> Vec<Vec<PdoObject>> {
+    vec![
+        vec![PdoObject::Statusword, PdoObject::PositionActual],
+        vec![PdoObject::VelocityActual],
+    ]
+}
+
+/// The optional `[can]` section of the CiA 402 backend (parsed and range-checked here;
+/// the backend itself lives in `dualv-drivers`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanSection {
+    /// SocketCAN interface, e.g. "can0" or "vcan0".
+    pub interface: String,
+    pub bitrate_bps: u32,
+    /// Planned bus load the cycle may use (%).
+    #[serde(default = "default_bus_load")]
+    pub max_bus_load_percent: f64,
+    /// CANopen node id of each axis (q1..q4).
+    pub node_ids: [u8; 4],
+    /// Position increments per motor revolution (0x6064 scaling).
+    pub encoder_increments_per_rev: u32,
+    /// Rated torque 0x6076 (mN·m): target torque 0x6071 is in per mille of it.
+    pub rated_torque_mnm: u32,
+    #[serde(default = "default_boot_timeout_ms")]
+    pub boot_timeout_ms: u32,
+    #[serde(default = "default_sdo_timeout_ms")]
+    pub sdo_timeout_ms: u32,
+    /// Missing TPDOs for this many cycles → fault.
+    #[serde(default = "default_pdo_timeout_cycles")]
+    pub pdo_timeout_cycles: u32,
+    /// 0x1017 on the drives (0: off).
+    #[serde(default = "default_heartbeat_producer_ms")]
+    pub heartbeat_producer_ms: u32,
+    /// How long the master waits for a heartbeat (0: not monitored).
+    #[serde(default = "default_heartbeat_consumer_ms")]
+    pub heartbeat_consumer_ms: u32,
+    /// RPDO1.. mappings (master → drive).
+    #[serde(default = "default_rpdo")]
+    pub rpdo: Vec<Vec<PdoObject>>,
+    /// TPDO1.. mappings (drive → master).
+    #[serde(default = "default_tpdo")]
+    pub tpdo: Vec<Vec<PdoObject>>,
+}
