@@ -1,7 +1,9 @@
 //! Offline runs on the simulated plant: the same control step as the daemon, stepped as
 //! fast as the CPU allows, writing telemetry, metrics, and (for `compare`) a report.
 
+pub mod compare;
 pub mod files;
+pub mod plots;
 pub mod simulate;
 
 pub use simulate::{SimulationOptions, SimulationResult, run_simulation};

@@ -1,0 +1,1099 @@
+//! PNG figures of offline runs (the paper's Figs. 4–9 and the comparison bar charts),
+//! drawn with plotters' bitmap backend.
+//!
+//! Text uses DejaVu Sans, embedded (`daemon/assets/DejaVuSans.ttf`, license beside it) and
+//! rasterised by plotters' `ab_glyph` feature, so drawing needs no system fonts and no
+//! fontconfig. Every function writes one PNG into `dir` and returns its path; failures
+//! come back as messages naming the file, never as panics.
+//!
+//! Legends go in whichever corner of the plot no data crosses; when every corner is
+//! crossed, the y range is raised to leave an empty band for the legend at the top.
+
+use std::fmt::Display;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters::style::{FontStyle, register_font};
+
+use crate::control::TelemetryRecord;
+
+/// One line family on a figure: a control law's run.
+#[derive(Debug, Clone)]
+pub struct PlotSeries<'a> {
+    /// Legend text, e.g. "RISE".
+    pub label: String,
+    pub records: &'a [TelemetryRecord],
+}
+
+/// True lumped parameters, drawn as dashed horizontal lines on the estimate figures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlotTruth {
+    pub m_tp_kg: f64,
+    pub i_tp_kgm2: f64,
+}
+
+/// Size of single-panel and two-panel figures.
+const SIZE: (u32, u32) = (1200, 900);
+/// Size of figures with three or four stacked panels.
+const SIZE_STACKED: (u32, u32) = (1200, 1200);
+/// At most this many points are drawn per line (min/max decimation keeps the peaks).
+const MAX_POINTS: usize = 4000;
+
+const FONT: &str = "sans-serif";
+const TITLE_PX: u32 = 34;
+const DESC_PX: u32 = 24;
+const TICK_PX: u32 = 20;
+const LEGEND_PX: u32 = 20;
+/// Legend box: inner margin and the width of the line sample before each label.
+const LEGEND_MARGIN: u32 = 10;
+const LEGEND_SWATCH: u32 = 42;
+
+const GRID_LIGHT: RGBColor = RGBColor(238, 238, 238);
+const GRID_BOLD: RGBColor = RGBColor(205, 205, 205);
+const DESIRED_GREY: RGBColor = RGBColor(170, 170, 170);
+
+/// Distinct line colours (the Tableau 10 palette), in series order.
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
+fn colour(i: usize) -> RGBColor {
+    PALETTE[i % PALETTE.len()]
+}
+
+static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+static FONT_STATE: OnceLock<Result<(), String>> = OnceLock::new();
+
+/// Registers the embedded font once per process, under every family name plotters or
+/// this module asks for (plotters' own defaults use "sans-serif").
+fn ensure_font() -> Result<(), String> {
+    FONT_STATE
+        .get_or_init(|| {
+            for family in ["sans-serif", "serif", "monospace"] {
+                register_font(family, FontStyle::Normal, FONT_BYTES)
+                    .map_err(|_| "the embedded DejaVuSans.ttf is not a valid font".to_string())?;
+            }
+            Ok(())
+        })
+        .clone()
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Turns any drawing error into a message naming the file.
+fn on<E: Display>(path: &Path) -> impl Fn(E) -> String + '_ {
+    move |e| format!("plot {}: {e}", path.display())
+}
+
+/// Checks `dir` and `file` and registers the font; returns the file's path.
+fn open(dir: &Path, file: &str) -> Result<PathBuf, String> {
+    let path = dir.join(file);
+    if file.is_empty() || Path::new(file).file_name().is_none() {
+        return Err(format!("plot {}: not a file name", path.display()));
+    }
+    if !dir.is_dir() {
+        return Err(format!(
+            "plot {}: {} is not a directory",
+            path.display(),
+            dir.display()
+        ));
+    }
+    ensure_font().map_err(|e| format!("plot {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// Paints the canvas white, draws the title and returns the area below it.
+fn titled<'a>(root: &Area<'a>, title: &str, path: &Path) -> Result<Area<'a>, String> {
+    root.fill(&WHITE).map_err(on(path))?;
+    root.titled(title, (FONT, TITLE_PX)).map_err(on(path))
+}
+
+fn present(root: &Area<'_>, path: &Path) -> Result<PathBuf, String> {
+    root.present().map_err(on(path))?;
+    Ok(path.to_path_buf())
+}
+
+// ---------------------------------------------------------------------------------------
+// Data helpers
+
+fn finite(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    points
+        .iter()
+        .copied()
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect()
+}
+
+/// Keeps at most `max` points of a time series: the first and last, and in each of
+/// about `max / 2` buckets its minimum and maximum (in time order), so peaks survive.
+/// Non-finite points are dropped.
+fn decimate(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    let pts = finite(points);
+    if pts.len() <= max || max < 4 {
+        return pts;
+    }
+    let buckets = (max - 2) / 2;
+    let per = pts.len().div_ceil(buckets);
+    let mut out = Vec::with_capacity(max);
+    out.push(pts[0]);
+    for (ci, chunk) in pts.chunks(per).enumerate() {
+        let (mut lo, mut hi) = (0, 0);
+        for (i, p) in chunk.iter().enumerate() {
+            if p.1 < chunk[lo].1 {
+                lo = i;
+            }
+            if p.1 > chunk[hi].1 {
+                hi = i;
+            }
+        }
+        let (a, b) = if lo <= hi { (lo, hi) } else { (hi, lo) };
+        if !(ci == 0 && a == 0) {
+            out.push(chunk[a]);
+        }
+        if b != a {
+            out.push(chunk[b]);
+        }
+    }
+    if let Some(&last) = pts.last() {
+        if out.last() != Some(&last) {
+            out.push(last);
+        }
+    }
+    out
+}
+
+/// Keeps at most `max` points of a path by taking every k-th (and the last).
+fn stride(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
+    let pts = finite(points);
+    if pts.len() <= max || max < 2 {
+        return pts;
+    }
+    let step = pts.len().div_ceil(max - 1);
+    let mut out: Vec<(f64, f64)> = pts.iter().copied().step_by(step).collect();
+    if let Some(&last) = pts.last() {
+        if out.last() != Some(&last) {
+            out.push(last);
+        }
+    }
+    out
+}
+
+/// A padded, never-empty range covering the finite `values`.
+fn padded_range(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in values.filter(|v| v.is_finite()) {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() || !hi.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let span = hi - lo;
+    let scale = lo.abs().max(hi.abs());
+    if span == 0.0 || span <= scale * 1e-9 {
+        let half = if scale > 0.0 { scale * 0.05 } else { 1.0 };
+        return (lo - half, hi + half);
+    }
+    (lo - pad * span, hi + pad * span)
+}
+
+/// The time axis: first to last finite time, one second long when there is only one.
+fn time_range(times: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for t in times.filter(|t| t.is_finite()) {
+        lo = lo.min(t);
+        hi = hi.max(t);
+    }
+    if !lo.is_finite() {
+        (0.0, 1.0)
+    } else if hi > lo {
+        (lo, hi)
+    } else {
+        (lo, lo + 1.0)
+    }
+}
+
+/// Decimals for ticks when about `n` of them cover `span` (one spare; zeros are trimmed).
+fn tick_decimals(span: f64, n: usize) -> usize {
+    if !(span.is_finite() && span > 0.0) || n == 0 {
+        return 1;
+    }
+    let step = span / n as f64;
+    (-(step.log10().floor()) + 1.0).clamp(0.0, 12.0) as usize
+}
+
+/// Formats a tick value: plain decimals with trailing zeros trimmed, scientific when
+/// more than 7 decimals would be needed.
+fn fmt_tick(v: f64, decimals: usize) -> String {
+    let tiny = 10f64.powi(-(decimals as i32) - 2);
+    if v.abs() < tiny {
+        return "0".to_string();
+    }
+    if decimals > 7 {
+        return format!("{v:.2e}");
+    }
+    let s = format!("{v:.decimals$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
+/// Four significant digits, no exponent for ordinary magnitudes.
+fn fmt_sig(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{v}");
+    }
+    let mag = v.abs().log10().floor() as i32;
+    if !(-4..6).contains(&mag) {
+        return format!("{v:.3e}");
+    }
+    let decimals = (3 - mag).max(0) as usize;
+    format!("{v:.decimals$}")
+}
+
+// ---------------------------------------------------------------------------------------
+// Layout and legends
+
+/// Margins and label areas of one chart, shared by the builder and the legend placement
+/// (which needs the plotting area's size before anything is drawn).
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    x_label: u32,
+    y_label: u32,
+}
+
+const M_TOP: u32 = 14;
+const M_BOTTOM: u32 = 8;
+const M_LEFT: u32 = 12;
+const M_RIGHT: u32 = 30;
+
+impl Layout {
+    fn build<'a, 'b>(
+        &self,
+        area: &'a Area<'b>,
+        x: (f64, f64),
+        y: (f64, f64),
+        path: &Path,
+    ) -> Result<Chart<'a, 'b>, String> {
+        ChartBuilder::on(area)
+            .margin_top(M_TOP)
+            .margin_bottom(M_BOTTOM)
+            .margin_left(M_LEFT)
+            .margin_right(M_RIGHT)
+            .x_label_area_size(self.x_label)
+            .y_label_area_size(self.y_label)
+            .build_cartesian_2d(x.0..x.1, y.0..y.1)
+            .map_err(on(path))
+    }
+
+    /// Plotting area (w, h) in pixels.
+    fn plot_size(&self, area: &Area<'_>) -> (f64, f64) {
+        let (w, h) = area.dim_in_pixel();
+        let w = w.saturating_sub(M_LEFT + M_RIGHT + self.y_label).max(1);
+        let h = h.saturating_sub(M_TOP + M_BOTTOM + self.x_label).max(1);
+        (f64::from(w), f64::from(h))
+    }
+}
+
+/// Data → pixel mapping of a plotting area (origin top left).
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    w: f64,
+    h: f64,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl Frame {
+    fn px(&self, (x, y): (f64, f64)) -> (f64, f64) {
+        (
+            (x - self.x.0) / (self.x.1 - self.x.0) * self.w,
+            (self.y.1 - y) / (self.y.1 - self.y.0) * self.h,
+        )
+    }
+}
+
+/// Pixel rectangle [x0, y0, x1, y1].
+type Rect = [f64; 4];
+
+/// Legend box (w, h) in pixels for these labels.
+fn legend_size(area: &Area<'_>, labels: &[&str], path: &Path) -> Result<(f64, f64), String> {
+    let style = TextStyle::from((FONT, LEGEND_PX).into_font());
+    let mut text_w = 0u32;
+    for l in labels {
+        let (w, _) = area.estimate_text_size(l, &style).map_err(on(path))?;
+        text_w = text_w.max(w);
+    }
+    let w = f64::from(text_w + LEGEND_SWATCH + 2 * LEGEND_MARGIN);
+    let h = labels.len() as f64 * f64::from(LEGEND_PX) * 1.25 + f64::from(2 * LEGEND_MARGIN) + 4.0;
+    Ok((w, h))
+}
+
+/// The corner for a legend box of `size` where no obstacle is, or, when all four are
+/// taken, the upper right with `y.1` raised so the data leave a free band for it.
+fn place_legend(
+    plot: (f64, f64),
+    x: (f64, f64),
+    y: (f64, f64),
+    size: (f64, f64),
+    obstacles: impl Fn(&Frame) -> Vec<Rect>,
+) -> (SeriesLabelPosition, f64) {
+    let (w, h) = plot;
+    let (lw, lh) = size;
+    let frame = Frame { w, h, x, y };
+    let obs = obstacles(&frame);
+    let pad = 6.0;
+    let candidates = [
+        (SeriesLabelPosition::UpperRight, w - lw - 5.0, 5.0),
+        (SeriesLabelPosition::UpperLeft, 5.0, 5.0),
+        (SeriesLabelPosition::LowerRight, w - lw - 5.0, h - lh - 5.0),
+        (SeriesLabelPosition::LowerLeft, 5.0, h - lh - 5.0),
+    ];
+    if lw + 10.0 < w && lh + 10.0 < h {
+        for (pos, bx, by) in candidates {
+            let (bx0, by0, bx1, by1) = (bx - pad, by - pad, bx + lw + pad, by + lh + pad);
+            let hit = obs
+                .iter()
+                .any(|r| r[0] <= bx1 && r[2] >= bx0 && r[1] <= by1 && r[3] >= by0);
+            if !hit {
+                return (pos, y.1);
+            }
+        }
+    }
+    // Raise the top so that everything up to the old top sits below the band.
+    let band = (lh + 15.0).min(0.6 * h);
+    let y1 = y.0 + (y.1 - y.0) * h / (h - band);
+    (SeriesLabelPosition::UpperRight, y1)
+}
+
+/// Pixel points along the lines, at most ~3 px apart, as degenerate rectangles.
+fn line_obstacles(lines: &[Line], f: &Frame) -> Vec<Rect> {
+    let mut out = Vec::new();
+    for line in lines {
+        let mut prev: Option<(f64, f64)> = None;
+        for &p in &line.points {
+            let (px, py) = f.px(p);
+            if let Some((qx, qy)) = prev {
+                let d = ((px - qx).powi(2) + (py - qy).powi(2)).sqrt();
+                let steps = (d / 3.0).ceil().min(2000.0) as usize;
+                for k in 1..steps {
+                    let s = k as f64 / steps as f64;
+                    let (sx, sy) = (qx + s * (px - qx), qy + s * (py - qy));
+                    out.push([sx, sy, sx, sy]);
+                }
+            }
+            out.push([px, py, px, py]);
+            prev = Some((px, py));
+        }
+    }
+    out
+}
+
+fn draw_legend<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    pos: SeriesLabelPosition,
+    path: &Path,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(pos)
+        .margin(LEGEND_MARGIN)
+        .legend_area_size(LEGEND_SWATCH)
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(120, 120, 120))
+        .label_font((FONT, LEGEND_PX))
+        .draw()
+        .map_err(on(path))
+}
+
+fn draw_mesh(
+    chart: &mut Chart<'_, '_>,
+    path: &Path,
+    x_desc: Option<&str>,
+    y_desc: &str,
+    labels: (usize, usize),
+) -> Result<(), String> {
+    let (x, y) = (chart.x_range(), chart.y_range());
+    let x_dec = tick_decimals(x.end - x.start, labels.0);
+    let y_dec = tick_decimals(y.end - y.start, labels.1);
+    let mut mesh = chart.configure_mesh();
+    if let Some(d) = x_desc {
+        mesh.x_desc(d);
+    }
+    mesh.y_desc(y_desc)
+        .x_labels(labels.0)
+        .y_labels(labels.1)
+        .x_label_formatter(&|v| fmt_tick(*v, x_dec))
+        .y_label_formatter(&|v| fmt_tick(*v, y_dec))
+        .label_style((FONT, TICK_PX))
+        .axis_desc_style((FONT, DESC_PX))
+        .light_line_style(GRID_LIGHT)
+        .bold_line_style(GRID_BOLD)
+        .draw()
+        .map_err(on(path))
+}
+
+// ---------------------------------------------------------------------------------------
+// Time-series panels
+
+#[derive(Debug, Clone)]
+struct Line {
+    label: String,
+    colour: RGBColor,
+    points: Vec<(f64, f64)>,
+    dashed: bool,
+}
+
+const TIME_LAYOUT: Layout = Layout {
+    x_label: 62,
+    y_label: 120,
+};
+
+/// Draws one line with its legend entry.
+fn draw_line<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    line: &Line,
+    path: &Path,
+) -> Result<(), String> {
+    let c = line.colour;
+    let style = c.stroke_width(2);
+    if line.dashed {
+        chart
+            .draw_series(DashedLineSeries::new(
+                line.points.iter().copied(),
+                12,
+                8,
+                style,
+            ))
+            .map_err(on(path))?
+            .label(line.label.clone())
+            .legend(move |(x, y)| {
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (12, 0)], c.stroke_width(3))
+                    + PathElement::new(vec![(20, 0), (32, 0)], c.stroke_width(3))
+            });
+    } else {
+        chart
+            .draw_series(LineSeries::new(line.points.iter().copied(), style))
+            .map_err(on(path))?
+            .label(line.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 32, y)], c.stroke_width(3)));
+    }
+    Ok(())
+}
+
+/// One panel: the lines against time, both axes described, a legend when `legend`.
+fn draw_time_panel(
+    area: &Area<'_>,
+    path: &Path,
+    y_desc: &str,
+    lines: &[Line],
+    legend: bool,
+) -> Result<(), String> {
+    let x = time_range(lines.iter().flat_map(|l| l.points.iter().map(|p| p.0)));
+    let mut y = padded_range(
+        lines.iter().flat_map(|l| l.points.iter().map(|p| p.1)),
+        0.08,
+    );
+    let mut pos = SeriesLabelPosition::UpperRight;
+    let legend = legend && !lines.is_empty();
+    if legend {
+        let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
+        let size = legend_size(area, &labels, path)?;
+        (pos, y.1) = place_legend(TIME_LAYOUT.plot_size(area), x, y, size, |f| {
+            line_obstacles(lines, f)
+        });
+    }
+    let mut chart = TIME_LAYOUT.build(area, x, y, path)?;
+    draw_mesh(&mut chart, path, Some("time (s)"), y_desc, (12, 7))?;
+    for line in lines {
+        draw_line(&mut chart, line, path)?;
+    }
+    if legend {
+        draw_legend(&mut chart, pos, path)?;
+    }
+    Ok(())
+}
+
+fn series_points(
+    records: &[TelemetryRecord],
+    f: impl Fn(&TelemetryRecord) -> f64,
+) -> Vec<(f64, f64)> {
+    let raw: Vec<(f64, f64)> = records.iter().map(|r| (r.t_s, f(r))).collect();
+    decimate(&raw, MAX_POINTS)
+}
+
+/// Figs. 4/7: e_x (mm), e_y (mm), e_θ (deg) against time in three stacked panels, one
+/// line per series, legend in the top panel. Errors are desired − measured.
+pub fn cartesian_errors(
+    dir: &Path,
+    file: &str,
+    title: &str,
+    series: &[PlotSeries],
+) -> Result<PathBuf, String> {
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, SIZE_STACKED).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+    let panels = body.split_evenly((3, 1));
+    let specs: [(&str, f64); 3] = [
+        ("e_x = x_d − x (mm)", 1e3),
+        ("e_y = y_d − y (mm)", 1e3),
+        ("e_θ = θ_d − θ (deg)", 180.0 / std::f64::consts::PI),
+    ];
+    for (k, (panel, (desc, scale))) in panels.iter().zip(specs).enumerate() {
+        let lines: Vec<Line> = series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| Line {
+                label: s.label.clone(),
+                colour: colour(i),
+                points: series_points(s.records, |r| (r.pose_desired[k] - r.pose[k]) * scale),
+                dashed: false,
+            })
+            .collect();
+        draw_time_panel(panel, &path, desc, &lines, k == 0)?;
+    }
+    present(&root, &path)
+}
+
+/// Figs. 5/8: τ1..τ4 (N·m) against time for one law, one stacked panel per actuator.
+pub fn joint_torques(
+    dir: &Path,
+    file: &str,
+    title: &str,
+    series: &PlotSeries,
+) -> Result<PathBuf, String> {
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, SIZE_STACKED).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+    let panels = body.split_evenly((4, 1));
+    for (j, panel) in panels.iter().enumerate() {
+        let line = Line {
+            label: format!("τ{} — {}", j + 1, series.label),
+            colour: colour(j),
+            points: series_points(series.records, |r| r.tau_nm[j]),
+            dashed: false,
+        };
+        draw_time_panel(panel, &path, &format!("τ{} (N·m)", j + 1), &[line], true)?;
+    }
+    present(&root, &path)
+}
+
+/// Figs. 6/9: the estimates of m_tp (kg) and I_tp (kg·m²) against time in two stacked
+/// panels, one line per series, and the true lumped values as dashed horizontal lines
+/// when given.
+pub fn parameter_estimates(
+    dir: &Path,
+    file: &str,
+    title: &str,
+    series: &[PlotSeries],
+    truth: Option<PlotTruth>,
+) -> Result<PathBuf, String> {
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+    let panels = body.split_evenly((2, 1));
+    let (t0, t1) = time_range(series.iter().flat_map(|s| s.records.iter().map(|r| r.t_s)));
+    // "m̂" has no precomposed form and the rasteriser does not place combining marks.
+    let specs: [(&str, Option<f64>, &str, &str); 2] = [
+        (
+            "estimated m_tp (kg)",
+            truth.map(|t| t.m_tp_kg),
+            "m_tp",
+            "kg",
+        ),
+        (
+            "estimated I_tp (kg·m²)",
+            truth.map(|t| t.i_tp_kgm2),
+            "I_tp",
+            "kg·m²",
+        ),
+    ];
+    for (k, (panel, (desc, true_value, name, unit))) in panels.iter().zip(specs).enumerate() {
+        let mut lines: Vec<Line> = series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| Line {
+                label: s.label.clone(),
+                colour: colour(i),
+                points: series_points(s.records, |r| r.theta_hat[k]),
+                dashed: false,
+            })
+            .collect();
+        if let Some(v) = true_value {
+            lines.push(Line {
+                label: format!("true lumped {name} = {} {unit}", fmt_sig(v)),
+                colour: RGBColor(0, 0, 0),
+                points: vec![(t0, v), (t1, v)],
+                dashed: true,
+            });
+        }
+        draw_time_panel(panel, &path, desc, &lines, true)?;
+    }
+    present(&root, &path)
+}
+
+/// The x–y path (mm) with equal scales on both axes: desired (from the first series'
+/// `pose_desired`, a wide grey line underneath) and each series' measured path.
+pub fn path_in_plane(
+    dir: &Path,
+    file: &str,
+    title: &str,
+    series: &[PlotSeries],
+) -> Result<PathBuf, String> {
+    const LAYOUT: Layout = Layout {
+        x_label: 62,
+        y_label: 100,
+    };
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+
+    let to_mm = |p: &[f64; 3]| (p[0] * 1e3, p[1] * 1e3);
+    let desired: Vec<(f64, f64)> = series
+        .first()
+        .map(|s| {
+            let pts: Vec<(f64, f64)> = s.records.iter().map(|r| to_mm(&r.pose_desired)).collect();
+            stride(&pts, MAX_POINTS)
+        })
+        .unwrap_or_default();
+    let mut lines: Vec<Line> = series
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let pts: Vec<(f64, f64)> = s.records.iter().map(|r| to_mm(&r.pose)).collect();
+            Line {
+                label: format!("{} (measured)", s.label),
+                colour: colour(i),
+                points: stride(&pts, MAX_POINTS),
+                dashed: false,
+            }
+        })
+        .collect();
+    let has_desired = !desired.is_empty();
+    if has_desired {
+        lines.insert(
+            0,
+            Line {
+                label: "desired".into(),
+                colour: DESIRED_GREY,
+                points: desired,
+                dashed: false,
+            },
+        );
+    }
+
+    let all = || lines.iter().flat_map(|l| l.points.iter());
+    let (mut x0, mut x1) = padded_range(all().map(|p| p.0), 0.08);
+    let (mut y0, mut y1) = padded_range(all().map(|p| p.1), 0.08);
+    let (w_px, h_px) = LAYOUT.plot_size(&body);
+    let mut pos = SeriesLabelPosition::UpperRight;
+    if !lines.is_empty() {
+        let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
+        let size = legend_size(&body, &labels, &path)?;
+        (pos, y1) = place_legend((w_px, h_px), (x0, x1), (y0, y1), size, |f| {
+            line_obstacles(&lines, f)
+        });
+    }
+    // Equal aspect: widen whichever range has fewer mm per pixel, about its middle.
+    let (sx, sy) = ((x1 - x0) / w_px, (y1 - y0) / h_px);
+    if sx > sy {
+        let mid = 0.5 * (y0 + y1);
+        (y0, y1) = (mid - 0.5 * sx * h_px, mid + 0.5 * sx * h_px);
+    } else {
+        let mid = 0.5 * (x0 + x1);
+        (x0, x1) = (mid - 0.5 * sy * w_px, mid + 0.5 * sy * w_px);
+    }
+
+    let mut chart = LAYOUT.build(&body, (x0, x1), (y0, y1), &path)?;
+    draw_mesh(&mut chart, &path, Some("x (mm)"), "y (mm)", (12, 10))?;
+    for (i, line) in lines.iter().enumerate() {
+        let c = line.colour;
+        let width = if has_desired && i == 0 { 8 } else { 2 };
+        chart
+            .draw_series(LineSeries::new(
+                line.points.iter().copied(),
+                c.stroke_width(width),
+            ))
+            .map_err(on(&path))?
+            .label(line.label.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 32, y)], c.stroke_width(width.min(6)))
+            });
+    }
+    if !lines.is_empty() {
+        draw_legend(&mut chart, pos, &path)?;
+    }
+    present(&root, &path)
+}
+
+/// Grouped bars: one group per entry of `groups` (e.g. a scenario), one bar per
+/// (name, value) inside it (e.g. a law), bars of the same name in the same colour, each
+/// labelled with its value; group names under the axis, bar names in the legend.
+pub fn bar_chart(
+    dir: &Path,
+    file: &str,
+    title: &str,
+    y_label: &str,
+    groups: &[(String, Vec<(String, f64)>)],
+) -> Result<PathBuf, String> {
+    const LAYOUT: Layout = Layout {
+        x_label: 70,
+        y_label: 120,
+    };
+    const GROUP_WIDTH: f64 = 0.8;
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+
+    // Bar names in order of first appearance fix the colours and the legend.
+    let mut names: Vec<&str> = Vec::new();
+    for (_, bars) in groups {
+        for (name, _) in bars {
+            if !names.contains(&name.as_str()) {
+                names.push(name);
+            }
+        }
+    }
+    // Bars as data rectangles [x0, x1, value].
+    let mut bars: Vec<(f64, f64, f64, usize)> = Vec::new();
+    for (g, (_, members)) in groups.iter().enumerate() {
+        let w = GROUP_WIDTH / members.len().max(1) as f64;
+        for (b, (name, value)) in members.iter().enumerate() {
+            if value.is_finite() {
+                let left = g as f64 - GROUP_WIDTH / 2.0 + b as f64 * w;
+                let idx = names.iter().position(|s| s == name).unwrap_or(0);
+                bars.push((left + 0.06 * w, left + 0.94 * w, *value, idx));
+            }
+        }
+    }
+    let (lo, hi) = bars
+        .iter()
+        .fold((0.0f64, 0.0f64), |(lo, hi), b| (lo.min(b.2), hi.max(b.2)));
+    let span = if hi - lo > 0.0 { hi - lo } else { 1.0 };
+    let y0 = if lo < 0.0 { lo - 0.1 * span } else { 0.0 };
+    let mut y1 = if hi > 0.0 {
+        hi + 0.1 * span
+    } else {
+        0.1 * span
+    };
+    let x = (-0.5, groups.len().max(1) as f64 - 0.5);
+
+    let mut pos = SeriesLabelPosition::UpperRight;
+    if !names.is_empty() {
+        let size = legend_size(&body, &names, &path)?;
+        let label_px = f64::from(LEGEND_PX) + 8.0;
+        (pos, y1) = place_legend(LAYOUT.plot_size(&body), x, (y0, y1), size, |f| {
+            bars.iter()
+                .map(|&(bx0, bx1, v, _)| {
+                    let (px0, py_v) = f.px((bx0, v));
+                    let (px1, py_0) = f.px((bx1, 0.0));
+                    let (top, bottom) = if v >= 0.0 {
+                        (py_v - label_px, py_0)
+                    } else {
+                        (py_0, py_v + label_px)
+                    };
+                    [px0, top, px1, bottom]
+                })
+                .collect()
+        });
+    }
+
+    let mut chart = LAYOUT.build(&body, x, (y0, y1), &path)?;
+    let y_dec = tick_decimals(y1 - y0, 8);
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(0)
+        .y_desc(y_label)
+        .y_labels(8)
+        .y_label_formatter(&|v| fmt_tick(*v, y_dec))
+        .label_style((FONT, TICK_PX))
+        .axis_desc_style((FONT, DESC_PX))
+        .light_line_style(GRID_LIGHT)
+        .bold_line_style(GRID_BOLD)
+        .draw()
+        .map_err(on(&path))?;
+
+    let nudge = 0.008 * (y1 - y0);
+    for &(bx0, bx1, v, idx) in &bars {
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(bx0, 0.0), (bx1, v)],
+                colour(idx).filled(),
+            )))
+            .map_err(on(&path))?;
+        let (v_pos, at) = if v >= 0.0 {
+            (VPos::Bottom, v + nudge)
+        } else {
+            (VPos::Top, v - nudge)
+        };
+        let style =
+            TextStyle::from((FONT, LEGEND_PX).into_font()).pos(Pos::new(HPos::Center, v_pos));
+        chart
+            .draw_series(std::iter::once(Text::new(
+                fmt_sig(v),
+                (0.5 * (bx0 + bx1), at),
+                style,
+            )))
+            .map_err(on(&path))?;
+    }
+    // Legend entries: an empty series per bar name carries the label.
+    for (i, name) in names.iter().enumerate() {
+        let c = colour(i);
+        chart
+            .draw_series(std::iter::empty::<Rectangle<(f64, f64)>>())
+            .map_err(on(&path))?
+            .label(name.to_string())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 8), (x + 32, y + 8)], c.filled()));
+    }
+    if !names.is_empty() {
+        draw_legend(&mut chart, pos, &path)?;
+    }
+    // Group names under the axis, in pixel coordinates of the whole canvas.
+    let style = TextStyle::from((FONT, DESC_PX).into_font()).pos(Pos::new(HPos::Center, VPos::Top));
+    for (g, (group, _)) in groups.iter().enumerate() {
+        let (px, py) = chart.backend_coord(&(g as f64, y0));
+        root.draw(&Text::new(group.clone(), (px, py + 14), style.clone()))
+            .map_err(on(&path))?;
+    }
+    present(&root, &path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn synthetic(seconds: f64, rate_hz: f64, amp: f64, phase: f64) -> Vec<TelemetryRecord> {
+        let n = (seconds * rate_hz) as usize;
+        (0..n)
+            .map(|k| {
+                let t = k as f64 / rate_hz;
+                let w = 2.0 * std::f64::consts::PI * t / 1.6;
+                let xd = [
+                    0.02 * (w / 4.0).sin(),
+                    0.04 * (w / 4.0).cos() - 0.04,
+                    0.26 * (w / 4.0).sin(),
+                ];
+                let e = [
+                    amp * 1e-4 * (3.0 * w + phase).sin(),
+                    amp * 0.8e-4 * (2.0 * w + phase).cos(),
+                    amp * 3e-4 * (5.0 * w + phase).sin(),
+                ];
+                TelemetryRecord {
+                    cycle: k as u64,
+                    t_s: t,
+                    pose: [xd[0] - e[0], xd[1] - e[1], xd[2] - e[2]],
+                    pose_desired: xd,
+                    tau_nm: [
+                        (w + phase).sin(),
+                        0.5 * (2.0 * w).cos(),
+                        -0.8 * (w + 1.0).sin(),
+                        0.3 * (3.0 * w).sin() + amp * 0.1,
+                    ],
+                    theta_hat: [
+                        1.8 * (1.0 - (-t / (1.0 + phase)).exp()),
+                        0.015 * (1.0 - (-t / 2.0).exp()),
+                    ],
+                    ..TelemetryRecord::default()
+                }
+            })
+            .collect()
+    }
+
+    fn assert_png(path: &Path) {
+        let bytes = std::fs::read(path).expect("PNG written");
+        assert!(
+            bytes.len() > 10_000,
+            "{} is only {} bytes",
+            path.display(),
+            bytes.len()
+        );
+        assert_eq!(
+            &bytes[..8],
+            b"\x89PNG\r\n\x1a\n",
+            "{} is not a PNG",
+            path.display()
+        );
+    }
+
+    /// `$DUALV_PLOTS_DIR` (kept, to look at the figures) or a fresh temp dir per test.
+    fn out_dir(test: &str) -> PathBuf {
+        let dir = std::env::var_os("DUALV_PLOTS_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| {
+                std::env::temp_dir().join(format!("dualv-plots-{}-{test}", std::process::id()))
+            });
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        dir
+    }
+
+    #[test]
+    fn every_figure_is_written() {
+        let dir = out_dir("all");
+        // 5 s at 10 kHz: 50 000 records per series, so decimation is exercised.
+        let rise = synthetic(5.0, 10_000.0, 1.0, 0.0);
+        let adaptive = synthetic(5.0, 10_000.0, 0.6, 0.7);
+        let series = [
+            PlotSeries {
+                label: "RISE".into(),
+                records: &rise,
+            },
+            PlotSeries {
+                label: "RISE + adaptive FF".into(),
+                records: &adaptive,
+            },
+        ];
+        let tiny_rise = synthetic(5.0, 10_000.0, 0.06, 0.0);
+        let tiny_adaptive = synthetic(5.0, 10_000.0, 0.04, 0.7);
+        let small = [
+            PlotSeries {
+                label: "RISE".into(),
+                records: &tiny_rise,
+            },
+            PlotSeries {
+                label: "RISE + adaptive FF".into(),
+                records: &tiny_adaptive,
+            },
+        ];
+        let truth = PlotTruth {
+            m_tp_kg: 1.8,
+            i_tp_kgm2: 0.0165,
+        };
+
+        let written = [
+            cartesian_errors(
+                &dir,
+                "fig4_errors.png",
+                "Fig. 4 — Cartesian tracking errors, scenario 1",
+                &series,
+            ),
+            joint_torques(
+                &dir,
+                "fig5_torques.png",
+                "Fig. 5 — joint torques, RISE + adaptive FF",
+                &series[1],
+            ),
+            parameter_estimates(
+                &dir,
+                "fig6_params.png",
+                "Fig. 6 — estimated parameters",
+                &series[1..],
+                Some(truth),
+            ),
+            path_in_plane(&dir, "path.png", "Path in the plane, scenario 1", &series),
+            bar_chart(
+                &dir,
+                "rms_exy.png",
+                "RMS Cartesian error per law",
+                "RMS_exy (mm)",
+                &[
+                    (
+                        "scenario 1".into(),
+                        vec![
+                            ("RISE".into(), 0.2515),
+                            ("RISE + adaptive FF".into(), 0.1652),
+                        ],
+                    ),
+                    (
+                        "scenario 2".into(),
+                        vec![
+                            ("RISE".into(), 0.4145),
+                            ("RISE + adaptive FF".into(), 0.1965),
+                        ],
+                    ),
+                ],
+            ),
+            // Micrometre-sized errors, as with the paper's stiff gains.
+            cartesian_errors(&dir, "fig4_small.png", "Cartesian errors, µm-sized", &small),
+        ];
+        let names = [
+            "fig4_errors.png",
+            "fig5_torques.png",
+            "fig6_params.png",
+            "path.png",
+            "rms_exy.png",
+            "fig4_small.png",
+        ];
+        for (p, name) in written.iter().zip(names) {
+            let p = p.as_ref().expect("figure drawn");
+            assert_eq!(p, &dir.join(name));
+            assert_png(p);
+        }
+        if std::env::var_os("DUALV_PLOTS_DIR").is_none() {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+
+    #[test]
+    fn empty_and_degenerate_inputs_do_not_panic() {
+        let dir = out_dir("degenerate");
+        let constant = vec![TelemetryRecord::default(); 10];
+        let empty: Vec<TelemetryRecord> = Vec::new();
+        let series = [
+            PlotSeries {
+                label: "constant".into(),
+                records: &constant,
+            },
+            PlotSeries {
+                label: "empty".into(),
+                records: &empty,
+            },
+        ];
+        assert_png(&cartesian_errors(&dir, "e0.png", "empty", &series).expect("drawn"));
+        assert_png(&joint_torques(&dir, "t0.png", "empty", &series[1]).expect("drawn"));
+        assert_png(&parameter_estimates(&dir, "p0.png", "empty", &[], None).expect("drawn"));
+        assert_png(&path_in_plane(&dir, "x0.png", "empty", &series).expect("drawn"));
+        assert!(bar_chart(&dir, "b0.png", "empty", "v", &[]).is_ok());
+        if std::env::var_os("DUALV_PLOTS_DIR").is_none() {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+
+    #[test]
+    fn errors_name_the_file() {
+        let missing = Path::new("/nonexistent/dualv-plots");
+        let err = cartesian_errors(missing, "f.png", "t", &[]).expect_err("no such dir");
+        assert!(err.contains("f.png"), "{err}");
+    }
+
+    #[test]
+    fn decimation_keeps_peaks_and_bounds_size() {
+        let pts: Vec<(f64, f64)> = (0..100_000)
+            .map(|i| (i as f64, if i == 54_321 { 9.0 } else { 0.0 }))
+            .collect();
+        let d = decimate(&pts, MAX_POINTS);
+        assert!(d.len() <= MAX_POINTS);
+        assert!(d.iter().any(|p| p.1 == 9.0));
+        assert!(d.windows(2).all(|w| w[0].0 < w[1].0));
+        let s = stride(&pts, MAX_POINTS);
+        assert!(s.len() <= MAX_POINTS);
+        assert_eq!(s.last(), pts.last());
+    }
+
+    #[test]
+    fn tick_format() {
+        assert_eq!(fmt_tick(0.0025, tick_decimals(0.01, 6)), "0.0025");
+        assert_eq!(fmt_tick(-1e-19, 3), "0");
+        assert_eq!(fmt_tick(2.0, 1), "2");
+        assert_eq!(fmt_sig(1.8), "1.800");
+        assert_eq!(fmt_sig(0.0165), "0.01650");
+    }
+}
