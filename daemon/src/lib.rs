@@ -1,9 +1,12 @@
 //! The dualv daemon as a library: the control step, the offline scheduler and reports,
 //! and the real-time machinery. `main.rs` is only the command line.
 
+pub mod check_config;
 pub mod control;
 pub mod offline;
 pub mod progress;
+pub mod realtime;
+pub mod run_cmd;
 #[allow(dead_code)]
 pub mod rt;
 pub mod setup;

@@ -5,9 +5,11 @@
 use dualv_controller::{CartesianSample, Pose, QuinticMove, Trajectory};
 
 /// State of a run, as logged in the telemetry column `state`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 #[repr(u8)]
 pub enum RunState {
+    #[default]
     Init = 0,
     Enabled = 1,
     /// Holding the pose measured at start-up.
@@ -36,16 +38,31 @@ impl RunState {
         }
     }
 
+    /// Lower-case name (sd_notify STATUS, rt-stats.json).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunState::Init => "init",
+            RunState::Enabled => "enabled",
+            RunState::Holding => "holding",
+            RunState::Approach => "approach",
+            RunState::Running => "running",
+            RunState::Stopping => "stopping",
+            RunState::Disabled => "disabled",
+            RunState::Fault => "fault",
+        }
+    }
+
+    /// Decodes a heartbeat byte (unknown values read as `Fault`).
     pub fn from_u8(v: u8) -> Self {
         match v {
+            0 => RunState::Init,
             1 => RunState::Enabled,
             2 => RunState::Holding,
             3 => RunState::Approach,
             4 => RunState::Running,
             5 => RunState::Stopping,
             6 => RunState::Disabled,
-            7 => RunState::Fault,
-            _ => RunState::Init,
+            _ => RunState::Fault,
         }
     }
 }

@@ -1,0 +1,191 @@
+//! `dualvd run`: the control cycle on the real-time loop.
+//!
+//! [`ControlWork`] is the [`CycleWork`] of the robot: every period it reads the drives,
+//! samples the sequencer (hold → approach → trajectory → stop), runs the shared
+//! [`ControlStep`] (safety checks, law, clamp), scales the torque during a controlled
+//! stop, writes the drives and emits one fixed-size telemetry record. Any fault — a check,
+//! a drive error, a non-finite value — zeroes the torque and disables the drives in the
+//! same cycle, records the reason, and ends the loop in `Fault`.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use dualv_controller::{Joints, ReferenceState};
+use dualv_drivers::{AXES, Drive};
+
+use crate::control::sequencer::{RunState, Sequencer};
+use crate::control::{ControlStep, FaultReason, TelemetryRecord};
+use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, monotonic_ns};
+
+/// Test hooks that break the law on purpose (simulation and tests only).
+#[derive(Debug, Default)]
+pub struct LawSabotage {
+    /// From now on the law's torque on axis 1 is NaN (a "deliberately broken law").
+    pub nan_torque: AtomicBool,
+}
+
+/// Where a fault happened, kept for the report after the loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaultEvent {
+    pub cycle: u64,
+    pub t_s: f64,
+    pub reason: FaultReason,
+}
+
+/// The robot's cycle work over any [`Drive`].
+#[derive(Debug)]
+pub struct ControlWork<D: Drive> {
+    pub drive: D,
+    step: ControlStep,
+    sequencer: Sequencer,
+    state: RunState,
+    first_deadline_ns: Option<i64>,
+    telemetry_every: u64,
+    stop_seen: bool,
+    last_torque: Joints,
+    sabotage: Arc<LawSabotage>,
+    pub fault: Option<FaultEvent>,
+    /// Cycles spent in each phase, for the report.
+    pub running_cycles: u64,
+}
+
+impl<D: Drive> ControlWork<D> {
+    /// `drive` must already be enabled; `sequencer` was planned from its first reading.
+    pub fn new(
+        drive: D,
+        step: ControlStep,
+        sequencer: Sequencer,
+        telemetry_every: u32,
+        sabotage: Arc<LawSabotage>,
+    ) -> Self {
+        Self {
+            drive,
+            step,
+            sequencer,
+            state: RunState::Enabled,
+            first_deadline_ns: None,
+            telemetry_every: u64::from(telemetry_every.max(1)),
+            stop_seen: false,
+            last_torque: Joints::zeros(),
+            sabotage,
+            fault: None,
+            running_cycles: 0,
+        }
+    }
+
+    pub fn state(&self) -> RunState {
+        self.state
+    }
+
+    /// Zero torque, drives disabled, reason kept: the same cycle as the detection.
+    fn enter_fault(&mut self, cycle: u64, t_s: f64, reason: FaultReason, record: &mut TelemetryRecord) {
+        let _ = self.drive.write(&[0.0; AXES]);
+        let _ = self.drive.disable();
+        self.last_torque = Joints::zeros();
+        self.state = RunState::Fault;
+        self.fault = Some(FaultEvent { cycle, t_s, reason });
+        record.state = RunState::Fault as u8;
+        record.fault = reason.code();
+        record.tau_nm = [0.0; AXES];
+    }
+
+    fn finish(&mut self, state: RunState) {
+        let _ = self.drive.write(&[0.0; AXES]);
+        let _ = self.drive.disable();
+        self.last_torque = Joints::zeros();
+        self.state = state;
+    }
+}
+
+impl<D: Drive + 'static> CycleWork for ControlWork<D> {
+    type Record = TelemetryRecord;
+
+    fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
+        let started_ns = monotonic_ns();
+        let first = *self.first_deadline_ns.get_or_insert(ctx.deadline_ns);
+        let t_s = (ctx.deadline_ns - first) as f64 * 1e-9;
+        let mut record = TelemetryRecord {
+            cycle: ctx.cycle,
+            t_s,
+            wake_latency_us: ctx.wake_latency_ns as f32 * 1e-3,
+            ..TelemetryRecord::default()
+        };
+        let log_this = ctx.cycle % self.telemetry_every == 0;
+
+        if ctx.stop_requests >= 2 {
+            // Second signal: stop at once with zero torque.
+            self.finish(RunState::Disabled);
+            record.state = RunState::Disabled as u8;
+            record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
+            return CycleOutcome::stop(RunState::Disabled, Some(record));
+        }
+        if ctx.stop_requests == 1 && !self.stop_seen {
+            self.stop_seen = true;
+            self.sequencer.request_stop(t_s);
+        }
+
+        let feedback = match self.drive.read() {
+            Ok(f) => f,
+            Err(e) => {
+                self.enter_fault(ctx.cycle, t_s, FaultReason::Drive(e), &mut record);
+                return CycleOutcome::stop(RunState::Fault, Some(record));
+            }
+        };
+        record.q_rad = feedback.position_rad;
+        let sample = self.sequencer.sample(t_s);
+        if sample.state == RunState::Disabled {
+            self.finish(RunState::Disabled);
+            record.state = RunState::Disabled as u8;
+            record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
+            return CycleOutcome::stop(RunState::Disabled, Some(record));
+        }
+        self.state = sample.state;
+        record.state = sample.state as u8;
+        record.pose_desired = sample.desired.pose.into();
+        let reference = match ReferenceState::new(&self.step.kin, &sample.desired) {
+            Ok(r) => r,
+            Err(_) => {
+                self.enter_fault(ctx.cycle, t_s, FaultReason::Reference, &mut record);
+                return CycleOutcome::stop(RunState::Fault, Some(record));
+            }
+        };
+        record.q_desired_rad = reference.q.into();
+        let mut output = match self.step.run(&feedback, &reference) {
+            Ok(o) => o,
+            Err(reason) => {
+                self.enter_fault(ctx.cycle, t_s, reason, &mut record);
+                return CycleOutcome::stop(RunState::Fault, Some(record));
+            }
+        };
+        if self.sabotage.nan_torque.load(Ordering::Relaxed) {
+            // Test hook: the law "returns" NaN; the safety clamp must catch it.
+            output.law.torque_nm[0] = f64::NAN;
+            if let Err(reason) = self.step.limits.clamp_torque(&output.law.torque_nm) {
+                self.enter_fault(ctx.cycle, t_s, reason, &mut record);
+                return CycleOutcome::stop(RunState::Fault, Some(record));
+            }
+        }
+        let torque = output.torque_nm * sample.torque_scale;
+        if let Err(e) = self.drive.write(&torque.into()) {
+            self.enter_fault(ctx.cycle, t_s, FaultReason::Drive(e), &mut record);
+            return CycleOutcome::stop(RunState::Fault, Some(record));
+        }
+        self.last_torque = torque;
+        if sample.state == RunState::Running {
+            self.running_cycles += 1;
+        }
+        record.pose = output.pose.into();
+        record.tau_nm = torque.into();
+        record.theta_hat = output.law.theta_hat.into();
+        let stopping = sample.state == RunState::Stopping;
+        record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
+        let keep = log_this || stopping;
+        CycleOutcome::cont(sample.state, keep.then_some(record))
+    }
+
+    fn on_exit(&mut self, _exit: LoopExit) {
+        // Whatever ended the loop (stop timeout, immediate stop): nothing stays enabled.
+        let _ = self.drive.write(&[0.0; AXES]);
+        let _ = self.drive.disable();
+    }
+}
