@@ -81,7 +81,11 @@ type Key = (String, Scenario, LawKind);
 /// Run the whole matrix and write the report. Returns the report path.
 pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, String> {
     prepare_output_dir(&opts.out_dir)?;
-    let gain_sets: Vec<String> = cfg.gain_set_names().into_iter().map(str::to_owned).collect();
+    let gain_sets: Vec<String> = cfg
+        .gain_set_names()
+        .into_iter()
+        .map(str::to_owned)
+        .collect();
     let mut jobs: Vec<Key> = Vec::new();
     for gains in &gain_sets {
         for scenario in Scenario::ALL {
@@ -97,16 +101,23 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
     );
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let results: Mutex<BTreeMap<Key, Result<SimulationResult, String>>> = Mutex::new(BTreeMap::new());
+    let results: Mutex<BTreeMap<Key, Result<SimulationResult, String>>> =
+        Mutex::new(BTreeMap::new());
     let bar = crate::progress::bar(total as u64, "compare: runs done");
     std::thread::scope(|scope| {
         for _ in 0..opts.jobs.max(1) {
             scope.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((gains, scenario, law)) = jobs.get(i).cloned() else { break };
+                    let Some((gains, scenario, law)) = jobs.get(i).cloned() else {
+                        break;
+                    };
                     let run_dir = opts.keep_telemetry.then(|| {
-                        opts.out_dir.join("runs").join(&gains).join(scenario.name()).join(law.name())
+                        opts.out_dir
+                            .join("runs")
+                            .join(&gains)
+                            .join(scenario.name())
+                            .join(law.name())
                     });
                     let sim = SimulationOptions {
                         law,
@@ -129,7 +140,9 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
         }
     });
     bar.finish_and_clear();
-    let results = results.into_inner().map_err(|_| "a simulation thread panicked".to_owned())?;
+    let results = results
+        .into_inner()
+        .map_err(|_| "a simulation thread panicked".to_owned())?;
     let mut ok: BTreeMap<Key, SimulationResult> = BTreeMap::new();
     let mut failures = Vec::new();
     for (key, r) in results {
@@ -137,14 +150,23 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
             Ok(r) => {
                 ok.insert(key, r);
             }
-            Err(e) => failures.push(format!("{} / {} / {}: {e}", key.0, key.1.name(), key.2.name())),
+            Err(e) => failures.push(format!(
+                "{} / {} / {}: {e}",
+                key.0,
+                key.1.name(),
+                key.2.name()
+            )),
         }
     }
     let checks = expectations(&ok);
     let figures = write_figures(&opts.out_dir, &ok, &gain_sets)?;
     let report = report_markdown(cfg, opts, &ok, &gain_sets, &checks, &failures, &figures);
-    write_atomic(&opts.out_dir.join("report.md"), report.as_bytes())
-        .map_err(|e| format!("cannot write {}: {e}", opts.out_dir.join("report.md").display()))?;
+    write_atomic(&opts.out_dir.join("report.md"), report.as_bytes()).map_err(|e| {
+        format!(
+            "cannot write {}: {e}",
+            opts.out_dir.join("report.md").display()
+        )
+    })?;
     let comparison = Comparison {
         simulated: "every number comes from the simulated rigid-body plant (loopback drive), not from hardware",
         duration_s: opts.duration_s,
@@ -153,15 +175,28 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
         checks,
     };
     let json = serde_json::to_vec_pretty(&comparison).map_err(|e| e.to_string())?;
-    write_atomic(&opts.out_dir.join("comparison.json"), &json)
-        .map_err(|e| format!("cannot write {}: {e}", opts.out_dir.join("comparison.json").display()))?;
+    write_atomic(&opts.out_dir.join("comparison.json"), &json).map_err(|e| {
+        format!(
+            "cannot write {}: {e}",
+            opts.out_dir.join("comparison.json").display()
+        )
+    })?;
     if !failures.is_empty() {
-        return Err(format!("{} run(s) failed (report written anyway):\n  {}", failures.len(), failures.join("\n  ")));
+        return Err(format!(
+            "{} run(s) failed (report written anyway):\n  {}",
+            failures.len(),
+            failures.join("\n  ")
+        ));
     }
     Ok(opts.out_dir.join("report.md"))
 }
 
-fn get<'a>(ok: &'a BTreeMap<Key, SimulationResult>, gains: &str, s: Scenario, l: LawKind) -> Option<&'a Metrics> {
+fn get<'a>(
+    ok: &'a BTreeMap<Key, SimulationResult>,
+    gains: &str,
+    s: Scenario,
+    l: LawKind,
+) -> Option<&'a Metrics> {
     ok.get(&(gains.to_owned(), s, l)).map(|r| &r.metrics)
 }
 
@@ -170,19 +205,31 @@ fn expectations(ok: &BTreeMap<Key, SimulationResult>) -> Vec<Check> {
     let mut checks = Vec::new();
     let gains = "soft";
     for scenario in Scenario::ALL {
-        let Some(rise) = get(ok, gains, scenario, LawKind::Rise) else { continue };
+        let Some(rise) = get(ok, gains, scenario, LawKind::Rise) else {
+            continue;
+        };
         for law in [LawKind::RiseAdaptive, LawKind::RiseAdaptiveTorque] {
-            let Some(m) = get(ok, gains, scenario, law) else { continue };
+            let Some(m) = get(ok, gains, scenario, law) else {
+                continue;
+            };
             let exy = improvement_pct(rise.rms_exy_mm, m.rms_exy_mm);
             let eth = improvement_pct(rise.rms_etheta_deg, m.rms_etheta_deg);
             let energy = -improvement_pct(rise.energy_nm, m.energy_nm);
             checks.push(Check {
-                what: format!("soft, {}: {} beats RISE by >= 15 % on RMS_exy and RMS_eθ", scenario.name(), law.name()),
+                what: format!(
+                    "soft, {}: {} beats RISE by >= 15 % on RMS_exy and RMS_eθ",
+                    scenario.name(),
+                    law.name()
+                ),
                 measured: format!("{exy:.1} % and {eth:.1} %"),
                 pass: exy >= 15.0 && eth >= 15.0,
             });
             checks.push(Check {
-                what: format!("soft, {}: {} energy E at most 2 % above RISE", scenario.name(), law.name()),
+                what: format!(
+                    "soft, {}: {} energy E at most 2 % above RISE",
+                    scenario.name(),
+                    law.name()
+                ),
                 measured: format!("{energy:+.2} %"),
                 pass: energy <= 2.0,
             });
@@ -208,11 +255,18 @@ fn expectations(ok: &BTreeMap<Key, SimulationResult>) -> Vec<Check> {
         let m = &r.metrics;
         let bounded = m.rise_integral_final_nm.is_finite()
             && m.m_tp_hat_final.is_finite()
-            && m.rms_exy_last_cycle_mm <= 1.5 * m.rms_exy_first_cycle_mm.max(1e-6);
+            && m.rms_exy_last_cycles_mm <= 1.5 * m.rms_exy_first_cycles_mm.max(1e-6);
         if !bounded {
             checks.push(Check {
-                what: format!("{g}, {}, {}: tracking error does not grow (last cycle vs first)", s.name(), l.name()),
-                measured: format!("{:.4} mm vs {:.4} mm", m.rms_exy_last_cycle_mm, m.rms_exy_first_cycle_mm),
+                what: format!(
+                    "{g}, {}, {}: tracking error does not grow (last 5 cycles vs first 5)",
+                    s.name(),
+                    l.name()
+                ),
+                measured: format!(
+                    "{:.4} mm vs {:.4} mm",
+                    m.rms_exy_last_cycles_mm, m.rms_exy_first_cycles_mm
+                ),
                 pass: false,
             });
         }
@@ -236,7 +290,11 @@ fn write_figures(
     gain_sets: &[String],
 ) -> Result<Vec<(String, PathBuf)>, String> {
     let mut figures = Vec::new();
-    let compared = [LawKind::Rise, LawKind::RiseAdaptive, LawKind::RiseAdaptiveTorque];
+    let compared = [
+        LawKind::Rise,
+        LawKind::RiseAdaptive,
+        LawKind::RiseAdaptiveTorque,
+    ];
     for gains in gain_sets {
         for scenario in Scenario::ALL {
             let series: Vec<PlotSeries> = compared
@@ -252,43 +310,93 @@ fn write_figures(
                 continue;
             }
             let tag = format!("{gains}-{}", scenario.name());
-            let fig = if scenario == Scenario::Nominal { (4, 5, 6) } else { (7, 8, 9) };
+            let fig = if scenario == Scenario::Nominal {
+                (4, 5, 6)
+            } else {
+                (7, 8, 9)
+            };
             let name = format!("cartesian-errors-{tag}.png");
-            let title = format!("Fig. {}: Cartesian tracking errors, {} scenario, {gains} gains (simulated)", fig.0, scenario.name());
-            figures.push((title.clone(), plots::cartesian_errors(dir, &name, &title, &series)?));
-            for (law, label) in [(LawKind::Rise, "rise"), (LawKind::RiseAdaptiveTorque, "rise-adaptive-torque"), (LawKind::RiseAdaptive, "rise-adaptive")] {
+            let title = format!(
+                "Fig. {}: Cartesian tracking errors, {} scenario, {gains} gains (simulated)",
+                fig.0,
+                scenario.name()
+            );
+            figures.push((
+                title.clone(),
+                plots::cartesian_errors(dir, &name, &title, &series)?,
+            ));
+            for (law, label) in [
+                (LawKind::Rise, "rise"),
+                (LawKind::RiseAdaptiveTorque, "rise-adaptive-torque"),
+                (LawKind::RiseAdaptive, "rise-adaptive"),
+            ] {
                 if let Some(r) = ok.get(&(gains.clone(), scenario, law)) {
                     let name = format!("joint-torques-{label}-{tag}.png");
-                    let title = format!("Fig. {}: joint torques, {}, {} scenario, {gains} gains (simulated)", fig.1, pretty_law(law), scenario.name());
-                    let s = PlotSeries { label: pretty_law(law).to_owned(), records: &r.records };
+                    let title = format!(
+                        "Fig. {}: joint torques, {}, {} scenario, {gains} gains (simulated)",
+                        fig.1,
+                        pretty_law(law),
+                        scenario.name()
+                    );
+                    let s = PlotSeries {
+                        label: pretty_law(law).to_owned(),
+                        records: &r.records,
+                    };
                     figures.push((title.clone(), plots::joint_torques(dir, &name, &title, &s)?));
                 }
             }
-            let adaptive: Vec<PlotSeries> = series.iter().filter(|s| s.label.contains("adaptive")).map(|s| PlotSeries { label: s.label.clone(), records: s.records }).collect();
-            let truth = ok.get(&(gains.clone(), scenario, LawKind::RiseAdaptive)).map(|r| PlotTruth {
-                m_tp_kg: r.metrics.m_tp_true_lumped,
-                i_tp_kgm2: r.metrics.i_tp_true_lumped,
-            });
+            let adaptive: Vec<PlotSeries> = series
+                .iter()
+                .filter(|s| s.label.contains("adaptive"))
+                .map(|s| PlotSeries {
+                    label: s.label.clone(),
+                    records: s.records,
+                })
+                .collect();
+            let truth = ok
+                .get(&(gains.clone(), scenario, LawKind::RiseAdaptive))
+                .map(|r| PlotTruth {
+                    m_tp_kg: r.metrics.m_tp_true_lumped,
+                    i_tp_kgm2: r.metrics.i_tp_true_lumped,
+                });
             let name = format!("parameter-estimates-{tag}.png");
-            let title = format!("Fig. {}: estimated plate parameters, {} scenario, {gains} gains (simulated)", fig.2, scenario.name());
-            figures.push((title.clone(), plots::parameter_estimates(dir, &name, &title, &adaptive, truth)?));
+            let title = format!(
+                "Fig. {}: estimated plate parameters, {} scenario, {gains} gains (simulated)",
+                fig.2,
+                scenario.name()
+            );
+            figures.push((
+                title.clone(),
+                plots::parameter_estimates(dir, &name, &title, &adaptive, truth)?,
+            ));
             let name = format!("path-{tag}.png");
-            let title = format!("Desired and measured path, {} scenario, {gains} gains (simulated)", scenario.name());
-            figures.push((title.clone(), plots::path_in_plane(dir, &name, &title, &series)?));
+            let title = format!(
+                "Desired and measured path, {} scenario, {gains} gains (simulated)",
+                scenario.name()
+            );
+            figures.push((
+                title.clone(),
+                plots::path_in_plane(dir, &name, &title, &series)?,
+            ));
         }
         let groups: Vec<(String, Vec<(String, f64)>)> = Scenario::ALL
             .iter()
             .map(|s| {
                 let bars = LawKind::ALL
                     .iter()
-                    .filter_map(|l| get(ok, gains, *s, *l).map(|m| (pretty_law(*l).to_owned(), m.rms_exy_mm)))
+                    .filter_map(|l| {
+                        get(ok, gains, *s, *l).map(|m| (pretty_law(*l).to_owned(), m.rms_exy_mm))
+                    })
                     .collect();
                 (s.name().to_owned(), bars)
             })
             .collect();
         let name = format!("rms-exy-all-laws-{gains}.png");
         let title = format!("RMS_exy of every law, {gains} gains (simulated)");
-        figures.push((title.clone(), plots::bar_chart(dir, &name, &title, "RMS_exy (mm)", &groups)?));
+        figures.push((
+            title.clone(),
+            plots::bar_chart(dir, &name, &title, "RMS_exy (mm)", &groups)?,
+        ));
     }
     Ok(figures)
 }
@@ -315,8 +423,14 @@ fn report_markdown(
         cfg.origin()
     );
     for gains in gain_sets {
-        let _ = writeln!(r, "## Tables I–II: RISE vs RISE + adaptive, `{gains}` gains\n");
-        let _ = writeln!(r, "| scenario | criterion | paper RISE | paper RISE+adaptive | paper impr. | sim RISE | sim law (11) | impr. | sim RISE-torque variant | impr. |");
+        let _ = writeln!(
+            r,
+            "## Tables I–II: RISE vs RISE + adaptive, `{gains}` gains\n"
+        );
+        let _ = writeln!(
+            r,
+            "| scenario | criterion | paper RISE | paper RISE+adaptive | paper impr. | sim RISE | sim law (11) | impr. | sim RISE-torque variant | impr. |"
+        );
         let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
         for paper in &PAPER {
             let s = paper.scenario;
@@ -328,15 +442,49 @@ fn report_markdown(
                 continue;
             };
             let rows: [(&str, f64, f64, f64, f64, f64); 3] = [
-                ("RMS_exy (mm)", paper.rise_exy_mm, paper.adaptive_exy_mm, rise.rms_exy_mm, a11.rms_exy_mm, at.rms_exy_mm),
-                ("RMS_eθ (deg)", paper.rise_etheta_deg, paper.adaptive_etheta_deg, rise.rms_etheta_deg, a11.rms_etheta_deg, at.rms_etheta_deg),
-                ("E (N·m)", if s == Scenario::Nominal { 8.76e4 } else { f64::NAN }, if s == Scenario::Nominal { 8.50e4 } else { f64::NAN }, rise.energy_nm, a11.energy_nm, at.energy_nm),
+                (
+                    "RMS_exy (mm)",
+                    paper.rise_exy_mm,
+                    paper.adaptive_exy_mm,
+                    rise.rms_exy_mm,
+                    a11.rms_exy_mm,
+                    at.rms_exy_mm,
+                ),
+                (
+                    "RMS_eθ (deg)",
+                    paper.rise_etheta_deg,
+                    paper.adaptive_etheta_deg,
+                    rise.rms_etheta_deg,
+                    a11.rms_etheta_deg,
+                    at.rms_etheta_deg,
+                ),
+                (
+                    "E (N·m)",
+                    if s == Scenario::Nominal {
+                        8.76e4
+                    } else {
+                        f64::NAN
+                    },
+                    if s == Scenario::Nominal {
+                        8.50e4
+                    } else {
+                        f64::NAN
+                    },
+                    rise.energy_nm,
+                    a11.energy_nm,
+                    at.energy_nm,
+                ),
             ];
             for (name, pr, pa, sr, s11, st) in rows {
                 let paper_cells = if pr.is_nan() {
                     "| – | – | – ".to_owned()
                 } else {
-                    format!("| {} | {} | {:.2} % ", fmt_num(pr), fmt_num(pa), improvement_pct(pr, pa))
+                    format!(
+                        "| {} | {} | {:.2} % ",
+                        fmt_num(pr),
+                        fmt_num(pa),
+                        improvement_pct(pr, pa)
+                    )
                 };
                 let _ = writeln!(
                     r,
@@ -352,10 +500,16 @@ fn report_markdown(
         }
         let _ = writeln!(r);
     }
-    let _ = writeln!(r, "The paper's E (8.76e4 N·m over 40 s) only fits its ±5 N·m plots if summed at about 1 kHz; the simulation sums at the control rate, so compare E in %, not in absolute value.\n");
+    let _ = writeln!(
+        r,
+        "The paper's E (8.76e4 N·m over 40 s) only fits its ±5 N·m plots if summed at about 1 kHz; the simulation sums at the control rate, so compare E in %, not in absolute value.\n"
+    );
     for gains in gain_sets {
         let _ = writeln!(r, "## All laws, `{gains}` gains\n");
-        let _ = writeln!(r, "| scenario | law | RMS_exy (mm) | RMS_eθ (deg) | E (N·m) | mean \\|τ\\| (N·m) | peak \\|τ\\| (N·m) | RMS_exy first / last cycle (mm) | real-time factor |");
+        let _ = writeln!(
+            r,
+            "| scenario | law | RMS_exy (mm) | RMS_eθ (deg) | E (N·m) | mean \\|τ\\| (N·m) | peak \\|τ\\| (N·m) | RMS_exy first / last 5 cycles (mm) | real-time factor |"
+        );
         let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|");
         for s in Scenario::ALL {
             for l in LawKind::ALL {
@@ -370,8 +524,8 @@ fn report_markdown(
                         fmt_num(m.energy_nm),
                         m.mean_abs_torque_nm,
                         m.peak_abs_torque_nm,
-                        m.rms_exy_first_cycle_mm,
-                        m.rms_exy_last_cycle_mm,
+                        m.rms_exy_first_cycles_mm,
+                        m.rms_exy_last_cycles_mm,
                         m.realtime_factor
                     );
                 }
@@ -379,9 +533,18 @@ fn report_markdown(
         }
         let _ = writeln!(r);
     }
-    let _ = writeln!(r, "## Final parameter estimates against the plant's truth\n");
-    let _ = writeln!(r, "The truth is the plate's lumped equivalent (plate + half of each coupler at the plate joints, spec §2).\n");
-    let _ = writeln!(r, "| gains | scenario | law | m̂_tp (kg) | true m_tp (kg) | Î_tp (kg·m²) | true I_tp (kg·m²) |");
+    let _ = writeln!(
+        r,
+        "## Final parameter estimates against the plant's truth\n"
+    );
+    let _ = writeln!(
+        r,
+        "The truth is the plate's lumped equivalent (plate + half of each coupler at the plate joints, spec §2).\n"
+    );
+    let _ = writeln!(
+        r,
+        "| gains | scenario | law | m̂_tp (kg) | true m_tp (kg) | Î_tp (kg·m²) | true I_tp (kg·m²) |"
+    );
     let _ = writeln!(r, "|---|---|---|---|---|---|---|");
     for gains in gain_sets {
         for s in Scenario::ALL {
@@ -405,7 +568,13 @@ fn report_markdown(
     let _ = writeln!(r, "| expectation | measured | result |");
     let _ = writeln!(r, "|---|---|---|");
     for c in checks {
-        let _ = writeln!(r, "| {} | {} | {} |", c.what, c.measured, if c.pass { "holds" } else { "**does not hold**" });
+        let _ = writeln!(
+            r,
+            "| {} | {} | {} |",
+            c.what,
+            c.measured,
+            if c.pass { "holds" } else { "**does not hold**" }
+        );
     }
     let _ = writeln!(r, "\n## Reading the results\n");
     let _ = writeln!(r, "{}", interpretation(ok));
@@ -417,14 +586,21 @@ fn report_markdown(
     }
     let _ = writeln!(r, "\n## Figures\n");
     for (title, path) in figures {
-        let file = path.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+        let file = path
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let _ = writeln!(r, "### {title}\n\n![{title}]({file})\n");
     }
     r
 }
 
 fn fmt_num(v: f64) -> String {
-    if v.abs() >= 1e4 { format!("{v:.3e}") } else { format!("{v:.4}") }
+    if v.abs() >= 1e4 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
 }
 
 /// A paragraph that states what the numbers show, computed from them.
@@ -464,6 +640,25 @@ fn interpretation(ok: &BTreeMap<Key, SimulationResult>) -> String {
             a11.m_tp_hat_final,
             a11.m_tp_true_lumped,
             at.m_tp_hat_final
+        );
+    }
+    if let (Some(rise), Some(a11), Some(at)) = (
+        get(ok, "soft", Scenario::Payload, LawKind::Rise),
+        get(ok, "soft", Scenario::Payload, LawKind::RiseAdaptive),
+        get(ok, "soft", Scenario::Payload, LawKind::RiseAdaptiveTorque),
+    ) {
+        let _ = write!(
+            t,
+            "In scenario 2 (soft gains) the adaptive laws improve RMS_eθ by {:.1} % / {:.1} % but RMS_exy by only {:.1} % / {:.1} %, \
+             although the RISE-torque variant's m̂_tp ({:.3} kg) is close to the truth ({:.3} kg): with the heavier plate the soft gains \
+             leave a lightly damped closed-loop mode of a few hertz (see `dualvd check-config`), and the x error of RISE is mostly \
+             that mode ringing, which a plate-inertia feedforward cannot remove. docs/simulation.md gives the measurements behind this. ",
+            improvement_pct(rise.rms_etheta_deg, a11.rms_etheta_deg),
+            improvement_pct(rise.rms_etheta_deg, at.rms_etheta_deg),
+            improvement_pct(rise.rms_exy_mm, a11.rms_exy_mm),
+            improvement_pct(rise.rms_exy_mm, at.rms_exy_mm),
+            at.m_tp_hat_final,
+            at.m_tp_true_lumped
         );
     }
     if let (Some(pd), Some(ct)) = (

@@ -58,7 +58,8 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> io::Result<()> {
 
 /// Create `dir` (and parents) and prove it is writable before a long run starts.
 pub fn prepare_output_dir(dir: &Path) -> Result<(), String> {
-    fs::create_dir_all(dir).map_err(|e| format!("cannot create output folder {}: {e}", dir.display()))?;
+    fs::create_dir_all(dir)
+        .map_err(|e| format!("cannot create output folder {}: {e}", dir.display()))?;
     let probe = dir.join(".dualvd-write-test");
     File::create(&probe)
         .and_then(|_| fs::remove_file(&probe))

@@ -56,9 +56,10 @@ pub struct Metrics {
     pub i_tp_true_lumped: f64,
     /// Largest |RISE integral| component at the end (N·m): boundedness.
     pub rise_integral_final_nm: f64,
-    /// RMS_exy over the last cycle of the trajectory only (mm): does the error grow?
-    pub rms_exy_last_cycle_mm: f64,
-    pub rms_exy_first_cycle_mm: f64,
+    /// RMS_exy over the first and the last five trajectory cycles (at most half the run
+    /// each), in mm: does the error grow?
+    pub rms_exy_first_cycles_mm: f64,
+    pub rms_exy_last_cycles_mm: f64,
     pub wall_s: f64,
     pub realtime_factor: f64,
     pub plant: &'static str,
@@ -74,7 +75,10 @@ pub struct SimulationResult {
 /// Run one simulation. Errors are messages for the user; nothing half-written is left.
 pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<SimulationResult, String> {
     if !(opts.duration_s > 0.0 && opts.duration_s.is_finite()) {
-        return Err(format!("--duration must be a positive number of seconds, got {}", opts.duration_s));
+        return Err(format!(
+            "--duration must be a positive number of seconds, got {}",
+            opts.duration_s
+        ));
     }
     if opts.telemetry_every == 0 {
         return Err("--telemetry-every must be at least 1".into());
@@ -95,17 +99,32 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
     drive.enable().map_err(|e| e.to_string())?;
 
     let total = (opts.duration_s * rate_hz).round() as u64;
-    let cycle_samples = (trajectory.cycle_duration_s() * rate_hz).round() as u64;
+    // Windows for "does the error grow": the first and the last five trajectory cycles
+    // (one cycle alone fluctuates by ~10 % with the soft gains), at most half the run each.
+    let cycle_samples = ((5.0 * trajectory.cycle_duration_s() * rate_hz).round() as u64)
+        .min(total / 2)
+        .max(1);
     let mut telemetry = match &opts.out_dir {
         Some(dir) => {
-            let mut f = AtomicFile::create(&dir.join("telemetry.csv"))
-                .map_err(|e| format!("cannot write {}: {e}", dir.join("telemetry.csv").display()))?;
+            let mut f = AtomicFile::create(&dir.join("telemetry.csv")).map_err(|e| {
+                format!("cannot write {}: {e}", dir.join("telemetry.csv").display())
+            })?;
             TelemetryRecord::write_header(f.writer(), false).map_err(|e| e.to_string())?;
             Some(f)
         }
         None => None,
     };
-    let progress = opts.progress.then(|| crate::progress::bar(total, &format!("{} / {} / {}", opts.law.name(), opts.scenario.name(), opts.gains)));
+    let progress = opts.progress.then(|| {
+        crate::progress::bar(
+            total,
+            &format!(
+                "{} / {} / {}",
+                opts.law.name(),
+                opts.scenario.name(),
+                opts.gains
+            ),
+        )
+    });
     let mut records = Vec::new();
     let mut criteria = Criteria::default();
     let mut first_cycle = Criteria::default();
@@ -113,13 +132,18 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
     let started = Instant::now();
     for k in 0..total {
         let t_s = k as f64 * period_s;
-        let feedback = drive.read().map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
+        let feedback = drive
+            .read()
+            .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
         let desired = trajectory.sample(t_s);
-        let reference = ReferenceState::new(&kin, &desired).map_err(|e| format!("reference at t = {t_s:.4} s: {e}"))?;
-        let out = step
-            .run(&feedback, &reference)
-            .map_err(|fault| format!("{} law faulted at t = {t_s:.4} s: {fault}", opts.law.name()))?;
-        drive.write(&out.torque_nm.into()).map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
+        let reference = ReferenceState::new(&kin, &desired)
+            .map_err(|e| format!("reference at t = {t_s:.4} s: {e}"))?;
+        let out = step.run(&feedback, &reference).map_err(|fault| {
+            format!("{} law faulted at t = {t_s:.4} s: {fault}", opts.law.name())
+        })?;
+        drive
+            .write(&out.torque_nm.into())
+            .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
         criteria.add(&desired.pose, &out.pose, &out.torque_nm);
         if k < cycle_samples {
             first_cycle.add(&desired.pose, &out.pose, &out.torque_nm);
@@ -130,7 +154,9 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         if k % u64::from(opts.telemetry_every) == 0 {
             let record = make_record(k, t_s, &out, &reference);
             if let Some(f) = telemetry.as_mut() {
-                record.write_csv(f.writer(), false).map_err(|e| e.to_string())?;
+                record
+                    .write_csv(f.writer(), false)
+                    .map_err(|e| e.to_string())?;
             }
             if opts.keep_records {
                 records.push(record);
@@ -167,14 +193,15 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         m_tp_true_lumped: m_true,
         i_tp_true_lumped: i_true,
         rise_integral_final_nm: step.controller.rise_integral().amax(),
-        rms_exy_first_cycle_mm: first_cycle.summary().rms_exy_m * 1e3,
-        rms_exy_last_cycle_mm: last_cycle.summary().rms_exy_m * 1e3,
+        rms_exy_first_cycles_mm: first_cycle.summary().rms_exy_m * 1e3,
+        rms_exy_last_cycles_mm: last_cycle.summary().rms_exy_m * 1e3,
         wall_s,
         realtime_factor: total as f64 * period_s / wall_s.max(1e-9),
         plant: "simulated rigid-body Dual-V (loopback drive), not hardware",
     };
     if let (Some(dir), Some(f)) = (&opts.out_dir, telemetry) {
-        f.commit().map_err(|e| format!("cannot finish {}: {e}", dir.join("telemetry.csv").display()))?;
+        f.commit()
+            .map_err(|e| format!("cannot finish {}: {e}", dir.join("telemetry.csv").display()))?;
         let json = serde_json::to_vec_pretty(&metrics).map_err(|e| e.to_string())?;
         write_atomic(&dir.join("metrics.json"), &json)
             .map_err(|e| format!("cannot write {}: {e}", dir.join("metrics.json").display()))?;
@@ -205,4 +232,3 @@ fn make_record(
         ..TelemetryRecord::default()
     }
 }
-
