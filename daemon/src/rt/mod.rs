@@ -1,0 +1,730 @@
+//! The real-time machinery of `dualvd`, generic over the work done per cycle.
+//!
+//! The control law, the drives and the safety supervisor plug in as one [`CycleWork`];
+//! [`run_periodic`] (or [`start_periodic`] + [`PeriodicRun::wait`]) does the rest:
+//!
+//! 1. locks memory (`mlockall`), per [`RtConfig::lock_memory`] and [`RtMode`];
+//! 2. creates the telemetry ring and starts the logger thread (if telemetry is wanted);
+//! 3. starts the supervisor thread (sd_notify READY / WATCHDOG / STATUS, only under systemd);
+//! 4. spawns the control thread: SCHED_FIFO at the configured priority, pinned, stack
+//!    pre-faulted; calls [`CycleWork::on_start`]; then, every period, sleeps to the absolute
+//!    deadline, measures the wake-up latency, runs [`CycleWork::cycle`] (timed with
+//!    `CLOCK_MONOTONIC` before/after), records both histograms, pushes the record, bumps
+//!    the heartbeat, and checks the stop counter (which the work sees in [`CycleContext`]);
+//!    ends when the work returns [`Next::Stop`] (or on an immediate stop, or when a
+//!    controlled stop takes longer than [`RtConfig::stop_timeout`]); calls
+//!    [`CycleWork::on_exit`];
+//! 5. stops the logger (drain, flush, fsync, rename) and the supervisor, writes
+//!    `rt-stats.json` atomically and logs the one-line summary.
+//!
+//! The per-cycle path allocates nothing, takes no lock, formats nothing, logs nothing and
+//! makes no syscall other than `clock_nanosleep` (and whatever the work does); the
+//! `daemon/tests/rt_alloc.rs` test proves the "allocates nothing" part.
+//!
+//! Install the signal handler ([`signals::install_stop_handler`]) and the logging
+//! ([`logging::init_logging`]) from `main` before any of this.
+
+pub mod clock;
+pub mod histogram;
+pub mod logger;
+pub mod logging;
+pub mod privileges;
+pub mod ring;
+pub mod signals;
+pub mod stats;
+pub mod supervisor;
+pub mod thread;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+pub use clock::{OverrunPolicy, PeriodicTimer, TimerCounters, monotonic_ns};
+pub use histogram::{LatencyHistogram, LatencySummary};
+pub use logger::{LoggerConfig, LoggerReport, RecordFormatter, fn_formatter};
+pub use ring::{TelemetryConsumer, TelemetryProducer, telemetry_ring};
+pub use signals::{StopLevel, StopRequests, install_stop_handler};
+pub use stats::RtStats;
+pub use supervisor::{Heartbeat, RunState, SupervisorConfig, SupervisorReport};
+pub use thread::{RtMode, RtThreadConfig, RtThreadInfo};
+
+/// Errors of the real-time set-up. Each message names the cause and the fix.
+#[derive(Debug, thiserror::Error)]
+pub enum RtError {
+    #[error("cannot lock memory (mlockall): {detail}")]
+    MemoryLock { errno: i32, detail: String },
+    #[error("cannot run the control thread as SCHED_FIFO priority {priority}: {detail}")]
+    Realtime {
+        priority: u8,
+        errno: Option<i32>,
+        detail: String,
+    },
+    #[error("cannot pin the control thread to CPU {cpu}: {detail}")]
+    Affinity { cpu: i32, detail: String },
+    #[error("invalid real-time configuration: {0}")]
+    Config(String),
+    #[error("cannot spawn the {name} thread: {source}")]
+    Spawn {
+        name: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("the {0} thread panicked")]
+    Panicked(String),
+    #[error("cannot install the SIGINT/SIGTERM/SIGHUP handler: {0}")]
+    Signals(String),
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// What the work sees at each cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CycleContext {
+    /// Index of this cycle among the executed ones (0, 1, 2, ...).
+    pub cycle: u64,
+    /// The deadline this cycle was scheduled for (`CLOCK_MONOTONIC`, ns).
+    pub deadline_ns: i64,
+    /// Wake-up time − deadline, ns.
+    pub wake_latency_ns: i64,
+    /// The control period, ns (time since the previous cycle's deadline is
+    /// `period_ns · (1 + skipped_periods)`).
+    pub period_ns: i64,
+    /// The previous cycle overran this deadline.
+    pub overrun: bool,
+    /// Periods skipped before this cycle (overrun policy `skip`).
+    pub skipped_periods: u64,
+    /// Stop requests so far (signals): 1 = controlled stop (ramp torque down, then return
+    /// [`Next::Stop`]), ≥ 2 = immediate stop (this is the last cycle: command zero torque).
+    pub stop_requests: u32,
+}
+
+impl CycleContext {
+    /// [`StopLevel`] of `stop_requests`.
+    #[inline]
+    pub fn stop_level(&self) -> StopLevel {
+        StopLevel::from_count(self.stop_requests)
+    }
+}
+
+/// Whether the loop goes on after this cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    Continue,
+    Stop,
+}
+
+/// What one cycle produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleOutcome<R> {
+    /// The telemetry record of this cycle (dropped and counted if the ring is full).
+    pub record: Option<R>,
+    /// The daemon's state after this cycle (heartbeat, sd_notify STATUS).
+    pub state: RunState,
+    pub next: Next,
+}
+
+impl<R> CycleOutcome<R> {
+    /// Continue, in `state`, with `record`.
+    #[inline]
+    pub fn cont(state: RunState, record: Option<R>) -> Self {
+        Self {
+            record,
+            state,
+            next: Next::Continue,
+        }
+    }
+
+    /// Last cycle, in `state`, with `record`.
+    #[inline]
+    pub fn stop(state: RunState, record: Option<R>) -> Self {
+        Self {
+            record,
+            state,
+            next: Next::Stop,
+        }
+    }
+}
+
+/// Why the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoopExit {
+    /// The work returned [`Next::Stop`].
+    Completed,
+    /// Two or more stop requests: the loop ended after the cycle that saw them.
+    ImmediateStop,
+    /// A controlled stop was requested and the work had not finished after
+    /// [`RtConfig::stop_timeout`].
+    StopTimeout,
+}
+
+impl LoopExit {
+    /// Kebab-case name (for `rt-stats.json`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LoopExit::Completed => "completed",
+            LoopExit::ImmediateStop => "immediate-stop",
+            LoopExit::StopTimeout => "stop-timeout",
+        }
+    }
+}
+
+/// The work done every control period (the lead's control law + drive + safety supervisor).
+///
+/// `cycle` runs on the SCHED_FIFO thread: it must not allocate, lock, log, format, block
+/// (beyond the drive's own I/O) or panic. `on_start` and `on_exit` run on the same thread,
+/// outside the timed loop, and may do all of that.
+pub trait CycleWork: Send + 'static {
+    /// One fixed-size telemetry record per cycle.
+    type Record: Copy + Send + 'static;
+
+    /// Once, on the control thread, after the real-time set-up and right before the first
+    /// deadline is set (one period later).
+    fn on_start(&mut self, _thread: &RtThreadInfo) {}
+
+    /// One period.
+    fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<Self::Record>;
+
+    /// Once, on the control thread, after the last cycle (e.g. disable the drives, whatever
+    /// the reason: a stop timeout or an immediate stop end the loop without the work's say).
+    fn on_exit(&mut self, _exit: LoopExit) {}
+}
+
+/// Settings of the periodic loop and its threads.
+#[derive(Debug, Clone)]
+pub struct RtConfig {
+    /// Control rate, Hz (0 < rate ≤ 100 kHz).
+    pub rate_hz: f64,
+    pub overrun: OverrunPolicy,
+    /// Control thread: name, SCHED_FIFO priority, CPU (-1 none), [`RtMode`], stack.
+    pub thread: RtThreadConfig,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` before starting (a failure is fatal in
+    /// [`RtMode::Required`], a loud warning otherwise).
+    pub lock_memory: bool,
+    /// Telemetry ring capacity, records.
+    pub ring_capacity: usize,
+    /// After the first stop request, end the loop anyway after this long.
+    pub stop_timeout: Duration,
+    /// Where `rt-stats.json` goes (`None`: not written).
+    pub out_dir: Option<PathBuf>,
+    /// sd_notify; [`SupervisorConfig::from_env`] by default.
+    pub supervisor: SupervisorConfig,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 10_000.0,
+            overrun: OverrunPolicy::Skip,
+            thread: RtThreadConfig::default(),
+            lock_memory: true,
+            ring_capacity: 8192,
+            stop_timeout: Duration::from_secs(5),
+            out_dir: None,
+            supervisor: SupervisorConfig::from_env(),
+        }
+    }
+}
+
+/// A formatter for runs without telemetry file.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Discard;
+
+impl<R> RecordFormatter<R> for Discard {
+    fn record(&mut self, _record: &R, _out: &mut dyn std::io::Write) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Where the telemetry goes: [`Telemetry::to_file`] or [`Telemetry::none`].
+#[derive(Debug)]
+pub struct Telemetry<F> {
+    inner: Option<(LoggerConfig, F)>,
+}
+
+impl<F> Telemetry<F> {
+    /// Records to `logger.path` through `formatter`.
+    pub fn to_file(logger: LoggerConfig, formatter: F) -> Self {
+        Self {
+            inner: Some((logger, formatter)),
+        }
+    }
+}
+
+impl Telemetry<Discard> {
+    /// No telemetry: no ring, no logger thread; records are ignored.
+    pub fn none() -> Self {
+        Self { inner: None }
+    }
+}
+
+/// What the control thread hands back.
+#[derive(Debug)]
+pub struct LoopResult<W> {
+    pub work: W,
+    pub exit: LoopExit,
+    pub cycles: u64,
+    pub timer: TimerCounters,
+    pub wake: LatencyHistogram,
+    pub compute: LatencyHistogram,
+    pub thread: RtThreadInfo,
+    /// First deadline to the end of the last cycle, ns.
+    pub duration_ns: i64,
+    pub stop_requests: u32,
+    pub telemetry_pushed: u64,
+}
+
+/// Everything a finished run produced.
+#[derive(Debug)]
+pub struct RunOutput<W> {
+    /// The work, given back (its final state).
+    pub work: W,
+    pub exit: LoopExit,
+    pub stats: RtStats,
+    /// `rt-stats.json`, when [`RtConfig::out_dir`] is set.
+    pub stats_path: Option<PathBuf>,
+    pub logger: Option<LoggerReport>,
+    pub supervisor: SupervisorReport,
+    /// The full histograms (the stats hold their summaries).
+    pub wake: LatencyHistogram,
+    pub compute: LatencyHistogram,
+}
+
+/// A run in progress (see [`start_periodic`]).
+#[derive(Debug)]
+pub struct PeriodicRun<W: CycleWork> {
+    control: JoinHandle<Result<LoopResult<W>, RtError>>,
+    logger: Option<logger::LoggerHandle>,
+    supervisor: supervisor::SupervisorHandle,
+    heartbeat: Arc<Heartbeat>,
+    drop_counter: Option<Arc<std::sync::atomic::AtomicU64>>,
+    cfg: RtConfig,
+    memory_locked: bool,
+}
+
+impl<W: CycleWork> PeriodicRun<W> {
+    /// The heartbeat the control thread writes.
+    pub fn heartbeat(&self) -> &Arc<Heartbeat> {
+        &self.heartbeat
+    }
+
+    /// Telemetry records dropped so far.
+    pub fn telemetry_dropped(&self) -> u64 {
+        self.drop_counter
+            .as_ref()
+            .map_or(0, |c| c.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// Whether the control thread has ended.
+    pub fn is_finished(&self) -> bool {
+        self.control.is_finished()
+    }
+
+    /// Waits for the loop to end, then stops the logger and the supervisor, writes
+    /// `rt-stats.json` (if `out_dir`) and logs the summary line.
+    pub fn wait(self) -> Result<RunOutput<W>, RtError> {
+        let control = self
+            .control
+            .join()
+            .map_err(|_| RtError::Panicked("control".into()))
+            .and_then(|r| r);
+        // Stop the helpers whatever happened to the control thread.
+        let logger = self.logger.map(|l| l.stop());
+        let supervisor = self.supervisor.stop();
+        let res = control?;
+        let logger = logger.transpose()?;
+        let supervisor = supervisor?;
+        let dropped = self
+            .drop_counter
+            .as_ref()
+            .map_or(0, |c| c.load(std::sync::atomic::Ordering::Relaxed));
+        let stats = RtStats::new(
+            stats::StatsInputs {
+                rate_hz: self.cfg.rate_hz,
+                cycles: res.cycles,
+                timer: res.timer,
+                policy: self.cfg.overrun,
+                telemetry_dropped: dropped,
+                telemetry_written: logger.as_ref().map(|l| l.written),
+                thread: res.thread,
+                memory_locked: self.memory_locked,
+                duration_s: res.duration_ns as f64 * 1e-9,
+                exit: res.exit.as_str(),
+                stop_requests: res.stop_requests,
+            },
+            res.wake.summary(),
+            res.compute.summary(),
+        );
+        let stats_path = match &self.cfg.out_dir {
+            Some(dir) => Some(stats.write_atomic(dir)?),
+            None => None,
+        };
+        tracing::info!("{}", stats.summary_line());
+        Ok(RunOutput {
+            work: res.work,
+            exit: res.exit,
+            stats,
+            stats_path,
+            logger,
+            supervisor,
+            wake: res.wake,
+            compute: res.compute,
+        })
+    }
+}
+
+/// Locks memory, starts the logger, the supervisor and the control thread, and returns at
+/// once. `stop` is the counter from [`install_stop_handler`] (or [`StopRequests::new`]).
+pub fn start_periodic<W, F>(
+    cfg: &RtConfig,
+    work: W,
+    telemetry: Telemetry<F>,
+    stop: Arc<StopRequests>,
+) -> Result<PeriodicRun<W>, RtError>
+where
+    W: CycleWork,
+    F: RecordFormatter<W::Record> + 'static,
+{
+    let timer = PeriodicTimer::from_rate_hz(cfg.rate_hz, cfg.overrun)?;
+    if cfg.ring_capacity == 0 {
+        return Err(RtError::Config(
+            "the telemetry ring needs a capacity ≥ 1".into(),
+        ));
+    }
+    let mut memory_locked = false;
+    if cfg.lock_memory {
+        match privileges::lock_memory() {
+            Ok(m) => {
+                memory_locked = true;
+                tracing::debug!(
+                    "memory locked: {} MiB now, RLIMIT_MEMLOCK {}, CAP_IPC_LOCK {}",
+                    m.locked_bytes >> 20,
+                    m.limit,
+                    m.cap_ipc_lock
+                );
+            }
+            Err(e) if cfg.thread.mode == RtMode::Required => return Err(e),
+            Err(e) => tracing::warn!(
+                "!!! {e}; continuing with memory NOT locked (page faults possible) !!!"
+            ),
+        }
+    }
+    let (producer, logger) = match telemetry.inner {
+        Some((lcfg, fmt)) => {
+            let (tx, rx) = telemetry_ring::<W::Record>(cfg.ring_capacity);
+            let handle = logger::spawn_logger(lcfg, rx, fmt)?;
+            (Some(tx), Some(handle))
+        }
+        None => (None, None),
+    };
+    let drop_counter = producer.as_ref().map(TelemetryProducer::drop_counter);
+    let heartbeat = Heartbeat::new();
+    let supervisor =
+        match supervisor::spawn_supervisor(Arc::clone(&heartbeat), cfg.supervisor.clone()) {
+            Ok(s) => s,
+            Err(e) => {
+                if let Some(l) = logger {
+                    let _ = l.stop();
+                }
+                return Err(e);
+            }
+        };
+    // Allocated here, moved into the control thread: nothing to allocate there.
+    let state = LoopState {
+        timer,
+        work,
+        producer,
+        heartbeat: Arc::clone(&heartbeat),
+        stop,
+        wake: LatencyHistogram::new(),
+        compute: LatencyHistogram::new(),
+        stop_timeout_ns: i64::try_from(cfg.stop_timeout.as_nanos()).unwrap_or(i64::MAX),
+    };
+    let control = match thread::spawn_rt(&cfg.thread, move |info| state.run(info)) {
+        Ok(c) => c,
+        Err(e) => {
+            if let Some(l) = logger {
+                let _ = l.stop();
+            }
+            let _ = supervisor.stop();
+            return Err(e);
+        }
+    };
+    Ok(PeriodicRun {
+        control,
+        logger,
+        supervisor,
+        heartbeat,
+        drop_counter,
+        cfg: cfg.clone(),
+        memory_locked,
+    })
+}
+
+/// [`start_periodic`] then [`PeriodicRun::wait`]: runs the loop to its end.
+pub fn run_periodic<W, F>(
+    cfg: &RtConfig,
+    work: W,
+    telemetry: Telemetry<F>,
+    stop: Arc<StopRequests>,
+) -> Result<RunOutput<W>, RtError>
+where
+    W: CycleWork,
+    F: RecordFormatter<W::Record> + 'static,
+{
+    start_periodic(cfg, work, telemetry, stop)?.wait()
+}
+
+/// Everything the control thread owns.
+struct LoopState<W: CycleWork> {
+    timer: PeriodicTimer,
+    work: W,
+    producer: Option<TelemetryProducer<W::Record>>,
+    heartbeat: Arc<Heartbeat>,
+    stop: Arc<StopRequests>,
+    wake: LatencyHistogram,
+    compute: LatencyHistogram,
+    stop_timeout_ns: i64,
+}
+
+impl<W: CycleWork> LoopState<W> {
+    /// The control thread's body, after the real-time set-up.
+    fn run(mut self, info: RtThreadInfo) -> LoopResult<W> {
+        self.work.on_start(&info);
+        let period_ns = self.timer.period_ns();
+        let mut cycle = 0u64;
+        let mut first_stop_ns: Option<i64> = None;
+        let mut stop_requests: u32;
+        self.timer.start();
+        let first_deadline = self.timer.next_deadline_ns();
+        let mut t_end: i64;
+        // ---- hot path: no allocation, lock, formatting, logging or panic below ----
+        let exit = loop {
+            let wake = self.timer.wait();
+            let t0 = monotonic_ns();
+            stop_requests = self.stop.count();
+            let ctx = CycleContext {
+                cycle,
+                deadline_ns: wake.deadline_ns,
+                wake_latency_ns: wake.latency_ns,
+                period_ns,
+                overrun: wake.overrun,
+                skipped_periods: wake.skipped,
+                stop_requests,
+            };
+            let out = self.work.cycle(&ctx);
+            let t1 = monotonic_ns();
+            t_end = t1;
+            self.wake.record(wake.latency_ns);
+            self.compute.record(t1 - t0);
+            if let (Some(p), Some(r)) = (self.producer.as_mut(), out.record) {
+                p.push(r);
+            }
+            cycle += 1;
+            self.heartbeat.beat(cycle, out.state);
+            if out.next == Next::Stop {
+                break LoopExit::Completed;
+            }
+            if stop_requests >= 2 {
+                break LoopExit::ImmediateStop;
+            }
+            if stop_requests == 1 {
+                let since = *first_stop_ns.get_or_insert(t1);
+                if t1 - since > self.stop_timeout_ns {
+                    break LoopExit::StopTimeout;
+                }
+            }
+        };
+        // ---- end of the hot path ----
+        self.heartbeat.finish();
+        self.work.on_exit(exit);
+        let telemetry_pushed = self.producer.as_ref().map_or(0, TelemetryProducer::pushed);
+        // Dropping the producer lets the logger see the ring abandoned.
+        drop(self.producer);
+        LoopResult {
+            work: self.work,
+            exit,
+            cycles: cycle,
+            timer: self.timer.counters(),
+            wake: self.wake,
+            compute: self.compute,
+            thread: info,
+            duration_ns: t_end - first_deadline,
+            stop_requests,
+            telemetry_pushed,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    #[derive(Debug)]
+    struct Counter {
+        n: u64,
+        started: bool,
+        exit: Option<LoopExit>,
+        saw_stop: Option<u64>,
+    }
+
+    impl Counter {
+        fn new(n: u64) -> Self {
+            Self {
+                n,
+                started: false,
+                exit: None,
+                saw_stop: None,
+            }
+        }
+    }
+
+    impl CycleWork for Counter {
+        type Record = (u64, i64);
+        fn on_start(&mut self, _t: &RtThreadInfo) {
+            self.started = true;
+        }
+        fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<(u64, i64)> {
+            if ctx.stop_requests > 0 && self.saw_stop.is_none() {
+                self.saw_stop = Some(ctx.cycle);
+            }
+            let rec = Some((ctx.cycle, ctx.wake_latency_ns));
+            if ctx.cycle + 1 >= self.n {
+                CycleOutcome::stop(RunState::Disabled, rec)
+            } else {
+                CycleOutcome::cont(RunState::Running, rec)
+            }
+        }
+        fn on_exit(&mut self, exit: LoopExit) {
+            self.exit = Some(exit);
+        }
+    }
+
+    fn test_cfg(dir: Option<PathBuf>) -> RtConfig {
+        RtConfig {
+            rate_hz: 2_000.0,
+            thread: RtThreadConfig {
+                mode: RtMode::BestEffort,
+                priority: 20,
+                stack_size: 512 * 1024,
+                prefault_bytes: 128 * 1024,
+                ..RtThreadConfig::default()
+            },
+            lock_memory: false,
+            out_dir: dir,
+            supervisor: SupervisorConfig {
+                enabled: false,
+                ..SupervisorConfig::from_env()
+            },
+            ..RtConfig::default()
+        }
+    }
+
+    #[test]
+    fn runs_n_cycles_logs_them_and_writes_stats() {
+        let dir = std::env::temp_dir().join(format!("dualv-rt-run-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("telemetry.csv");
+        let fmt =
+            fn_formatter(|r: &(u64, i64), out: &mut dyn Write| writeln!(out, "{},{}", r.0, r.1));
+        let out = run_periodic(
+            &test_cfg(Some(dir.clone())),
+            Counter::new(500),
+            Telemetry::to_file(LoggerConfig::new(&path), fmt),
+            StopRequests::new(),
+        )
+        .expect("run");
+        assert_eq!(out.exit, LoopExit::Completed);
+        assert!(out.work.started);
+        assert_eq!(out.work.exit, Some(LoopExit::Completed));
+        assert_eq!(out.stats.cycles, 500);
+        assert_eq!(out.stats.wake_latency_us.count, 500);
+        assert_eq!(out.stats.compute_us.count, 500);
+        assert_eq!(out.logger.as_ref().map(|l| l.written), Some(500));
+        assert_eq!(out.stats.telemetry_written, Some(500));
+        assert_eq!(out.stats.telemetry_dropped, 0);
+        // 500 cycles at 2 kHz: ~0.25 s on an absolute schedule.
+        assert!(
+            out.stats.duration_s > 0.2 && out.stats.duration_s < 2.0,
+            "{}",
+            out.stats.duration_s
+        );
+        let text = std::fs::read_to_string(&path).expect("telemetry");
+        assert_eq!(text.lines().count(), 500);
+        assert!(text.starts_with("0,"));
+        let stats: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("rt-stats.json")).expect("stats"))
+                .expect("json");
+        assert_eq!(stats["cycles"], 500);
+        assert_eq!(stats["exit"], "completed");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn controlled_stop_is_seen_by_the_work_and_times_out() {
+        let stop = StopRequests::new();
+        let mut cfg = test_cfg(None);
+        cfg.stop_timeout = Duration::from_millis(50);
+        let run = start_periodic(
+            &cfg,
+            Counter::new(u64::MAX),
+            Telemetry::none(),
+            Arc::clone(&stop),
+        )
+        .expect("start");
+        while run.heartbeat().cycles() < 20 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        stop.request();
+        let out = run.wait().expect("run");
+        // The work ignores the request: the loop ends on its own after the timeout.
+        assert_eq!(out.exit, LoopExit::StopTimeout);
+        assert_eq!(out.work.exit, Some(LoopExit::StopTimeout));
+        assert!(out.work.saw_stop.is_some());
+        assert_eq!(out.stats.stop_requests, 1);
+    }
+
+    #[test]
+    fn immediate_stop_ends_after_one_cycle() {
+        let stop = StopRequests::new();
+        let run = start_periodic(
+            &test_cfg(None),
+            Counter::new(u64::MAX),
+            Telemetry::none(),
+            Arc::clone(&stop),
+        )
+        .expect("start");
+        while run.heartbeat().cycles() < 5 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        stop.request();
+        stop.request();
+        let out = run.wait().expect("run");
+        assert_eq!(out.exit, LoopExit::ImmediateStop);
+        let seen = out.work.saw_stop.expect("saw the stop");
+        assert!(
+            out.stats.cycles <= seen + 2,
+            "ended {} cycles after the stop",
+            out.stats.cycles - seen
+        );
+    }
+
+    #[test]
+    fn bad_rate_is_refused_before_anything_starts() {
+        let mut cfg = test_cfg(None);
+        cfg.rate_hz = 0.0;
+        let e = run_periodic(
+            &cfg,
+            Counter::new(1),
+            Telemetry::none(),
+            StopRequests::new(),
+        )
+        .expect_err("rate 0");
+        assert!(matches!(e, RtError::Config(_)), "{e}");
+    }
+}
