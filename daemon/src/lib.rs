@@ -6,7 +6,7 @@ pub mod control;
 pub mod offline;
 pub mod progress;
 pub mod realtime;
-pub mod run_cmd;
 #[allow(dead_code)]
 pub mod rt;
+pub mod run_cmd;
 pub mod setup;

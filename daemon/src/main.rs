@@ -225,10 +225,23 @@ fn simulate(
     let m = &result.metrics;
     println!(
         "{} {} {}: RMS_exy {:.4} mm, RMS_eθ {:.4} deg, E {:.4e} N·m (summed at {} Hz), mean |τ| {:.3} N·m, m̂ {:.3} kg, Î {:.5} kg·m², {:.0}× real time",
-        m.law, m.scenario, m.gains, m.rms_exy_mm, m.rms_etheta_deg, m.energy_nm, m.energy_summed_at_hz,
-        m.mean_abs_torque_nm, m.m_tp_hat_final, m.i_tp_hat_final, m.realtime_factor
+        m.law,
+        m.scenario,
+        m.gains,
+        m.rms_exy_mm,
+        m.rms_etheta_deg,
+        m.energy_nm,
+        m.energy_summed_at_hz,
+        m.mean_abs_torque_nm,
+        m.m_tp_hat_final,
+        m.i_tp_hat_final,
+        m.realtime_factor
     );
-    println!("wrote {}/telemetry.csv and {}/metrics.json", out.display(), out.display());
+    println!(
+        "wrote {}/telemetry.csv and {}/metrics.json",
+        out.display(),
+        out.display()
+    );
     Ok(())
 }
 
@@ -243,17 +256,26 @@ fn compare(
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = duration.unwrap_or_else(|| trajectory.duration_s());
     if !(duration_s > 0.0 && duration_s.is_finite()) {
-        return Err(format!("--duration must be a positive number of seconds, got {duration_s}"));
+        return Err(format!(
+            "--duration must be a positive number of seconds, got {duration_s}"
+        ));
     }
     let opts = dualvd::offline::compare::CompareOptions {
         duration_s,
         out_dir: out,
-        jobs: jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)),
+        jobs: jobs.unwrap_or_else(|| {
+            std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1)
+        }),
         telemetry_every: 10,
         keep_telemetry,
     };
     let report = dualvd::offline::compare::run_compare(&cfg, &opts)?;
-    println!("wrote {} (SIMULATION: simulated plant, no hardware)", report.display());
+    println!(
+        "wrote {} (SIMULATION: simulated plant, no hardware)",
+        report.display()
+    );
     Ok(())
 }
 
@@ -265,12 +287,26 @@ fn parse_pose(text: &str) -> Result<dualv_controller::Pose, String> {
         .map_err(|_| format!("--mock-start-pose expects x_m,y_m,theta_deg, got `{text}`"))?;
     match v.as_slice() {
         [x, y, t] => Ok(dualv_controller::Pose::new(*x, *y, t.to_radians())),
-        _ => Err(format!("--mock-start-pose expects three numbers x_m,y_m,theta_deg, got `{text}`")),
+        _ => Err(format!(
+            "--mock-start-pose expects three numbers x_m,y_m,theta_deg, got `{text}`"
+        )),
     }
 }
 
 fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Result<u8, String> {
-    let Command::Run { config, drive, law, gains, scenario, duration, no_rt, mock_start_pose, inject_fault, out } = command else {
+    let Command::Run {
+        config,
+        drive,
+        law,
+        gains,
+        scenario,
+        duration,
+        no_rt,
+        mock_start_pose,
+        inject_fault,
+        out,
+    } = command
+    else {
         return Err("not a run command".into());
     };
     let cfg = load_config(config.as_ref())?;
@@ -282,7 +318,10 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
         out_dir: out,
         no_rt,
         mock_start_pose: parse_pose(&mock_start_pose)?,
-        inject: inject_fault.as_deref().map(dualvd::run_cmd::InjectedFault::parse).transpose()?,
+        inject: inject_fault
+            .as_deref()
+            .map(dualvd::run_cmd::InjectedFault::parse)
+            .transpose()?,
     };
     match drive {
         DriveKind::Mock => dualvd::run_cmd::run_mock(&cfg, &opts, stop),

@@ -44,6 +44,7 @@ pub struct ControlWork<D: Drive> {
     stop_seen: bool,
     last_torque: Joints,
     sabotage: Arc<LawSabotage>,
+    simulated_time: bool,
     pub fault: Option<FaultEvent>,
     /// Cycles spent in each phase, for the report.
     pub running_cycles: u64,
@@ -59,6 +60,7 @@ impl<D: Drive> ControlWork<D> {
         sabotage: Arc<LawSabotage>,
     ) -> Self {
         Self {
+            simulated_time: drive.steps_simulated_time(),
             drive,
             step,
             sequencer,
@@ -78,7 +80,13 @@ impl<D: Drive> ControlWork<D> {
     }
 
     /// Zero torque, drives disabled, reason kept: the same cycle as the detection.
-    fn enter_fault(&mut self, cycle: u64, t_s: f64, reason: FaultReason, record: &mut TelemetryRecord) {
+    fn enter_fault(
+        &mut self,
+        cycle: u64,
+        t_s: f64,
+        reason: FaultReason,
+        record: &mut TelemetryRecord,
+    ) {
         let _ = self.drive.write(&[0.0; AXES]);
         let _ = self.drive.disable();
         self.last_torque = Joints::zeros();
@@ -97,13 +105,26 @@ impl<D: Drive> ControlWork<D> {
     }
 }
 
+impl<D: Drive> Drop for ControlWork<D> {
+    /// Whatever happens to the loop (even a real-time set-up that failed before the first
+    /// cycle), the drives do not stay enabled.
+    fn drop(&mut self) {
+        let _ = self.drive.disable();
+    }
+}
+
 impl<D: Drive + 'static> CycleWork for ControlWork<D> {
     type Record = TelemetryRecord;
 
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
         let started_ns = monotonic_ns();
         let first = *self.first_deadline_ns.get_or_insert(ctx.deadline_ns);
-        let t_s = (ctx.deadline_ns - first) as f64 * 1e-9;
+        let t_s = if self.simulated_time {
+            // The mock plant moved one period per executed cycle, stalls or not.
+            ctx.cycle as f64 * ctx.period_ns as f64 * 1e-9
+        } else {
+            (ctx.deadline_ns - first) as f64 * 1e-9
+        };
         let mut record = TelemetryRecord {
             cycle: ctx.cycle,
             t_s,

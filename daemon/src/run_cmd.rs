@@ -12,7 +12,9 @@ use crate::control::sequencer::{SequenceTiming, Sequencer};
 use crate::control::{ControlStep, TelemetryRecord};
 use crate::offline::files::prepare_output_dir;
 use crate::realtime::{ControlWork, LawSabotage};
-use crate::rt::{self, LoggerConfig, RecordFormatter, RtConfig, RtMode, RtThreadConfig, StopRequests, Telemetry};
+use crate::rt::{
+    self, LoggerConfig, RecordFormatter, RtConfig, RtMode, RtThreadConfig, StopRequests, Telemetry,
+};
 use crate::setup::{self, Scenario};
 
 /// Exit status of a run that ended in `Fault` (the unit does not auto-restart on it:
@@ -52,7 +54,9 @@ impl InjectedFault {
                 ));
             }
         };
-        let at: f64 = at.parse().map_err(|_| format!("--inject-fault: `{at}` is not a time in seconds"))?;
+        let at: f64 = at
+            .parse()
+            .map_err(|_| format!("--inject-fault: `{at}` is not a time in seconds"))?;
         if !(at >= 0.0 && at.is_finite()) {
             return Err(format!("--inject-fault: time must be >= 0 s, got {at}"));
         }
@@ -81,9 +85,18 @@ impl RecordFormatter<TelemetryRecord> for CsvTelemetry {
     fn header(&mut self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
         TelemetryRecord::write_header(out, true)
     }
-    fn record(&mut self, record: &TelemetryRecord, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+    fn record(
+        &mut self,
+        record: &TelemetryRecord,
+        out: &mut dyn std::io::Write,
+    ) -> std::io::Result<()> {
         if record.fault != 0 {
-            tracing::error!(cycle = record.cycle, t_s = record.t_s, code = record.fault, "FAULT recorded in telemetry: torque zero, drives disabled");
+            tracing::error!(
+                cycle = record.cycle,
+                t_s = record.t_s,
+                code = record.fault,
+                "FAULT recorded in telemetry: torque zero, drives disabled"
+            );
         }
         record.write_csv(out, true)
     }
@@ -95,11 +108,17 @@ pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Res
     let rate_hz = cfg.control.rate_hz;
     let kin = setup::kinematics(cfg)?;
     let params = setup::plant_params(cfg, opts.scenario);
-    let plant = Plant::new(kin, params, rate_hz, opts.mock_start_pose)
-        .map_err(|e| format!("mock start pose {:?} is not reachable: {e}", opts.mock_start_pose))?;
+    let plant = Plant::new(kin, params, rate_hz, opts.mock_start_pose).map_err(|e| {
+        format!(
+            "mock start pose {:?} is not reachable: {e}",
+            opts.mock_start_pose
+        )
+    })?;
     let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
     let injector = drive.fault_injector();
-    tracing::warn!("drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven");
+    tracing::warn!(
+        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
+    );
     run_on_drive(cfg, opts, drive, stop, Some(injector))
 }
 
@@ -116,20 +135,34 @@ pub fn run_on_drive<D: Drive + 'static>(
         Some(l) => l,
         None => cfg.law().map_err(|e| e.to_string())?,
     };
-    let gains = opts.gains.clone().unwrap_or_else(|| cfg.control.gains.clone());
+    let gains = opts
+        .gains
+        .clone()
+        .unwrap_or_else(|| cfg.control.gains.clone());
     // The robot never runs a gain set the linearised joint loop says is unstable at this rate.
-    let stability = cfg.check_gain_stability(&gains, law).map_err(|e| e.to_string())?;
-    tracing::info!("gain set {gains} at {rate_hz} Hz: spectral radius {:.5} (stable)", stability.spectral_radius);
+    let stability = cfg
+        .check_gain_stability(&gains, law)
+        .map_err(|e| e.to_string())?;
+    tracing::info!(
+        "gain set {gains} at {rate_hz} Hz: spectral radius {:.5} (stable)",
+        stability.spectral_radius
+    );
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
     if !(run_s > 0.0 && run_s.is_finite()) {
-        return Err(format!("--duration must be a positive number of seconds, got {run_s}"));
+        return Err(format!(
+            "--duration must be a positive number of seconds, got {run_s}"
+        ));
     }
 
-    drive.enable().map_err(|e| format!("cannot enable the drives: {e}"))?;
-    let first = drive.read().map_err(|e| format!("first drive reading failed: {e}"))?;
+    drive
+        .enable()
+        .map_err(|e| format!("cannot enable the drives: {e}"))?;
+    let first = drive
+        .read()
+        .map_err(|e| format!("first drive reading failed: {e}"))?;
     let measured = kin
         .forward(&Joints::from(first.position_rad))
         .map_err(|e| format!("the measured joints have no forward kinematics: {e}"))?;
@@ -151,10 +184,18 @@ pub fn run_on_drive<D: Drive + 'static>(
     );
     let sabotage = Arc::new(LawSabotage::default());
     let step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
-    let work = ControlWork::new(drive, step, sequencer, rt_cfg.telemetry_every, Arc::clone(&sabotage));
+    let work = ControlWork::new(
+        drive,
+        step,
+        sequencer,
+        rt_cfg.telemetry_every,
+        Arc::clone(&sabotage),
+    );
 
     let mode = if opts.no_rt {
-        tracing::warn!("!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!");
+        tracing::warn!(
+            "!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!"
+        );
         RtMode::BestEffort
     } else {
         RtMode::Required
@@ -177,10 +218,20 @@ pub fn run_on_drive<D: Drive + 'static>(
         out_dir: Some(opts.out_dir.clone()),
         ..RtConfig::default()
     };
-    let telemetry = Telemetry::to_file(LoggerConfig::new(opts.out_dir.join("telemetry.csv")), CsvTelemetry);
+    let telemetry = Telemetry::to_file(
+        LoggerConfig::new(opts.out_dir.join("telemetry.csv")),
+        CsvTelemetry,
+    );
     let run = rt::start_periodic(&rt, work, telemetry, stop).map_err(|e| e.to_string())?;
     if let Some((fault, at)) = opts.inject {
-        spawn_injection(fault, at, injector, sabotage, run.heartbeat().clone(), rate_hz);
+        spawn_injection(
+            fault,
+            at,
+            injector,
+            sabotage,
+            run.heartbeat().clone(),
+            rate_hz,
+        );
     }
     let output = run.wait().map_err(|e| e.to_string())?;
     report(&output.work, &opts.out_dir, output.stats.summary_line())
@@ -205,7 +256,9 @@ fn spawn_injection(
             }
             tracing::warn!("injecting {fault:?} at cycle {}", heartbeat.cycles());
             match (fault, injector) {
-                (InjectedFault::NanTorque, _) => sabotage.nan_torque.store(true, std::sync::atomic::Ordering::Relaxed),
+                (InjectedFault::NanTorque, _) => sabotage
+                    .nan_torque
+                    .store(true, std::sync::atomic::Ordering::Relaxed),
                 (InjectedFault::DriveFault, Some(i)) => i.drive_fault(0, 0x2310),
                 (InjectedFault::EncoderJump, Some(i)) => i.encoder_jump(1, 50_000),
                 (InjectedFault::Silent, Some(i)) => i.go_silent(2),
@@ -219,13 +272,26 @@ fn report<D: Drive>(work: &ControlWork<D>, out_dir: &Path, summary: String) -> R
     println!("{summary}");
     match work.fault {
         Some(f) => {
-            tracing::error!("FAULT at cycle {} (t = {:.4} s): {}", f.cycle, f.t_s, f.reason);
-            println!("FAULT at cycle {} (t = {:.4} s): {}", f.cycle, f.t_s, f.reason);
+            tracing::error!(
+                "FAULT at cycle {} (t = {:.4} s): {}",
+                f.cycle,
+                f.t_s,
+                f.reason
+            );
+            println!(
+                "FAULT at cycle {} (t = {:.4} s): {}",
+                f.cycle, f.t_s, f.reason
+            );
             println!("telemetry and rt-stats.json in {}", out_dir.display());
             Ok(EXIT_FAULT)
         }
         None => {
-            println!("ended {} after {} running cycles; telemetry and rt-stats.json in {}", work.state().as_str(), work.running_cycles, out_dir.display());
+            println!(
+                "ended {} after {} running cycles; telemetry and rt-stats.json in {}",
+                work.state().as_str(),
+                work.running_cycles,
+                out_dir.display()
+            );
             Ok(0)
         }
     }

@@ -8,7 +8,9 @@ use dualv_drivers::PlantParams;
 use crate::control::SafetyLimits;
 
 /// The plant's scenario (spec §5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, clap::ValueEnum, serde::Serialize,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Scenario {
     /// Scenario 1: the plate alone.
@@ -61,8 +63,16 @@ pub fn safety_limits(cfg: &Config) -> SafetyLimits {
         torque_nm: l.torque_nm,
         joint_min_rad: l.joint_min_deg.map(f64::to_radians),
         joint_max_rad: l.joint_max_deg.map(f64::to_radians),
-        workspace_min: [l.workspace_x_m[0], l.workspace_y_m[0], l.workspace_theta_deg[0].to_radians()],
-        workspace_max: [l.workspace_x_m[1], l.workspace_y_m[1], l.workspace_theta_deg[1].to_radians()],
+        workspace_min: [
+            l.workspace_x_m[0],
+            l.workspace_y_m[0],
+            l.workspace_theta_deg[0].to_radians(),
+        ],
+        workspace_max: [
+            l.workspace_x_m[1],
+            l.workspace_y_m[1],
+            l.workspace_theta_deg[1].to_radians(),
+        ],
         following_error_rad: l.following_error_deg.to_radians(),
         encoder_consistency_m: l.encoder_consistency_mm * 1e-3,
     }
@@ -75,11 +85,22 @@ pub fn kinematics(cfg: &Config) -> Result<Kinematics, String> {
 }
 
 /// A controller for `law` with the named gain set.
-pub fn controller(cfg: &Config, law: LawKind, gains: &str, rate_hz: f64) -> Result<Controller, String> {
+pub fn controller(
+    cfg: &Config,
+    law: LawKind,
+    gains: &str,
+    rate_hz: f64,
+) -> Result<Controller, String> {
     let gains = cfg.gain_set(gains).map_err(|e| e.to_string())?;
     let settings = LawSettings {
         rate_hz,
         ..cfg.law_settings()
     };
-    Ok(Controller::new(law, gains, settings, cfg.nominal_model(), kinematics(cfg)?))
+    Ok(Controller::new(
+        law,
+        gains,
+        settings,
+        cfg.nominal_model(),
+        kinematics(cfg)?,
+    ))
 }

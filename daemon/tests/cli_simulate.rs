@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn dualvd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dualvd")).args(args).output().expect("dualvd runs")
+    Command::new(env!("CARGO_BIN_EXE_dualvd"))
+        .args(args)
+        .output()
+        .expect("dualvd runs")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -21,27 +24,84 @@ fn stderr(o: &Output) -> String {
 #[test]
 fn a_short_simulation_writes_telemetry_and_metrics_with_the_documented_columns() {
     let dir = temp_dir("ok");
-    let out = dualvd(&["simulate", "--law", "rise", "--scenario", "payload", "--gains", "paper", "--duration", "0.5", "--out", dir.to_str().expect("utf8")]);
+    let out = dualvd(&[
+        "simulate",
+        "--law",
+        "rise",
+        "--scenario",
+        "payload",
+        "--gains",
+        "paper",
+        "--duration",
+        "0.5",
+        "--out",
+        dir.to_str().expect("utf8"),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    assert!(stderr(&out).contains("SIMULATION"), "the output says it is simulated");
+    assert!(
+        stderr(&out).contains("SIMULATION"),
+        "the output says it is simulated"
+    );
     let csv = std::fs::read_to_string(dir.join("telemetry.csv")).expect("telemetry");
     let header = csv.lines().next().expect("header");
     let columns: Vec<&str> = header.split(',').collect();
-    for want in ["t_s", "x_m", "y_m", "theta_rad", "xd_m", "yd_m", "thetad_rad", "q1_rad", "q4_rad", "qd1_rad", "qd4_rad", "tau1_nm", "tau4_nm", "m_tp_hat", "i_tp_hat"] {
+    for want in [
+        "t_s",
+        "x_m",
+        "y_m",
+        "theta_rad",
+        "xd_m",
+        "yd_m",
+        "thetad_rad",
+        "q1_rad",
+        "q4_rad",
+        "qd1_rad",
+        "qd4_rad",
+        "tau1_nm",
+        "tau4_nm",
+        "m_tp_hat",
+        "i_tp_hat",
+    ] {
         assert!(columns.contains(&want), "column {want} in {header}");
     }
     // 0.5 s at 10 kHz, one row every 10 samples by default.
     assert_eq!(csv.lines().count(), 1 + 500);
-    assert!(csv.lines().skip(1).all(|l| l.split(',').count() == columns.len()));
-    let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).expect("metrics")).expect("json");
-    for key in ["law", "scenario", "gains", "duration_s", "rate_hz", "samples", "telemetry_every", "rms_exy_mm", "rms_etheta_deg", "energy_nm", "mean_abs_torque_nm", "m_tp_hat_final", "i_tp_hat_final", "m_tp_true_lumped", "i_tp_true_lumped", "wall_s", "realtime_factor"] {
+    assert!(
+        csv.lines()
+            .skip(1)
+            .all(|l| l.split(',').count() == columns.len())
+    );
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).expect("metrics"))
+            .expect("json");
+    for key in [
+        "law",
+        "scenario",
+        "gains",
+        "duration_s",
+        "rate_hz",
+        "samples",
+        "telemetry_every",
+        "rms_exy_mm",
+        "rms_etheta_deg",
+        "energy_nm",
+        "mean_abs_torque_nm",
+        "m_tp_hat_final",
+        "i_tp_hat_final",
+        "m_tp_true_lumped",
+        "i_tp_true_lumped",
+        "wall_s",
+        "realtime_factor",
+    ] {
         assert!(metrics.get(key).is_some(), "metrics.json has {key}");
     }
     assert_eq!(metrics["law"], "rise");
     assert_eq!(metrics["scenario"], "payload");
     assert_eq!(metrics["samples"], 5000);
     assert!((metrics["m_tp_true_lumped"].as_f64().expect("number") - 2.8).abs() < 1e-9);
-    assert!(!dir.join("metrics.json.partial").exists() && !dir.join("telemetry.csv.partial").exists());
+    assert!(
+        !dir.join("metrics.json.partial").exists() && !dir.join("telemetry.csv.partial").exists()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -49,8 +109,14 @@ fn assert_refused(args: &[&str], dir: &Path, expect: &str) {
     let out = dualvd(args);
     assert!(!out.status.success(), "{args:?} must fail");
     let err = stderr(&out);
-    assert!(err.contains(expect), "{args:?}: stderr should mention `{expect}`:\n{err}");
-    assert!(!dir.join("metrics.json").exists(), "no metrics.json after a refused run");
+    assert!(
+        err.contains(expect),
+        "{args:?}: stderr should mention `{expect}`:\n{err}"
+    );
+    assert!(
+        !dir.join("metrics.json").exists(),
+        "no metrics.json after a refused run"
+    );
     assert!(!dir.join("metrics.json.partial").exists());
 }
 
@@ -58,25 +124,76 @@ fn assert_refused(args: &[&str], dir: &Path, expect: &str) {
 fn bad_input_is_refused_with_a_clear_message_and_no_metrics() {
     let dir = temp_dir("bad");
     let d = dir.to_str().expect("utf8");
-    assert_refused(&["simulate", "--duration", "0", "--out", d], &dir, "--duration must be a positive");
-    assert_refused(&["simulate", "--duration", "-3", "--out", d], &dir, "--duration must be a positive");
-    assert_refused(&["simulate", "--law", "lqr", "--out", d], &dir, "invalid value 'lqr'");
-    assert_refused(&["simulate", "--scenario", "heavy", "--out", d], &dir, "invalid value 'heavy'");
-    assert_refused(&["simulate", "--gains", "stiff", "--duration", "0.1", "--out", d], &dir, "stiff");
+    assert_refused(
+        &["simulate", "--duration", "0", "--out", d],
+        &dir,
+        "--duration must be a positive",
+    );
+    assert_refused(
+        &["simulate", "--duration=-3", "--out", d],
+        &dir,
+        "--duration must be a positive",
+    );
+    assert_refused(
+        &["simulate", "--law", "lqr", "--out", d],
+        &dir,
+        "invalid value 'lqr'",
+    );
+    assert_refused(
+        &["simulate", "--scenario", "heavy", "--out", d],
+        &dir,
+        "invalid value 'heavy'",
+    );
+    assert_refused(
+        &[
+            "simulate",
+            "--gains",
+            "stiff",
+            "--duration",
+            "0.1",
+            "--out",
+            d,
+        ],
+        &dir,
+        "stiff",
+    );
     // An output folder that cannot be created: below a regular file.
     let file = std::env::temp_dir().join(format!("dualv-cli-file-{}", std::process::id()));
     std::fs::write(&file, b"x").expect("write");
     let below = file.join("out");
-    assert_refused(&["simulate", "--duration", "0.1", "--out", below.to_str().expect("utf8")], &below, "cannot create output folder");
+    assert_refused(
+        &[
+            "simulate",
+            "--duration",
+            "0.1",
+            "--out",
+            below.to_str().expect("utf8"),
+        ],
+        &below,
+        "cannot create output folder",
+    );
     let _ = std::fs::remove_file(&file);
     // A broken configuration file: the error names the file and the key.
     let cfg = std::env::temp_dir().join(format!("dualv-cli-cfg-{}.toml", std::process::id()));
-    let text = include_str!("../../config/dual-v.toml").replace("crank_length_m = 0.20", "crank_length_m = -0.20");
+    let text = include_str!("../../config/dual-v.toml")
+        .replace("crank_length_m = 0.20", "crank_length_m = -0.20");
     std::fs::write(&cfg, text).expect("write");
-    let out = dualvd(&["simulate", "--duration", "0.1", "--config", cfg.to_str().expect("utf8"), "--out", d]);
+    let out = dualvd(&[
+        "simulate",
+        "--duration",
+        "0.1",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--out",
+        d,
+    ]);
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("crank_length_m") && err.contains(cfg.file_name().and_then(|f| f.to_str()).expect("name")), "{err}");
+    assert!(
+        err.contains("crank_length_m")
+            && err.contains(cfg.file_name().and_then(|f| f.to_str()).expect("name")),
+        "{err}"
+    );
     let _ = std::fs::remove_file(&cfg);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -44,7 +44,11 @@ pub enum DriveError {
     /// The bus itself failed (error frame, bus-off, socket error).
     Bus { code: u32 },
     /// A bring-up step failed (timeout, SDO abort, wrong mode, wrong rated torque).
-    BringUp { axis: usize, step: BringUpStep, code: u32 },
+    BringUp {
+        axis: usize,
+        step: BringUpStep,
+        code: u32,
+    },
     /// `read`/`write` called while the drives are not enabled.
     NotEnabled,
 }
@@ -65,7 +69,11 @@ impl fmt::Display for DriveError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             DriveError::DriveFault { axis, code } => {
-                write!(f, "drive fault on axis {} (error code 0x{code:04X})", axis + 1)
+                write!(
+                    f,
+                    "drive fault on axis {} (error code 0x{code:04X})",
+                    axis + 1
+                )
             }
             DriveError::NoResponse {
                 axis,
@@ -102,4 +110,11 @@ pub trait Drive: Send {
     fn status(&self) -> DriveStatus;
     /// Try to clear a drive fault (CiA 402 fault reset). The drives end disabled.
     fn fault_reset(&mut self) -> Result<(), DriveError>;
+    /// True when the drive is a simulation whose world advances exactly one control period
+    /// per `write` (the loopback drive): the cycle's clock is then the count of executed
+    /// cycles, not the wall clock, so a stall of the host does not make the reference run
+    /// ahead of a plant that could not move. Real drives keep the default (wall clock).
+    fn steps_simulated_time(&self) -> bool {
+        false
+    }
 }

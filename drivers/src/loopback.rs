@@ -181,6 +181,10 @@ impl Drive for LoopbackDrive {
         self.status
     }
 
+    fn steps_simulated_time(&self) -> bool {
+        true
+    }
+
     fn fault_reset(&mut self) -> Result<(), DriveError> {
         self.faults.clear();
         self.missed_cycles = 0;

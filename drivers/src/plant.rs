@@ -9,8 +9,8 @@
 //! `M(X) Ẍ + Σ J_bᵀ M_b (J̇_b Ẋ) = Jmᵀ (Γ − Γ_friction − Γ_cogging)`, `M = Σ J_bᵀ M_b J_b`,
 //! integrated by fixed-step RK4 with the torque held over the control period.
 
-use dualv_controller::kinematics::{Kinematics, KinematicsError, Legs, Pose, perp};
 use dualv_controller::Joints;
+use dualv_controller::kinematics::{Kinematics, KinematicsError, Legs, Pose, perp};
 use nalgebra::{Matrix2x3, Matrix3, RowVector3, Vector2};
 use rand_chacha::ChaCha8Rng;
 use rand_core::{Rng, SeedableRng};
@@ -106,6 +106,7 @@ struct Dynamics {
     bias: Pose,
     jm: nalgebra::Matrix4x3<f64>,
     q_dot: Joints,
+    crank_dir: [Vector2<f64>; 4],
 }
 
 /// The rigid-body Dual-V.
@@ -200,6 +201,7 @@ impl Plant {
     }
 
     /// Friction and cogging torque the motors lose at joint state (q, q̇).
+    /// The cogging term is periodic in q, so q may be given modulo 2π.
     pub fn loss_torque(&self, q: &Joints, q_dot: &Joints) -> Joints {
         let p = &self.params;
         Joints::from_fn(|i, _| {
@@ -212,7 +214,13 @@ impl Plant {
     /// Saturate a command at the torque limit (non-finite values become zero torque).
     pub fn saturate(&self, torque_nm: &Joints) -> Joints {
         let limit = self.params.torque_limit_nm;
-        torque_nm.map(|t| if t.is_finite() { t.clamp(-limit, limit) } else { 0.0 })
+        torque_nm.map(|t| {
+            if t.is_finite() {
+                t.clamp(-limit, limit)
+            } else {
+                0.0
+            }
+        })
     }
 
     /// Advance one control period with the commanded torque; the torque that acts is the
@@ -241,7 +249,9 @@ impl Plant {
             let s3 = Self::offset(&s0, &s2.velocity, &k3, h);
             let k4 = self.acceleration(&s3, applied_nm)?;
             self.state = PlantState {
-                pose: s0.pose + (s0.velocity + 2.0 * s1.velocity + 2.0 * s2.velocity + s3.velocity) * (h / 6.0),
+                pose: s0.pose
+                    + (s0.velocity + 2.0 * s1.velocity + 2.0 * s2.velocity + s3.velocity)
+                        * (h / 6.0),
                 velocity: s0.velocity + (k1 + 2.0 * k2 + 2.0 * k3 + k4) * (h / 6.0),
             };
         }
@@ -258,8 +268,13 @@ impl Plant {
     /// Ẍ from the equations of motion.
     fn acceleration(&self, s: &PlantState, applied_nm: &Joints) -> Result<Pose, KinematicsError> {
         let d = self.dynamics(s)?;
-        let needs_q = self.params.cogging_amplitude_nm != 0.0;
-        let q = if needs_q { self.kin.inverse(&s.pose)? } else { Joints::zeros() };
+        // Cogging only needs the crank angle modulo 2π, so atan2 of the crank direction
+        // suffices (no full IK inside the integrator).
+        let q = if self.params.cogging_amplitude_nm != 0.0 {
+            Joints::from_fn(|i, _| d.crank_dir[i].y.atan2(d.crank_dir[i].x))
+        } else {
+            Joints::zeros()
+        };
         let net = applied_nm - self.loss_torque(&q, &d.q_dot);
         let force = d.jm.transpose() * net - d.bias;
         d.mass
@@ -282,7 +297,11 @@ impl Plant {
         let omega = x_dot.z;
 
         // Plate: twist = Ẋ, no velocity-product term in these coordinates.
-        let mut mass = Matrix3::from_diagonal(&Pose::new(p.plate_mass_kg, p.plate_mass_kg, p.plate_inertia_kgm2));
+        let mut mass = Matrix3::from_diagonal(&Pose::new(
+            p.plate_mass_kg,
+            p.plate_mass_kg,
+            p.plate_inertia_kgm2,
+        ));
         // Cranks: rotation about the motor axis, q̇ = Jm Ẋ.
         mass += jm.transpose() * jm * p.crank_inertia_kgm2;
         let mut bias = jm.transpose() * jdx * p.crank_inertia_kgm2;
@@ -303,7 +322,13 @@ impl Plant {
             bias += j_com.transpose() * a_com * p.coupler_mass_kg
                 + j_rot.transpose() * (phi_bias[i] * p.coupler_inertia_kgm2);
         }
-        Ok(Dynamics { mass, bias, jm, q_dot })
+        Ok(Dynamics {
+            mass,
+            bias,
+            jm,
+            q_dot,
+            crank_dir: legs.map(|l| l.u),
+        })
     }
 
     /// Put the plant at rest at `pose` (tests and resets).

@@ -45,7 +45,13 @@ impl TelemetryRecord {
             write!(out, "{},", self.cycle)?;
         }
         write!(out, "{:.6}", self.t_s)?;
-        for v in self.pose.iter().chain(&self.pose_desired).chain(&self.q_rad).chain(&self.q_desired_rad) {
+        for v in self
+            .pose
+            .iter()
+            .chain(&self.pose_desired)
+            .chain(&self.q_rad)
+            .chain(&self.q_desired_rad)
+        {
             write!(out, ",{v:.9}")?;
         }
         for v in &self.tau_nm {

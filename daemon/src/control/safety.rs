@@ -25,11 +25,23 @@ pub struct SafetyLimits {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FaultReason {
     /// A measured, computed or commanded value was NaN or infinite.
-    NonFinite { what: NonFiniteSource },
-    JointRange { axis: usize, position_rad: f64 },
-    Workspace { pose: [f64; 3] },
-    FollowingError { axis: usize, error_rad: f64 },
-    EncoderConsistency { residual_m: f64 },
+    NonFinite {
+        what: NonFiniteSource,
+    },
+    JointRange {
+        axis: usize,
+        position_rad: f64,
+    },
+    Workspace {
+        pose: [f64; 3],
+    },
+    FollowingError {
+        axis: usize,
+        error_rad: f64,
+    },
+    EncoderConsistency {
+        residual_m: f64,
+    },
     /// The measured joints have no forward kinematics (no assembly, or singular).
     Kinematics,
     Drive(DriveError),

@@ -158,7 +158,8 @@ impl Sequencer {
         } else if t_s < self.run_start_s {
             self.approach.sample(t_s - self.approach_start_s)
         } else {
-            self.trajectory.sample((t_s - self.run_start_s).min(self.timing.run_s))
+            self.trajectory
+                .sample((t_s - self.run_start_s).min(self.timing.run_s))
         }
     }
 
@@ -170,9 +171,17 @@ impl Sequencer {
         if let Some((since, desired)) = self.stop {
             let elapsed = t_s - since;
             let ramp = self.timing.stop_ramp_s;
-            let scale = if ramp > 0.0 { (1.0 - elapsed / ramp).max(0.0) } else { 0.0 };
+            let scale = if ramp > 0.0 {
+                (1.0 - elapsed / ramp).max(0.0)
+            } else {
+                0.0
+            };
             return SequenceSample {
-                state: if scale > 0.0 { RunState::Stopping } else { RunState::Disabled },
+                state: if scale > 0.0 {
+                    RunState::Stopping
+                } else {
+                    RunState::Disabled
+                },
                 desired,
                 torque_scale: scale,
             };

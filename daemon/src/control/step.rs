@@ -39,12 +39,20 @@ impl ControlStep {
     }
 
     /// One period. `reference` is the desired state of this period.
-    pub fn run(&mut self, feedback: &JointFeedback, reference: &ReferenceState) -> Result<CycleOutput, FaultReason> {
+    pub fn run(
+        &mut self,
+        feedback: &JointFeedback,
+        reference: &ReferenceState,
+    ) -> Result<CycleOutput, FaultReason> {
         let q = Joints::from(feedback.position_rad);
         self.limits.check_feedback(&q)?;
         let fk = self.kin.forward(&q).map_err(|_| FaultReason::Kinematics)?;
-        self.limits.check_pose(&fk.pose, fk.consistency_residual_m)?;
-        let law = self.controller.step(&q, reference).map_err(|_| FaultReason::Kinematics)?;
+        self.limits
+            .check_pose(&fk.pose, fk.consistency_residual_m)?;
+        let law = self
+            .controller
+            .step(&q, reference)
+            .map_err(|_| FaultReason::Kinematics)?;
         if self.check_following {
             self.limits.check_following(&law.e1)?;
         }

@@ -1,0 +1,473 @@
+//! The configuration of the CAN backend: a plain struct (the config crate maps TOML to
+//! it), its validation, and the Dual-V defaults. Every ETEL-specific number (node ids,
+//! rated torque, encoder resolution, PDO layout) lives here, not in code.
+
+use std::fmt;
+use std::time::Duration;
+
+use super::busload::{self, BusLoad, CycleBits};
+use super::frame::is_valid_node_id;
+use super::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
+use crate::AXES;
+
+/// One PDO of the configuration: the objects it maps, in order. The position in the
+/// configuration list is the PDO number (index 0 = RPDO1 / TPDO1).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PdoConfig {
+    /// A disabled PDO is switched off on the drive (COB-ID bit 31) and expected by no one.
+    pub enabled: bool,
+    /// Mapped objects, in order.
+    pub entries: Vec<MappedObject>,
+}
+
+impl PdoConfig {
+    /// An enabled PDO with these entries.
+    pub fn new(entries: &[MappedObject]) -> Self {
+        Self {
+            enabled: true,
+            entries: entries.to_vec(),
+        }
+    }
+
+    /// A disabled PDO (kept in the configuration so that it can be switched on).
+    pub fn disabled(entries: &[MappedObject]) -> Self {
+        Self {
+            enabled: false,
+            entries: entries.to_vec(),
+        }
+    }
+}
+
+/// The CAN bus and CiA 402 drive configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanBusConfig {
+    /// SocketCAN interface (`can0`, `vcan0`). The bitrate is set outside the daemon.
+    pub interface: String,
+    /// Bitrate of the bus (bit/s), for the bus-load check only.
+    pub bitrate_bps: u32,
+    /// Highest acceptable cyclic load (fraction of the bus, worst-case stuffing), leaving
+    /// the rest to SDO, heartbeat and EMCY traffic.
+    pub max_bus_load: f64,
+    /// CANopen node id of the drive of each axis (axis 0 = q1).
+    pub node_ids: [u8; AXES],
+    /// Node id the master uses for its own heartbeat (watched by the drives via 0x1016).
+    pub master_node_id: u8,
+    /// RPDOs (master → drive), at most 4; index 0 is RPDO1.
+    pub rpdos: Vec<PdoConfig>,
+    /// TPDOs (drive → master), at most 4; index 0 is TPDO1.
+    pub tpdos: Vec<PdoConfig>,
+    /// Encoder increments per joint revolution (position actual 0x6064 units).
+    pub encoder_increments_per_rev: u32,
+    /// Rated torque 0x6076 (mN·m) the drives must report; target torque is in per mille
+    /// of it.
+    pub rated_torque_mnm: u32,
+    /// Commanded torques are clamped to ±this (N·m) before conversion.
+    pub torque_limit_nm: f64,
+    /// How long `read` waits for the TPDOs after sending SYNC.
+    pub sync_timeout: Duration,
+    /// How long bring-up waits for the boot-up or a heartbeat of every node.
+    pub boot_timeout: Duration,
+    /// Timeout of one SDO transfer.
+    pub sdo_timeout: Duration,
+    /// Bound of the controlword sequence to operation enabled (and of fault reset).
+    pub enable_timeout: Duration,
+    /// Period of the bring-up cycles (SYNC + controlword) during the enable sequence.
+    pub bringup_period: Duration,
+    /// A node whose TPDOs are missing for this many consecutive cycles is reported as
+    /// `NoResponse` (earlier misses reuse the last position and are counted).
+    pub pdo_timeout_cycles: u32,
+    /// Heartbeat producer time written to the drives (0x1017, ms; 0 = off).
+    pub heartbeat_producer_ms: u16,
+    /// Heartbeat consumer time written to the drives for the master's heartbeat
+    /// (0x1016:01, ms; 0 = off). Together with 0x6007 this stops the drives when the
+    /// master goes silent.
+    pub heartbeat_consumer_ms: u16,
+    /// Period of the master's own heartbeat (ms; 0 = the master sends none).
+    pub master_heartbeat_ms: u16,
+    /// Abort connection option code written to 0x6007 (0 none, 1 fault, 2 disable
+    /// voltage, 3 quick stop).
+    pub abort_connection_option: i16,
+}
+
+/// A configuration value out of range.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// The field (TOML key under `[can]`).
+    pub field: &'static str,
+    /// What is wrong and what is allowed.
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "can.{}: {}", self.field, self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+fn err(field: &'static str, message: impl Into<String>) -> ConfigError {
+    ConfigError {
+        field,
+        message: message.into(),
+    }
+}
+
+/// The compiled PDO layout: `Copy` fixed arrays, used by the master in the cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PdoLayout {
+    /// RPDO1..4 mappings, `None` = disabled.
+    pub rpdos: [Option<PdoMapping>; 4],
+    /// TPDO1..4 mappings, `None` = disabled.
+    pub tpdos: [Option<PdoMapping>; 4],
+}
+
+impl PdoLayout {
+    /// Signals carried by the enabled RPDOs.
+    pub fn rpdo_signals(&self) -> SignalSet {
+        self.rpdos
+            .iter()
+            .flatten()
+            .fold(SignalSet::EMPTY, |s, m| s.union(m.signals()))
+    }
+
+    /// Signals carried by the enabled TPDOs.
+    pub fn tpdo_signals(&self) -> SignalSet {
+        self.tpdos
+            .iter()
+            .flatten()
+            .fold(SignalSet::EMPTY, |s, m| s.union(m.signals()))
+    }
+
+    /// Bit mask of the enabled TPDO numbers (bit 0 = TPDO1).
+    pub fn tpdo_mask(&self) -> u8 {
+        self.tpdos
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| m.is_some())
+            .fold(0, |acc, (i, _)| acc | (1 << i))
+    }
+
+    /// Bits of one cycle for `nodes` drives.
+    pub fn cycle_bits(&self, nodes: u32) -> CycleBits {
+        let mut r = [0u8; 4];
+        let mut nr = 0;
+        for m in self.rpdos.iter().flatten() {
+            r[nr] = m.byte_len() as u8;
+            nr += 1;
+        }
+        let mut t = [0u8; 4];
+        let mut nt = 0;
+        for m in self.tpdos.iter().flatten() {
+            t[nt] = m.byte_len() as u8;
+            nt += 1;
+        }
+        CycleBits::cycle(nodes, &r[..nr], &t[..nt])
+    }
+}
+
+fn compile(
+    kind: PdoKind,
+    field: &'static str,
+    list: &[PdoConfig],
+) -> Result<[Option<PdoMapping>; 4], ConfigError> {
+    if list.len() > 4 {
+        return Err(err(field, format!("{} PDOs, at most 4", list.len())));
+    }
+    let mut out = [None; 4];
+    let mut seen = SignalSet::EMPTY;
+    for (i, p) in list.iter().enumerate() {
+        if !p.enabled {
+            continue;
+        }
+        if p.entries.is_empty() {
+            return Err(err(
+                field,
+                format!("PDO {} is enabled but maps nothing", i + 1),
+            ));
+        }
+        let m = PdoMapping::new(kind, &p.entries)
+            .map_err(|e| err(field, format!("PDO {}: {e}", i + 1)))?;
+        if m.signals().intersects(seen) {
+            return Err(err(
+                field,
+                format!("PDO {} maps an object already mapped by another PDO", i + 1),
+            ));
+        }
+        seen = seen.union(m.signals());
+        out[i] = Some(m);
+    }
+    Ok(out)
+}
+
+impl CanBusConfig {
+    /// The Dual-V defaults: nodes 1..4 on `can0` at 1 Mbit/s, RPDO1 = controlword +
+    /// target torque (4 B), TPDO1 = statusword + position actual (6 B), TPDO2 = velocity
+    /// actual (configured but off), 2^20 increments/rev, rated torque 127 000 mN·m.
+    pub fn dual_v_default() -> Self {
+        Self {
+            interface: "can0".to_owned(),
+            bitrate_bps: 1_000_000,
+            max_bus_load: 0.6,
+            node_ids: [1, 2, 3, 4],
+            master_node_id: 0x7F,
+            rpdos: vec![PdoConfig::new(&[
+                MappedObject::CONTROLWORD,
+                MappedObject::TARGET_TORQUE,
+            ])],
+            tpdos: vec![
+                PdoConfig::new(&[MappedObject::STATUSWORD, MappedObject::POSITION_ACTUAL]),
+                PdoConfig::disabled(&[MappedObject::VELOCITY_ACTUAL]),
+            ],
+            encoder_increments_per_rev: 1 << 20,
+            rated_torque_mnm: 127_000,
+            torque_limit_nm: 60.0,
+            sync_timeout: Duration::from_micros(800),
+            boot_timeout: Duration::from_secs(5),
+            sdo_timeout: Duration::from_millis(100),
+            enable_timeout: Duration::from_secs(2),
+            bringup_period: Duration::from_millis(5),
+            pdo_timeout_cycles: 3,
+            heartbeat_producer_ms: 100,
+            heartbeat_consumer_ms: 300,
+            master_heartbeat_ms: 100,
+            abort_connection_option: 1,
+        }
+    }
+
+    /// Check every field; the message names the field and the allowed range.
+    pub fn validate(&self) -> Result<PdoLayout, ConfigError> {
+        if self.interface.is_empty() || self.interface.len() > 15 {
+            return Err(err("interface", "must be 1..=15 characters (IFNAMSIZ)"));
+        }
+        if self.bitrate_bps == 0 || self.bitrate_bps > 1_000_000 {
+            return Err(err(
+                "bitrate_bps",
+                format!("{} outside 1..=1000000 (classic CAN)", self.bitrate_bps),
+            ));
+        }
+        if !(self.max_bus_load > 0.0 && self.max_bus_load <= 1.0) {
+            return Err(err(
+                "max_bus_load",
+                format!("{} outside (0, 1]", self.max_bus_load),
+            ));
+        }
+        for (i, &n) in self.node_ids.iter().enumerate() {
+            if !is_valid_node_id(n) {
+                return Err(err("node_ids", format!("node id {n} outside 1..=127")));
+            }
+            if self.node_ids[..i].contains(&n) {
+                return Err(err("node_ids", format!("node id {n} appears twice")));
+            }
+        }
+        if !is_valid_node_id(self.master_node_id) || self.node_ids.contains(&self.master_node_id) {
+            return Err(err(
+                "master_node_id",
+                format!(
+                    "{} must be in 1..=127 and differ from node_ids",
+                    self.master_node_id
+                ),
+            ));
+        }
+        let layout = PdoLayout {
+            rpdos: compile(PdoKind::Rpdo, "rpdos", &self.rpdos)?,
+            tpdos: compile(PdoKind::Tpdo, "tpdos", &self.tpdos)?,
+        };
+        let rx = layout.rpdo_signals();
+        for s in [Signal::Controlword, Signal::TargetTorque] {
+            if !rx.contains(s) {
+                return Err(err(
+                    "rpdos",
+                    format!("{:?} must be mapped in an enabled RPDO", s.object()),
+                ));
+            }
+        }
+        let tx = layout.tpdo_signals();
+        for s in [Signal::Statusword, Signal::PositionActual] {
+            if !tx.contains(s) {
+                return Err(err(
+                    "tpdos",
+                    format!("{:?} must be mapped in an enabled TPDO", s.object()),
+                ));
+            }
+        }
+        if self.encoder_increments_per_rev == 0 {
+            return Err(err("encoder_increments_per_rev", "must be at least 1"));
+        }
+        if self.rated_torque_mnm == 0 {
+            return Err(err("rated_torque_mnm", "must be at least 1 mN·m"));
+        }
+        if !(self.torque_limit_nm.is_finite() && self.torque_limit_nm > 0.0) {
+            return Err(err(
+                "torque_limit_nm",
+                format!("{} must be finite and > 0", self.torque_limit_nm),
+            ));
+        }
+        for (field, d) in [
+            ("sync_timeout", self.sync_timeout),
+            ("boot_timeout", self.boot_timeout),
+            ("sdo_timeout", self.sdo_timeout),
+            ("enable_timeout", self.enable_timeout),
+            ("bringup_period", self.bringup_period),
+        ] {
+            if d.is_zero() || d > Duration::from_secs(60) {
+                return Err(err(field, format!("{d:?} outside (0, 60 s]")));
+            }
+        }
+        if self.pdo_timeout_cycles == 0 || self.pdo_timeout_cycles > 1000 {
+            return Err(err(
+                "pdo_timeout_cycles",
+                format!("{} outside 1..=1000", self.pdo_timeout_cycles),
+            ));
+        }
+        if self.heartbeat_consumer_ms != 0
+            && (self.master_heartbeat_ms == 0
+                || self.master_heartbeat_ms >= self.heartbeat_consumer_ms)
+        {
+            return Err(err(
+                "heartbeat_consumer_ms",
+                format!(
+                    "{} ms needs master_heartbeat_ms in 1..{} (the master's heartbeat must come faster than the drives' timeout)",
+                    self.heartbeat_consumer_ms, self.heartbeat_consumer_ms
+                ),
+            ));
+        }
+        if self.abort_connection_option > 3 {
+            return Err(err(
+                "abort_connection_option",
+                format!(
+                    "{} outside -32768..=3 (0 none, 1 fault, 2 disable voltage, 3 quick stop)",
+                    self.abort_connection_option
+                ),
+            ));
+        }
+        Ok(layout)
+    }
+
+    /// Bus time and load of the cyclic traffic at `rate_hz` (SYNC + the enabled PDOs of
+    /// every node).
+    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+        let layout = self.validate()?;
+        let bits = layout.cycle_bits(AXES as u32);
+        Ok(busload::bus_load(bits, rate_hz, self.bitrate_bps))
+    }
+
+    /// The highest control rate whose worst-case cyclic load stays within
+    /// `max_bus_load`.
+    pub fn max_rate_hz(&self) -> Result<f64, ConfigError> {
+        let layout = self.validate()?;
+        let bits = layout.cycle_bits(AXES as u32);
+        Ok(busload::max_rate_hz(
+            bits.worst,
+            self.bitrate_bps,
+            self.max_bus_load,
+        ))
+    }
+
+    /// Refuse a control rate whose worst-case load exceeds `max_bus_load`.
+    pub fn check_rate(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+        let l = self.bus_load_at(rate_hz)?;
+        if l.worst_load > self.max_bus_load {
+            return Err(err(
+                "max_bus_load",
+                format!(
+                    "{rate_hz} Hz needs {:.1} % of the bus (worst case), more than the {:.1} % allowed; at most {:.0} Hz fits",
+                    100.0 * l.worst_load,
+                    100.0 * self.max_bus_load,
+                    self.max_rate_hz()?
+                ),
+            ));
+        }
+        Ok(l)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid() {
+        let c = CanBusConfig::dual_v_default();
+        let l = c.validate().unwrap();
+        assert!(l.rpdos[0].is_some() && l.rpdos[1].is_none());
+        assert!(l.tpdos[0].is_some() && l.tpdos[1].is_none());
+        assert_eq!(l.tpdo_mask(), 0b1);
+        assert_eq!(l.rpdos[0].map(|m| m.byte_len()), Some(4));
+        assert_eq!(l.tpdos[0].map(|m| m.byte_len()), Some(6));
+    }
+
+    #[test]
+    fn default_bus_load() {
+        let c = CanBusConfig::dual_v_default();
+        let bits = c.validate().unwrap().cycle_bits(4);
+        // SYNC 47/55 + 4 × 4 B RPDO 79/95 + 4 × 6 B TPDO 95/115.
+        assert_eq!((bits.nominal, bits.worst), (743, 895));
+        let at = |hz: f64| c.bus_load_at(hz).unwrap();
+        assert!((at(250.0).worst_load - 0.22375).abs() < 1e-9);
+        assert!((at(500.0).worst_load - 0.4475).abs() < 1e-9);
+        assert!((at(1000.0).worst_load - 0.895).abs() < 1e-9);
+        assert!((at(1000.0).nominal_load - 0.743).abs() < 1e-9);
+        assert!(c.check_rate(500.0).is_ok());
+        let e = c.check_rate(1000.0).unwrap_err();
+        assert_eq!(e.field, "max_bus_load");
+        assert!(e.to_string().contains("at most 670 Hz"), "{e}");
+        // With the velocity TPDO switched on the cycle gains 4 × 4 B frames.
+        let mut v = c.clone();
+        v.tpdos[1].enabled = true;
+        let bits = v.validate().unwrap().cycle_bits(4);
+        assert_eq!((bits.nominal, bits.worst), (743 + 4 * 79, 895 + 4 * 95));
+    }
+
+    #[test]
+    fn rejects_bad_values_naming_the_field() {
+        let base = CanBusConfig::dual_v_default();
+        let field = |f: &dyn Fn(&mut CanBusConfig)| {
+            let mut c = base.clone();
+            f(&mut c);
+            c.validate().unwrap_err().field
+        };
+        assert_eq!(field(&|c| c.node_ids = [1, 2, 2, 4]), "node_ids");
+        assert_eq!(field(&|c| c.node_ids = [0, 2, 3, 4]), "node_ids");
+        assert_eq!(field(&|c| c.master_node_id = 3), "master_node_id");
+        assert_eq!(field(&|c| c.bitrate_bps = 2_000_000), "bitrate_bps");
+        assert_eq!(field(&|c| c.max_bus_load = 1.5), "max_bus_load");
+        assert_eq!(
+            field(&|c| {
+                c.tpdos[0].entries.remove(0);
+            }),
+            "tpdos"
+        );
+        assert_eq!(
+            field(&|c| {
+                c.rpdos[0].entries.remove(1);
+            }),
+            "rpdos"
+        );
+        assert_eq!(
+            field(&|c| c.rpdos[0].entries.push(MappedObject::STATUSWORD)),
+            "rpdos"
+        );
+        assert_eq!(
+            field(&|c| c.tpdos[1] = PdoConfig::new(&[MappedObject::POSITION_ACTUAL])),
+            "tpdos"
+        );
+        assert_eq!(
+            field(&|c| c.encoder_increments_per_rev = 0),
+            "encoder_increments_per_rev"
+        );
+        assert_eq!(field(&|c| c.torque_limit_nm = f64::NAN), "torque_limit_nm");
+        assert_eq!(field(&|c| c.sync_timeout = Duration::ZERO), "sync_timeout");
+        assert_eq!(field(&|c| c.pdo_timeout_cycles = 0), "pdo_timeout_cycles");
+        assert_eq!(
+            field(&|c| c.master_heartbeat_ms = 300),
+            "heartbeat_consumer_ms"
+        );
+        assert_eq!(
+            field(&|c| c.abort_connection_option = 4),
+            "abort_connection_option"
+        );
+        assert_eq!(field(&|c| c.interface.clear()), "interface");
+    }
+}

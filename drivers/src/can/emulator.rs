@@ -1,0 +1,1379 @@
+//! **An emulator, not a drive.** Four emulated CiA 402 servo drives on one CAN bus, for
+//! testing the master without hardware (in one process over a [`MemoryBus`], or over
+//! vcan from the daemon's `emulate` subcommand). It implements the parts of CiA 301 and
+//! CiA 402 the master uses, as this crate reads them; it says nothing about how an ETEL
+//! drive really behaves (timing, vendor objects, fault reactions, error codes).
+//!
+//! Per node it emulates:
+//! - NMT (CiA 301 §7.2.8.3.1): initialisation → boot-up message → pre-operational;
+//!   start, stop, enter pre-operational, reset node, reset communication.
+//! - Heartbeat producer (0x1017) and consumer (0x1016:01, the master's heartbeat): on a
+//!   consumer timeout it sends EMCY 0x8130, applies the abort connection option (0x6007)
+//!   and drops from operational to pre-operational (CiA 301 0x1029 default).
+//! - An SDO server (expedited only) for the objects in [`Emulator`]'s table: 0x1000,
+//!   0x1001, 0x1016, 0x1017, 0x1018, 0x1400–0x1403, 0x1600–0x1603, 0x1800–0x1803,
+//!   0x1A00–0x1A03, 0x6007, 0x603F, 0x6040, 0x6041, 0x6060, 0x6061, 0x6064, 0x606C,
+//!   0x6071, 0x6072, 0x6076, 0x6077, 0x6502. Other objects abort with 0x06020000,
+//!   unmappable mapping entries with 0x06040041, mapping changes on a valid PDO with
+//!   0x06010000, wrong lengths with 0x06070010, read-only writes with 0x06010002.
+//! - PDOs as mapped by SDO: RPDOs of transmission type 0..=240 are latched and actuated
+//!   at the next SYNC, 254/255 at once; TPDOs of type 1..=240 are sent every n-th SYNC
+//!   (other TPDO types are not transmitted by the emulator). A received PDO whose length
+//!   differs from the mapping is not processed and answered by EMCY 0x8210/0x8220.
+//! - The CiA 402 automaton ([`DriveAutomaton`]), mode 10 (CST) only: target torque
+//!   (per mille of 0x6076, clamped to 0x6072) is applied to an [`EmulatedPlant`] while the
+//!   drive is operation enabled in NMT operational, zero otherwise.
+//! - At each SYNC: the plant is stepped once with the torques applied during the period
+//!   that just ended, then the latched RPDOs are actuated, then positions (increments,
+//!   `encoder_increments_per_rev`) and statuswords are sampled into the TPDOs.
+//!
+//! Faults are injected through [`FaultInjection`] (a cloneable handle, thread-safe):
+//! [`FaultInjection::inject_emcy`], [`FaultInjection::go_silent`],
+//! [`FaultInjection::resume`], [`FaultInjection::bus_off`],
+//! [`FaultInjection::bus_on`], [`FaultInjection::send_raw`], or as text lines
+//! ([`FaultCommand::parse`]) for a control file or socket.
+
+use std::collections::VecDeque;
+use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+#[cfg(doc)]
+use super::bus::MemoryBus;
+use super::bus::{BusError, BusOffSwitch, CanBus};
+use super::cia402::{self, AbortConnectionAction, DriveAutomaton, State};
+use super::config::CanBusConfig;
+use super::emcy;
+use super::frame::{CanFrame, CobKind};
+use super::heartbeat::{self, NmtState};
+use super::nmt::{self, NmtCommand};
+use super::pdo::{self, MappedObject, PdoKind, PdoMapping, PdoValues, Signal};
+use super::sdo::{self, AbortCode, SdoData, SdoRequest, SdoResponse};
+use crate::AXES;
+
+/// The mechanics behind the emulated drives. The lead implementation is the rigid-body
+/// plant of the simulator; tests use a double integrator.
+pub trait EmulatedPlant: Send {
+    /// Apply joint torques (N·m) for one SYNC period and advance the plant by it (the
+    /// plant knows its own period).
+    fn apply_torque_and_step(&mut self, torque_nm: [f64; AXES]);
+    /// Joint positions (rad) now.
+    fn joint_positions_rad(&self) -> [f64; AXES];
+    /// Joint velocities (rad/s) now, for 0x606C; `None` reports zero.
+    fn joint_velocities_rad_s(&self) -> Option<[f64; AXES]> {
+        None
+    }
+}
+
+impl<P: EmulatedPlant + ?Sized> EmulatedPlant for Box<P> {
+    fn apply_torque_and_step(&mut self, torque_nm: [f64; AXES]) {
+        (**self).apply_torque_and_step(torque_nm);
+    }
+    fn joint_positions_rad(&self) -> [f64; AXES] {
+        (**self).joint_positions_rad()
+    }
+    fn joint_velocities_rad_s(&self) -> Option<[f64; AXES]> {
+        (**self).joint_velocities_rad_s()
+    }
+}
+
+/// What the emulated drives are (the drive-side numbers the master checks).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EmulatorConfig {
+    /// Node ids, axis order.
+    pub node_ids: [u8; AXES],
+    /// Encoder increments per revolution.
+    pub encoder_increments_per_rev: u32,
+    /// 0x6076 reported (mN·m).
+    pub rated_torque_mnm: u32,
+    /// 0x6072 at power on (per mille of rated).
+    pub max_torque_permille: u16,
+}
+
+impl From<&CanBusConfig> for EmulatorConfig {
+    fn from(c: &CanBusConfig) -> Self {
+        Self {
+            node_ids: c.node_ids,
+            encoder_increments_per_rev: c.encoder_increments_per_rev,
+            rated_torque_mnm: c.rated_torque_mnm,
+            max_torque_permille: 3000,
+        }
+    }
+}
+
+/// One fault injection.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultCommand {
+    /// The node faults (CiA 402 transition 13) with this error code (0x603F) and sends
+    /// the EMCY.
+    Emcy {
+        /// Node id.
+        node: u8,
+        /// Error code.
+        code: u16,
+    },
+    /// The node stops receiving and transmitting (cable cut); its power stage keeps its
+    /// last torque until its own heartbeat consumer trips.
+    Silent {
+        /// Node id.
+        node: u8,
+    },
+    /// The node is connected again.
+    Resume {
+        /// Node id.
+        node: u8,
+    },
+    /// The bus goes bus-off: every node silent, 0x6007 applied, and a [`BusOffSwitch`]
+    /// attached to the emulator is set (on a `MemoryBus` the master then sees
+    /// `BusError::BusOff`; on vcan it sees silence).
+    BusOff,
+    /// The bus recovers.
+    BusOn,
+    /// Send this frame as is (malformed or foreign traffic).
+    Raw(CanFrame),
+}
+
+impl FaultCommand {
+    /// Parse one text line: `emcy NODE CODE`, `silent NODE`, `resume NODE`, `bus-off`,
+    /// `bus-on`, `raw ID DATA` (hex: `raw 181 37020000`). Numbers are decimal or `0x` hex
+    /// (the raw frame is always hex).
+    pub fn parse(line: &str) -> Result<Self, String> {
+        let mut w = line.split_whitespace();
+        let cmd = w.next().ok_or("empty fault command")?;
+        let num = |s: Option<&str>, what: &str| -> Result<u32, String> {
+            let s = s.ok_or_else(|| format!("`{cmd}` needs {what}"))?;
+            let r = match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+                Some(h) => u32::from_str_radix(h, 16),
+                None => s.parse(),
+            };
+            r.map_err(|_| format!("`{s}` is not a number ({what})"))
+        };
+        let node = |s: Option<&str>| -> Result<u8, String> {
+            let n = num(s, "a node id 1..=127")?;
+            u8::try_from(n)
+                .ok()
+                .filter(|n| (1..=127).contains(n))
+                .ok_or_else(|| format!("node id {n} outside 1..=127"))
+        };
+        let c = match cmd {
+            "emcy" => {
+                let n = node(w.next())?;
+                let code = num(w.next(), "an error code")?;
+                let code = u16::try_from(code)
+                    .map_err(|_| format!("error code 0x{code:X} exceeds 16 bits"))?;
+                FaultCommand::Emcy { node: n, code }
+            }
+            "silent" => FaultCommand::Silent {
+                node: node(w.next())?,
+            },
+            "resume" => FaultCommand::Resume {
+                node: node(w.next())?,
+            },
+            "bus-off" => FaultCommand::BusOff,
+            "bus-on" => FaultCommand::BusOn,
+            "raw" => {
+                let id = w.next().ok_or("`raw` needs an id")?;
+                let id = u16::from_str_radix(id.trim_start_matches("0x"), 16)
+                    .map_err(|_| format!("`{id}` is not a hex CAN id"))?;
+                let hex = w.next().unwrap_or("");
+                if hex.len() % 2 != 0 || hex.len() > 16 {
+                    return Err(format!(
+                        "`{hex}`: up to 8 bytes as an even number of hex digits"
+                    ));
+                }
+                let mut data = [0u8; 8];
+                for (i, d) in data.iter_mut().enumerate().take(hex.len() / 2) {
+                    *d = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16)
+                        .map_err(|_| format!("`{hex}` is not hex"))?;
+                }
+                let f = CanFrame::new(id, &data[..hex.len() / 2]).map_err(|e| e.to_string())?;
+                FaultCommand::Raw(f)
+            }
+            other => {
+                return Err(format!(
+                    "unknown fault command `{other}` (emcy, silent, resume, bus-off, bus-on, raw)"
+                ));
+            }
+        };
+        if let Some(extra) = w.next() {
+            return Err(format!("unexpected `{extra}` after `{cmd}`"));
+        }
+        Ok(c)
+    }
+}
+
+/// The fault-injection handle of an [`Emulator`]: cloneable, usable from any thread.
+/// Commands are queued and applied by the emulator at its next step (within a
+/// millisecond when it runs [`Emulator::run`]).
+#[derive(Debug, Clone, Default)]
+pub struct FaultInjection(Arc<Mutex<VecDeque<FaultCommand>>>);
+
+impl FaultInjection {
+    /// Queue a command.
+    pub fn apply(&self, c: FaultCommand) {
+        self.0
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .push_back(c);
+    }
+    /// Fault `node` with `code` (EMCY sent, 0x603F set, statusword fault).
+    pub fn inject_emcy(&self, node: u8, code: u16) {
+        self.apply(FaultCommand::Emcy { node, code });
+    }
+    /// Disconnect `node`.
+    pub fn go_silent(&self, node: u8) {
+        self.apply(FaultCommand::Silent { node });
+    }
+    /// Reconnect `node`.
+    pub fn resume(&self, node: u8) {
+        self.apply(FaultCommand::Resume { node });
+    }
+    /// Bus-off.
+    pub fn bus_off(&self) {
+        self.apply(FaultCommand::BusOff);
+    }
+    /// Recover from bus-off.
+    pub fn bus_on(&self) {
+        self.apply(FaultCommand::BusOn);
+    }
+    /// Put a raw frame on the bus.
+    pub fn send_raw(&self, f: CanFrame) {
+        self.apply(FaultCommand::Raw(f));
+    }
+    fn take(&self) -> Option<FaultCommand> {
+        self.0
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .pop_front()
+    }
+}
+
+/// Counts kept by the emulator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct EmulatorStats {
+    /// Frames received.
+    pub frames_rx: u64,
+    /// Frames sent.
+    pub frames_tx: u64,
+    /// Frames that could not be sent (full queue, bus-off).
+    pub frames_dropped: u64,
+    /// SYNCs processed.
+    pub syncs: u64,
+    /// SDO requests answered.
+    pub sdo_requests: u64,
+    /// SDO aborts sent.
+    pub sdo_aborts: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct PdoParams {
+    cob_id: u32,
+    transmission: u8,
+    count: u8,
+    entries: [u32; pdo::MAX_ENTRIES],
+    compiled: Option<PdoMapping>,
+}
+
+impl PdoParams {
+    fn new(kind: PdoKind, pdo: u8, node: u8, default: &[MappedObject]) -> Self {
+        let valid = !default.is_empty();
+        let flags = match kind {
+            PdoKind::Rpdo => 0,
+            PdoKind::Tpdo => pdo::COB_ID_NO_RTR,
+        };
+        let mut entries = [0u32; pdo::MAX_ENTRIES];
+        for (e, o) in entries.iter_mut().zip(default) {
+            *e = o.entry();
+        }
+        let mut p = Self {
+            cob_id: u32::from(kind.default_cob_id(pdo, node))
+                | flags
+                | if valid { 0 } else { pdo::COB_ID_INVALID },
+            transmission: 255,
+            count: default.len() as u8,
+            entries,
+            compiled: None,
+        };
+        p.compile();
+        p
+    }
+
+    fn valid(&self) -> bool {
+        self.cob_id & pdo::COB_ID_INVALID == 0
+    }
+
+    fn id(&self) -> u16 {
+        (self.cob_id & 0x7FF) as u16
+    }
+
+    fn objects(&self) -> ([MappedObject; pdo::MAX_ENTRIES], usize) {
+        let mut o = [MappedObject::default(); pdo::MAX_ENTRIES];
+        let n = usize::from(self.count).min(pdo::MAX_ENTRIES);
+        for (d, &e) in o.iter_mut().zip(&self.entries[..n]) {
+            *d = MappedObject::from_entry(e);
+        }
+        (o, n)
+    }
+
+    fn compile(&mut self) {
+        let (o, n) = self.objects();
+        self.compiled = PdoMapping::generic(&o[..n]).ok();
+    }
+}
+
+/// Size in bytes of a mappable object, if `o` is mappable in `kind`.
+fn mappable(kind: PdoKind, o: MappedObject) -> Result<(), AbortCode> {
+    match o.signal() {
+        Some(s) if s.kind() == kind && s.object().bits == o.bits => Ok(()),
+        _ => Err(AbortCode::NOT_MAPPABLE),
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    id: u8,
+    /// `None` before the boot-up message (initialising).
+    nmt: Option<NmtState>,
+    automaton: DriveAutomaton,
+    silent: bool,
+    error_code: u16,
+    error_register: u8,
+    mode: i8,
+    hb_producer_ms: u16,
+    hb_consumer: u32,
+    abort_option: i16,
+    max_torque_permille: u16,
+    rpdo: [PdoParams; 4],
+    tpdo: [PdoParams; 4],
+    /// Values received by RPDO, waiting for the next SYNC.
+    latched: PdoValues,
+    latched_pending: bool,
+    /// Process values now (controlword and target torque as actuated).
+    values: PdoValues,
+    last_hb_sent: Option<Duration>,
+    last_master_hb: Option<Duration>,
+    consumer_tripped: bool,
+    sync_count: u32,
+}
+
+impl Node {
+    fn new(id: u8, max_torque_permille: u16) -> Self {
+        let r = |p| {
+            PdoParams::new(
+                PdoKind::Rpdo,
+                p,
+                id,
+                if p == 1 {
+                    &[MappedObject::CONTROLWORD]
+                } else {
+                    &[]
+                },
+            )
+        };
+        let t = |p| {
+            PdoParams::new(
+                PdoKind::Tpdo,
+                p,
+                id,
+                if p == 1 {
+                    &[MappedObject::STATUSWORD]
+                } else {
+                    &[]
+                },
+            )
+        };
+        Self {
+            id,
+            nmt: None,
+            automaton: DriveAutomaton::new(),
+            silent: false,
+            error_code: 0,
+            error_register: 0,
+            mode: 0,
+            hb_producer_ms: 0,
+            hb_consumer: 0,
+            abort_option: 1,
+            max_torque_permille,
+            rpdo: [r(1), r(2), r(3), r(4)],
+            tpdo: [t(1), t(2), t(3), t(4)],
+            latched: PdoValues::default(),
+            latched_pending: false,
+            values: PdoValues::default(),
+            last_hb_sent: None,
+            last_master_hb: None,
+            consumer_tripped: false,
+            sync_count: 0,
+        }
+    }
+
+    fn reset_communication(&mut self) {
+        let fresh = Node::new(self.id, self.max_torque_permille);
+        self.rpdo = fresh.rpdo;
+        self.tpdo = fresh.tpdo;
+        self.hb_producer_ms = 0;
+        self.hb_consumer = 0;
+        self.last_hb_sent = None;
+        self.last_master_hb = None;
+        self.consumer_tripped = false;
+        self.latched_pending = false;
+    }
+
+    fn statusword(&self) -> u16 {
+        self.automaton.statusword(cia402::statusword::REMOTE)
+    }
+
+    fn torque_applied(&self) -> bool {
+        self.nmt == Some(NmtState::Operational)
+            && self.automaton.state() == State::OperationEnabled
+            && self.mode == cia402::MODE_CST
+    }
+
+    fn emcy(&self, out: &mut Vec<CanFrame>, code: u16) {
+        if matches!(
+            self.nmt,
+            Some(NmtState::PreOperational | NmtState::Operational)
+        ) && !self.silent
+        {
+            out.push(emcy::encode(self.id, code, self.error_register, [0; 5]));
+        }
+    }
+
+    fn raise_fault(&mut self, out: &mut Vec<CanFrame>, code: u16) {
+        self.automaton.fault();
+        self.error_code = code;
+        self.error_register |= 0x01 | if code >> 8 == 0x81 { 0x10 } else { 0 };
+        self.emcy(out, code);
+    }
+
+    fn abort_connection(&mut self, out: &mut Vec<CanFrame>, code: u16) {
+        let action = AbortConnectionAction::from_option_code(self.abort_option);
+        let before = self.automaton.state();
+        if action == AbortConnectionAction::Fault
+            && matches!(
+                before,
+                State::OperationEnabled | State::SwitchedOn | State::ReadyToSwitchOn
+            )
+        {
+            self.raise_fault(out, code);
+        } else {
+            self.automaton.abort_connection(action);
+        }
+    }
+
+    fn od_read(&self, index: u16, sub: u8, cfg: &EmulatorConfig) -> Result<SdoData, AbortCode> {
+        let no_sub = Err(AbortCode::NO_SUB_INDEX);
+        Ok(match (index, sub) {
+            (0x1000, 0) => SdoData::u32(0x0002_0192),
+            (0x1000, _) | (0x1001, _) | (0x1017, _) | (0x6007, _) => {
+                if sub != 0 {
+                    return no_sub;
+                }
+                match index {
+                    0x1001 => SdoData::u8(self.error_register),
+                    0x1017 => SdoData::u16(self.hb_producer_ms),
+                    _ => SdoData::i16(self.abort_option),
+                }
+            }
+            (0x1016, 0) => SdoData::u8(1),
+            (0x1016, 1) => SdoData::u32(self.hb_consumer),
+            (0x1018, 0) => SdoData::u8(4),
+            (0x1018, 1..=3) => SdoData::u32(0),
+            (0x1018, 4) => SdoData::u32(u32::from(self.id)),
+            (0x1400..=0x1403 | 0x1800..=0x1803, _) => {
+                let p = if index < 0x1800 {
+                    &self.rpdo[usize::from(index - 0x1400)]
+                } else {
+                    &self.tpdo[usize::from(index - 0x1800)]
+                };
+                match sub {
+                    0 => SdoData::u8(2),
+                    1 => SdoData::u32(p.cob_id),
+                    2 => SdoData::u8(p.transmission),
+                    _ => return no_sub,
+                }
+            }
+            (0x1600..=0x1603 | 0x1A00..=0x1A03, _) => {
+                let p = if index < 0x1A00 {
+                    &self.rpdo[usize::from(index - 0x1600)]
+                } else {
+                    &self.tpdo[usize::from(index - 0x1A00)]
+                };
+                match sub {
+                    0 => SdoData::u8(p.count),
+                    1..=8 => SdoData::u32(p.entries[usize::from(sub) - 1]),
+                    _ => return no_sub,
+                }
+            }
+            (
+                0x603F | 0x6040 | 0x6041 | 0x6060 | 0x6061 | 0x6064 | 0x606C | 0x6071 | 0x6072
+                | 0x6076 | 0x6077 | 0x6502,
+                s,
+            ) => {
+                if s != 0 {
+                    return no_sub;
+                }
+                match index {
+                    0x603F => SdoData::u16(self.error_code),
+                    0x6040 => SdoData::u16(self.values.controlword),
+                    0x6041 => SdoData::u16(self.statusword()),
+                    0x6060 => SdoData::i8(self.mode),
+                    0x6061 => SdoData::i8(self.mode),
+                    0x6064 => SdoData::i32(self.values.position_actual),
+                    0x606C => SdoData::i32(self.values.velocity_actual),
+                    0x6071 => SdoData::i16(self.values.target_torque),
+                    0x6072 => SdoData::u16(self.max_torque_permille),
+                    0x6076 => SdoData::u32(cfg.rated_torque_mnm),
+                    0x6077 => SdoData::i16(self.values.torque_actual),
+                    _ => SdoData::u32(cia402::SUPPORTED_MODE_CST),
+                }
+            }
+            _ => return Err(AbortCode::NO_OBJECT),
+        })
+    }
+
+    /// Size of a writable object, or the abort for a write attempt.
+    fn writable_size(&self, index: u16, sub: u8) -> Result<u8, AbortCode> {
+        Ok(match (index, sub) {
+            (0x1016, 1) | (0x1400..=0x1403 | 0x1800..=0x1803, 1) => 4,
+            (0x1400..=0x1403 | 0x1800..=0x1803, 2) => 1,
+            (0x1600..=0x1603 | 0x1A00..=0x1A03, 0) => 1,
+            (0x1600..=0x1603 | 0x1A00..=0x1A03, 1..=8) => 4,
+            (0x1017, 0) | (0x6007, 0) | (0x6040, 0) | (0x6071, 0) | (0x6072, 0) => 2,
+            (0x6060, 0) => 1,
+            (0x1016, 0) | (0x1400..=0x1403 | 0x1800..=0x1803, 0) => {
+                return Err(AbortCode::READ_ONLY);
+            }
+            (
+                0x1000 | 0x1001 | 0x1018 | 0x603F | 0x6041 | 0x6061 | 0x6064 | 0x606C | 0x6076
+                | 0x6077 | 0x6502,
+                _,
+            ) => {
+                // Exists (or its sub does not): read-only either way.
+                return Err(if sub == 0 || index == 0x1018 {
+                    AbortCode::READ_ONLY
+                } else {
+                    AbortCode::NO_SUB_INDEX
+                });
+            }
+            (
+                0x1016
+                | 0x1017
+                | 0x1400..=0x1403
+                | 0x1600..=0x1603
+                | 0x1800..=0x1803
+                | 0x1A00..=0x1A03
+                | 0x6007
+                | 0x6040
+                | 0x6060
+                | 0x6071
+                | 0x6072,
+                _,
+            ) => {
+                return Err(AbortCode::NO_SUB_INDEX);
+            }
+            _ => return Err(AbortCode::NO_OBJECT),
+        })
+    }
+
+    fn od_write(
+        &mut self,
+        index: u16,
+        sub: u8,
+        data: SdoData,
+        out: &mut Vec<CanFrame>,
+    ) -> Result<(), AbortCode> {
+        let size = self.writable_size(index, sub)?;
+        if data.size != size {
+            return Err(AbortCode::LENGTH_MISMATCH);
+        }
+        let v = data.as_u32();
+        match index {
+            0x1016 => {
+                self.hb_consumer = v;
+                self.last_master_hb = None;
+                self.consumer_tripped = false;
+            }
+            0x1017 => self.hb_producer_ms = v as u16,
+            0x6007 => self.abort_option = v as u16 as i16,
+            0x6040 => self.controlword(v as u16, out),
+            0x6071 => self.values.target_torque = v as u16 as i16,
+            0x6072 => self.max_torque_permille = v as u16,
+            0x6060 => {
+                if v as u8 as i8 != cia402::MODE_CST {
+                    return Err(AbortCode::INVALID_VALUE);
+                }
+                self.mode = cia402::MODE_CST;
+            }
+            0x1400..=0x1403 | 0x1800..=0x1803 => {
+                let p = if index < 0x1800 {
+                    &mut self.rpdo[usize::from(index - 0x1400)]
+                } else {
+                    &mut self.tpdo[usize::from(index - 0x1800)]
+                };
+                if sub == 1 {
+                    let new_valid = v & pdo::COB_ID_INVALID == 0;
+                    if p.valid() && new_valid && (v & 0x7FF) != (p.cob_id & 0x7FF) {
+                        return Err(AbortCode::INVALID_VALUE);
+                    }
+                    if v & (1 << 29) != 0 {
+                        return Err(AbortCode::INVALID_VALUE); // 29-bit ids unsupported
+                    }
+                    p.cob_id = v;
+                    p.compile();
+                } else {
+                    if (241..=251).contains(&(v as u8)) {
+                        return Err(AbortCode::INVALID_VALUE);
+                    }
+                    p.transmission = v as u8;
+                }
+            }
+            0x1600..=0x1603 | 0x1A00..=0x1A03 => {
+                let (kind, p) = if index < 0x1A00 {
+                    (PdoKind::Rpdo, &mut self.rpdo[usize::from(index - 0x1600)])
+                } else {
+                    (PdoKind::Tpdo, &mut self.tpdo[usize::from(index - 0x1A00)])
+                };
+                if p.valid() {
+                    return Err(AbortCode::UNSUPPORTED_ACCESS);
+                }
+                if sub == 0 {
+                    let n = v as u8;
+                    if usize::from(n) > pdo::MAX_ENTRIES {
+                        return Err(AbortCode::VALUE_TOO_HIGH);
+                    }
+                    let mut bits = 0u32;
+                    for &e in &p.entries[..usize::from(n)] {
+                        let o = MappedObject::from_entry(e);
+                        mappable(kind, o)?;
+                        bits += u32::from(o.bits);
+                    }
+                    if bits > 64 {
+                        return Err(AbortCode::PDO_TOO_LONG);
+                    }
+                    p.count = n;
+                    p.compile();
+                } else {
+                    if p.count != 0 {
+                        return Err(AbortCode::UNSUPPORTED_ACCESS);
+                    }
+                    mappable(kind, MappedObject::from_entry(v))?;
+                    p.entries[usize::from(sub) - 1] = v;
+                }
+            }
+            _ => return Err(AbortCode::NO_OBJECT),
+        }
+        Ok(())
+    }
+
+    fn controlword(&mut self, cw: u16, out: &mut Vec<CanFrame>) {
+        self.values.controlword = cw;
+        if self.automaton.controlword(cw) {
+            // Transition 15: fault reset.
+            self.error_code = 0;
+            self.error_register = 0;
+            self.emcy(out, emcy::ERROR_RESET);
+        }
+    }
+
+    fn sdo(
+        &mut self,
+        req: SdoRequest,
+        cfg: &EmulatorConfig,
+        out: &mut Vec<CanFrame>,
+    ) -> Option<SdoResponse> {
+        Some(match req {
+            SdoRequest::Upload { index, sub } => match self.od_read(index, sub, cfg) {
+                Ok(data) => SdoResponse::Upload { index, sub, data },
+                Err(code) => SdoResponse::Abort { index, sub, code },
+            },
+            SdoRequest::Download { index, sub, data } => match self.od_write(index, sub, data, out)
+            {
+                Ok(()) => SdoResponse::DownloadAck { index, sub },
+                Err(code) => SdoResponse::Abort { index, sub, code },
+            },
+            SdoRequest::DownloadSegmented { index, sub } => SdoResponse::Abort {
+                index,
+                sub,
+                code: AbortCode::INVALID_COMMAND,
+            },
+            SdoRequest::Abort { .. } => return None,
+        })
+    }
+}
+
+/// Four emulated CiA 402 drives on one bus. See the module documentation: this is an
+/// emulator for tests and demonstrations, not a model of a real drive.
+#[derive(Debug)]
+pub struct Emulator<P: EmulatedPlant> {
+    cfg: EmulatorConfig,
+    nodes: [Node; AXES],
+    plant: P,
+    faults: FaultInjection,
+    bus_off: bool,
+    bus_off_switch: Option<BusOffSwitch>,
+    outbox: Vec<CanFrame>,
+    stats: EmulatorStats,
+}
+
+impl<P: EmulatedPlant> Emulator<P> {
+    /// Four drives with the node ids and drive numbers of `cfg`, powered off until
+    /// [`Emulator::power_on`] (which [`Emulator::run`] calls).
+    pub fn new(cfg: EmulatorConfig, plant: P) -> Self {
+        Self {
+            nodes: cfg
+                .node_ids
+                .map(|id| Node::new(id, cfg.max_torque_permille)),
+            cfg,
+            plant,
+            faults: FaultInjection::default(),
+            bus_off: false,
+            bus_off_switch: None,
+            outbox: Vec::with_capacity(64),
+            stats: EmulatorStats::default(),
+        }
+    }
+
+    /// The fault-injection handle (clone it into other threads).
+    pub fn fault_injection(&self) -> FaultInjection {
+        self.faults.clone()
+    }
+
+    /// Let [`FaultCommand::BusOff`] drive this switch (from [`MemoryBus::bus_off_switch`]).
+    pub fn attach_bus_off_switch(&mut self, s: BusOffSwitch) {
+        self.bus_off_switch = Some(s);
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &P {
+        &self.plant
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> EmulatorStats {
+        self.stats
+    }
+
+    /// CiA 402 state of the drive of `axis`.
+    pub fn drive_state(&self, axis: usize) -> Option<State> {
+        self.nodes.get(axis).map(|n| n.automaton.state())
+    }
+
+    /// NMT state of the node of `axis` (`None` before boot-up).
+    pub fn nmt_state(&self, axis: usize) -> Option<NmtState> {
+        self.nodes.get(axis).and_then(|n| n.nmt)
+    }
+
+    /// Frames produced since the last call, in order.
+    pub fn take_output(&mut self) -> std::vec::Drain<'_, CanFrame> {
+        self.outbox.drain(..)
+    }
+
+    /// Initialisation done: every connected node sends its boot-up message and enters
+    /// pre-operational (CiA 301 §7.3.2.2.1).
+    pub fn power_on(&mut self, now: Duration) {
+        for n in &mut self.nodes {
+            n.automaton.initialised();
+            n.nmt = Some(NmtState::PreOperational);
+            n.last_hb_sent = Some(now);
+            if !n.silent && !self.bus_off {
+                self.outbox.push(heartbeat::encode(n.id, NmtState::BootUp));
+            }
+        }
+    }
+
+    fn apply_fault(&mut self, c: FaultCommand) {
+        let find = |nodes: &mut [Node; AXES], id: u8| nodes.iter_mut().position(|n| n.id == id);
+        match c {
+            FaultCommand::Emcy { node, code } => {
+                if let Some(i) = find(&mut self.nodes, node) {
+                    self.nodes[i].raise_fault(&mut self.outbox, code);
+                }
+            }
+            FaultCommand::Silent { node } => {
+                if let Some(i) = find(&mut self.nodes, node) {
+                    self.nodes[i].silent = true;
+                }
+            }
+            FaultCommand::Resume { node } => {
+                if let Some(i) = find(&mut self.nodes, node) {
+                    self.nodes[i].silent = false;
+                }
+            }
+            FaultCommand::BusOff => {
+                self.bus_off = true;
+                for n in &mut self.nodes {
+                    n.abort_connection(&mut Vec::new(), emcy::HEARTBEAT_ERROR);
+                }
+                if let Some(s) = &self.bus_off_switch {
+                    s.set(true);
+                }
+            }
+            FaultCommand::BusOn => {
+                self.bus_off = false;
+                if let Some(s) = &self.bus_off_switch {
+                    s.set(false);
+                }
+            }
+            FaultCommand::Raw(f) => self.outbox.push(f),
+        }
+    }
+
+    /// Time-driven behaviour: queued fault injections, heartbeat production, heartbeat
+    /// consumer timeouts, automatic automaton transitions. Call at least every
+    /// millisecond or so; `now` is monotonic time since an arbitrary origin.
+    pub fn tick(&mut self, now: Duration) {
+        while let Some(c) = self.faults.take() {
+            self.apply_fault(c);
+        }
+        let bus_off = self.bus_off;
+        for n in &mut self.nodes {
+            let Some(state) = n.nmt else { continue };
+            n.automaton.tick();
+            let (watched, time_ms) = heartbeat::split_consumer_entry(n.hb_consumer);
+            if time_ms != 0 && watched != 0 && !n.consumer_tripped {
+                if let Some(t) = n.last_master_hb {
+                    if now.saturating_sub(t) > Duration::from_millis(u64::from(time_ms)) {
+                        n.consumer_tripped = true;
+                        n.error_register |= 0x10;
+                        n.abort_connection(&mut self.outbox, emcy::HEARTBEAT_ERROR);
+                        if n.automaton.state().is_fault() {
+                            // raise_fault already sent the EMCY.
+                        } else {
+                            n.emcy(&mut self.outbox, emcy::HEARTBEAT_ERROR);
+                        }
+                        if n.nmt == Some(NmtState::Operational) {
+                            n.nmt = Some(NmtState::PreOperational);
+                        }
+                    }
+                }
+            }
+            if n.hb_producer_ms != 0 && !n.silent && !bus_off {
+                let period = Duration::from_millis(u64::from(n.hb_producer_ms));
+                if n.last_hb_sent
+                    .is_none_or(|t| now.saturating_sub(t) >= period)
+                {
+                    self.outbox
+                        .push(heartbeat::encode(n.id, n.nmt.unwrap_or(state)));
+                    n.last_hb_sent = Some(now);
+                }
+            }
+        }
+    }
+
+    /// React to one frame from the bus.
+    pub fn handle_frame(&mut self, now: Duration, f: &CanFrame) {
+        self.stats.frames_rx += 1;
+        if self.bus_off {
+            return;
+        }
+        let data = f.payload();
+        match f.kind() {
+            CobKind::Nmt => {
+                if let Ok(req) = nmt::decode(f.id, data) {
+                    self.nmt(req.command, req.node, now);
+                }
+            }
+            CobKind::Sync => self.sync(),
+            CobKind::Rpdo { node, .. } => {
+                if let Some(n) = self.nodes.iter_mut().find(|n| n.id == node && !n.silent) {
+                    rpdo(n, f, &mut self.outbox);
+                }
+            }
+            CobKind::SdoRequest { node } => {
+                let cfg = self.cfg;
+                if let Some(n) = self.nodes.iter_mut().find(|n| n.id == node && !n.silent) {
+                    if !matches!(
+                        n.nmt,
+                        Some(NmtState::PreOperational | NmtState::Operational)
+                    ) {
+                        return;
+                    }
+                    let resp = match sdo::decode_request(f.id, data) {
+                        Ok((_, req)) => n.sdo(req, &cfg, &mut self.outbox),
+                        // Undecodable request with a readable header: abort it.
+                        Err(_) if data.len() >= 4 => Some(SdoResponse::Abort {
+                            index: u16::from_le_bytes([data[1], data[2]]),
+                            sub: data[3],
+                            code: AbortCode::INVALID_COMMAND,
+                        }),
+                        Err(_) => None,
+                    };
+                    if let Some(r) = resp {
+                        self.stats.sdo_requests += 1;
+                        if matches!(r, SdoResponse::Abort { .. }) {
+                            self.stats.sdo_aborts += 1;
+                        }
+                        self.outbox.push(sdo::encode_response(n.id, &r));
+                    }
+                }
+            }
+            CobKind::Heartbeat { node } if heartbeat::decode(f.id, data).is_ok() => {
+                for n in self.nodes.iter_mut().filter(|n| !n.silent) {
+                    let (watched, _) = heartbeat::split_consumer_entry(n.hb_consumer);
+                    if watched == node {
+                        n.last_master_hb = Some(now);
+                        n.consumer_tripped = false;
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn nmt(&mut self, cmd: NmtCommand, target: u8, now: Duration) {
+        for n in self
+            .nodes
+            .iter_mut()
+            .filter(|n| !n.silent && (target == 0 || target == n.id))
+        {
+            if n.nmt.is_none() {
+                continue;
+            }
+            match cmd {
+                NmtCommand::Start => n.nmt = Some(NmtState::Operational),
+                NmtCommand::EnterPreOperational => n.nmt = Some(NmtState::PreOperational),
+                NmtCommand::Stop => {
+                    n.abort_connection(&mut Vec::new(), emcy::HEARTBEAT_ERROR);
+                    n.nmt = Some(NmtState::Stopped);
+                }
+                NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
+                    n.abort_connection(&mut self.outbox, emcy::HEARTBEAT_ERROR);
+                    if cmd == NmtCommand::ResetNode {
+                        let silent = n.silent;
+                        *n = Node::new(n.id, self.cfg.max_torque_permille);
+                        n.silent = silent;
+                        n.automaton.initialised();
+                    } else {
+                        n.reset_communication();
+                    }
+                    n.nmt = Some(NmtState::PreOperational);
+                    n.last_hb_sent = Some(now);
+                    self.outbox.push(heartbeat::encode(n.id, NmtState::BootUp));
+                }
+            }
+        }
+    }
+
+    fn sync(&mut self) {
+        self.stats.syncs += 1;
+        // 1. The period that just ended, under the torques applied during it.
+        let rated_nm = f64::from(self.cfg.rated_torque_mnm) / 1000.0;
+        let mut torque = [0.0; AXES];
+        for (t, n) in torque.iter_mut().zip(&self.nodes) {
+            if n.torque_applied() {
+                let lim = i32::from(n.max_torque_permille);
+                let p = i32::from(n.values.target_torque).clamp(-lim, lim);
+                *t = f64::from(p) / 1000.0 * rated_nm;
+            }
+        }
+        self.plant.apply_torque_and_step(torque);
+        let q = self.plant.joint_positions_rad();
+        let qd = self.plant.joint_velocities_rad_s().unwrap_or([0.0; AXES]);
+        let inc = f64::from(self.cfg.encoder_increments_per_rev) / std::f64::consts::TAU;
+        let to_i32 = |x: f64| {
+            (x * inc)
+                .round()
+                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+        };
+        for (axis, n) in self.nodes.iter_mut().enumerate() {
+            if n.silent || n.nmt != Some(NmtState::Operational) {
+                continue;
+            }
+            // 2. Actuate what the RPDOs delivered since the last SYNC.
+            if n.latched_pending {
+                n.latched_pending = false;
+                let l = n.latched;
+                actuate(n, &l, &mut self.outbox);
+            }
+            // 3. Sample.
+            n.values.position_actual = to_i32(q[axis]);
+            n.values.velocity_actual = to_i32(qd[axis]);
+            n.values.statusword = n.statusword();
+            n.values.modes_of_operation_display = n.mode;
+            n.values.torque_actual = if n.torque_applied() {
+                n.values.target_torque
+            } else {
+                0
+            };
+            n.sync_count = n.sync_count.wrapping_add(1);
+            for p in &n.tpdo {
+                let (Some(m), true) = (p.compiled, p.valid()) else {
+                    continue;
+                };
+                if !(1..=240).contains(&p.transmission)
+                    || n.sync_count % u32::from(p.transmission) != 0
+                {
+                    continue;
+                }
+                let (d, len) = m.encode(&n.values);
+                self.outbox.push(CanFrame::from_parts(p.id(), len, d));
+            }
+        }
+    }
+
+    /// Send everything in the outbox on `bus`; frames that cannot be sent are dropped
+    /// and counted (a bus-off or full queue is the fault being emulated).
+    fn flush<B: CanBus>(&mut self, bus: &mut B) -> Result<(), BusError> {
+        for f in self.outbox.drain(..) {
+            if self.bus_off {
+                self.stats.frames_dropped += 1;
+                continue;
+            }
+            match bus.send(&f) {
+                Ok(()) => self.stats.frames_tx += 1,
+                Err(BusError::Disconnected) => return Err(BusError::Disconnected),
+                Err(_) => self.stats.frames_dropped += 1,
+            }
+        }
+        Ok(())
+    }
+
+    /// Run on `bus` until `stop` is set or the bus is closed: power on, then react to
+    /// frames and tick at least every millisecond. Returns the counters. This is the
+    /// entry point of the daemon's `emulate` subcommand (with a `SocketCanBus` on vcan).
+    pub fn run<B: CanBus>(
+        &mut self,
+        bus: &mut B,
+        stop: &AtomicBool,
+    ) -> Result<EmulatorStats, BusError> {
+        let t0 = Instant::now();
+        self.power_on(Duration::ZERO);
+        let step = Duration::from_millis(1);
+        while !stop.load(Ordering::Relaxed) {
+            match bus.recv(step) {
+                Ok(Some(f)) => self.handle_frame(t0.elapsed(), &f),
+                Ok(None) => {}
+                Err(BusError::Disconnected) => break,
+                // Injected bus-off, or a real error frame: the drives carry on.
+                Err(_) => std::thread::sleep(step),
+            }
+            self.tick(t0.elapsed());
+            if self.flush(bus).is_err() {
+                break;
+            }
+        }
+        Ok(self.stats)
+    }
+}
+
+fn rpdo(n: &mut Node, f: &CanFrame, out: &mut Vec<CanFrame>) {
+    if n.nmt != Some(NmtState::Operational) {
+        return;
+    }
+    let Some(p) = n.rpdo.iter().find(|p| p.valid() && p.id() == f.id).copied() else {
+        return;
+    };
+    let Some(m) = p.compiled else { return };
+    let mut v = n.latched;
+    match m.decode(f.payload(), &mut v) {
+        Ok(_) => {
+            if p.transmission <= 240 {
+                n.latched = v;
+                n.latched_pending = true;
+            } else {
+                actuate(n, &v, out);
+            }
+        }
+        Err(pdo::PdoError::Length { expected, got }) => {
+            let code = if got < expected {
+                emcy::PDO_LENGTH_ERROR
+            } else {
+                emcy::PDO_LENGTH_EXCEEDED
+            };
+            n.emcy(out, code);
+        }
+    }
+}
+
+fn actuate(n: &mut Node, v: &PdoValues, out: &mut Vec<CanFrame>) {
+    let mapped = n
+        .rpdo
+        .iter()
+        .filter(|p| p.valid())
+        .filter_map(|p| p.compiled)
+        .fold(pdo::SignalSet::EMPTY, |s, m| s.union(m.signals()));
+    if mapped.contains(Signal::TargetTorque) {
+        n.values.target_torque = v.target_torque;
+    }
+    if mapped.contains(Signal::Controlword) {
+        n.controlword(v.controlword, out);
+    }
+}
+
+impl fmt::Display for EmulatorStats {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} frames in, {} out ({} dropped), {} SYNC, {} SDO ({} aborted)",
+            self.frames_rx,
+            self.frames_tx,
+            self.frames_dropped,
+            self.syncs,
+            self.sdo_requests,
+            self.sdo_aborts
+        )
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::can::tests::DoubleIntegrator;
+    use proptest::prelude::*;
+
+    fn emu() -> Emulator<DoubleIntegrator> {
+        let cfg = CanBusConfig::dual_v_default();
+        let mut e = Emulator::new(EmulatorConfig::from(&cfg), DoubleIntegrator::new(0.001));
+        e.power_on(Duration::ZERO);
+        e.take_output().for_each(drop);
+        e
+    }
+
+    fn request(e: &mut Emulator<DoubleIntegrator>, node: u8, req: SdoRequest) -> SdoResponse {
+        e.handle_frame(Duration::ZERO, &sdo::encode_request(node, &req));
+        let out: Vec<CanFrame> = e.take_output().collect();
+        let f = out
+            .iter()
+            .find(|f| f.id == 0x580 + u16::from(node))
+            .unwrap();
+        sdo::decode_response(f.id, f.payload()).unwrap().1
+    }
+
+    fn write(
+        e: &mut Emulator<DoubleIntegrator>,
+        index: u16,
+        sub: u8,
+        data: SdoData,
+    ) -> SdoResponse {
+        request(e, 1, SdoRequest::Download { index, sub, data })
+    }
+
+    fn abort_code(r: SdoResponse) -> Option<u32> {
+        match r {
+            SdoResponse::Abort { code, .. } => Some(code.0),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn power_on_sends_boot_up() {
+        let cfg = CanBusConfig::dual_v_default();
+        let mut e = Emulator::new(EmulatorConfig::from(&cfg), DoubleIntegrator::new(0.001));
+        assert_eq!(e.nmt_state(0), None);
+        e.power_on(Duration::ZERO);
+        let out: Vec<CanFrame> = e.take_output().collect();
+        assert_eq!(out.len(), 4);
+        assert!(out.iter().all(|f| f.payload() == [0x00]));
+        assert_eq!(out[2].id, 0x703);
+        assert_eq!(e.nmt_state(2), Some(NmtState::PreOperational));
+        assert_eq!(e.drive_state(2), Some(State::SwitchOnDisabled));
+    }
+
+    #[test]
+    fn sdo_server_aborts() {
+        let mut e = emu();
+        // Object does not exist.
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::Upload {
+                index: 0x2000,
+                sub: 0,
+            },
+        );
+        assert_eq!(abort_code(r), Some(0x0602_0000));
+        // Sub-index does not exist.
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::Upload {
+                index: 0x6041,
+                sub: 1,
+            },
+        );
+        assert_eq!(abort_code(r), Some(0x0609_0011));
+        // Read-only.
+        assert_eq!(
+            abort_code(write(&mut e, 0x6041, 0, SdoData::u16(0))),
+            Some(0x0601_0002)
+        );
+        // Wrong length.
+        assert_eq!(
+            abort_code(write(&mut e, 0x6040, 0, SdoData::u32(6))),
+            Some(0x0607_0010)
+        );
+        // Mode other than CST.
+        assert_eq!(
+            abort_code(write(&mut e, 0x6060, 0, SdoData::i8(8))),
+            Some(0x0609_0030)
+        );
+        // Mapping a valid PDO: unsupported access; after disabling, an unmappable object.
+        assert_eq!(
+            abort_code(write(&mut e, 0x1A00, 0, SdoData::u8(0))),
+            Some(0x0601_0000)
+        );
+        assert_eq!(
+            write(&mut e, 0x1800, 1, SdoData::u32(0xC000_0181)),
+            SdoResponse::DownloadAck {
+                index: 0x1800,
+                sub: 1
+            }
+        );
+        assert_eq!(
+            abort_code(write(&mut e, 0x1A00, 1, SdoData::u32(0x6041_0010))),
+            Some(0x0601_0000),
+            "count must be 0 first"
+        );
+        assert_eq!(abort_code(write(&mut e, 0x1A00, 0, SdoData::u8(0))), None);
+        assert_eq!(
+            abort_code(write(&mut e, 0x1A00, 1, SdoData::u32(0x6076_0020))),
+            Some(0x0604_0041)
+        );
+        assert_eq!(
+            abort_code(write(&mut e, 0x1A00, 1, SdoData::u32(0x6040_0010))),
+            Some(0x0604_0041),
+            "RPDO object in a TPDO"
+        );
+        assert_eq!(
+            abort_code(write(&mut e, 0x1A00, 1, SdoData::u32(0x6041_0020))),
+            Some(0x0604_0041),
+            "wrong length"
+        );
+        // Segmented transfers are not emulated.
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::DownloadSegmented {
+                index: 0x1008,
+                sub: 0,
+            },
+        );
+        assert_eq!(abort_code(r), Some(0x0504_0001));
+        // Read back what the master checks.
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::Upload {
+                index: 0x6076,
+                sub: 0,
+            },
+        );
+        assert!(matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == 127_000));
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::Upload {
+                index: 0x6502,
+                sub: 0,
+            },
+        );
+        assert!(
+            matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() & cia402::SUPPORTED_MODE_CST != 0)
+        );
+    }
+
+    #[test]
+    fn no_sdo_in_stopped() {
+        let mut e = emu();
+        e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::Stop, 1));
+        e.handle_frame(
+            Duration::ZERO,
+            &sdo::encode_request(
+                1,
+                &SdoRequest::Upload {
+                    index: 0x1000,
+                    sub: 0,
+                },
+            ),
+        );
+        assert_eq!(e.take_output().count(), 0);
+        assert_eq!(e.nmt_state(0), Some(NmtState::Stopped));
+        e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::ResetNode, 0));
+        let out: Vec<CanFrame> = e.take_output().collect();
+        assert_eq!(out.len(), 4, "four boot-up messages");
+        assert_eq!(e.nmt_state(3), Some(NmtState::PreOperational));
+    }
+
+    #[test]
+    fn short_rpdo_is_not_processed_and_reported() {
+        let mut e = emu();
+        e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::Start, 0));
+        // Default RPDO1 maps the controlword (2 bytes); send 1.
+        e.handle_frame(Duration::ZERO, &CanFrame::new(0x201, &[0x06]).unwrap());
+        let out: Vec<CanFrame> = e.take_output().collect();
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].id, 0x081);
+        assert_eq!(&out[0].payload()[..2], &[0x10, 0x82]);
+        // With transmission type 1 a correct one is latched and actuated at SYNC.
+        assert_eq!(abort_code(write(&mut e, 0x1400, 2, SdoData::u8(1))), None);
+        e.handle_frame(
+            Duration::ZERO,
+            &CanFrame::new(0x201, &[0x06, 0x00]).unwrap(),
+        );
+        assert_eq!(e.drive_state(0), Some(State::SwitchOnDisabled));
+        e.handle_frame(Duration::ZERO, &crate::can::frame::sync_frame());
+        assert_eq!(e.drive_state(0), Some(State::ReadyToSwitchOn));
+        assert_eq!(e.stats().syncs, 1);
+        assert_eq!(e.plant().steps, 1);
+    }
+
+    #[test]
+    fn fault_commands_parse() {
+        assert_eq!(
+            FaultCommand::parse("emcy 2 0x2310"),
+            Ok(FaultCommand::Emcy {
+                node: 2,
+                code: 0x2310
+            })
+        );
+        assert_eq!(
+            FaultCommand::parse("  silent 3 "),
+            Ok(FaultCommand::Silent { node: 3 })
+        );
+        assert_eq!(
+            FaultCommand::parse("resume 0x03"),
+            Ok(FaultCommand::Resume { node: 3 })
+        );
+        assert_eq!(FaultCommand::parse("bus-off"), Ok(FaultCommand::BusOff));
+        assert_eq!(FaultCommand::parse("bus-on"), Ok(FaultCommand::BusOn));
+        assert_eq!(
+            FaultCommand::parse("raw 181 3702"),
+            Ok(FaultCommand::Raw(
+                CanFrame::new(0x181, &[0x37, 0x02]).unwrap()
+            ))
+        );
+        assert_eq!(
+            FaultCommand::parse("raw 80"),
+            Ok(FaultCommand::Raw(CanFrame::new(0x80, &[]).unwrap()))
+        );
+        assert!(FaultCommand::parse("emcy 0 1").is_err());
+        assert!(FaultCommand::parse("emcy 2 0x12345").is_err());
+        assert!(FaultCommand::parse("silent").is_err());
+        assert!(FaultCommand::parse("silent 2 3").is_err());
+        assert!(FaultCommand::parse("raw 800 00").is_err());
+        assert!(FaultCommand::parse("raw 181 123").is_err());
+        assert!(FaultCommand::parse("explode").is_err());
+        assert!(FaultCommand::parse("").is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn handle_any_frames(frames in proptest::collection::vec((0u16..0x800, proptest::collection::vec(any::<u8>(), 0..=8)), 0..64)) {
+            let mut e = emu();
+            e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::Start, 0));
+            for (i, (id, data)) in frames.iter().enumerate() {
+                let f = CanFrame::new(*id, data).unwrap();
+                e.handle_frame(Duration::from_millis(i as u64), &f);
+                e.tick(Duration::from_millis(i as u64));
+                e.take_output().for_each(drop);
+            }
+        }
+
+        #[test]
+        fn parse_any_line(s in "\\PC{0,40}") {
+            let _ = FaultCommand::parse(&s);
+        }
+    }
+}

@@ -1,0 +1,48 @@
+//! CiA 402 drives over CANopen (CiA 301) on classic CAN: a pure protocol library, a thin
+//! transport layer, the master that implements [`crate::Drive`], and a drive emulator.
+//!
+//! | module | what |
+//! |---|---|
+//! | [`frame`] | `CanFrame` (11-bit id, ≤ 8 bytes, `Copy`) and COB-ID helpers (CiA 301 §7.3.3) |
+//! | [`nmt`] | NMT module control (§7.2.8.3.1) |
+//! | [`heartbeat`] | heartbeat / boot-up (§7.2.8.3.2), 0x1016/0x1017 values |
+//! | [`emcy`] | emergency messages (§7.2.7) |
+//! | [`sdo`] | expedited SDO requests, responses and abort codes (§7.2.4.3) |
+//! | [`pdo`] | declarative PDO mappings, RPDO encoding, TPDO decoding, configuration order (§7.2.2) |
+//! | [`cia402`] | controlword, statusword, master sequencer, drive automaton (CiA 402-2 §7.3) |
+//! | [`busload`] | bus time per cycle and load at a rate |
+//! | [`config`] | `CanBusConfig` and its validation |
+//! | [`bus`] | the `CanBus` trait, error frames, the in-memory `MemoryBus` |
+//! | `socket` | SocketCAN (`socketcan` 4.x), Linux only |
+//! | [`master`] | `CanMaster`: bring-up, the cyclic read/write, counters |
+//! | [`emulator`] | four emulated drives (an emulator, for tests and vcan) |
+//!
+//! Every decoder accepts any id and any byte slice and returns a `Result`; none panics.
+//! Everything but `socket` is platform-independent.
+
+pub mod bus;
+pub mod busload;
+pub mod cia402;
+pub mod config;
+pub mod emcy;
+pub mod emulator;
+pub mod frame;
+pub mod heartbeat;
+pub mod master;
+pub mod nmt;
+pub mod pdo;
+pub mod sdo;
+#[cfg(target_os = "linux")]
+pub mod socket;
+
+#[cfg(test)]
+mod tests;
+
+pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
+pub use config::{CanBusConfig, ConfigError, PdoConfig};
+pub use emulator::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, FaultInjection};
+pub use frame::CanFrame;
+pub use master::{BusCounters, CanMaster, NodeDiagnostics, SharedBusCounters};
+pub use pdo::MappedObject;
+#[cfg(target_os = "linux")]
+pub use socket::SocketCanBus;

@@ -1,0 +1,554 @@
+//! Master + emulator in one process over a `MemoryBus` (the emulator on its own thread),
+//! and the test plant.
+
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use super::bus::{BusError, CanBus, MemoryBus};
+use super::cia402::State;
+use super::config::CanBusConfig;
+use super::emulator::{EmulatedPlant, Emulator, EmulatorConfig, EmulatorStats, FaultInjection};
+use super::frame::{CanFrame, CobKind};
+use super::heartbeat::NmtState;
+use super::master::CanMaster;
+use super::nmt;
+use super::sdo::{self, SdoRequest};
+use crate::drive::BringUpStep;
+use crate::{AXES, Drive, DriveError, DriveStatus};
+
+/// Four independent double integrators `J q̈ = τ`, explicit Euler at `dt` per SYNC.
+#[derive(Debug, Clone)]
+pub(crate) struct DoubleIntegrator {
+    pub q: [f64; AXES],
+    pub qd: [f64; AXES],
+    pub dt: f64,
+    pub inertia: f64,
+    pub steps: u64,
+}
+
+impl DoubleIntegrator {
+    pub fn new(dt: f64) -> Self {
+        Self {
+            q: [0.0; AXES],
+            qd: [0.0; AXES],
+            dt,
+            inertia: 0.05,
+            steps: 0,
+        }
+    }
+}
+
+impl EmulatedPlant for DoubleIntegrator {
+    fn apply_torque_and_step(&mut self, torque_nm: [f64; AXES]) {
+        for i in 0..AXES {
+            self.qd[i] += torque_nm[i] / self.inertia * self.dt;
+            self.q[i] += self.qd[i] * self.dt;
+        }
+        self.steps += 1;
+    }
+    fn joint_positions_rad(&self) -> [f64; AXES] {
+        self.q
+    }
+    fn joint_velocities_rad_s(&self) -> Option<[f64; AXES]> {
+        Some(self.qd)
+    }
+}
+
+/// A bus that records what the master sends.
+#[derive(Debug)]
+pub(crate) struct RecordingBus {
+    inner: MemoryBus,
+    sent: Arc<Mutex<Vec<CanFrame>>>,
+}
+
+impl CanBus for RecordingBus {
+    fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
+        self.sent.lock().unwrap().push(*f);
+        self.inner.send(f)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
+        self.inner.recv(timeout)
+    }
+}
+
+/// What the emulator thread returns: its counters, drive states and NMT states.
+pub(crate) type EmuResult = (
+    EmulatorStats,
+    [Option<State>; AXES],
+    [Option<NmtState>; AXES],
+);
+
+pub(crate) struct Rig {
+    pub master: CanMaster<RecordingBus>,
+    pub faults: FaultInjection,
+    pub sent: Arc<Mutex<Vec<CanFrame>>>,
+    stop: Arc<AtomicBool>,
+    emu: Option<JoinHandle<EmuResult>>,
+}
+
+impl Rig {
+    /// Stop the emulator and return its final drive and NMT states.
+    pub fn stop(&mut self) -> EmuResult {
+        self.stop.store(true, Ordering::Relaxed);
+        self.emu.take().unwrap().join().unwrap()
+    }
+    pub fn clear_sent(&self) {
+        self.sent.lock().unwrap().clear();
+    }
+    pub fn sent(&self) -> Vec<CanFrame> {
+        self.sent.lock().unwrap().clone()
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.emu.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Generous timeouts: the tests run in parallel on a 2-vCPU machine.
+pub(crate) fn test_config() -> CanBusConfig {
+    let mut c = CanBusConfig::dual_v_default();
+    c.interface = "mem".to_owned();
+    c.sync_timeout = Duration::from_millis(50);
+    c.sdo_timeout = Duration::from_millis(500);
+    c.boot_timeout = Duration::from_secs(3);
+    c.enable_timeout = Duration::from_secs(3);
+    c.bringup_period = Duration::from_millis(1);
+    c
+}
+
+pub(crate) fn rig_with(cfg: CanBusConfig, ecfg: EmulatorConfig) -> Rig {
+    let (a, mut b) = MemoryBus::pair();
+    let switch = a.bus_off_switch();
+    let mut emu = Emulator::new(ecfg, DoubleIntegrator::new(0.002));
+    emu.attach_bus_off_switch(switch);
+    let faults = emu.fault_injection();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let handle = std::thread::spawn(move || {
+        let stats = emu.run(&mut b, &stop2).unwrap();
+        let states = std::array::from_fn(|i| emu.drive_state(i));
+        let nmt = std::array::from_fn(|i| emu.nmt_state(i));
+        (stats, states, nmt)
+    });
+    let sent = Arc::new(Mutex::new(Vec::new()));
+    let bus = RecordingBus {
+        inner: a,
+        sent: sent.clone(),
+    };
+    Rig {
+        master: CanMaster::new(bus, cfg).unwrap(),
+        faults,
+        sent,
+        stop,
+        emu: Some(handle),
+    }
+}
+
+pub(crate) fn rig() -> Rig {
+    let cfg = test_config();
+    let ecfg = EmulatorConfig::from(&cfg);
+    rig_with(cfg, ecfg)
+}
+
+/// One event of the bring-up seen from the master's side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ev {
+    Nmt(u8, u8),
+    Write(u16, u8, u32),
+    Read(u16, u8),
+    Cw(u16),
+}
+
+/// What the master sent to node 1 (NMT to node 1 or all, SDO requests, RPDO1
+/// controlwords with consecutive duplicates removed).
+fn node1_events(frames: &[CanFrame]) -> Vec<Ev> {
+    let mut ev = Vec::new();
+    for f in frames {
+        let e = match f.kind() {
+            CobKind::Nmt => {
+                let r = nmt::decode(f.id, f.payload()).unwrap();
+                if !r.addresses(1) {
+                    continue;
+                }
+                Ev::Nmt(r.command.code(), r.node)
+            }
+            CobKind::SdoRequest { node: 1 } => match sdo::decode_request(f.id, f.payload())
+                .unwrap()
+                .1
+            {
+                SdoRequest::Download { index, sub, data } => Ev::Write(index, sub, data.as_u32()),
+                SdoRequest::Upload { index, sub } => Ev::Read(index, sub),
+                _ => continue,
+            },
+            CobKind::Rpdo { pdo: 1, node: 1 } => Ev::Cw(u16::from_le_bytes([f.data[0], f.data[1]])),
+            _ => continue,
+        };
+        if matches!(e, Ev::Cw(_)) && ev.last() == Some(&e) {
+            continue;
+        }
+        ev.push(e);
+    }
+    ev
+}
+
+#[test]
+fn bring_up_frames_in_order() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    assert_eq!(r.master.status(), DriveStatus::Enabled);
+    let frames = r.sent();
+    let ev = node1_events(&frames);
+    // Skip the liveness probes (SDO reads of 0x1000) before pre-operational.
+    let start = ev.iter().position(|e| *e == Ev::Nmt(0x80, 1)).unwrap();
+    let expected = vec![
+        Ev::Nmt(0x80, 1),
+        // RPDO1: disable, count 0, entries, count, transmission type, enable.
+        Ev::Write(0x1400, 1, 0x8000_0201),
+        Ev::Write(0x1600, 0, 0),
+        Ev::Write(0x1600, 1, 0x6040_0010),
+        Ev::Write(0x1600, 2, 0x6071_0010),
+        Ev::Write(0x1600, 0, 2),
+        Ev::Write(0x1400, 2, 1),
+        Ev::Write(0x1400, 1, 0x0000_0201),
+        // Unused RPDOs off.
+        Ev::Write(0x1401, 1, 0x8000_0301),
+        Ev::Write(0x1402, 1, 0x8000_0401),
+        Ev::Write(0x1403, 1, 0x8000_0501),
+        // TPDO1 (bit 30: no RTR).
+        Ev::Write(0x1800, 1, 0xC000_0181),
+        Ev::Write(0x1A00, 0, 0),
+        Ev::Write(0x1A00, 1, 0x6041_0010),
+        Ev::Write(0x1A00, 2, 0x6064_0020),
+        Ev::Write(0x1A00, 0, 2),
+        Ev::Write(0x1800, 2, 1),
+        Ev::Write(0x1800, 1, 0x4000_0181),
+        // TPDO2 (velocity, off by default) and the unused ones off.
+        Ev::Write(0x1801, 1, 0xC000_0281),
+        Ev::Write(0x1802, 1, 0xC000_0381),
+        Ev::Write(0x1803, 1, 0xC000_0481),
+        Ev::Write(0x6060, 0, 10),
+        Ev::Write(0x1017, 0, 100),
+        Ev::Write(0x1016, 1, 0x007F_012C),
+        Ev::Write(0x6007, 0, 1),
+        Ev::Read(0x6076, 0),
+        Ev::Read(0x6061, 0),
+        Ev::Nmt(0x01, 1),
+        Ev::Cw(0x06),
+        Ev::Cw(0x07),
+        Ev::Cw(0x0F),
+    ];
+    assert_eq!(ev[start..], expected[..], "full: {ev:#?}");
+
+    // Across nodes: all pre-op before any configuration, all configured before any
+    // start, all started before the first SYNC.
+    let pos = |pred: &dyn Fn(&CanFrame) -> bool| frames.iter().position(pred).unwrap();
+    let rpos = |pred: &dyn Fn(&CanFrame) -> bool| frames.iter().rposition(pred).unwrap();
+    let last_preop = rpos(&|f| f.id == 0 && f.data[0] == 0x80);
+    let first_cfg = pos(&|f| f.id == 0x601 && f.data[0] != 0x40);
+    let last_cfg = rpos(&|f| (0x601..=0x604).contains(&f.id) && f.data[1..3] == [0x61, 0x60]);
+    let first_start = pos(&|f| f.id == 0 && f.data[0] == 0x01);
+    let last_start = rpos(&|f| f.id == 0 && f.data[0] == 0x01);
+    let first_sync = pos(&|f| f.id == 0x080);
+    assert!(last_preop < first_cfg && last_cfg < first_start && last_start < first_sync);
+    let (_, states, nmt) = r.stop();
+    assert_eq!(states, [Some(State::OperationEnabled); AXES]);
+    assert_eq!(nmt, [Some(NmtState::Operational); AXES]);
+}
+
+#[test]
+fn closed_loop_1000_cycles() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    let target = [0.10, -0.05, 0.20, -0.15];
+    let (kp, kd, dt) = (20.0, 2.0, 0.002);
+    let mut last = r.master.read().unwrap().position_rad;
+    for _ in 0..1000 {
+        let fb = r.master.read().unwrap();
+        let mut tau = [0.0; AXES];
+        for i in 0..AXES {
+            let v = (fb.position_rad[i] - last[i]) / dt;
+            tau[i] = kp * (target[i] - fb.position_rad[i]) - kd * v;
+        }
+        last = fb.position_rad;
+        r.master.write(&tau).unwrap();
+    }
+    let fb = r.master.read().unwrap();
+    for i in 0..AXES {
+        assert!(
+            (fb.position_rad[i] - target[i]).abs() < 5e-3,
+            "axis {i}: {} vs {}",
+            fb.position_rad[i],
+            target[i]
+        );
+    }
+    assert!(
+        fb.velocity_rad_s.is_none(),
+        "TPDO2 velocity is off by default"
+    );
+    let c = r.master.counters();
+    assert_eq!(c.cycles, 1002);
+    assert!(c.tpdo_missed.iter().sum::<u64>() <= 4, "{c:?}");
+    assert!(c.tpdo_received >= 4 * 1002 - 4, "{c:?}");
+    assert_eq!(c.tpdo_malformed + c.emcy_received + c.foreign, 0, "{c:?}");
+    assert_eq!(r.master.shared_counters().snapshot(), c);
+    r.master.disable().unwrap();
+    let (stats, _, _) = r.stop();
+    assert!(stats.syncs >= 1002, "{stats}");
+}
+
+#[test]
+fn velocity_tpdo_when_enabled() {
+    let mut cfg = test_config();
+    cfg.tpdos[1].enabled = true;
+    let ecfg = EmulatorConfig::from(&cfg);
+    let mut r = rig_with(cfg, ecfg);
+    r.master.enable().unwrap();
+    for _ in 0..50 {
+        r.master.read().unwrap();
+        r.master.write(&[1.0, 0.0, 0.0, -1.0]).unwrap();
+    }
+    let fb = r.master.read().unwrap();
+    let v = fb.velocity_rad_s.unwrap();
+    assert!(v[0] > 0.5 && v[3] < -0.5 && v[1] == 0.0, "{v:?}");
+}
+
+#[test]
+fn silent_node_gives_no_response() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    for _ in 0..5 {
+        r.master.read().unwrap();
+        r.master.write(&[0.0; AXES]).unwrap();
+    }
+    r.faults.go_silent(3);
+    std::thread::sleep(Duration::from_millis(5));
+    let n = r.master.config().pdo_timeout_cycles;
+    let mut reads = 0;
+    let err = loop {
+        reads += 1;
+        assert!(reads <= n + 2, "no NoResponse after {reads} reads");
+        match r.master.read() {
+            Ok(_) => r.master.write(&[0.0; AXES]).unwrap(),
+            Err(e) => break e,
+        }
+    };
+    assert_eq!(
+        err,
+        DriveError::NoResponse {
+            axis: 2,
+            missed_cycles: n
+        }
+    );
+    assert_eq!(r.master.status(), DriveStatus::Fault(err));
+    assert_eq!(r.master.read(), Err(err), "latched");
+    assert_eq!(r.master.write(&[0.0; AXES]), Err(err));
+    assert!(r.master.counters().tpdo_missed[2] >= u64::from(n));
+    assert_eq!(r.master.counters().tpdo_missed[0], 0);
+}
+
+#[test]
+fn emcy_gives_drive_fault_naming_the_node_and_fault_reset_recovers() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    for _ in 0..5 {
+        r.master.read().unwrap();
+        r.master.write(&[0.0; AXES]).unwrap();
+    }
+    r.faults.inject_emcy(2, 0x2310);
+    let mut err = None;
+    for _ in 0..20 {
+        match r.master.read() {
+            Ok(_) => r.master.write(&[0.0; AXES]).unwrap(),
+            Err(e) => {
+                err = Some(e);
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert_eq!(
+        err,
+        Some(DriveError::DriveFault {
+            axis: 1,
+            code: 0x2310
+        })
+    );
+    let d = r.master.diagnostics(1).unwrap();
+    assert_eq!(d.node_id, 2);
+    assert_eq!(d.last_emcy.map(|e| e.code), Some(0x2310));
+    // The master zeroed the torques itself; the supervisor disables and resets.
+    r.master.disable().unwrap();
+    assert!(matches!(r.master.status(), DriveStatus::Fault(_)));
+    assert!(r.master.enable().is_err(), "no enable over a latched fault");
+    r.master.fault_reset().unwrap();
+    assert_eq!(r.master.status(), DriveStatus::Disabled);
+    r.master.enable().unwrap();
+    for _ in 0..10 {
+        r.master.read().unwrap();
+        r.master.write(&[0.0; AXES]).unwrap();
+    }
+    let (_, states, _) = r.stop();
+    assert_eq!(states, [Some(State::OperationEnabled); AXES]);
+}
+
+#[test]
+fn disable_sends_disable_controlword_and_nmt_stop() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    for _ in 0..5 {
+        r.master.read().unwrap();
+        r.master.write(&[2.0; AXES]).unwrap();
+    }
+    r.clear_sent();
+    r.master.disable().unwrap();
+    let sent = r.sent();
+    for node in 1..=4u16 {
+        let rpdo = sent.iter().find(|f| f.id == 0x200 + node).unwrap();
+        assert_eq!(rpdo.payload(), &[0x00, 0x00, 0x00, 0x00], "cw 0, torque 0");
+    }
+    let sync = sent.iter().position(|f| f.id == 0x080).unwrap();
+    let stop = sent.iter().position(|f| f.id == 0x000).unwrap();
+    assert!(sync < stop);
+    assert_eq!(sent[stop].payload(), &[0x02, 0x00], "NMT stop to all");
+    assert_eq!(sent.last().unwrap().payload(), &[0x02, 0x00]);
+    assert_eq!(r.master.status(), DriveStatus::Disabled);
+    assert_eq!(r.master.read(), Err(DriveError::NotEnabled));
+    r.master.disable().unwrap();
+    r.master.disable().unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    let (_, states, nmt) = r.stop();
+    assert_eq!(states, [Some(State::SwitchOnDisabled); AXES]);
+    assert_eq!(nmt, [Some(NmtState::Stopped); AXES]);
+}
+
+#[test]
+fn disable_before_enable_is_safe() {
+    let mut r = rig();
+    r.master.disable().unwrap();
+    assert_eq!(r.master.status(), DriveStatus::Disabled);
+    assert_eq!(
+        r.sent().len(),
+        1,
+        "only the NMT stop: nothing was configured"
+    );
+}
+
+#[test]
+fn wrong_rated_torque_fails_bring_up() {
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.rated_torque_mnm = 100_000;
+    let mut r = rig_with(cfg, ecfg);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 0,
+            step: BringUpStep::RatedTorque,
+            code: 100_000
+        })
+    );
+    assert_eq!(r.master.status(), DriveStatus::Disabled);
+}
+
+#[test]
+fn missing_node_fails_boot_up() {
+    let mut cfg = test_config();
+    cfg.boot_timeout = Duration::from_millis(300);
+    cfg.sdo_timeout = Duration::from_millis(50);
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.node_ids = [1, 2, 3, 9];
+    let mut r = rig_with(cfg, ecfg);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 3,
+            step: BringUpStep::BootUp,
+            code: 0x0504_0000
+        })
+    );
+}
+
+#[test]
+fn bus_off_is_a_bus_error() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    r.master.read().unwrap();
+    r.master.write(&[0.0; AXES]).unwrap();
+    r.faults.bus_off();
+    let mut err = None;
+    for _ in 0..20 {
+        std::thread::sleep(Duration::from_millis(2));
+        match r.master.read() {
+            Ok(_) => {
+                let _ = r.master.write(&[0.0; AXES]);
+            }
+            Err(e) => {
+                err = Some(e);
+                break;
+            }
+        }
+    }
+    assert_eq!(err, Some(DriveError::Bus { code: 0x40 }));
+}
+
+#[test]
+fn malformed_and_foreign_frames_are_counted_not_trusted() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    r.faults.send_raw(CanFrame::new(0x082, &[0x10]).unwrap()); // EMCY too short
+    r.faults
+        .send_raw(CanFrame::new(0x703, &[0x05, 0x00]).unwrap()); // heartbeat too long
+    r.faults
+        .send_raw(CanFrame::new(0x185, &[1, 2, 3, 4, 5, 6]).unwrap()); // node 5
+    r.faults
+        .send_raw(CanFrame::new(0x581, &[0x60, 0, 0x20, 0, 0, 0, 0, 0]).unwrap()); // stray SDO
+    r.faults.send_raw(CanFrame::new(0x581, &[0x60, 0]).unwrap()); // short SDO
+    r.faults
+        .send_raw(CanFrame::new(0x181, &[0x37, 0x02]).unwrap()); // short TPDO
+    std::thread::sleep(Duration::from_millis(10));
+    for _ in 0..5 {
+        r.master.read().unwrap();
+        r.master.write(&[0.0; AXES]).unwrap();
+    }
+    let c = r.master.counters();
+    assert_eq!(c.emcy_malformed, 1, "{c:?}");
+    assert_eq!(c.heartbeat_malformed, 1, "{c:?}");
+    assert!(c.foreign >= 1, "{c:?}");
+    assert_eq!(c.sdo_unexpected, 1, "{c:?}");
+    assert_eq!(c.sdo_malformed, 1, "{c:?}");
+    assert_eq!(c.tpdo_late + c.tpdo_malformed, 1, "{c:?}");
+    assert_eq!(r.master.status(), DriveStatus::Enabled);
+}
+
+#[test]
+fn master_heartbeat_keeps_the_drives_consumer_happy_and_silence_trips_it() {
+    let mut cfg = test_config();
+    cfg.master_heartbeat_ms = 20;
+    cfg.heartbeat_consumer_ms = 60;
+    let ecfg = EmulatorConfig::from(&cfg);
+    let mut r = rig_with(cfg, ecfg);
+    r.master.enable().unwrap();
+    for _ in 0..40 {
+        r.master.read().unwrap();
+        r.master.write(&[0.0; AXES]).unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(r.master.counters().master_heartbeats >= 2);
+    // The master goes silent (no read/write): the drives' consumers trip (0x6007 = 1,
+    // fault) and the next read sees it.
+    std::thread::sleep(Duration::from_millis(150));
+    let e = r.master.read().unwrap_err();
+    assert!(
+        matches!(e, DriveError::DriveFault { code: 0x8130, .. }),
+        "{e:?}"
+    );
+}
