@@ -79,7 +79,8 @@ pub struct RunOptions {
 
 /// The CSV formatter of the real-time telemetry; it also reports faults to the log,
 /// from the logger thread, so the control thread never formats anything.
-struct CsvTelemetry;
+#[derive(Debug, Clone, Copy)]
+pub struct CsvTelemetry;
 
 impl RecordFormatter<TelemetryRecord> for CsvTelemetry {
     fn header(&mut self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
@@ -122,14 +123,21 @@ pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Res
     run_on_drive(cfg, opts, drive, stop, Some(injector))
 }
 
-/// Start-up, the loop, and the report, on any drive.
-pub fn run_on_drive<D: Drive + 'static>(
+/// Everything `run` starts the loop with.
+#[derive(Debug)]
+pub struct PreparedRun<D: Drive> {
+    pub work: ControlWork<D>,
+    pub rt: RtConfig,
+    pub sabotage: Arc<LawSabotage>,
+}
+
+/// Start-up short of the loop: validate the law and gains, enable the drives, read the
+/// measured pose, plan hold → approach → trajectory, and build the real-time settings.
+pub fn prepare<D: Drive + 'static>(
     cfg: &Config,
     opts: &RunOptions,
     mut drive: D,
-    stop: Arc<StopRequests>,
-    injector: Option<Arc<FaultInjector>>,
-) -> Result<u8, String> {
+) -> Result<PreparedRun<D>, String> {
     let rate_hz = cfg.control.rate_hz;
     let law = match opts.law {
         Some(l) => l,
@@ -212,25 +220,38 @@ pub fn run_on_drive<D: Drive + 'static>(
             mode,
             ..RtThreadConfig::default()
         },
-        lock_memory: rt_cfg.lock_memory,
+        lock_memory: rt_cfg.lock_memory && !opts.no_rt,
         ring_capacity: rt_cfg.telemetry_ring_capacity as usize,
         stop_timeout: Duration::from_secs_f64(rt_cfg.stop_ramp_s + 2.0),
         out_dir: Some(opts.out_dir.clone()),
         ..RtConfig::default()
     };
+    Ok(PreparedRun { work, rt, sabotage })
+}
+
+/// Start-up, the loop, and the report, on any drive.
+pub fn run_on_drive<D: Drive + 'static>(
+    cfg: &Config,
+    opts: &RunOptions,
+    drive: D,
+    stop: Arc<StopRequests>,
+    injector: Option<Arc<FaultInjector>>,
+) -> Result<u8, String> {
+    let prepared = prepare(cfg, opts, drive)?;
     let telemetry = Telemetry::to_file(
         LoggerConfig::new(opts.out_dir.join("telemetry.csv")),
         CsvTelemetry,
     );
-    let run = rt::start_periodic(&rt, work, telemetry, stop).map_err(|e| e.to_string())?;
+    let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
+        .map_err(|e| e.to_string())?;
     if let Some((fault, at)) = opts.inject {
         spawn_injection(
             fault,
             at,
             injector,
-            sabotage,
+            prepared.sabotage,
             run.heartbeat().clone(),
-            rate_hz,
+            cfg.control.rate_hz,
         );
     }
     let output = run.wait().map_err(|e| e.to_string())?;

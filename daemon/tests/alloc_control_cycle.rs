@@ -1,0 +1,141 @@
+//! The real control cycle allocates nothing: `ControlWork` on the loopback drive (read →
+//! reference → RISE + adaptive law → projector → safety checks → write → telemetry
+//! record into the ring) through hold, approach, trajectory and the controlled stop,
+//! under the real periodic loop, with a counting global allocator.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use dualv_config::Config;
+use dualv_drivers::{LoopbackDrive, Plant};
+use dualvd::control::TelemetryRecord;
+use dualvd::realtime::ControlWork;
+use dualvd::rt::{
+    self, CycleContext, CycleOutcome, CycleWork, LoggerConfig, LoopExit, RtMode, RtThreadInfo,
+    StopRequests, Telemetry,
+};
+use dualvd::run_cmd::{CsvTelemetry, RunOptions, prepare};
+use dualvd::setup::{self, Scenario};
+
+static COUNTED: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+struct CountingAlloc;
+
+// SAFETY: forwards every call to the system allocator; counting touches an atomic and a
+// const-initialised thread-local only.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+/// Counts the control thread's allocations from the first cycle to the last.
+struct Counted {
+    inner: ControlWork<LoopbackDrive>,
+    cycles: u64,
+    counter_works: bool,
+}
+
+impl CycleWork for Counted {
+    type Record = TelemetryRecord;
+    fn on_start(&mut self, info: &RtThreadInfo) {
+        self.inner.on_start(info);
+        // Prove the counter sees this thread's allocations before trusting a zero.
+        COUNTING.with(|c| c.set(true));
+        let before = COUNTED.load(Ordering::Relaxed);
+        drop(std::hint::black_box(vec![1u8; 64]));
+        self.counter_works = COUNTED.load(Ordering::Relaxed) >= before + 2;
+        COUNTED.store(0, Ordering::Relaxed);
+    }
+    fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
+        self.cycles += 1;
+        self.inner.cycle(ctx)
+    }
+    fn on_exit(&mut self, exit: LoopExit) {
+        COUNTING.with(|c| c.set(false));
+        self.inner.on_exit(exit);
+    }
+}
+
+#[test]
+fn the_control_cycle_allocates_nothing_over_more_than_ten_thousand_cycles() {
+    let cfg = Config::embedded_default();
+    let out_dir = std::env::temp_dir().join(format!("dualv-alloc-{}", std::process::id()));
+    std::fs::create_dir_all(&out_dir).expect("dir");
+    let opts = RunOptions {
+        law: Some(dualv_controller::LawKind::RiseAdaptiveTorque),
+        gains: Some("soft".into()),
+        scenario: Scenario::Payload,
+        duration_s: Some(1.0),
+        out_dir: out_dir.clone(),
+        no_rt: true,
+        mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
+        inject: None,
+    };
+    let kin = setup::kinematics(&cfg).expect("kinematics");
+    let plant = Plant::new(
+        kin,
+        setup::plant_params(&cfg, Scenario::Payload),
+        cfg.control.rate_hz,
+        opts.mock_start_pose,
+    )
+    .expect("plant");
+    let mut prepared = prepare(&cfg, &opts, LoopbackDrive::new(plant)).expect("prepared");
+    prepared.rt.thread.mode = RtMode::BestEffort;
+    let stop = StopRequests::new();
+    let work = Counted {
+        inner: prepared.work,
+        cycles: 0,
+        counter_works: false,
+    };
+    let telemetry = Telemetry::to_file(
+        LoggerConfig::new(out_dir.join("telemetry.csv")),
+        CsvTelemetry,
+    );
+    let output = rt::run_periodic(&prepared.rt, work, telemetry, stop).expect("loop runs");
+    let work = output.work;
+    assert!(
+        work.counter_works,
+        "the counting allocator sees the control thread's allocations"
+    );
+    assert!(work.cycles >= 10_000, "{} cycles", work.cycles);
+    assert!(
+        work.inner.fault.is_none(),
+        "ran without fault: {:?}",
+        work.inner.fault
+    );
+    assert!(work.inner.running_cycles > 0, "the trajectory ran");
+    assert_eq!(
+        COUNTED.load(Ordering::Relaxed),
+        0,
+        "allocations on the control thread during {} cycles",
+        work.cycles
+    );
+    let _ = std::fs::remove_dir_all(&out_dir);
+}
