@@ -24,7 +24,10 @@ fn frictionless_free_motion_conserves_kinetic_energy() {
         worst = worst.max(((ke - initial) / initial).abs());
     }
     let moved = p.state().pose;
-    assert!(moved.x.abs() > 0.01, "the plate really moved over 10 s: {moved:?}");
+    assert!(
+        moved.x.abs() > 0.01,
+        "the plate really moved over 10 s: {moved:?}"
+    );
     assert!(worst <= 1e-6, "relative KE drift {worst:e} over 10 s");
 }
 
@@ -94,8 +97,16 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
     let dt = 1.0 / rate;
     let mut p = plant(params, rate);
     let moves = [
-        QuinticMove { from: Pose::zeros(), to: Pose::new(0.02, 0.04, 15f64.to_radians()), duration_s: 0.8 },
-        QuinticMove { from: Pose::new(0.02, 0.04, 15f64.to_radians()), to: Pose::zeros(), duration_s: 0.8 },
+        QuinticMove {
+            from: Pose::zeros(),
+            to: Pose::new(0.02, 0.04, 15f64.to_radians()),
+            duration_s: 0.8,
+        },
+        QuinticMove {
+            from: Pose::new(0.02, 0.04, 15f64.to_radians()),
+            to: Pose::zeros(),
+            duration_s: 0.8,
+        },
     ];
     let mut worst: f64 = 0.0;
     let mut t0 = 0.0;
@@ -125,7 +136,10 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
     assert!(t0 > 1.5);
     assert!(worst < 2e-7, "open-loop deviation {worst:e} (m/rad)");
     // And with the nominal model's own 5 %-low crank inertia, it visibly does not track.
-    let low = NominalModel { crank_inertia_kgm2: 0.038, ..model };
+    let low = NominalModel {
+        crank_inertia_kgm2: 0.038,
+        ..model
+    };
     let mut q = plant(params, rate);
     let m = &moves[0];
     let mut deviation: f64 = 0.0;
@@ -133,13 +147,23 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
         let sample = m.sample((k as f64 + 0.5) * dt);
         let r = ReferenceState::new(&kin, &sample).expect("reachable");
         let torque = dynamics::inverse_dynamics(
-            &kin, &low, &r.legs, &r.jm, &r.projection.jm_t_pinv, &r.jm_dot_xdot,
-            &sample.velocity, &sample.acceleration, &theta,
+            &kin,
+            &low,
+            &r.legs,
+            &r.jm,
+            &r.projection.jm_t_pinv,
+            &r.jm_dot_xdot,
+            &sample.velocity,
+            &sample.acceleration,
+            &theta,
         );
         q.advance(&torque, dt).expect("reachable");
         deviation = deviation.max((q.state().pose - m.sample((k + 1) as f64 * dt).pose).amax());
     }
-    assert!(deviation > 100.0 * worst, "model mismatch shows: {deviation:e}");
+    assert!(
+        deviation > 100.0 * worst,
+        "model mismatch shows: {deviation:e}"
+    );
 }
 
 #[test]
@@ -156,7 +180,10 @@ fn encoders_quantize_and_noise_is_reproducible() {
         for i in 0..4 {
             let counts = ra[i] / lsb;
             assert!((counts - counts.round()).abs() < 1e-6, "whole counts");
-            assert!((ra[i] - truth[i]).abs() <= 1.5 * lsb + 1e-15, "within ±1 count + rounding");
+            assert!(
+                (ra[i] - truth[i]).abs() <= 1.5 * lsb + 1e-15,
+                "within ±1 count + rounding"
+            );
         }
     }
     let mut c = plant(PlantParams { seed: 7, ..params }, 10_000.0);
@@ -166,11 +193,24 @@ fn encoders_quantize_and_noise_is_reproducible() {
 
 #[test]
 fn actuation_is_delayed_by_one_period_and_saturated() {
-    let params = PlantParams { actuation_delay_periods: 1, ..PlantParams::dual_v_default().ideal() };
+    let params = PlantParams {
+        actuation_delay_periods: 1,
+        ..PlantParams::dual_v_default().ideal()
+    };
     let mut p = plant(params, 10_000.0);
     p.step(&Joints::new(1.0, 0.0, 0.0, 0.0)).expect("reachable");
-    assert_eq!(p.state().velocity, Pose::zeros(), "nothing moves in the first period");
+    assert_eq!(
+        p.state().velocity,
+        Pose::zeros(),
+        "nothing moves in the first period"
+    );
     p.step(&Joints::zeros()).expect("reachable");
-    assert!(p.state().velocity.amax() > 0.0, "the command acts one period later");
-    assert_eq!(p.saturate(&Joints::new(500.0, -500.0, f64::NAN, 1.0)), Joints::new(127.0, -127.0, 0.0, 1.0));
+    assert!(
+        p.state().velocity.amax() > 0.0,
+        "the command acts one period later"
+    );
+    assert_eq!(
+        p.saturate(&Joints::new(500.0, -500.0, f64::NAN, 1.0)),
+        Joints::new(127.0, -127.0, 0.0, 1.0)
+    );
 }
