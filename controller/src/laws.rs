@@ -159,7 +159,9 @@ impl Controller {
     /// Current Θ̂2 (the CAD plate parameters for computed torque, which does not adapt).
     pub fn theta_hat(&self) -> Vector2<f64> {
         match self.kind {
-            LawKind::ComputedTorque => Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2),
+            LawKind::ComputedTorque => {
+                Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2)
+            }
             _ => self.adaptation.theta_hat,
         }
     }
