@@ -18,8 +18,14 @@ step "systemd unit checks"
 cargo build --release --locked -p dualvd
 DUALVD_BIN="$PWD/target/release/dualvd" scripts/check-systemd.sh
 
-if [ -f tests/tests/vcan.rs ]; then
-    step "vcan integration tests (CAN backend against the emulator)"
-    scripts/vcan-tests.sh --auto --vcan-suite
-fi
+step "vcan integration tests (CAN backend against the CiA 402 emulator)"
+# Static (musl) binaries run both natively and inside the VM's initramfs.
+musl=x86_64-unknown-linux-musl
+rustup target list --installed | grep -qx "$musl" || rustup target add "$musl"
+cargo build --release --locked --target "$musl" -p dualvd
+vcan_exe=$(cargo test --release --locked --target "$musl" -p dualv-tests --test vcan --no-run 2>&1 \
+    | sed -n 's/.*Executable .*(\(.*\))$/\1/p' | tail -n 1)
+[ -x "$vcan_exe" ] || { echo "test-all: could not build the vcan test executable" >&2; exit 1; }
+scripts/vcan-tests.sh --auto --with "target/$musl/release/dualvd" --env DUALVD_BIN=/bin/dualvd \
+    --args "--ignored --test-threads=1" -- "$PWD/$vcan_exe"
 step "all test stages passed"

@@ -492,6 +492,8 @@ ip link set up dev lo
 ip link add dev $VM_IFACE type vcan || fatal "ip link add dev $VM_IFACE type vcan"
 ip link set up dev $VM_IFACE || fatal "ip link set up $VM_IFACE"
 export DUALV_VCAN_IFACE=$VM_IFACE
+# The guest CPU is emulated: tests that need a host able to keep real time adapt (and say so).
+export DUALV_VCAN_EMULATED_CPU=1
 EOF
         for e in "${ENVS[@]}"; do echo "export $(shq "$e")"; done
         cat <<'EOF'

@@ -801,6 +801,13 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
         "cycles",
     );
     c.int(
+        "can.sync_timeout_us",
+        can.sync_timeout_us.into(),
+        0,
+        1_000_000,
+        "µs, 0: 60 % of the control period",
+    );
+    c.int(
         "can.heartbeat_producer_ms",
         can.heartbeat_producer_ms.into(),
         0,

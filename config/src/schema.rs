@@ -301,6 +301,9 @@ pub struct CanSection {
     /// How long the master waits for a heartbeat (0: not monitored).
     #[serde(default = "default_heartbeat_consumer_ms")]
     pub heartbeat_consumer_ms: u32,
+    /// How long the master waits for the TPDOs after SYNC (µs); 0: 60 % of the period.
+    #[serde(default)]
+    pub sync_timeout_us: u32,
     /// RPDO1.. mappings (master → drive).
     #[serde(default = "default_rpdo")]
     pub rpdo: Vec<Vec<PdoObject>>,

@@ -15,6 +15,13 @@ pub const EXIT_INVALID: u8 = 2;
 pub fn run(path: Option<&Path>) -> ExitCode {
     match Config::load_or_default(path) {
         Ok((cfg, report)) => {
+            // The CAN bus-load check needs the backend's frame layout (Linux only).
+            #[cfg(target_os = "linux")]
+            if let Err(e) = crate::can_cmd::bus_load_summary(&cfg) {
+                eprintln!("error: {e}");
+                eprintln!("configuration refused");
+                return ExitCode::from(EXIT_INVALID);
+            }
             print!("{}", summary(&cfg, &report));
             ExitCode::SUCCESS
         }
@@ -172,14 +179,22 @@ pub fn summary(cfg: &Config, report: &SemanticReport) -> String {
         ));
     }
     match &cfg.can {
-        Some(can) => line(format!(
-            "can: interface {}, {} bit/s, nodes {:?}, {} RPDO / {} TPDO per axis (bus-load check: not yet implemented)",
-            can.interface,
-            can.bitrate_bps,
-            can.node_ids,
-            can.rpdo.len(),
-            can.tpdo.len()
-        )),
+        Some(can) => {
+            line(format!(
+                "can: interface {}, {} bit/s, nodes {:?}, {} RPDO / {} TPDO per axis (TPDOs after the first configured but disabled)",
+                can.interface,
+                can.bitrate_bps,
+                can.node_ids,
+                can.rpdo.len(),
+                can.tpdo.len()
+            ));
+            #[cfg(target_os = "linux")]
+            match crate::can_cmd::bus_load_summary(cfg) {
+                Ok(Some(l)) => line(format!("  {l}")),
+                Ok(None) => {}
+                Err(e) => line(format!("  {e}")),
+            }
+        }
         None => line("can: no [can] section (loopback drive)".to_owned()),
     }
     for w in &report.warnings {

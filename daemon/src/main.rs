@@ -45,11 +45,20 @@ impl From<Law> for LawKind {
     }
 }
 
+/// The clock of the reference in `run`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TimeBase {
+    Wall,
+    Cycles,
+}
+
 /// Which drive backend `run` uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum DriveKind {
     /// The loopback drive on the simulated plant.
     Mock,
+    /// CiA 402 drives over SocketCAN (the `[can]` section of the configuration).
+    Can,
 }
 
 #[derive(Debug, Subcommand)]
@@ -105,12 +114,38 @@ enum Command {
         /// Mock drive only: the pose the simulated plate starts from, `x_m,y_m,theta_deg`.
         #[arg(long, default_value = "0.01,-0.02,5")]
         mock_start_pose: String,
+        /// `wall`: the reference follows the wall clock (real drives). `cycles`: it advances
+        /// one period per executed cycle, for emulated drives on a host that cannot keep
+        /// real time (the mock drive always runs this way).
+        #[arg(long, value_enum, default_value = "wall")]
+        time_base: TimeBase,
+        /// CAN drive only: the SocketCAN interface (default: can.interface).
+        #[arg(long)]
+        iface: Option<String>,
         /// Mock drive only, for tests: inject a fault, `KIND@SECONDS` with KIND one of
         /// drive-fault, encoder-jump, nan-torque, silent, torque-loss.
         #[arg(long)]
         inject_fault: Option<String>,
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Four EMULATED CiA 402 drives on a CAN interface, moving the simulated plant (for
+    /// vcan tests and for trying the CAN path without hardware). Runs until SIGINT/SIGTERM.
+    Emulate {
+        /// The CAN interface, e.g. vcan0.
+        #[arg(long)]
+        iface: String,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "nominal")]
+        scenario: Scenario,
+        /// Where the simulated plate starts, `x_m,y_m,theta_deg`.
+        #[arg(long, default_value = "0.01,-0.02,5")]
+        start_pose: String,
+        /// A FIFO to inject faults through, one command per line: `emcy NODE CODE`,
+        /// `silent NODE`, `resume NODE`, `bus-off`, `bus-on` (created if missing).
+        #[arg(long)]
+        control: Option<PathBuf>,
     },
     /// Every law in both scenarios under every gain set: the paper's Tables I–II, all
     /// laws, the estimates and the figures, in OUT/report.md (simulated plant).
@@ -141,7 +176,7 @@ fn load_config(path: Option<&PathBuf>) -> Result<Config, String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if let Command::Run { .. } = cli.command {
+    if matches!(cli.command, Command::Run { .. } | Command::Emulate { .. }) {
         // Signals and logging before any real-time thread exists (ctrlc's thread
         // inherits the caller's policy).
         dualvd::rt::logging::init_logging("info");
@@ -181,7 +216,9 @@ fn main() -> ExitCode {
             keep_telemetry,
             out,
         } => compare(duration, config, jobs, keep_telemetry, out),
-        Command::Run { .. } | Command::CheckConfig { .. } => Err("handled above".into()),
+        Command::Run { .. } | Command::CheckConfig { .. } | Command::Emulate { .. } => {
+            Err("handled above".into())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -284,16 +321,43 @@ fn parse_pose(text: &str) -> Result<dualv_controller::Pose, String> {
         .split(',')
         .map(|p| p.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|_| format!("--mock-start-pose expects x_m,y_m,theta_deg, got `{text}`"))?;
+        .map_err(|_| format!("the start pose expects a pose x_m,y_m,theta_deg, got `{text}`"))?;
     match v.as_slice() {
         [x, y, t] => Ok(dualv_controller::Pose::new(*x, *y, t.to_radians())),
         _ => Err(format!(
-            "--mock-start-pose expects three numbers x_m,y_m,theta_deg, got `{text}`"
+            "the start pose expects three numbers x_m,y_m,theta_deg, got `{text}`"
         )),
     }
 }
 
 fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Result<u8, String> {
+    if let Command::Emulate {
+        iface,
+        config,
+        scenario,
+        start_pose,
+        control,
+    } = command
+    {
+        let cfg = load_config(config.as_ref())?;
+        #[cfg(target_os = "linux")]
+        {
+            dualvd::can_cmd::emulate(
+                &cfg,
+                &iface,
+                scenario,
+                parse_pose(&start_pose)?,
+                control,
+                stop,
+            )?;
+            return Ok(0);
+        }
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = (cfg, iface, scenario, start_pose, control, stop);
+            return Err("the CAN emulator needs Linux (SocketCAN)".into());
+        }
+    }
     let Command::Run {
         config,
         drive,
@@ -303,6 +367,8 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
         duration,
         no_rt,
         mock_start_pose,
+        time_base,
+        iface,
         inject_fault,
         out,
     } = command
@@ -322,8 +388,16 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
             .as_deref()
             .map(dualvd::run_cmd::InjectedFault::parse)
             .transpose()?,
+        cycle_time: time_base == TimeBase::Cycles,
     };
     match drive {
         DriveKind::Mock => dualvd::run_cmd::run_mock(&cfg, &opts, stop),
+        #[cfg(target_os = "linux")]
+        DriveKind::Can => dualvd::can_cmd::run_can(&cfg, &opts, iface.as_deref(), stop),
+        #[cfg(not(target_os = "linux"))]
+        DriveKind::Can => {
+            let _ = iface;
+            Err("the CAN backend needs Linux (SocketCAN)".into())
+        }
     }
 }

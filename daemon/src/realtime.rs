@@ -75,6 +75,11 @@ impl<D: Drive> ControlWork<D> {
         }
     }
 
+    /// Advance the reference by one period per executed cycle (see `RunOptions::cycle_time`).
+    pub fn use_cycle_time(&mut self) {
+        self.simulated_time = true;
+    }
+
     pub fn state(&self) -> RunState {
         self.state
     }

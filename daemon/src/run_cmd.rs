@@ -75,6 +75,10 @@ pub struct RunOptions {
     pub no_rt: bool,
     pub mock_start_pose: Pose,
     pub inject: Option<(InjectedFault, f64)>,
+    /// Advance the reference one period per executed cycle instead of by the wall clock
+    /// (emulated drives whose plant moves one period per SYNC, on a host that cannot keep
+    /// real time). The mock drive always does.
+    pub cycle_time: bool,
 }
 
 /// The CSV formatter of the real-time telemetry; it also reports faults to the log,
@@ -105,7 +109,6 @@ impl RecordFormatter<TelemetryRecord> for CsvTelemetry {
 
 /// Run on the mock (loopback) drive. Returns the process exit status.
 pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Result<u8, String> {
-    prepare_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
     let kin = setup::kinematics(cfg)?;
     let params = setup::plant_params(cfg, opts.scenario);
@@ -138,6 +141,7 @@ pub fn prepare<D: Drive + 'static>(
     opts: &RunOptions,
     mut drive: D,
 ) -> Result<PreparedRun<D>, String> {
+    prepare_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
     let law = match opts.law {
         Some(l) => l,
@@ -192,13 +196,19 @@ pub fn prepare<D: Drive + 'static>(
     );
     let sabotage = Arc::new(LawSabotage::default());
     let step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
-    let work = ControlWork::new(
+    let mut work = ControlWork::new(
         drive,
         step,
         sequencer,
         rt_cfg.telemetry_every,
         Arc::clone(&sabotage),
     );
+    if opts.cycle_time {
+        tracing::warn!(
+            "--time-base cycles: the reference advances one period per executed cycle, not with the wall clock (emulated drives only)"
+        );
+        work.use_cycle_time();
+    }
 
     let mode = if opts.no_rt {
         tracing::warn!(

@@ -97,6 +97,7 @@ fn the_control_cycle_allocates_nothing_over_more_than_ten_thousand_cycles() {
         no_rt: true,
         mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
         inject: None,
+        cycle_time: false,
     };
     let kin = setup::kinematics(&cfg).expect("kinematics");
     let plant = Plant::new(

@@ -50,8 +50,14 @@ impl std::fmt::Display for Limit {
     }
 }
 
+/// The type of `getrlimit`'s resource argument: glibc and musl spell it differently.
+#[cfg(target_env = "gnu")]
+type RlimitResource = libc::__rlimit_resource_t;
+#[cfg(not(target_env = "gnu"))]
+type RlimitResource = libc::c_int;
+
 /// The soft limit of `resource` (the one that applies).
-fn soft_rlimit(resource: libc::__rlimit_resource_t) -> io::Result<Limit> {
+fn soft_rlimit(resource: RlimitResource) -> io::Result<Limit> {
     let mut rl = libc::rlimit {
         rlim_cur: 0,
         rlim_max: 0,
@@ -295,9 +301,9 @@ pub fn check_realtime(priority: u8) -> Result<RealtimeCheck, RtError> {
         .name("rt-probe".into())
         .stack_size(64 * 1024)
         .spawn(move || {
-            let param = libc::sched_param {
-                sched_priority: i32::from(priority),
-            };
+            // SAFETY: sched_param is plain old data; musl has more fields than glibc.
+            let mut param: libc::sched_param = unsafe { std::mem::zeroed() };
+            param.sched_priority = i32::from(priority);
             // SAFETY: `param` is valid; the thread changes only its own policy and exits.
             unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) }
         })

@@ -120,7 +120,8 @@ pub fn pin_current_thread(cpu: i32) -> Result<(), RtError> {
 /// The calling thread's scheduling policy and priority, as the kernel sees it.
 pub fn current_policy() -> (i32, i32) {
     let mut policy = 0;
-    let mut param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_param is plain old data; musl has more fields than glibc.
+    let mut param: libc::sched_param = unsafe { std::mem::zeroed() };
     // SAFETY: valid out-pointers for the calling thread.
     let rc = unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
     if rc == 0 {

@@ -1,0 +1,475 @@
+//! vcan integration tests: `dualvd run --drive can` against `dualvd emulate` (four
+//! EMULATED CiA 402 drives on the simulated plant) over a virtual CAN interface, with
+//! every frame on the bus recorded by the test.
+//!
+//! They need `DUALV_VCAN_IFACE` (an up vcan interface) and the `dualvd` binary
+//! (`DUALVD_BIN` or on PATH). `scripts/vcan-tests.sh` provides both, natively or inside
+//! a throw-away VM; `scripts/test-all.sh` always runs them. Marked `#[ignore]` so a plain
+//! `cargo test` on a machine without CAN does not pretend to run them; run serially.
+//! Under the VM's emulated CPU the timing is not real time: behaviour and counts only.
+#![cfg(target_os = "linux")]
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use socketcan::{CanSocket, EmbeddedFrame, Frame, Socket};
+
+fn iface() -> String {
+    std::env::var("DUALV_VCAN_IFACE")
+        .expect("DUALV_VCAN_IFACE names the vcan interface (run through scripts/vcan-tests.sh)")
+}
+
+fn dualvd() -> PathBuf {
+    if let Ok(p) = std::env::var("DUALVD_BIN") {
+        return PathBuf::from(p);
+    }
+    std::env::var_os("PATH")
+        .and_then(|paths| {
+            std::env::split_paths(&paths)
+                .map(|d| d.join("dualvd"))
+                .find(|p| p.is_file())
+        })
+        .expect("dualvd on PATH or DUALVD_BIN")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dualv-vcan-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// The control rate of the vcan runs.
+fn rate_hz() -> f64 {
+    std::env::var("DUALV_VCAN_RATE_HZ")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1000.0)
+}
+
+/// True inside the VM of `scripts/vcan-tests.sh`, whose CPU is emulated (qemu TCG): a
+/// cycle there costs about a millisecond of host time and the guest stalls for up to
+/// 160 ms, so the loop cannot keep 1 kHz. The runs then use `--time-base cycles` (the
+/// emulated plant moves one period per SYNC, so the reference follows the SYNC count) and
+/// a 250 ms SYNC→TPDO wait: the protocol, the tracking and every count are checked, the
+/// timing is not. Natively both stay as shipped.
+fn emulated_cpu() -> bool {
+    std::env::var_os("DUALV_VCAN_EMULATED_CPU").is_some()
+}
+
+/// The shipped CAN configuration at the test rate on the test interface. vcan has no bit
+/// timing, so the bus-load limit is lifted (the shipped 500 Hz file passes the real check).
+fn config(dir: &std::path::Path) -> PathBuf {
+    eprintln!(
+        "vcan runs at {} Hz (emulated CPU: {})",
+        rate_hz(),
+        emulated_cpu()
+    );
+    let text = include_str!("../../config/dual-v-can.toml")
+        .replace("rate_hz = 500.0 ", &format!("rate_hz = {:.1} ", rate_hz()))
+        .replace("max_bus_load_percent = 60.0", "max_bus_load_percent = 95.0")
+        .replace(
+            "interface = \"can0\"",
+            &format!("interface = \"{}\"", iface()),
+        )
+        .replace("substeps = 8 ", "substeps = 4 ")
+        .replace(
+            "pdo_timeout_cycles = 3 ",
+            if emulated_cpu() {
+                "pdo_timeout_cycles = 3\nsync_timeout_us = 250000 "
+            } else {
+                "pdo_timeout_cycles = 3 "
+            },
+        );
+    let path = dir.join("dual-v-vcan.toml");
+    std::fs::write(&path, text).expect("config");
+    path
+}
+
+/// One recorded frame: arrival time, CAN id, payload.
+type Recorded = (Instant, u32, Vec<u8>);
+
+/// Every frame seen on the bus, with its arrival time.
+struct Recorder {
+    frames: Arc<Mutex<Vec<Recorded>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Recorder {
+    fn start() -> Self {
+        let socket = CanSocket::open(&iface()).expect("open the vcan interface");
+        socket
+            .set_read_timeout(Duration::from_millis(20))
+            .expect("timeout");
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (f, s) = (Arc::clone(&frames), Arc::clone(&stop));
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::Relaxed) {
+                if let Ok(frame) = socket.read_frame() {
+                    let id = frame.raw_id();
+                    f.lock()
+                        .expect("lock")
+                        .push((Instant::now(), id, frame.data().to_vec()));
+                }
+            }
+        });
+        Self {
+            frames,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn finish(mut self) -> Vec<Recorded> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        std::mem::take(&mut *self.frames.lock().expect("lock"))
+    }
+}
+
+fn spawn(args: &[&str]) -> Child {
+    Command::new(dualvd())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("dualvd starts")
+}
+
+fn emulator(cfg: &std::path::Path, control: Option<&std::path::Path>) -> Child {
+    let mut args = vec![
+        "emulate".to_owned(),
+        "--iface".into(),
+        iface(),
+        "--config".into(),
+        cfg.display().to_string(),
+    ];
+    if let Some(c) = control {
+        args.push("--control".into());
+        args.push(c.display().to_string());
+    }
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let child = spawn(&refs);
+    std::thread::sleep(Duration::from_millis(500));
+    child
+}
+
+fn daemon(cfg: &std::path::Path, out: &std::path::Path, duration: &str) -> Child {
+    let time_base = if emulated_cpu() { "cycles" } else { "wall" };
+    spawn(&[
+        "run",
+        "--drive",
+        "can",
+        "--time-base",
+        time_base,
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--duration",
+        duration,
+        "--out",
+        out.to_str().expect("utf8"),
+    ])
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn stop_child(mut c: Child) -> Output {
+    let _ = Command::new("kill")
+        .args(["-TERM", &c.id().to_string()])
+        .status();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = c.try_wait() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = c.kill();
+    c.wait_with_output().expect("output")
+}
+
+fn telemetry(dir: &std::path::Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let csv = std::fs::read_to_string(dir.join("telemetry.csv")).expect("telemetry.csv");
+    let mut lines = csv.lines();
+    let header: Vec<String> = lines
+        .next()
+        .expect("header")
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(|v| v.parse().expect("number")).collect())
+        .collect();
+    (header, rows)
+}
+
+fn col(h: &[String], name: &str) -> usize {
+    h.iter()
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("column {name}"))
+}
+
+fn rms_exy_running_mm(dir: &std::path::Path) -> f64 {
+    let (h, rows) = telemetry(dir);
+    let (s, x, xd, y, yd) = (
+        col(&h, "state"),
+        col(&h, "x_m"),
+        col(&h, "xd_m"),
+        col(&h, "y_m"),
+        col(&h, "yd_m"),
+    );
+    let running: Vec<&Vec<f64>> = rows.iter().filter(|r| r[s] as u8 == 4).collect();
+    assert!(!running.is_empty(), "the trajectory ran");
+    let sum: f64 = running
+        .iter()
+        .map(|r| (r[xd] - r[x]).powi(2) + (r[yd] - r[y]).powi(2))
+        .sum();
+    (sum / running.len() as f64).sqrt() * 1e3
+}
+
+/// Index of the first frame matching `pred`.
+fn first(frames: &[Recorded], pred: impl Fn(u32, &[u8]) -> bool) -> Option<usize> {
+    frames.iter().position(|(_, id, d)| pred(*id, d))
+}
+
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn closed_loop_over_vcan_brings_up_in_order_tracks_like_the_mock_and_misses_no_pdo() {
+    let dir = temp_dir("loop");
+    let cfg = config(&dir);
+    let rec = Recorder::start();
+    let emu = emulator(&cfg, None);
+    let out = daemon(&cfg, &dir.join("can"), "10")
+        .wait_with_output()
+        .expect("daemon output");
+    let emu_out = stop_child(emu);
+    let frames = rec.finish();
+    assert!(
+        out.status.success(),
+        "daemon: {}\nemulator: {}",
+        text(&out),
+        text(&emu_out)
+    );
+    // Bring-up order, node 1: NMT pre-operational, SDO configuration, NMT start, then
+    // controlwords shutdown → switch on → enable operation in RPDO1.
+    let preop =
+        first(&frames, |id, d| id == 0 && d.first() == Some(&0x80)).expect("NMT pre-operational");
+    // (Silent nodes may be probed by an SDO upload first; configuration is by download.)
+    let sdo = first(&frames, |id, d| {
+        id == 0x601 && d.len() == 8 && d[0] & 0xE0 == 0x20
+    })
+    .expect("SDO download to node 1");
+    let start = first(&frames, |id, d| id == 0 && d.first() == Some(&0x01)).expect("NMT start");
+    let cw = |w: u16| {
+        first(&frames, move |id, d| {
+            id == 0x201 && d.len() >= 2 && u16::from_le_bytes([d[0], d[1]]) == w
+        })
+    };
+    let (shutdown, switch_on, enable) = (
+        cw(0x06).expect("0x06"),
+        cw(0x07).expect("0x07"),
+        cw(0x0F).expect("0x0F"),
+    );
+    assert!(
+        preop < sdo
+            && sdo < start
+            && start < shutdown
+            && shutdown < switch_on
+            && switch_on < enable,
+        "bring-up order {preop} {sdo} {start} {shutdown} {switch_on} {enable}"
+    );
+    // The PDO mapping SDOs in CiA 301 order for TPDO1 (0x1800 disable, 0x1A00:0 = 0, entries, count, enable).
+    let writes: Vec<(u16, u8)> = frames
+        .iter()
+        .filter(|(_, id, d)| *id == 0x601 && d.len() == 8 && d[0] & 0xE0 == 0x20)
+        .map(|(_, _, d)| (u16::from_le_bytes([d[1], d[2]]), d[3]))
+        .collect();
+    let pos = |o: (u16, u8)| {
+        writes
+            .iter()
+            .position(|w| *w == o)
+            .unwrap_or_else(|| panic!("SDO write {o:04X?}"))
+    };
+    assert!(
+        pos((0x1800, 1)) < pos((0x1A00, 0))
+            && pos((0x1A00, 0)) < pos((0x1A00, 1))
+            && pos((0x1A00, 1)) < pos((0x1800, 2)),
+        "TPDO1 mapping order"
+    );
+    let mode = frames
+        .iter()
+        .find(|(_, id, d)| {
+            *id == 0x601
+                && d.len() == 8
+                && d[0] & 0xE0 == 0x20
+                && u16::from_le_bytes([d[1], d[2]]) == 0x6060
+        })
+        .expect("0x6060 mode of operation written");
+    assert_eq!(mode.2[4], 10, "cyclic synchronous torque (CST) mode");
+    let _ = pos((0x6060, 0));
+    let output = text(&out);
+    assert!(
+        output.contains("tpdo_missed [0, 0, 0, 0]"),
+        "zero missed PDOs: {output}"
+    );
+    // Tracking comparable to the mock drive with the same law, plant and rate.
+    let mock_dir = dir.join("mock");
+    let mock = spawn(&[
+        "run",
+        "--drive",
+        "mock",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--duration",
+        "10",
+        "--out",
+        mock_dir.to_str().expect("utf8"),
+    ])
+    .wait_with_output()
+    .expect("mock");
+    assert!(mock.status.success(), "{}", text(&mock));
+    let (can, mock) = (
+        rms_exy_running_mm(&dir.join("can")),
+        rms_exy_running_mm(&mock_dir),
+    );
+    eprintln!("RMS_exy while running: CAN {can:.4} mm, mock {mock:.4} mm");
+    assert!(can < 3.0 * mock + 0.05, "CAN {can} mm vs mock {mock} mm");
+}
+
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn killing_the_emulator_faults_the_daemon_with_zero_torque_within_the_configured_cycles() {
+    let dir = temp_dir("kill");
+    let cfg = config(&dir);
+    let rec = Recorder::start();
+    let mut emu = emulator(&cfg, None);
+    let run = daemon(&cfg, &dir, "30");
+    std::thread::sleep(Duration::from_secs(4));
+    emu.kill().expect("kill emulator");
+    let _ = emu.wait();
+    let out = run.wait_with_output().expect("daemon");
+    let frames = rec.finish();
+    assert_eq!(out.status.code(), Some(3), "fault exit: {}", text(&out));
+    let output = text(&out);
+    assert!(
+        output.contains("did not answer"),
+        "NoResponse fault: {output}"
+    );
+    // Cycles (SYNCs) between the last TPDO of the dead emulator and the master's fault
+    // reaction (controlword 0 with zero torque): at most pdo_timeout_cycles (3) + 1.
+    let last_tpdo = frames
+        .iter()
+        .rposition(|(_, id, _)| (0x181..=0x184).contains(id))
+        .expect("TPDOs were seen");
+    let reaction = frames[last_tpdo..]
+        .iter()
+        .position(|(_, id, d)| {
+            (0x201..=0x204).contains(id) && d.len() >= 4 && d[..4] == [0, 0, 0, 0]
+        })
+        .map(|i| i + last_tpdo)
+        .expect("a zero-torque, controlword-0 RPDO after the emulator died");
+    let syncs_before_reaction = frames[last_tpdo..reaction]
+        .iter()
+        .filter(|(_, id, _)| *id == 0x080)
+        .count();
+    assert!(
+        syncs_before_reaction <= 3 + 1,
+        "{syncs_before_reaction} SYNCs between the last TPDO and the fault reaction"
+    );
+    // The last torque command on the bus is zero for every node.
+    for node in 1..=4u32 {
+        let last = frames
+            .iter()
+            .rev()
+            .find(|(_, id, _)| *id == 0x200 + node)
+            .expect("RPDO");
+        assert_eq!(
+            &last.2[2..4],
+            &[0, 0],
+            "node {node}: last target torque zero"
+        );
+    }
+    let (h, rows) = telemetry(&dir);
+    let last = rows.last().expect("rows");
+    assert_eq!(last[col(&h, "state")] as u8, 7, "Fault");
+    assert!((1..=4).all(|i| last[col(&h, &format!("tau{i}_nm"))] == 0.0));
+}
+
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn an_injected_emcy_faults_the_daemon_naming_the_node() {
+    let dir = temp_dir("emcy");
+    let cfg = config(&dir);
+    let fifo = dir.join("control.fifo");
+    let emu = emulator(&cfg, Some(&fifo));
+    let run = daemon(&cfg, &dir, "30");
+    std::thread::sleep(Duration::from_secs(4));
+    std::fs::write(&fifo, "emcy 2 0x2310\n").expect("write the control FIFO");
+    let out = run.wait_with_output().expect("daemon");
+    let _ = stop_child(emu);
+    assert_eq!(out.status.code(), Some(3), "fault exit: {}", text(&out));
+    let output = text(&out);
+    assert!(
+        output.contains("axis 2") && output.contains("0x2310"),
+        "the fault names node 2 and its code: {output}"
+    );
+}
+
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn sigterm_stops_in_a_controlled_way_with_disable_and_nmt_stop_on_the_bus() {
+    let dir = temp_dir("term");
+    let cfg = config(&dir);
+    let rec = Recorder::start();
+    let emu = emulator(&cfg, None);
+    let run = daemon(&cfg, &dir, "30");
+    std::thread::sleep(Duration::from_secs(4));
+    let signalled = Instant::now();
+    let out = stop_child(run);
+    let _ = stop_child(emu);
+    let frames = rec.finish();
+    assert!(
+        out.status.success(),
+        "controlled stop exits 0: {}",
+        text(&out)
+    );
+    let after: Vec<&Recorded> = frames.iter().filter(|(t, _, _)| *t >= signalled).collect();
+    for node in 1..=4u32 {
+        let disabled = after.iter().any(|(_, id, d)| {
+            *id == 0x200 + node
+                && d.len() >= 4
+                && matches!(u16::from_le_bytes([d[0], d[1]]), 0x0000 | 0x0002 | 0x0006)
+                && d[2..4] == [0, 0]
+        });
+        assert!(
+            disabled,
+            "node {node}: disable controlword with zero torque after SIGTERM"
+        );
+    }
+    assert!(
+        after
+            .iter()
+            .any(|(_, id, d)| *id == 0 && d.first() == Some(&0x02)),
+        "NMT stop on the bus"
+    );
+    let (h, rows) = telemetry(&dir);
+    let state = col(&h, "state");
+    assert!(
+        rows.iter().any(|r| r[state] as u8 == 5),
+        "the stop ramp ran"
+    );
+    assert_eq!(rows.last().expect("rows")[state] as u8, 6, "ends Disabled");
+}
