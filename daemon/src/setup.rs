@@ -56,25 +56,26 @@ pub fn plant_params(cfg: &Config, scenario: Scenario) -> PlantParams {
     }
 }
 
-/// Safety limits in SI units.
+/// The limits the control cycle checks, from the configuration's SI conversion (one
+/// place turns degrees and millimetres into radians and metres).
 pub fn safety_limits(cfg: &Config) -> SafetyLimits {
-    let l = &cfg.limits;
+    let l = cfg.limits_si();
     SafetyLimits {
         torque_nm: l.torque_nm,
-        joint_min_rad: l.joint_min_deg.map(f64::to_radians),
-        joint_max_rad: l.joint_max_deg.map(f64::to_radians),
+        joint_min_rad: l.joint_min_rad,
+        joint_max_rad: l.joint_max_rad,
         workspace_min: [
             l.workspace_x_m[0],
             l.workspace_y_m[0],
-            l.workspace_theta_deg[0].to_radians(),
+            l.workspace_theta_rad[0],
         ],
         workspace_max: [
             l.workspace_x_m[1],
             l.workspace_y_m[1],
-            l.workspace_theta_deg[1].to_radians(),
+            l.workspace_theta_rad[1],
         ],
-        following_error_rad: l.following_error_deg.to_radians(),
-        encoder_consistency_m: l.encoder_consistency_mm * 1e-3,
+        following_error_rad: l.following_error_rad,
+        encoder_consistency_m: l.encoder_consistency_m,
     }
 }
 
