@@ -12,7 +12,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 step() { printf '\n==== %s\n' "$*"; }
 
 step "cargo test --workspace (unit, physics, config, simulation, real-time end-to-end)"
-cargo test --workspace --locked
+cargo test --workspace --locked --no-fail-fast
 
 step "systemd unit checks"
 cargo build --release --locked -p dualvd

@@ -83,7 +83,7 @@ fn embedded_default_converts_to_the_controller_defaults() {
     assert_eq!(cfg.gain_set("paper").expect("shipped"), Gains::paper());
     assert_eq!(cfg.gain_set("soft").expect("shipped"), Gains::soft());
     assert_eq!(cfg.default_gains().expect("shipped"), Gains::soft());
-    assert_eq!(cfg.law().expect("valid"), LawKind::RiseAdaptive);
+    assert_eq!(cfg.law().expect("valid"), LawKind::RiseAdaptiveTorque);
     let settings = cfg.law_settings();
     assert_eq!(settings.rate_hz, 10_000.0);
     assert_eq!(settings.velocity_filter_hz, 200.0);
@@ -410,7 +410,7 @@ fn unknown_gain_set_lists_the_available_ones() {
 
 #[test]
 fn bad_law_name_lists_the_laws() {
-    let text = edited(&[("law = \"rise-adaptive\"", "law = \"rise-adaptiv\"")]);
+    let text = edited(&[("law = \"rise-adaptive-torque\"", "law = \"rise-adaptiv\"")]);
     let errors = errors_of(&text);
     assert_eq!(errors.len(), 1, "{errors}");
     let shown = messages(&errors);
@@ -470,7 +470,7 @@ fn multiple_errors_are_collected_at_once() {
         ("ks = 2.0\n", "ks = -1.0\n"),
         ("priority = 80", "priority = 0"),
         ("stop_ramp_s = 0.5", "stop_ramp_sec = 0.5"),
-        ("substeps = 4", "substeps = 100"),
+        ("substeps = 1", "substeps = 100"),
         ("coupler_length_m = 0.25        # l_d\n", ""),
     ]);
     let errors = errors_of(&text);
@@ -509,7 +509,7 @@ fn paper_gains_are_refused_at_1_khz() {
     assert_eq!(e.key.as_deref(), Some("gains.paper"));
     let shown = e.to_string();
     assert!(
-        shown.contains("gain set `paper` is unstable under law rise-adaptive at control.rate_hz = 1000 Hz with 1 period of actuation delay"),
+        shown.contains("gain set `paper` is unstable under law rise-adaptive-torque at control.rate_hz = 1000 Hz with 1 period of actuation delay"),
         "{shown}"
     );
     let line = line_of(&text, "[gains.paper]");

@@ -214,7 +214,7 @@ mod tests {
         let text = summary(&cfg, &report);
         for expected in [
             "configuration: dual-v.toml (embedded default)",
-            "control: 10000 Hz, law rise-adaptive, gains \"soft\"",
+            "control: 10000 Hz, law rise-adaptive-torque, gains \"soft\"",
             "trajectory: 8 moves per cycle (O-A-O-B-O-C-O-D-O) x 7 cycles",
             "worst cond(Jm) = 7.30",
             "serial margin:",

@@ -1,0 +1,52 @@
+//! `dualvd check-config` on the shipped files, and the CAN bus-load refusal.
+
+use std::process::{Command, Output};
+
+fn dualvd(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dualvd"))
+        .args(args)
+        .output()
+        .expect("dualvd runs")
+}
+
+#[test]
+fn the_shipped_files_pass_and_the_can_file_reports_its_bus_load() {
+    let out = dualvd(&["check-config"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let can = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/dual-v-can.toml");
+    let out = dualvd(&["check-config", can]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("9 frames per cycle") && text.contains("worst case 895 µs per cycle"),
+        "{text}"
+    );
+    assert!(
+        text.contains("load 44.8 % at 500 Hz") && text.contains("highest rate that fits 670 Hz"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_rate_the_can_bus_cannot_carry_is_refused_with_the_highest_rate_that_fits() {
+    let text = include_str!("../../config/dual-v-can.toml")
+        .replace("rate_hz = 500.0 ", "rate_hz = 1000.0 ");
+    let path = std::env::temp_dir().join(format!("dualv-can-1khz-{}.toml", std::process::id()));
+    std::fs::write(&path, text).expect("write");
+    let out = dualvd(&["check-config", path.to_str().expect("utf8")]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("89.5 %") && err.contains("the highest rate that fits is 670 Hz"),
+        "{err}"
+    );
+    let _ = std::fs::remove_file(&path);
+}
