@@ -136,7 +136,7 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
             wake_latency_us: ctx.wake_latency_ns as f32 * 1e-3,
             ..TelemetryRecord::default()
         };
-        let log_this = ctx.cycle % self.telemetry_every == 0;
+        let log_this = ctx.cycle.is_multiple_of(self.telemetry_every);
 
         if ctx.stop_requests >= 2 {
             // Second signal: stop at once with zero torque.

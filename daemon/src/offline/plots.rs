@@ -169,10 +169,10 @@ fn decimate(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
             out.push(chunk[b]);
         }
     }
-    if let Some(&last) = pts.last() {
-        if out.last() != Some(&last) {
-            out.push(last);
-        }
+    if let Some(&last) = pts.last()
+        && out.last() != Some(&last)
+    {
+        out.push(last);
     }
     out
 }
@@ -185,10 +185,10 @@ fn stride(points: &[(f64, f64)], max: usize) -> Vec<(f64, f64)> {
     }
     let step = pts.len().div_ceil(max - 1);
     let mut out: Vec<(f64, f64)> = pts.iter().copied().step_by(step).collect();
-    if let Some(&last) = pts.last() {
-        if out.last() != Some(&last) {
-            out.push(last);
-        }
+    if let Some(&last) = pts.last()
+        && out.last() != Some(&last)
+    {
+        out.push(last);
     }
     out
 }

@@ -177,7 +177,7 @@ impl FaultCommand {
                 let id = u16::from_str_radix(id.trim_start_matches("0x"), 16)
                     .map_err(|_| format!("`{id}` is not a hex CAN id"))?;
                 let hex = w.next().unwrap_or("");
-                if hex.len() % 2 != 0 || hex.len() > 16 {
+                if !hex.len().is_multiple_of(2) || hex.len() > 16 {
                     return Err(format!(
                         "`{hex}`: up to 8 bytes as an even number of hex digits"
                     ));
@@ -831,21 +831,22 @@ impl<P: EmulatedPlant> Emulator<P> {
             let Some(state) = n.nmt else { continue };
             n.automaton.tick();
             let (watched, time_ms) = heartbeat::split_consumer_entry(n.hb_consumer);
-            if time_ms != 0 && watched != 0 && !n.consumer_tripped {
-                if let Some(t) = n.last_master_hb {
-                    if now.saturating_sub(t) > Duration::from_millis(u64::from(time_ms)) {
-                        n.consumer_tripped = true;
-                        n.error_register |= 0x10;
-                        n.abort_connection(&mut self.outbox, emcy::HEARTBEAT_ERROR);
-                        if n.automaton.state().is_fault() {
-                            // raise_fault already sent the EMCY.
-                        } else {
-                            n.emcy(&mut self.outbox, emcy::HEARTBEAT_ERROR);
-                        }
-                        if n.nmt == Some(NmtState::Operational) {
-                            n.nmt = Some(NmtState::PreOperational);
-                        }
-                    }
+            if time_ms != 0
+                && watched != 0
+                && !n.consumer_tripped
+                && let Some(t) = n.last_master_hb
+                && now.saturating_sub(t) > Duration::from_millis(u64::from(time_ms))
+            {
+                n.consumer_tripped = true;
+                n.error_register |= 0x10;
+                n.abort_connection(&mut self.outbox, emcy::HEARTBEAT_ERROR);
+                if n.automaton.state().is_fault() {
+                    // raise_fault already sent the EMCY.
+                } else {
+                    n.emcy(&mut self.outbox, emcy::HEARTBEAT_ERROR);
+                }
+                if n.nmt == Some(NmtState::Operational) {
+                    n.nmt = Some(NmtState::PreOperational);
                 }
             }
             if n.hb_producer_ms != 0 && !n.silent && !bus_off {

@@ -665,13 +665,13 @@ impl<B: CanBus> CanMaster<B> {
                         if probed.iter().all(Option::is_none) || wait.is_zero() {
                             break;
                         }
-                        if let Some(f) = self.recv_one(wait).map_err(bus_error)? {
-                            if let Some((axis, r)) = self.dispatch(&f, false) {
-                                if r.object() == (0x1000, 0) && probed[axis].is_some() {
-                                    probed[axis] = None;
-                                } else {
-                                    self.counters.sdo_unexpected += 1;
-                                }
+                        if let Some(f) = self.recv_one(wait).map_err(bus_error)?
+                            && let Some((axis, r)) = self.dispatch(&f, false)
+                        {
+                            if r.object() == (0x1000, 0) && probed[axis].is_some() {
+                                probed[axis] = None;
+                            } else {
+                                self.counters.sdo_unexpected += 1;
                             }
                         }
                     }
@@ -705,13 +705,13 @@ impl<B: CanBus> CanMaster<B> {
                 }
             }
             let wait = (deadline - now).min(Duration::from_millis(10));
-            if let Some(f) = self.recv_one(wait).map_err(bus_error)? {
-                if let Some((axis, r)) = self.dispatch(&f, false) {
-                    if r.object() == (0x1000, 0) && probed[axis].is_some() {
-                        probed[axis] = None;
-                    } else {
-                        self.counters.sdo_unexpected += 1;
-                    }
+            if let Some(f) = self.recv_one(wait).map_err(bus_error)?
+                && let Some((axis, r)) = self.dispatch(&f, false)
+            {
+                if r.object() == (0x1000, 0) && probed[axis].is_some() {
+                    probed[axis] = None;
+                } else {
+                    self.counters.sdo_unexpected += 1;
                 }
             }
         }
