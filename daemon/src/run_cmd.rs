@@ -285,16 +285,39 @@ fn spawn_injection(
             while heartbeat.cycles() < at_cycle {
                 std::thread::sleep(Duration::from_micros(200));
             }
-            tracing::warn!("injecting {fault:?} at cycle {}", heartbeat.cycles());
-            match (fault, injector) {
-                (InjectedFault::NanTorque, _) => sabotage
-                    .nan_torque
-                    .store(true, std::sync::atomic::Ordering::Relaxed),
-                (InjectedFault::DriveFault, Some(i)) => i.drive_fault(0, 0x2310),
-                (InjectedFault::EncoderJump, Some(i)) => i.encoder_jump(1, 50_000),
-                (InjectedFault::Silent, Some(i)) => i.go_silent(2),
-                (InjectedFault::TorqueLoss, Some(i)) => i.cut_torque(),
-                (_, None) => tracing::error!("--inject-fault {fault:?} needs the mock drive"),
+            // Bracket the injection between two heartbeat readings: the log line is
+            // written after the fact, so its own delay does not blur the measurement.
+            let before = heartbeat.cycles();
+            let applied = match (fault, injector) {
+                (InjectedFault::NanTorque, _) => {
+                    sabotage
+                        .nan_torque
+                        .store(true, std::sync::atomic::Ordering::Relaxed);
+                    true
+                }
+                (InjectedFault::DriveFault, Some(i)) => {
+                    i.drive_fault(0, 0x2310);
+                    true
+                }
+                (InjectedFault::EncoderJump, Some(i)) => {
+                    i.encoder_jump(1, 50_000);
+                    true
+                }
+                (InjectedFault::Silent, Some(i)) => {
+                    i.go_silent(2);
+                    true
+                }
+                (InjectedFault::TorqueLoss, Some(i)) => {
+                    i.cut_torque();
+                    true
+                }
+                (_, None) => false,
+            };
+            let after = heartbeat.cycles();
+            if applied {
+                tracing::warn!("injected {fault:?} between cycles {before} and {after}");
+            } else {
+                tracing::error!("--inject-fault {fault:?} needs the mock drive");
             }
         });
 }

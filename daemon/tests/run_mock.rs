@@ -225,15 +225,18 @@ fn faulted(kind: &str) -> (Option<i32>, String, Vec<String>, Vec<Vec<f64>>) {
     (out.status.code(), text(&out), header, rows)
 }
 
-fn injected_cycle(output: &str) -> u64 {
+/// The injection happened between these two cycle counts (the daemon brackets it).
+fn injected_cycles(output: &str) -> (u64, u64) {
     let line = output
         .lines()
-        .find(|l| l.contains("injecting"))
+        .find(|l| l.contains("between cycles"))
         .unwrap_or_else(|| panic!("injection logged:\n{output}"));
-    line.rsplit("at cycle ")
-        .next()
-        .and_then(|c| c.trim().parse().ok())
-        .unwrap_or_else(|| panic!("cycle in `{line}`"))
+    let tail = line.rsplit("between cycles ").next().unwrap_or_default();
+    let mut numbers = tail.split(" and ").map(|n| n.trim().parse::<u64>());
+    match (numbers.next(), numbers.next()) {
+        (Some(Ok(a)), Some(Ok(b))) => (a, b),
+        _ => panic!("cycles in `{line}`"),
+    }
 }
 
 fn check_fault(kind: &str, code: u8, max_cycles_after: u64) {
@@ -266,10 +269,10 @@ fn check_fault(kind: &str, code: u8, max_cycles_after: u64) {
         );
     }
     let fault_cycle = last[cycle] as u64;
-    let injected = injected_cycle(&output);
+    let (before, after) = injected_cycles(&output);
     assert!(
-        fault_cycle >= injected && fault_cycle <= injected + max_cycles_after,
-        "{kind}: injected at cycle {injected}, fault at {fault_cycle}"
+        fault_cycle >= before && fault_cycle <= after + max_cycles_after,
+        "{kind}: injected between cycles {before} and {after}, fault at {fault_cycle}"
     );
 }
 
