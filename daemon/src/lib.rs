@@ -8,7 +8,6 @@ pub mod control;
 pub mod offline;
 pub mod progress;
 pub mod realtime;
-#[allow(dead_code)]
 pub mod rt;
 pub mod run_cmd;
 pub mod setup;
