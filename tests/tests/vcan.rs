@@ -53,9 +53,9 @@ fn rate_hz() -> f64 {
 /// True inside the VM of `scripts/vcan-tests.sh`, whose CPU is emulated (qemu TCG): a
 /// cycle there costs about a millisecond of host time and the guest stalls for up to
 /// 160 ms, so the loop cannot keep 1 kHz. The runs then use `--time-base cycles` (the
-/// emulated plant moves one period per SYNC, so the reference follows the SYNC count) and
-/// a 250 ms SYNC→TPDO wait: the protocol, the tracking and every count are checked, the
-/// timing is not. Natively both stay as shipped.
+/// emulated plant moves one period per SYNC, so the reference follows the SYNC count), a
+/// 250 ms SYNC→TPDO wait and a 5 s heartbeat-consumer time: the protocol, the tracking
+/// and every count are checked, the timing is not. Natively all stay as shipped.
 fn emulated_cpu() -> bool {
     std::env::var_os("DUALV_VCAN_EMULATED_CPU").is_some()
 }
@@ -82,6 +82,16 @@ fn config(dir: &std::path::Path) -> PathBuf {
                 "pdo_timeout_cycles = 3\nsync_timeout_us = 250000 "
             } else {
                 "pdo_timeout_cycles = 3 "
+            },
+        )
+        // The drives watch the master's heartbeat (0x1016): a guest stall longer than
+        // 300 ms (seen under TCG: 552 ms) would trip it (EMCY 0x8130), so 5 s there.
+        .replace(
+            "heartbeat_consumer_ms = 300 ",
+            if emulated_cpu() {
+                "heartbeat_consumer_ms = 5000 "
+            } else {
+                "heartbeat_consumer_ms = 300 "
             },
         );
     let path = dir.join("dual-v-vcan.toml");
