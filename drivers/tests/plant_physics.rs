@@ -87,6 +87,39 @@ fn exact_nominal(params: &PlantParams, geometry: &Geometry) -> (NominalModel, Ve
     (model, Vector2::new(m_tp, i_tp))
 }
 
+/// Feed the nominal inverse dynamics of `m` to the plant as open-loop torque (the
+/// period's midpoint torque held over the period: second-order accurate) and return the
+/// largest pose deviation from the move (m/rad).
+fn open_loop_deviation(
+    kin: &Kinematics,
+    model: &NominalModel,
+    theta: &Vector2<f64>,
+    p: &mut Plant,
+    m: &QuinticMove,
+    rate: f64,
+) -> f64 {
+    let dt = 1.0 / rate;
+    let mut worst: f64 = 0.0;
+    for k in 0..(m.duration_s * rate).round() as usize {
+        let sample = m.sample((k as f64 + 0.5) * dt);
+        let r = ReferenceState::new(kin, &sample).expect("reachable");
+        let torque = dynamics::inverse_dynamics(
+            kin,
+            model,
+            &r.legs,
+            &r.jm,
+            &r.projection.jm_t_pinv,
+            &r.jm_dot_xdot,
+            &sample.velocity,
+            &sample.acceleration,
+            theta,
+        );
+        p.advance(&torque, dt).expect("reachable");
+        worst = worst.max((p.state().pose - m.sample((k + 1) as f64 * dt).pose).amax());
+    }
+    worst
+}
+
 #[test]
 fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_open_loop() {
     let geometry = Geometry::dual_v_default();
@@ -94,7 +127,6 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
     let params = PlantParams::dual_v_default().ideal();
     let (model, theta) = exact_nominal(&params, &geometry);
     let rate = 20_000.0;
-    let dt = 1.0 / rate;
     let mut p = plant(params, rate);
     let moves = [
         QuinticMove {
@@ -111,26 +143,7 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
     let mut worst: f64 = 0.0;
     let mut t0 = 0.0;
     for m in &moves {
-        let steps = (m.duration_s * rate).round() as usize;
-        for k in 0..steps {
-            // Torque of the period's midpoint, held over the period (second-order accurate).
-            let sample = m.sample((k as f64 + 0.5) * dt);
-            let r = ReferenceState::new(&kin, &sample).expect("reachable");
-            let torque = dynamics::inverse_dynamics(
-                &kin,
-                &model,
-                &r.legs,
-                &r.jm,
-                &r.projection.jm_t_pinv,
-                &r.jm_dot_xdot,
-                &sample.velocity,
-                &sample.acceleration,
-                &theta,
-            );
-            p.advance(&torque, dt).expect("reachable");
-            let want = m.sample((k + 1) as f64 * dt).pose;
-            worst = worst.max((p.state().pose - want).amax());
-        }
+        worst = worst.max(open_loop_deviation(&kin, &model, &theta, &mut p, m, rate));
         t0 += m.duration_s;
     }
     assert!(t0 > 1.5);
@@ -141,25 +154,7 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
         ..model
     };
     let mut q = plant(params, rate);
-    let m = &moves[0];
-    let mut deviation: f64 = 0.0;
-    for k in 0..(m.duration_s * rate) as usize {
-        let sample = m.sample((k as f64 + 0.5) * dt);
-        let r = ReferenceState::new(&kin, &sample).expect("reachable");
-        let torque = dynamics::inverse_dynamics(
-            &kin,
-            &low,
-            &r.legs,
-            &r.jm,
-            &r.projection.jm_t_pinv,
-            &r.jm_dot_xdot,
-            &sample.velocity,
-            &sample.acceleration,
-            &theta,
-        );
-        q.advance(&torque, dt).expect("reachable");
-        deviation = deviation.max((q.state().pose - m.sample((k + 1) as f64 * dt).pose).amax());
-    }
+    let deviation = open_loop_deviation(&kin, &low, &theta, &mut q, &moves[0], rate);
     assert!(
         deviation > 100.0 * worst,
         "model mismatch shows: {deviation:e}"
