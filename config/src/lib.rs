@@ -36,10 +36,11 @@ use std::path::Path;
 
 pub use convert::{SafetyLimits, waypoint_pose};
 pub use error::{ConfigError, ConfigErrors, ErrorKind};
-pub use ranges::{PDO_MAX_BYTES, PDO_MAX_COUNT};
+pub use ranges::{MAX_TELEMETRY_RING_CAPACITY, PDO_MAX_BYTES, PDO_MAX_COUNT};
 pub use schema::{
     CanSection, Config, ControlSection, GainSet, GeometrySection, LimitsSection, ModelSection,
-    OverrunPolicy, PdoObject, PlantSection, RealtimeSection, RobotSection, TrajectorySection,
+    OverrunPolicy, PdoObject, PlantSection, RealtimeSection, RobotSection, TelemetryErrorPolicy,
+    TrajectorySection,
 };
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,

@@ -19,6 +19,9 @@ pub(crate) enum Bound {
 
 use Bound::{Excl, Incl};
 
+/// The largest telemetry ring, records (~200 B each: 52 MiB locked at the maximum).
+pub const MAX_TELEMETRY_RING_CAPACITY: u32 = 1 << 18;
+
 /// Largest classic-CAN PDO payload (bytes).
 pub const PDO_MAX_BYTES: usize = 8;
 /// CiA 301 default number of PDOs per direction.
@@ -681,8 +684,8 @@ impl Config {
             "realtime.telemetry_ring_capacity",
             r.telemetry_ring_capacity.into(),
             64,
-            1 << 24,
-            "records",
+            MAX_TELEMETRY_RING_CAPACITY.into(),
+            "records (2^18 = 26 s of buffering at 10 kHz; the ring is allocated and locked in memory)",
         );
         c.int(
             "realtime.telemetry_every",

@@ -177,6 +177,21 @@ pub struct RealtimeSection {
     pub approach_speed_deg_s: f64,
     pub hold_s: f64,
     pub watchdog_timeout_cycles: u32,
+    /// What a run does when its telemetry cannot be written (full disk, I/O error).
+    #[serde(default)]
+    pub on_telemetry_error: TelemetryErrorPolicy,
+}
+
+/// What a run does when its telemetry cannot be written any more.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+pub enum TelemetryErrorPolicy {
+    /// A controlled stop (an experiment without its record is lost).
+    #[default]
+    #[serde(rename = "stop")]
+    Stop,
+    /// Keep running; the loss is logged and counted in rt-stats.json.
+    #[serde(rename = "continue")]
+    Continue,
 }
 
 /// One object that can be mapped into a PDO (CiA 402).

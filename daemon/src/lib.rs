@@ -5,6 +5,7 @@
 pub mod can_cmd;
 pub mod check_config;
 pub mod control;
+pub mod fsutil;
 pub mod offline;
 pub mod progress;
 pub mod realtime;

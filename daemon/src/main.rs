@@ -174,18 +174,36 @@ fn load_config(path: Option<&PathBuf>) -> Result<Config, String> {
         .map_err(|e| e.to_string())
 }
 
+/// Subcommands that drive hardware (or its emulation) and stop in a controlled way.
+const CONTROLLED_STOP_COMMANDS: [&str; 2] = ["run", "emulate"];
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    if matches!(cli.command, Command::Run { .. } | Command::Emulate { .. }) {
-        // Signals and logging before any real-time thread exists (ctrlc's thread
-        // inherits the caller's policy).
-        dualvd::rt::logging::init_logging("info");
-        let stop = match dualvd::rt::install_stop_handler() {
-            Ok(s) => s,
+    // The stop handler first, before the command line is even parsed, so that a SIGTERM
+    // in the process's first milliseconds is a controlled stop rather than a kill that
+    // leaves no files. Only for the commands that stop in a controlled way: a simulation
+    // keeps the default Ctrl-C.
+    let first_arg = std::env::args().nth(1);
+    let stop = if first_arg
+        .as_deref()
+        .is_some_and(|a| CONTROLLED_STOP_COMMANDS.contains(&a))
+    {
+        match dualvd::rt::install_stop_handler() {
+            Ok(s) => Some(s),
             Err(e) => {
                 eprintln!("dualvd: error: {e}");
                 return ExitCode::from(2);
             }
+        }
+    } else {
+        None
+    };
+    let cli = Cli::parse();
+    if matches!(cli.command, Command::Run { .. } | Command::Emulate { .. }) {
+        // Logging before any real-time thread exists.
+        dualvd::rt::logging::init_logging("info");
+        let stop = match stop {
+            Some(s) => s,
+            None => return ExitCode::from(2),
         };
         return match run(cli.command, stop) {
             Ok(code) => ExitCode::from(code),
@@ -240,11 +258,20 @@ fn simulate(
 ) -> Result<(), String> {
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+    let duration_s = match duration {
+        Some(d) => dualvd::setup::check_duration_s(d, cfg.control.rate_hz)?,
+        None => trajectory.duration_s(),
+    };
+    if telemetry_every == 0 {
+        return Err("--telemetry-every must be at least 1 (one row every N samples)".into());
+    }
+    // One writer per output folder: a second simulate into it is refused.
+    let _lock = dualvd::offline::files::claim_output_dir(&out)?;
     let opts = SimulationOptions {
         law: law.into(),
         scenario,
         gains: gains.unwrap_or_else(|| cfg.control.gains.clone()),
-        duration_s: duration.unwrap_or_else(|| trajectory.duration_s()),
+        duration_s,
         telemetry_every,
         out_dir: Some(out.clone()),
         keep_records: false,
@@ -291,20 +318,26 @@ fn compare(
 ) -> Result<(), String> {
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-    let duration_s = duration.unwrap_or_else(|| trajectory.duration_s());
-    if !(duration_s > 0.0 && duration_s.is_finite()) {
-        return Err(format!(
-            "--duration must be a positive number of seconds, got {duration_s}"
-        ));
-    }
+    let duration_s = match duration {
+        Some(d) => dualvd::setup::check_duration_s(d, cfg.control.rate_hz)?,
+        None => trajectory.duration_s(),
+    };
+    let jobs = match jobs {
+        Some(j) if (1..=MAX_JOBS).contains(&j) => j,
+        Some(j) => {
+            return Err(format!(
+                "--jobs = {j} is out of range: allowed 1 to {MAX_JOBS} parallel runs"
+            ));
+        }
+        None => std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+    };
+    let _lock = dualvd::offline::files::claim_output_dir(&out)?;
     let opts = dualvd::offline::compare::CompareOptions {
         duration_s,
         out_dir: out,
-        jobs: jobs.unwrap_or_else(|| {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
-        }),
+        jobs,
         telemetry_every: 10,
         keep_telemetry,
     };
@@ -315,6 +348,9 @@ fn compare(
     );
     Ok(())
 }
+
+/// The most parallel runs `compare` starts.
+const MAX_JOBS: usize = 256;
 
 fn parse_pose(text: &str) -> Result<dualv_controller::Pose, String> {
     let v: Vec<f64> = text

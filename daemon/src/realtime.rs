@@ -6,6 +6,13 @@
 //! stop, writes the drives and emits one fixed-size telemetry record. Any fault — a check,
 //! a drive error, a non-finite value — zeroes the torque and disables the drives in the
 //! same cycle, records the reason, and ends the loop in `Fault`.
+//!
+//! The drives are enabled in [`CycleWork::on_start`], on the control thread, once the
+//! ring, the logger, the thread and its stack exist: nothing is allocated after the
+//! drives are enabled. Whatever ends the loop, [`CycleWork::on_exit`] writes zero torque,
+//! disables the drives and, when the loop was cut short (stop timeout, immediate stop),
+//! returns the final `Disabled` record with zero torque; the `Drop` guard does the same
+//! writes if the thread unwinds.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,13 +22,16 @@ use dualv_drivers::{AXES, Drive};
 
 use crate::control::sequencer::{RunState, Sequencer};
 use crate::control::{ControlStep, FaultReason, TelemetryRecord};
-use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, monotonic_ns};
+use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, RtThreadInfo, monotonic_ns};
 
 /// Test hooks that break the law on purpose (simulation and tests only).
 #[derive(Debug, Default)]
 pub struct LawSabotage {
     /// From now on the law's torque on axis 1 is NaN (a "deliberately broken law").
     pub nan_torque: AtomicBool,
+    /// The next cycle panics (a bug in the control thread, for the tests of what a panic
+    /// leaves behind).
+    pub panic: AtomicBool,
 }
 
 /// Where a fault happened, kept for the report after the loop.
@@ -45,13 +55,18 @@ pub struct ControlWork<D: Drive> {
     last_torque: Joints,
     sabotage: Arc<LawSabotage>,
     simulated_time: bool,
+    /// The drives are enabled (by `on_start`).
+    enabled: bool,
+    /// The last cycle's record (for the final record when the loop is cut short).
+    last_record: TelemetryRecord,
     pub fault: Option<FaultEvent>,
     /// Cycles spent in each phase, for the report.
     pub running_cycles: u64,
 }
 
 impl<D: Drive> ControlWork<D> {
-    /// `drive` must already be enabled; `sequencer` was planned from its first reading.
+    /// `drive` is enabled by `on_start`, which also re-plans `sequencer` from the pose
+    /// measured then.
     pub fn new(
         drive: D,
         step: ControlStep,
@@ -70,9 +85,16 @@ impl<D: Drive> ControlWork<D> {
             stop_seen: false,
             last_torque: Joints::zeros(),
             sabotage,
+            enabled: false,
+            last_record: TelemetryRecord::default(),
             fault: None,
             running_cycles: 0,
         }
+    }
+
+    /// The sequencer (its plan is final once `on_start` has run).
+    pub fn sequencer(&self) -> &Sequencer {
+        &self.sequencer
     }
 
     /// Advance the reference by one period per executed cycle (see `RunOptions::cycle_time`).
@@ -111,15 +133,47 @@ impl<D: Drive> ControlWork<D> {
 }
 
 impl<D: Drive> Drop for ControlWork<D> {
-    /// Whatever happens to the loop (even a real-time set-up that failed before the first
-    /// cycle), the drives do not stay enabled.
+    /// Whatever happens to the loop (a panic of the control thread, a real-time set-up
+    /// that failed before the first cycle), the drives get zero torque and do not stay
+    /// enabled.
     fn drop(&mut self) {
+        if self.enabled {
+            let _ = self.drive.write(&[0.0; AXES]);
+        }
         let _ = self.drive.disable();
     }
 }
 
 impl<D: Drive + 'static> CycleWork for ControlWork<D> {
     type Record = TelemetryRecord;
+
+    /// Enable the drives, read the measured pose, plan hold → approach → trajectory from it.
+    fn on_start(&mut self, _thread: &RtThreadInfo) -> Result<(), String> {
+        self.drive
+            .enable()
+            .map_err(|e| format!("cannot enable the drives: {e}"))?;
+        self.enabled = true;
+        let first = self
+            .drive
+            .read()
+            .map_err(|e| format!("first drive reading failed: {e}"))?;
+        let measured = self
+            .step
+            .kin
+            .forward(&Joints::from(first.position_rad))
+            .map_err(|e| format!("the measured joints have no forward kinematics: {e}"))?;
+        self.sequencer.replan_from(measured.pose);
+        self.last_record.q_rad = first.position_rad;
+        self.last_record.pose = measured.pose.into();
+        tracing::info!(
+            "drives enabled at the measured pose ({:.2} mm, {:.2} mm, {:.3}°): hold, approach {:.2} s, then the trajectory",
+            measured.pose.x * 1e3,
+            measured.pose.y * 1e3,
+            measured.pose.z.to_degrees(),
+            self.sequencer.approach_duration_s()
+        );
+        Ok(())
+    }
 
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
         let started_ns = monotonic_ns();
@@ -138,10 +192,15 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         };
         let log_this = ctx.cycle.is_multiple_of(self.telemetry_every);
 
+        if self.sabotage.panic.load(Ordering::Relaxed) {
+            panic!("injected panic in the control cycle (test hook --inject-fault panic)");
+        }
         if ctx.stop_requests >= 2 {
             // Second signal: stop at once with zero torque.
             self.finish(RunState::Disabled);
             record.state = RunState::Disabled as u8;
+            record.q_rad = self.last_record.q_rad;
+            record.pose = self.last_record.pose;
             record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
             return CycleOutcome::stop(RunState::Disabled, Some(record));
         }
@@ -162,9 +221,15 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         if sample.state == RunState::Disabled {
             self.finish(RunState::Disabled);
             record.state = RunState::Disabled as u8;
+            record.pose = match self.step.kin.forward(&Joints::from(feedback.position_rad)) {
+                Ok(fk) => fk.pose.into(),
+                Err(_) => self.last_record.pose,
+            };
+            record.pose_desired = sample.desired.pose.into();
             record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
             return CycleOutcome::stop(RunState::Disabled, Some(record));
         }
+        let state_changed = sample.state != self.state;
         self.state = sample.state;
         record.state = sample.state as u8;
         record.pose_desired = sample.desired.pose.into();
@@ -205,13 +270,29 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         record.theta_hat = output.law.theta_hat.into();
         let stopping = sample.state == RunState::Stopping;
         record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
-        let keep = log_this || stopping;
-        CycleOutcome::cont(sample.state, keep.then_some(record))
+        self.last_record = record;
+        let keep = log_this || stopping || state_changed;
+        CycleOutcome::cont(sample.state, keep.then_some(record)).critical_if(state_changed)
     }
 
-    fn on_exit(&mut self, _exit: LoopExit) {
-        // Whatever ended the loop (stop timeout, immediate stop): nothing stays enabled.
+    /// Whatever ended the loop: zero torque, drives disabled. A loop cut short (stop
+    /// timeout, immediate stop) left the work mid-state: its final record says `Disabled`
+    /// with zero torque, at the last measured joints.
+    fn on_exit(&mut self, _exit: LoopExit) -> Option<TelemetryRecord> {
         let _ = self.drive.write(&[0.0; AXES]);
         let _ = self.drive.disable();
+        self.last_torque = Joints::zeros();
+        if matches!(self.state, RunState::Disabled | RunState::Fault) || !self.enabled {
+            return None;
+        }
+        self.state = RunState::Disabled;
+        Some(TelemetryRecord {
+            cycle: self.last_record.cycle + 1,
+            state: RunState::Disabled as u8,
+            tau_nm: [0.0; AXES],
+            compute_us: 0.0,
+            wake_latency_us: 0.0,
+            ..self.last_record
+        })
     }
 }

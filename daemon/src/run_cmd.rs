@@ -5,21 +5,36 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use dualv_config::Config;
-use dualv_controller::{Joints, LawKind, Pose};
+use dualv_controller::{LawKind, Pose};
 use dualv_drivers::{Drive, FaultInjector, LoopbackDrive, Plant};
 
 use crate::control::sequencer::{SequenceTiming, Sequencer};
 use crate::control::{ControlStep, TelemetryRecord};
-use crate::offline::files::prepare_output_dir;
+use crate::fsutil::OutputLock;
+use crate::offline::files::claim_output_dir;
 use crate::realtime::{ControlWork, LawSabotage};
 use crate::rt::{
-    self, LoggerConfig, RecordFormatter, RtConfig, RtMode, RtThreadConfig, StopRequests, Telemetry,
+    self, LoggerConfig, LoopExit, RecordFormatter, RtConfig, RtMode, RtThreadConfig, StopRequests,
+    StopTimeout, Telemetry,
 };
 use crate::setup::{self, Scenario};
 
-/// Exit status of a run that ended in `Fault` (the unit does not auto-restart on it:
-/// after a motion fault a person decides, not systemd).
+/// Exit status of a command refused before anything moved (bad configuration or
+/// command line, drives that cannot be enabled, real-time set-up refused).
+pub const EXIT_USAGE: u8 = 2;
+
+/// Exit status of a run that ended in `Fault`, whatever else failed with it (the unit does
+/// not auto-restart on it: after a motion fault a person decides, not systemd). A panic of
+/// the control thread is a fault too.
 pub const EXIT_FAULT: u8 = 3;
+
+/// Exit status of a run that ended without a fault but not cleanly: the controlled stop
+/// was cut short by its timeout (torque then set to zero at once), or the evidence is
+/// incomplete (telemetry or statistics could not be fully written).
+pub const EXIT_INCOMPLETE: u8 = 4;
+
+/// Seconds a controlled stop may take beyond its ramp before it is cut short.
+pub const STOP_TIMEOUT_MARGIN_S: f64 = 2.0;
 
 /// A fault to inject into the mock drive at a given time (tests and demonstrations).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,6 +49,8 @@ pub enum InjectedFault {
     Silent,
     /// The drives silently stop producing torque: the following error must trip.
     TorqueLoss,
+    /// The control thread panics (a bug): the drop guard must zero the torque.
+    Panic,
 }
 
 impl InjectedFault {
@@ -48,9 +65,10 @@ impl InjectedFault {
             "nan-torque" => Self::NanTorque,
             "silent" => Self::Silent,
             "torque-loss" => Self::TorqueLoss,
+            "panic" => Self::Panic,
             other => {
                 return Err(format!(
-                    "unknown fault `{other}`: one of drive-fault, encoder-jump, nan-torque, silent, torque-loss"
+                    "unknown fault `{other}`: one of drive-fault, encoder-jump, nan-torque, silent, torque-loss, panic"
                 ));
             }
         };
@@ -118,6 +136,22 @@ pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Res
             opts.mock_start_pose
         )
     })?;
+    if let Some((fault, at)) = opts.inject {
+        // The mock's start pose is known: refuse an injection the run would never reach.
+        let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+        let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
+        let end_s = Sequencer::new(
+            trajectory,
+            sequence_timing(cfg, run_s),
+            opts.mock_start_pose,
+        )
+        .run_end_s();
+        if at >= end_s {
+            return Err(format!(
+                "--inject-fault {fault:?}@{at}: the run ends at {end_s:.3} s (hold, approach and trajectory), so it would never happen"
+            ));
+        }
+    }
     let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
     let injector = drive.fault_injector();
     tracing::warn!(
@@ -132,17 +166,34 @@ pub struct PreparedRun<D: Drive> {
     pub work: ControlWork<D>,
     pub rt: RtConfig,
     pub sabotage: Arc<LawSabotage>,
+    /// The output folder, claimed for this run (released when dropped).
+    pub lock: OutputLock,
 }
 
-/// Start-up short of the loop: validate the law and gains, enable the drives, read the
-/// measured pose, plan hold → approach → trajectory, and build the real-time settings.
+/// The phases' timing from the configuration, for a trajectory of `run_s` seconds.
+fn sequence_timing(cfg: &Config, run_s: f64) -> SequenceTiming {
+    let rt_cfg = &cfg.realtime;
+    SequenceTiming {
+        hold_s: rt_cfg.hold_s,
+        approach_speed_m_s: rt_cfg.approach_speed_m_s,
+        approach_speed_rad_s: rt_cfg.approach_speed_deg_s.to_radians(),
+        run_s,
+        stop_ramp_s: rt_cfg.stop_ramp_s,
+    }
+}
+
+/// Start-up short of the loop, with nothing enabled yet: claim the output folder,
+/// validate the law, the gains (stable at the rate), the duration and the host, build the
+/// work and the real-time settings. The drives are enabled by the work's `on_start`, on
+/// the control thread, once everything the loop needs is allocated.
 pub fn prepare<D: Drive + 'static>(
     cfg: &Config,
     opts: &RunOptions,
-    mut drive: D,
+    drive: D,
 ) -> Result<PreparedRun<D>, String> {
-    prepare_output_dir(&opts.out_dir)?;
+    let lock = claim_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
+    host_checks(cfg)?;
     let law = match opts.law {
         Some(l) => l,
         None => cfg.law().map_err(|e| e.to_string())?,
@@ -162,36 +213,20 @@ pub fn prepare<D: Drive + 'static>(
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-    let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
-    if !(run_s > 0.0 && run_s.is_finite()) {
-        return Err(format!(
-            "--duration must be a positive number of seconds, got {run_s}"
-        ));
-    }
-
-    drive
-        .enable()
-        .map_err(|e| format!("cannot enable the drives: {e}"))?;
-    let first = drive
-        .read()
-        .map_err(|e| format!("first drive reading failed: {e}"))?;
-    let measured = kin
-        .forward(&Joints::from(first.position_rad))
-        .map_err(|e| format!("the measured joints have no forward kinematics: {e}"))?;
-    let rt_cfg = &cfg.realtime;
-    let timing = SequenceTiming {
-        hold_s: rt_cfg.hold_s,
-        approach_speed_m_s: rt_cfg.approach_speed_m_s,
-        approach_speed_rad_s: rt_cfg.approach_speed_deg_s.to_radians(),
-        run_s,
-        stop_ramp_s: rt_cfg.stop_ramp_s,
+    let run_s = match opts.duration_s {
+        Some(d) => setup::check_duration_s(d, rate_hz)?,
+        None => trajectory.duration_s(),
     };
-    let sequencer = Sequencer::new(trajectory, timing, measured.pose);
+    let rt_cfg = &cfg.realtime;
+    let timing = sequence_timing(cfg, run_s);
+    // Planned from the trajectory's start for now; `on_start` re-plans from the pose
+    // measured once the drives are enabled.
+    let start = trajectory.start();
+    let sequencer = Sequencer::new(trajectory, timing, start);
     tracing::info!(
-        "law {} gains {gains} at {rate_hz} Hz: hold {:.2} s at the measured pose, approach {:.2} s, run {:.1} s",
+        "law {} gains {gains} at {rate_hz} Hz: hold {:.2} s at the measured pose, approach at a safe speed, run {:.1} s",
         law.name(),
         timing.hold_s,
-        sequencer.approach_duration_s(),
         run_s
     );
     let sabotage = Arc::new(LawSabotage::default());
@@ -203,18 +238,27 @@ pub fn prepare<D: Drive + 'static>(
         rt_cfg.telemetry_every,
         Arc::clone(&sabotage),
     );
+    let cycle_time = opts.cycle_time || work.drive.steps_simulated_time();
     if opts.cycle_time {
         tracing::warn!(
             "--time-base cycles: the reference advances one period per executed cycle, not with the wall clock (emulated drives only)"
         );
         work.use_cycle_time();
     }
+    // The stop's timeout counts in the ramp's own time base: a host that cannot keep
+    // real time must not cut a ramp that is counted in cycles.
+    let stop_limit_s = rt_cfg.stop_ramp_s + STOP_TIMEOUT_MARGIN_S;
+    let stop_timeout = if cycle_time {
+        StopTimeout::Cycles((stop_limit_s * rate_hz).ceil() as u64)
+    } else {
+        StopTimeout::Wall(Duration::from_secs_f64(stop_limit_s))
+    };
 
     let mode = if opts.no_rt {
         tracing::warn!(
             "!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!"
         );
-        RtMode::BestEffort
+        RtMode::Disabled
     } else {
         RtMode::Required
     };
@@ -232,11 +276,39 @@ pub fn prepare<D: Drive + 'static>(
         },
         lock_memory: rt_cfg.lock_memory && !opts.no_rt,
         ring_capacity: rt_cfg.telemetry_ring_capacity as usize,
-        stop_timeout: Duration::from_secs_f64(rt_cfg.stop_ramp_s + 2.0),
+        stop_timeout,
         out_dir: Some(opts.out_dir.clone()),
         ..RtConfig::default()
     };
-    Ok(PreparedRun { work, rt, sabotage })
+    Ok(PreparedRun {
+        work,
+        rt,
+        sabotage,
+        lock,
+    })
+}
+
+/// What the configuration asks of this host: the control CPU must exist.
+pub fn host_checks(cfg: &Config) -> Result<(), String> {
+    let cpu = cfg.realtime.cpu;
+    if cpu >= 0 {
+        let cpus = online_cpus();
+        if cpu as usize >= cpus {
+            return Err(format!(
+                "{}: `realtime.cpu` = {cpu} does not exist on this host ({cpus} CPUs online: allowed -1 or 0..={})",
+                cfg.origin(),
+                cpus - 1
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// CPUs the kernel has online (at least 1).
+fn online_cpus() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    usize::try_from(n).unwrap_or(1).max(1)
 }
 
 /// Start-up, the loop, and the report, on any drive.
@@ -248,10 +320,13 @@ pub fn run_on_drive<D: Drive + 'static>(
     injector: Option<Arc<FaultInjector>>,
 ) -> Result<u8, String> {
     let prepared = prepare(cfg, opts, drive)?;
-    let telemetry = Telemetry::to_file(
-        LoggerConfig::new(opts.out_dir.join("telemetry.csv")),
-        CsvTelemetry,
-    );
+    let mut logger = LoggerConfig::new(opts.out_dir.join("telemetry.csv"));
+    logger.on_error = match cfg.realtime.on_telemetry_error {
+        dualv_config::TelemetryErrorPolicy::Stop => rt::TelemetryErrorPolicy::Stop,
+        dualv_config::TelemetryErrorPolicy::Continue => rt::TelemetryErrorPolicy::Continue,
+    };
+    let telemetry = Telemetry::to_file(logger, CsvTelemetry);
+    let _lock = prepared.lock;
     let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
         .map_err(|e| e.to_string())?;
     if let Some((fault, at)) = opts.inject {
@@ -265,7 +340,7 @@ pub fn run_on_drive<D: Drive + 'static>(
         );
     }
     let output = run.wait().map_err(|e| e.to_string())?;
-    report(&output.work, &opts.out_dir, output.stats.summary_line())
+    report(&output, &opts.out_dir)
 }
 
 /// Trigger an injected fault `at` seconds after the loop starts (counted in cycles).
@@ -311,6 +386,12 @@ fn spawn_injection(
                     i.cut_torque();
                     true
                 }
+                (InjectedFault::Panic, _) => {
+                    sabotage
+                        .panic
+                        .store(true, std::sync::atomic::Ordering::Relaxed);
+                    true
+                }
                 (_, None) => false,
             };
             let after = heartbeat.cycles();
@@ -322,31 +403,85 @@ fn spawn_injection(
         });
 }
 
-fn report<D: Drive>(work: &ControlWork<D>, out_dir: &Path, summary: String) -> Result<u8, String> {
-    println!("{summary}");
-    match work.fault {
-        Some(f) => {
-            tracing::error!(
-                "FAULT at cycle {} (t = {:.4} s): {}",
-                f.cycle,
-                f.t_s,
-                f.reason
-            );
-            println!(
-                "FAULT at cycle {} (t = {:.4} s): {}",
-                f.cycle, f.t_s, f.reason
-            );
-            println!("telemetry and rt-stats.json in {}", out_dir.display());
-            Ok(EXIT_FAULT)
+/// The exit status of a finished run: a fault is a fault whatever else failed
+/// ([`EXIT_FAULT`], a panic of the control thread included); a stop cut short by its
+/// timeout or lost evidence is [`EXIT_INCOMPLETE`]; a work that refused to start is an
+/// error (`Err`, exit [`EXIT_USAGE`]: nothing moved); otherwise 0.
+pub fn exit_status<D: Drive>(output: &rt::RunOutput<ControlWork<D>>) -> Result<u8, String> {
+    let Some(work) = &output.work else {
+        return Ok(EXIT_FAULT);
+    };
+    if work.fault.is_some() {
+        return Ok(EXIT_FAULT);
+    }
+    if output.exit == LoopExit::StartFailed {
+        return Err(output
+            .start_error
+            .clone()
+            .unwrap_or_else(|| "the run did not start".into()));
+    }
+    if output.exit == LoopExit::StopTimeout
+        || !output.problems.is_empty()
+        || !output.telemetry_complete()
+    {
+        return Ok(EXIT_INCOMPLETE);
+    }
+    Ok(0)
+}
+
+/// The run's outcome on stdout and in the log; returns [`exit_status`].
+fn report<D: Drive>(output: &rt::RunOutput<ControlWork<D>>, out_dir: &Path) -> Result<u8, String> {
+    println!("{}", output.stats.summary_line());
+    let telemetry = output
+        .logger
+        .as_ref()
+        .and_then(|l| l.final_path.as_ref())
+        .map_or_else(
+            || out_dir.display().to_string(),
+            |p| p.display().to_string(),
+        );
+    let files = match &output.stats_path {
+        Some(p) => format!("telemetry in {telemetry}, statistics in {}", p.display()),
+        None => format!("telemetry in {telemetry}, no statistics file (see the log)"),
+    };
+    for p in &output.problems {
+        println!("PROBLEM: {p}");
+    }
+    let status = exit_status(output)?;
+    match (&output.work, output.exit) {
+        (None, _) => {
+            let m = "FAULT: the control thread panicked; zero torque was written and the drives disabled by the drop guard";
+            tracing::error!("{m}");
+            println!("{m}");
         }
-        None => {
-            println!(
-                "ended {} after {} running cycles; telemetry and rt-stats.json in {}",
-                work.state().as_str(),
-                work.running_cycles,
-                out_dir.display()
-            );
-            Ok(0)
+        (Some(work), exit) => {
+            if let Some(f) = work.fault {
+                let m = format!(
+                    "FAULT at cycle {} (t = {:.4} s): {}",
+                    f.cycle, f.t_s, f.reason
+                );
+                tracing::error!("{m}");
+                println!("{m}");
+            } else if exit == LoopExit::StopTimeout {
+                let m = format!(
+                    "INCOMPLETE STOP: the controlled stop did not finish within its timeout (stop ramp + {STOP_TIMEOUT_MARGIN_S} s): torque set to zero at once and drives disabled"
+                );
+                tracing::error!("{m}");
+                println!("{m}");
+            } else {
+                println!(
+                    "ended {} after {} running cycles{}",
+                    work.state().as_str(),
+                    work.running_cycles,
+                    if status == 0 {
+                        ""
+                    } else {
+                        ", but the evidence is incomplete"
+                    }
+                );
+            }
         }
     }
+    println!("{files}");
+    Ok(status)
 }

@@ -105,3 +105,37 @@ pub fn controller(
         kinematics(cfg)?,
     ))
 }
+
+/// The longest run or simulation a command line may ask for, s (one day).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+
+/// Fewest control periods a run or simulation may last (fewer give no meaningful metrics).
+pub const MIN_DURATION_PERIODS: f64 = 10.0;
+
+/// A `--duration` in seconds, checked against the control rate: at least
+/// [`MIN_DURATION_PERIODS`] periods, at most [`MAX_DURATION_S`].
+pub fn check_duration_s(duration_s: f64, rate_hz: f64) -> Result<f64, String> {
+    let min_s = MIN_DURATION_PERIODS / rate_hz;
+    if duration_s.is_finite() && duration_s >= min_s && duration_s <= MAX_DURATION_S {
+        Ok(duration_s)
+    } else {
+        Err(format!(
+            "--duration = {duration_s} s is out of range: allowed {min_s} s ({MIN_DURATION_PERIODS} control periods at {rate_hz} Hz) to {MAX_DURATION_S} s (24 h)"
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_outside_ten_periods_to_a_day_are_refused() {
+        assert!(check_duration_s(1.0, 10_000.0).is_ok());
+        assert!(check_duration_s(0.001, 10_000.0).is_ok());
+        for bad in [1e-9, 0.0, -1.0, 1e12, f64::NAN, f64::INFINITY] {
+            let e = check_duration_s(bad, 10_000.0).expect_err("refused");
+            assert!(e.contains("allowed 0.001 s"), "{e}");
+        }
+    }
+}

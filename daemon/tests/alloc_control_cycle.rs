@@ -64,22 +64,23 @@ struct Counted {
 
 impl CycleWork for Counted {
     type Record = TelemetryRecord;
-    fn on_start(&mut self, info: &RtThreadInfo) {
-        self.inner.on_start(info);
+    fn on_start(&mut self, info: &RtThreadInfo) -> Result<(), String> {
+        self.inner.on_start(info)?;
         // Prove the counter sees this thread's allocations before trusting a zero.
         COUNTING.with(|c| c.set(true));
         let before = COUNTED.load(Ordering::Relaxed);
         drop(std::hint::black_box(vec![1u8; 64]));
         self.counter_works = COUNTED.load(Ordering::Relaxed) >= before + 2;
         COUNTED.store(0, Ordering::Relaxed);
+        Ok(())
     }
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
         self.cycles += 1;
         self.inner.cycle(ctx)
     }
-    fn on_exit(&mut self, exit: LoopExit) {
+    fn on_exit(&mut self, exit: LoopExit) -> Option<TelemetryRecord> {
         COUNTING.with(|c| c.set(false));
-        self.inner.on_exit(exit);
+        self.inner.on_exit(exit)
     }
 }
 
@@ -120,7 +121,7 @@ fn the_control_cycle_allocates_nothing_over_more_than_ten_thousand_cycles() {
         CsvTelemetry,
     );
     let output = rt::run_periodic(&prepared.rt, work, telemetry, stop).expect("loop runs");
-    let work = output.work;
+    let work = output.work.expect("the control thread did not panic");
     assert!(
         work.counter_works,
         "the counting allocator sees the control thread's allocations"

@@ -127,12 +127,23 @@ fn bad_input_is_refused_with_a_clear_message_and_no_metrics() {
     assert_refused(
         &["simulate", "--duration", "0", "--out", d],
         &dir,
-        "--duration must be a positive",
+        "--duration = 0 s is out of range",
     );
     assert_refused(
         &["simulate", "--duration=-3", "--out", d],
         &dir,
-        "--duration must be a positive",
+        "--duration = -3 s is out of range",
+    );
+    // Too short for any metric, and absurdly long: refused with the allowed range.
+    assert_refused(
+        &["simulate", "--duration", "1e-9", "--out", d],
+        &dir,
+        "allowed 0.001 s (10 control periods at 10000 Hz) to 86400 s",
+    );
+    assert_refused(
+        &["simulate", "--duration", "1e12", "--out", d],
+        &dir,
+        "allowed 0.001 s (10 control periods at 10000 Hz) to 86400 s",
     );
     assert_refused(
         &["simulate", "--law", "lqr", "--out", d],

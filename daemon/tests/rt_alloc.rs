@@ -130,10 +130,11 @@ impl DummyWork {
 impl CycleWork for DummyWork {
     type Record = Record;
 
-    fn on_start(&mut self, _thread: &RtThreadInfo) {
+    fn on_start(&mut self, _thread: &RtThreadInfo) -> Result<(), String> {
         self.started = true;
         // Last thing before the loop: count this thread from now on.
         SLOT.with(|s| s.set(self.slot));
+        Ok(())
     }
 
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<Record> {
@@ -179,10 +180,11 @@ impl CycleWork for DummyWork {
         }
     }
 
-    fn on_exit(&mut self, exit: LoopExit) {
+    fn on_exit(&mut self, exit: LoopExit) -> Option<Record> {
         // First thing after the loop: stop counting.
         SLOT.with(|s| s.set(0));
         self.exit = Some(exit);
+        None
     }
 }
 
@@ -247,9 +249,10 @@ fn run(slot: usize, allocate_at: Option<u64>) -> Outcome {
     }
     stop.request(); // controlled stop: the work ramps torque to zero over 200 cycles
     let out = run.wait().expect("run");
-    assert!(out.work.started);
+    let work = out.work.as_ref().expect("the control thread did not panic");
+    assert!(work.started);
     assert_eq!(out.exit, LoopExit::Completed);
-    assert_eq!(out.work.exit, Some(LoopExit::Completed));
+    assert_eq!(work.exit, Some(LoopExit::Completed));
     assert!(dir.join("rt-stats.json").exists());
     let telemetry = std::fs::read_to_string(dir.join("telemetry.csv")).expect("telemetry");
     let pushed_ok =

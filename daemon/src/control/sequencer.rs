@@ -105,7 +105,44 @@ pub struct Sequencer {
 impl Sequencer {
     /// Plan from the pose measured when the drives were enabled.
     pub fn new(trajectory: Trajectory, timing: SequenceTiming, measured_start: Pose) -> Self {
-        let start = trajectory.start();
+        let (hold_pose, approach, approach_start_s, run_start_s) =
+            Self::new_from_parts(trajectory.start(), timing, measured_start);
+        Self {
+            trajectory,
+            timing,
+            hold_pose,
+            approach,
+            approach_start_s,
+            run_start_s,
+            run_end_s: run_start_s + timing.run_s,
+            stop: None,
+        }
+    }
+
+    /// Seconds from enable to the end of the trajectory (hold + approach + run).
+    pub fn run_end_s(&self) -> f64 {
+        self.run_end_s
+    }
+
+    /// Plan again from `measured_start` (the pose read once the drives are enabled); the
+    /// trajectory and timing stay. Allocation-free.
+    pub fn replan_from(&mut self, measured_start: Pose) {
+        let (hold_pose, approach, approach_start_s, run_start_s) =
+            Self::new_from_parts(self.trajectory.start(), self.timing, measured_start);
+        self.hold_pose = hold_pose;
+        self.approach = approach;
+        self.approach_start_s = approach_start_s;
+        self.run_start_s = run_start_s;
+        self.run_end_s = run_start_s + self.timing.run_s;
+        self.stop = None;
+    }
+
+    /// (hold pose, approach, approach start, run start) for a plan from `measured_start`.
+    fn new_from_parts(
+        start: Pose,
+        timing: SequenceTiming,
+        measured_start: Pose,
+    ) -> (Pose, QuinticMove, f64, f64) {
         let duration = QuinticMove::duration_for_speed(
             &measured_start,
             &start,
@@ -114,21 +151,16 @@ impl Sequencer {
             0.2,
         );
         let approach_start_s = timing.hold_s;
-        let run_start_s = approach_start_s + duration;
-        Self {
-            trajectory,
-            timing,
-            hold_pose: measured_start,
-            approach: QuinticMove {
+        (
+            measured_start,
+            QuinticMove {
                 from: measured_start,
                 to: start,
                 duration_s: duration,
             },
             approach_start_s,
-            run_start_s,
-            run_end_s: run_start_s + timing.run_s,
-            stop: None,
-        }
+            approach_start_s + duration,
+        )
     }
 
     pub fn approach_duration_s(&self) -> f64 {

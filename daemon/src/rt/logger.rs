@@ -1,7 +1,25 @@
 //! The logger thread: drains the telemetry ring into a file through a caller-supplied
 //! formatter. The file is written as `.<name>.partial` next to its final path and renamed
 //! only after the last record is written, flushed and fsync'ed, so the final path never
-//! holds a half-written file (a crash leaves the `.partial` behind, for post-mortems).
+//! holds a half-written file. What can go wrong, and what it leaves:
+//!
+//! - **a crash** (SIGKILL, power loss) leaves the `.partial` behind, for post-mortems; its
+//!   rows are whole (each record is formatted into a line buffer first and handed to the
+//!   file's buffer in one piece, so a flush never splits a row). The next run into the same
+//!   folder renames it to `<stem>.interrupted-<unix time>.<ext>` instead of overwriting it;
+//! - **a write error** (full disk, I/O error): logged at once with the path, the records
+//!   after it are counted as `discarded_after_error` (still passed to the formatter with a
+//!   sink, so that a formatter that reports faults to the log keeps doing so), and, under
+//!   [`TelemetryErrorPolicy::Stop`], a controlled stop is requested; at the end what was
+//!   written is kept as `<stem>.incomplete.<ext>`;
+//! - **a control thread that panicked** ([`LogEnd::Incomplete`]): the same
+//!   `<stem>.incomplete.<ext>`;
+//! - **a run that never started** ([`LogEnd::Abandon`]): the temporary file is removed;
+//! - **records the ring dropped** (a logger that cannot keep up): a warning at most once a
+//!   second while the run goes on, with the running count.
+//!
+//! [`LoggerHandle::stop`] waits at most [`LoggerConfig::finish_timeout`] for the thread
+//! (a hung disk must not hold the process until systemd's SIGKILL).
 //!
 //! The thread is SCHED_OTHER with a small stack; it polls the ring (sleeping
 //! `idle_sleep` when it is empty), so the control thread never has to wake it.
@@ -10,14 +28,17 @@ use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
 
 use super::RtError;
 use super::ring::TelemetryConsumer;
-use super::stats::sync_dir;
+use super::signals::StopRequests;
 use super::thread::{SMALL_STACK, spawn_helper};
+use crate::fsutil::{create_exclusive, sync_dir};
 
 /// Turns records into bytes.
 pub trait RecordFormatter<R>: Send {
@@ -50,8 +71,31 @@ where
     FnFormatter(f)
 }
 
+/// What to do when the telemetry cannot be written any more (`realtime.on_telemetry_error`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TelemetryErrorPolicy {
+    /// Request a controlled stop (the default: an experiment without its record is lost).
+    #[default]
+    Stop,
+    /// Keep running; the loss is logged and in `rt-stats.json`.
+    Continue,
+}
+
+/// How the file is finished when the logger stops.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum LogEnd {
+    /// Everything was logged: rename to the final name (unless a write failed).
+    Complete = 0,
+    /// The producer died (panic): keep what was written as `<stem>.incomplete.<ext>`.
+    Incomplete = 1,
+    /// Nothing ran: remove the temporary file.
+    Abandon = 2,
+}
+
 /// Logger settings.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub struct LoggerConfig {
     /// Final path of the telemetry file.
     pub path: PathBuf,
@@ -59,15 +103,25 @@ pub struct LoggerConfig {
     pub idle_sleep: Duration,
     /// Write buffer size, bytes.
     pub buffer: usize,
+    pub on_error: TelemetryErrorPolicy,
+    /// Where [`TelemetryErrorPolicy::Stop`] requests the controlled stop (set by
+    /// `start_periodic` to the run's own counter when `None`).
+    pub stop: Option<Arc<StopRequests>>,
+    /// How long [`LoggerHandle::stop`] waits for the thread to finish.
+    pub finish_timeout: Duration,
 }
 
 impl LoggerConfig {
-    /// Defaults for `path`: 2 ms idle sleep, 256 KiB buffer.
+    /// Defaults for `path`: 2 ms idle sleep, 256 KiB buffer, stop on a write error, 5 s to
+    /// finish.
     pub fn new(path: impl Into<PathBuf>) -> Self {
         Self {
             path: path.into(),
             idle_sleep: Duration::from_millis(2),
             buffer: 256 * 1024,
+            on_error: TelemetryErrorPolicy::Stop,
+            stop: None,
+            finish_timeout: Duration::from_secs(5),
         }
     }
 }
@@ -75,22 +129,59 @@ impl LoggerConfig {
 /// What the logger did.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LoggerReport {
-    /// The final file.
+    /// The intended final file.
     pub path: PathBuf,
+    /// Where the records are now: `path` when complete, `<stem>.incomplete.<ext>` when
+    /// not, `None` when nothing was kept (abandoned, or the thread did not finish).
+    pub final_path: Option<PathBuf>,
+    /// Every record pushed was written and the file is under its final name.
+    pub complete: bool,
     /// Records written.
     pub written: u64,
     /// Records drained but not written because an earlier write failed.
     pub discarded_after_error: u64,
     /// Records the producer dropped (ring full).
     pub dropped: u64,
+    /// The first write error, with its path.
+    pub error: Option<String>,
+    /// The thread did not finish within [`LoggerConfig::finish_timeout`].
+    pub timed_out: bool,
+}
+
+impl LoggerReport {
+    /// One line per problem, for the run's report.
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if self.timed_out {
+            p.push(format!(
+                "the telemetry logger did not finish writing {} in time (disk hung?)",
+                self.path.display()
+            ));
+        }
+        if let Some(e) = &self.error {
+            p.push(format!(
+                "telemetry incomplete: {e}; {} records written, {} discarded after the error{}",
+                self.written,
+                self.discarded_after_error,
+                self.final_path
+                    .as_ref()
+                    .map(|f| format!(", kept as {}", f.display()))
+                    .unwrap_or_default()
+            ));
+        }
+        p
+    }
 }
 
 /// A running logger.
 #[derive(Debug)]
 pub struct LoggerHandle {
     stop: Arc<AtomicBool>,
+    end: Arc<AtomicU8>,
     written: Arc<AtomicU64>,
-    join: JoinHandle<Result<LoggerReport, RtError>>,
+    path: PathBuf,
+    finish_timeout: Duration,
+    join: JoinHandle<LoggerReport>,
 }
 
 impl LoggerHandle {
@@ -99,15 +190,39 @@ impl LoggerHandle {
         self.written.load(Ordering::Relaxed)
     }
 
-    /// Asks the logger to drain what is left, flush, fsync and rename; waits for it.
-    /// Call after the producer is done (the control thread joined), or records pushed
-    /// later are not logged.
-    pub fn stop(self) -> Result<LoggerReport, RtError> {
+    /// Asks the logger to drain what is left and finish the file as `end` says; waits for
+    /// it at most [`LoggerConfig::finish_timeout`]. Call after the producer is done (the
+    /// control thread joined), or records pushed later are not logged.
+    pub fn stop(self, end: LogEnd) -> LoggerReport {
+        self.end.store(end as u8, Ordering::Release);
         self.stop.store(true, Ordering::Release);
         self.join.thread().unpark();
-        self.join
-            .join()
-            .map_err(|_| RtError::Panicked("telemetry logger".into()))?
+        let deadline = Instant::now() + self.finish_timeout;
+        while !self.join.is_finished() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let timed_out = LoggerReport {
+            path: self.path.clone(),
+            final_path: None,
+            complete: false,
+            written: self.written(),
+            discarded_after_error: 0,
+            dropped: 0,
+            error: None,
+            timed_out: true,
+        };
+        if !self.join.is_finished() {
+            tracing::error!(
+                "the telemetry logger did not finish within {:?}: leaving it behind",
+                self.finish_timeout
+            );
+            return timed_out;
+        }
+        self.join.join().unwrap_or_else(|_| LoggerReport {
+            error: Some("the telemetry logger panicked".into()),
+            timed_out: false,
+            ..timed_out
+        })
     }
 }
 
@@ -117,6 +232,44 @@ fn partial_path(path: &Path) -> PathBuf {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "telemetry".into());
     path.with_file_name(format!(".{name}.partial"))
+}
+
+/// `dir/stem.TAG.ext` for `dir/stem.ext`.
+fn tagged_path(path: &Path, tag: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "telemetry".into());
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.{tag}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{tag}"),
+    };
+    path.with_file_name(name)
+}
+
+/// The path an incomplete telemetry file is kept under.
+pub fn incomplete_path(path: &Path) -> PathBuf {
+    tagged_path(path, "incomplete")
+}
+
+/// A `.partial` left by an earlier run that crashed is evidence: move it aside.
+fn keep_earlier_partial(tmp: &Path, path: &Path) -> io::Result<()> {
+    match std::fs::symlink_metadata(tmp) {
+        Ok(m) if m.is_file() => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            let aside = tagged_path(path, &format!("interrupted-{secs}"));
+            std::fs::rename(tmp, &aside)?;
+            tracing::warn!(
+                "an earlier run left {} (it was interrupted): kept as {}",
+                tmp.display(),
+                aside.display()
+            );
+            Ok(())
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Starts the logger thread. The temporary file is created here, so that a bad path fails
@@ -131,38 +284,82 @@ where
     F: RecordFormatter<R> + 'static,
 {
     let tmp = partial_path(&cfg.path);
-    let file = File::create(&tmp).map_err(|source| RtError::Io {
-        path: tmp.clone(),
+    let io_err = |path: &Path, source| RtError::Io {
+        path: path.to_path_buf(),
         source,
-    })?;
+    };
+    keep_earlier_partial(&tmp, &cfg.path).map_err(|e| io_err(&tmp, e))?;
+    let file = create_exclusive(&tmp).map_err(|e| io_err(&tmp, e))?;
     let stop = Arc::new(AtomicBool::new(false));
+    let end = Arc::new(AtomicU8::new(LogEnd::Complete as u8));
     let written = Arc::new(AtomicU64::new(0));
-    let (stop2, written2) = (Arc::clone(&stop), Arc::clone(&written));
+    let (stop2, end2, written2) = (Arc::clone(&stop), Arc::clone(&end), Arc::clone(&written));
+    let path = cfg.path.clone();
+    let finish_timeout = cfg.finish_timeout;
     let join = spawn_helper("dualv-logger", SMALL_STACK, move || {
-        let io_err = |path: &Path, source| RtError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
         let mut w = BufWriter::with_capacity(cfg.buffer, file);
-        let mut error: Option<io::Error> = fmt.header(&mut w).err();
+        let mut line: Vec<u8> = Vec::with_capacity(1024);
+        let mut error: Option<String> = None;
+        let fail = |e: io::Error, error: &mut Option<String>| {
+            if error.is_none() {
+                let m = format!("cannot write {}: {e}", tmp.display());
+                tracing::error!(
+                    "telemetry: {m}; {}",
+                    match cfg.on_error {
+                        TelemetryErrorPolicy::Stop =>
+                            "requesting a controlled stop (realtime.on_telemetry_error = \"stop\")",
+                        TelemetryErrorPolicy::Continue =>
+                            "the run goes on without telemetry (realtime.on_telemetry_error = \"continue\")",
+                    }
+                );
+                if cfg.on_error == TelemetryErrorPolicy::Stop
+                    && let Some(s) = &cfg.stop
+                {
+                    s.request_controlled();
+                }
+                *error = Some(m);
+            }
+        };
+        if let Err(e) = fmt.header(&mut line).and_then(|()| w.write_all(&line)) {
+            fail(e, &mut error);
+        }
         let mut n_written = 0u64;
         let mut discarded = 0u64;
+        let mut reported_drops = 0u64;
+        let mut next_drop_warning = Instant::now();
         loop {
             // Read the flag before draining: whatever was pushed before it was set is drained.
-            let stopping = stop2.load(Ordering::Acquire) || rx.is_abandoned();
+            // An abandoned ring alone does not end the thread: only `stop` says how the file
+            // is to be finished (a producer that died in a panic abandons it too).
+            let stopping = stop2.load(Ordering::Acquire);
             let mut n = 0usize;
             while let Some(r) = rx.pop() {
                 n += 1;
-                if error.is_none() {
-                    match fmt.record(&r, &mut w) {
-                        Ok(()) => n_written += 1,
-                        Err(e) => error = Some(e),
-                    }
-                } else {
+                line.clear();
+                let formatted = fmt.record(&r, &mut line);
+                if error.is_some() {
                     discarded += 1;
+                    continue;
+                }
+                // One whole row per write into the buffer: a flush never splits a row.
+                match formatted.and_then(|()| w.write_all(&line)) {
+                    Ok(()) => n_written += 1,
+                    Err(e) => {
+                        fail(e, &mut error);
+                        discarded += 1;
+                    }
                 }
             }
             written2.store(n_written, Ordering::Relaxed);
+            let dropped = rx.dropped();
+            if dropped > reported_drops && Instant::now() >= next_drop_warning {
+                tracing::warn!(
+                    "telemetry: {dropped} records dropped so far ({} since the last warning): the logger cannot keep up with the ring; faults and state changes are kept",
+                    dropped - reported_drops
+                );
+                reported_drops = dropped;
+                next_drop_warning = Instant::now() + Duration::from_secs(1);
+            }
             if stopping {
                 break;
             }
@@ -170,31 +367,68 @@ where
                 std::thread::park_timeout(cfg.idle_sleep);
             }
         }
-        let finish = |w: BufWriter<File>| -> io::Result<()> {
-            let f = w.into_inner().map_err(|e| e.into_error())?;
-            f.sync_all()
+        let end = match end2.load(Ordering::Acquire) {
+            0 => LogEnd::Complete,
+            1 => LogEnd::Incomplete,
+            _ => LogEnd::Abandon,
         };
-        match error {
-            Some(e) => {
-                let _ = w.flush();
-                return Err(io_err(&tmp, e));
-            }
-            None => finish(w).map_err(|e| io_err(&tmp, e))?,
-        }
-        std::fs::rename(&tmp, &cfg.path).map_err(|e| io_err(&cfg.path, e))?;
-        if let Some(dir) = cfg.path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            sync_dir(dir);
-        }
-        Ok(LoggerReport {
+        let mut report = LoggerReport {
             path: cfg.path.clone(),
+            final_path: None,
+            complete: false,
             written: n_written,
             discarded_after_error: discarded,
             dropped: rx.dropped(),
-        })
+            error: None,
+            timed_out: false,
+        };
+        if end == LogEnd::Abandon {
+            drop(w);
+            let _ = std::fs::remove_file(&tmp);
+            return report;
+        }
+        // Keep whatever reached the file, flushed and on disk, whatever else happened.
+        let flushed = w
+            .into_inner()
+            .map_err(|e| e.into_error())
+            .and_then(|f: File| f.sync_all());
+        if let Err(e) = flushed {
+            fail(e, &mut error);
+        }
+        let complete = end == LogEnd::Complete && error.is_none();
+        let target = if complete {
+            cfg.path.clone()
+        } else {
+            incomplete_path(&cfg.path)
+        };
+        match std::fs::rename(&tmp, &target) {
+            Ok(()) => {
+                if let Some(dir) = cfg.path.parent() {
+                    sync_dir(dir);
+                }
+                report.final_path = Some(target);
+                report.complete = complete;
+            }
+            Err(e) => {
+                let m = format!(
+                    "cannot rename {} to {}: {e}",
+                    tmp.display(),
+                    target.display()
+                );
+                tracing::error!("telemetry: {m}");
+                error.get_or_insert(m);
+                report.final_path = Some(tmp.clone());
+            }
+        }
+        report.error = error;
+        report
     })?;
     Ok(LoggerHandle {
         stop,
+        end,
         written,
+        path,
+        finish_timeout,
         join,
     })
 }
@@ -216,6 +450,7 @@ mod tests {
 
     fn tmpdir(tag: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("dualv-logger-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).expect("dir");
         d
     }
@@ -231,7 +466,7 @@ mod tests {
         for i in 0..50_000u64 {
             assert!(tx.push((i, i as f64 * 0.5)));
         }
-        let rep = h.stop().expect("stop");
+        let rep = h.stop(LogEnd::Complete);
         assert_eq!(rep.written, 50_000);
         assert_eq!(rep.dropped, 0);
         let text = std::fs::read_to_string(&path).expect("read");
@@ -254,12 +489,12 @@ mod tests {
         for i in 0..10 {
             tx.push(i);
         }
-        drop(tx); // the logger ends by itself once the producer is gone and the ring is empty
+        drop(tx); // the logger drains what the producer left, then waits for `stop`
         let t0 = std::time::Instant::now();
         while h.written() < 10 && t0.elapsed() < Duration::from_secs(5) {
             std::thread::sleep(Duration::from_millis(1));
         }
-        let rep = h.stop().expect("stop");
+        let rep = h.stop(LogEnd::Complete);
         assert_eq!(rep.written, 10);
         assert_eq!(
             std::fs::read_to_string(&path)
@@ -268,6 +503,92 @@ mod tests {
                 .count(),
             10
         );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Fails every record from the `fail_at`-th on (as a full disk would).
+    struct FailingCsv {
+        n: u64,
+        fail_at: u64,
+    }
+    impl RecordFormatter<(u64, f64)> for FailingCsv {
+        fn record(&mut self, r: &(u64, f64), out: &mut dyn Write) -> io::Result<()> {
+            self.n += 1;
+            if self.n >= self.fail_at {
+                return Err(io::Error::other("No space left on device (simulated)"));
+            }
+            writeln!(out, "{},{}", r.0, r.1)
+        }
+    }
+
+    #[test]
+    fn a_write_error_keeps_what_was_written_as_incomplete_and_requests_a_stop() {
+        let dir = tmpdir("err");
+        let path = dir.join("telemetry.csv");
+        let stop = StopRequests::new();
+        let mut cfg = LoggerConfig::new(&path);
+        cfg.stop = Some(Arc::clone(&stop));
+        let (mut tx, rx) = telemetry_ring::<(u64, f64)>(1024);
+        let h = spawn_logger(cfg, rx, FailingCsv { n: 0, fail_at: 101 }).expect("spawn");
+        for i in 0..300u64 {
+            assert!(tx.push((i, 0.0)));
+        }
+        drop(tx);
+        let rep = h.stop(LogEnd::Complete);
+        assert!(!rep.complete);
+        assert_eq!(rep.written, 100);
+        assert_eq!(rep.discarded_after_error, 200);
+        assert!(
+            rep.error.as_deref().is_some_and(|e| e.contains("No space")),
+            "{rep:?}"
+        );
+        assert_eq!(stop.count(), 1, "a controlled stop was requested, once");
+        assert!(!path.exists(), "never under the complete name");
+        let kept = dir.join("telemetry.incomplete.csv");
+        assert_eq!(rep.final_path.as_deref(), Some(kept.as_path()));
+        assert_eq!(
+            std::fs::read_to_string(&kept)
+                .expect("kept")
+                .lines()
+                .count(),
+            100
+        );
+        assert!(!rep.problems().is_empty());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_earlier_runs_partial_file_is_kept_not_truncated() {
+        let dir = tmpdir("evidence");
+        let path = dir.join("telemetry.csv");
+        std::fs::write(dir.join(".telemetry.csv.partial"), "cycle,value\n1,2\n").expect("old");
+        let (tx, rx) = telemetry_ring::<(u64, f64)>(16);
+        let h = spawn_logger(LoggerConfig::new(&path), rx, Csv).expect("spawn");
+        drop(tx);
+        let _ = h.stop(LogEnd::Complete);
+        let kept: Vec<_> = std::fs::read_dir(&dir)
+            .expect("dir")
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("telemetry.interrupted-") && n.ends_with(".csv"))
+            .collect();
+        assert_eq!(kept.len(), 1, "{kept:?}");
+        assert_eq!(
+            std::fs::read_to_string(dir.join(&kept[0])).expect("kept"),
+            "cycle,value\n1,2\n"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn an_abandoned_log_leaves_no_file() {
+        let dir = tmpdir("abandon");
+        let path = dir.join("telemetry.csv");
+        let (_tx, rx) = telemetry_ring::<(u64, f64)>(16);
+        let h = spawn_logger(LoggerConfig::new(&path), rx, Csv).expect("spawn");
+        let rep = h.stop(LogEnd::Abandon);
+        assert_eq!(rep.final_path, None);
+        assert_eq!(std::fs::read_dir(&dir).expect("dir").count(), 0);
         let _ = std::fs::remove_dir_all(&dir);
     }
 

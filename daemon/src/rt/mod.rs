@@ -12,10 +12,15 @@
 //!    `CLOCK_MONOTONIC` before/after), records both histograms, pushes the record, bumps
 //!    the heartbeat, and checks the stop counter (which the work sees in [`CycleContext`]);
 //!    ends when the work returns [`Next::Stop`] (or on an immediate stop, or when a
-//!    controlled stop takes longer than [`RtConfig::stop_timeout`]); calls
-//!    [`CycleWork::on_exit`];
-//! 5. stops the logger (drain, flush, fsync, rename) and the supervisor, writes
-//!    `rt-stats.json` atomically and logs the one-line summary.
+//!    controlled stop takes longer than [`RtConfig::stop_timeout`], counted in the same
+//!    time base as the work's own ramp: wall time or executed cycles); calls
+//!    [`CycleWork::on_exit`], whose final record (zero torque, the end state) is pushed
+//!    into the ring's critical reserve so that it is never lost;
+//! 5. stops the logger (drain, flush, fsync, rename; bounded in time) and the supervisor,
+//!    writes `rt-stats.json` atomically (to a fallback place if the folder cannot take it)
+//!    and logs the one-line summary. Nothing that fails here hides what the loop did: the
+//!    work is handed back with every problem listed in [`RunOutput::problems`], and a
+//!    control thread that panicked is reported as [`LoopExit::Panicked`].
 //!
 //! The per-cycle path allocates nothing, takes no lock, formats nothing, logs nothing and
 //! makes no syscall other than `clock_nanosleep` (and whatever the work does); the
@@ -42,6 +47,7 @@ use std::time::Duration;
 
 pub use clock::{OverrunPolicy, PeriodicTimer, TimerCounters, monotonic_ns};
 pub use histogram::{LatencyHistogram, LatencySummary};
+pub use logger::{LogEnd, TelemetryErrorPolicy};
 pub use logger::{LoggerConfig, LoggerReport, RecordFormatter, fn_formatter};
 pub use ring::{TelemetryConsumer, TelemetryProducer, telemetry_ring};
 pub use signals::{StopLevel, StopRequests, install_stop_handler};
@@ -123,30 +129,42 @@ pub enum Next {
 pub struct CycleOutcome<R> {
     /// The telemetry record of this cycle (dropped and counted if the ring is full).
     pub record: Option<R>,
+    /// The record must not be lost (a state change, a fault, the last record): it may use
+    /// the ring's critical reserve.
+    pub critical: bool,
     /// The daemon's state after this cycle (heartbeat, sd_notify STATUS).
     pub state: RunState,
     pub next: Next,
 }
 
 impl<R> CycleOutcome<R> {
-    /// Continue, in `state`, with `record`.
+    /// Continue, in `state`, with `record` (routine).
     #[inline]
     pub fn cont(state: RunState, record: Option<R>) -> Self {
         Self {
             record,
+            critical: false,
             state,
             next: Next::Continue,
         }
     }
 
-    /// Last cycle, in `state`, with `record`.
+    /// Last cycle, in `state`, with `record` (always critical).
     #[inline]
     pub fn stop(state: RunState, record: Option<R>) -> Self {
         Self {
             record,
+            critical: true,
             state,
             next: Next::Stop,
         }
+    }
+
+    /// Marks the record critical when `yes` (a last record stays critical).
+    #[inline]
+    pub fn critical_if(mut self, yes: bool) -> Self {
+        self.critical |= yes;
+        self
     }
 }
 
@@ -160,6 +178,11 @@ pub enum LoopExit {
     /// A controlled stop was requested and the work had not finished after
     /// [`RtConfig::stop_timeout`].
     StopTimeout,
+    /// [`CycleWork::on_start`] refused to start (e.g. the drives could not be enabled):
+    /// no cycle ran.
+    StartFailed,
+    /// The control thread panicked (the work's `Drop` ran during the unwind).
+    Panicked,
 }
 
 impl LoopExit {
@@ -169,8 +192,22 @@ impl LoopExit {
             LoopExit::Completed => "completed",
             LoopExit::ImmediateStop => "immediate-stop",
             LoopExit::StopTimeout => "stop-timeout",
+            LoopExit::StartFailed => "start-failed",
+            LoopExit::Panicked => "panicked",
         }
     }
+}
+
+/// When a controlled stop that has not finished is cut short. Use the time base of the
+/// work's own stop ramp, or a host that cannot keep real time cuts every ramp.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopTimeout {
+    /// After this much wall time since the first stop request (the work's reference
+    /// follows the wall clock).
+    Wall(Duration),
+    /// After this many executed cycles since the first stop request (the work's reference
+    /// advances one period per executed cycle).
+    Cycles(u64),
 }
 
 /// The work done every control period (the lead's control law + drive + safety supervisor).
@@ -182,16 +219,25 @@ pub trait CycleWork: Send + 'static {
     /// One fixed-size telemetry record per cycle.
     type Record: Copy + Send + 'static;
 
-    /// Once, on the control thread, after the real-time set-up and right before the first
-    /// deadline is set (one period later).
-    fn on_start(&mut self, _thread: &RtThreadInfo) {}
+    /// Once, on the control thread, after the real-time set-up (memory locked, stack
+    /// pre-faulted, ring and logger running) and right before the first deadline is set
+    /// (one period later): the place to enable the drives, so that nothing can fail to
+    /// allocate once they are. An error ends the run before any cycle
+    /// ([`LoopExit::StartFailed`]); the message is kept in [`LoopResult::start_error`].
+    fn on_start(&mut self, _thread: &RtThreadInfo) -> Result<(), String> {
+        Ok(())
+    }
 
     /// One period.
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<Self::Record>;
 
-    /// Once, on the control thread, after the last cycle (e.g. disable the drives, whatever
-    /// the reason: a stop timeout or an immediate stop end the loop without the work's say).
-    fn on_exit(&mut self, _exit: LoopExit) {}
+    /// Once, on the control thread, after the last cycle (e.g. write zero torque and
+    /// disable the drives, whatever the reason: a stop timeout or an immediate stop end the
+    /// loop without the work's say). The record it returns (e.g. the final zero-torque
+    /// state when the loop was cut short) is pushed as critical.
+    fn on_exit(&mut self, _exit: LoopExit) -> Option<Self::Record> {
+        None
+    }
 }
 
 /// Settings of the periodic loop and its threads.
@@ -208,7 +254,7 @@ pub struct RtConfig {
     /// Telemetry ring capacity, records.
     pub ring_capacity: usize,
     /// After the first stop request, end the loop anyway after this long.
-    pub stop_timeout: Duration,
+    pub stop_timeout: StopTimeout,
     /// Where `rt-stats.json` goes (`None`: not written).
     pub out_dir: Option<PathBuf>,
     /// sd_notify; [`SupervisorConfig::from_env`] by default.
@@ -223,7 +269,7 @@ impl Default for RtConfig {
             thread: RtThreadConfig::default(),
             lock_memory: true,
             ring_capacity: 8192,
-            stop_timeout: Duration::from_secs(5),
+            stop_timeout: StopTimeout::Wall(Duration::from_secs(5)),
             out_dir: None,
             supervisor: SupervisorConfig::from_env(),
         }
@@ -276,22 +322,38 @@ pub struct LoopResult<W> {
     pub duration_ns: i64,
     pub stop_requests: u32,
     pub telemetry_pushed: u64,
+    /// Why [`CycleWork::on_start`] refused to start ([`LoopExit::StartFailed`]).
+    pub start_error: Option<String>,
 }
 
 /// Everything a finished run produced.
 #[derive(Debug)]
 pub struct RunOutput<W> {
-    /// The work, given back (its final state).
-    pub work: W,
+    /// The work, given back (its final state); `None` when the control thread panicked.
+    pub work: Option<W>,
     pub exit: LoopExit,
     pub stats: RtStats,
-    /// `rt-stats.json`, when [`RtConfig::out_dir`] is set.
+    /// Where `rt-stats.json` went (the output folder, or the fallback place when the
+    /// folder could not take it), when [`RtConfig::out_dir`] is set.
     pub stats_path: Option<PathBuf>,
     pub logger: Option<LoggerReport>,
     pub supervisor: SupervisorReport,
     /// The full histograms (the stats hold their summaries).
     pub wake: LatencyHistogram,
     pub compute: LatencyHistogram,
+    /// Why [`CycleWork::on_start`] refused to start.
+    pub start_error: Option<String>,
+    /// Everything that went wrong besides the loop itself (telemetry I/O, statistics file,
+    /// helper threads), each already logged. Empty for a clean run.
+    pub problems: Vec<String>,
+}
+
+impl<W> RunOutput<W> {
+    /// The telemetry file is complete (every record the loop pushed was written, the file
+    /// is under its final name). `true` when there was no telemetry.
+    pub fn telemetry_complete(&self) -> bool {
+        self.logger.as_ref().is_none_or(|l| l.complete)
+    }
 }
 
 /// A run in progress (see [`start_periodic`]).
@@ -301,9 +363,25 @@ pub struct PeriodicRun<W: CycleWork> {
     logger: Option<logger::LoggerHandle>,
     supervisor: supervisor::SupervisorHandle,
     heartbeat: Arc<Heartbeat>,
-    drop_counter: Option<Arc<std::sync::atomic::AtomicU64>>,
+    counters: Option<TelemetryCounters>,
     cfg: RtConfig,
     memory_locked: bool,
+}
+
+/// The ring's shared drop counters.
+#[derive(Debug, Clone)]
+struct TelemetryCounters {
+    dropped: Arc<std::sync::atomic::AtomicU64>,
+    critical_dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl TelemetryCounters {
+    fn read(c: Option<&Self>) -> (u64, u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        c.map_or((0, 0), |c| {
+            (c.dropped.load(Relaxed), c.critical_dropped.load(Relaxed))
+        })
+    }
 }
 
 impl<W: CycleWork> PeriodicRun<W> {
@@ -314,9 +392,7 @@ impl<W: CycleWork> PeriodicRun<W> {
 
     /// Telemetry records dropped so far.
     pub fn telemetry_dropped(&self) -> u64 {
-        self.drop_counter
-            .as_ref()
-            .map_or(0, |c| c.load(std::sync::atomic::Ordering::Relaxed))
+        TelemetryCounters::read(self.counters.as_ref()).0
     }
 
     /// Whether the control thread has ended.
@@ -326,59 +402,145 @@ impl<W: CycleWork> PeriodicRun<W> {
 
     /// Waits for the loop to end, then stops the logger and the supervisor, writes
     /// `rt-stats.json` (if `out_dir`) and logs the summary line.
+    ///
+    /// `Err` only when the control thread's real-time set-up failed (no cycle ran, the
+    /// work's `on_start` was never called): the telemetry file is then abandoned. Every
+    /// later failure is in [`RunOutput::problems`], and a panic of the control thread is
+    /// [`LoopExit::Panicked`] with `work: None`.
     pub fn wait(self) -> Result<RunOutput<W>, RtError> {
-        let control = self
-            .control
-            .join()
-            .map_err(|_| RtError::Panicked("control".into()))
-            .and_then(|r| r);
+        let joined = self.control.join();
+        let mut problems = Vec::new();
+        let res = match joined {
+            Ok(Ok(r)) => Some(r),
+            Ok(Err(setup)) => {
+                if let Some(l) = self.logger {
+                    let _ = l.stop(LogEnd::Abandon);
+                }
+                let _ = self.supervisor.stop();
+                return Err(setup);
+            }
+            Err(_) => {
+                let m = "the control thread panicked: the drives were given zero torque and disabled by the work's drop guard; the telemetry is incomplete".to_string();
+                tracing::error!("{m}");
+                problems.push(m);
+                None
+            }
+        };
         // Stop the helpers whatever happened to the control thread.
-        let logger = self.logger.map(|l| l.stop());
-        let supervisor = self.supervisor.stop();
-        let res = control?;
-        let logger = logger.transpose()?;
-        let supervisor = supervisor?;
-        let dropped = self
-            .drop_counter
-            .as_ref()
-            .map_or(0, |c| c.load(std::sync::atomic::Ordering::Relaxed));
-        let stats = RtStats::new(
+        let end = match &res {
+            None => LogEnd::Incomplete,
+            Some(r) if r.exit == LoopExit::StartFailed => LogEnd::Abandon,
+            Some(_) => LogEnd::Complete,
+        };
+        let logger = self.logger.map(|l| l.stop(end));
+        if let Some(l) = &logger {
+            problems.extend(l.problems());
+        }
+        let supervisor = self.supervisor.stop().unwrap_or_else(|e| {
+            problems.push(e.to_string());
+            SupervisorReport::default()
+        });
+        let (dropped, critical_dropped) = TelemetryCounters::read(self.counters.as_ref());
+        if critical_dropped > 0 {
+            let m = format!(
+                "{critical_dropped} critical telemetry records (state changes, faults) were lost: the ring's reserve was full"
+            );
+            tracing::error!("{m}");
+            problems.push(m);
+        }
+        let (
+            work,
+            exit,
+            cycles,
+            timer,
+            wake,
+            compute,
+            thread,
+            duration_ns,
+            stop_requests,
+            start_error,
+        ) = match res {
+            Some(r) => (
+                Some(r.work),
+                r.exit,
+                r.cycles,
+                r.timer,
+                r.wake,
+                r.compute,
+                r.thread,
+                r.duration_ns,
+                r.stop_requests,
+                r.start_error,
+            ),
+            None => (
+                None,
+                LoopExit::Panicked,
+                self.heartbeat.cycles(),
+                TimerCounters::default(),
+                LatencyHistogram::new(),
+                LatencyHistogram::new(),
+                RtThreadInfo::default(),
+                0,
+                0,
+                None,
+            ),
+        };
+        let mut stats = RtStats::new(
             stats::StatsInputs {
                 rate_hz: self.cfg.rate_hz,
-                cycles: res.cycles,
-                timer: res.timer,
+                cycles,
+                timer,
                 policy: self.cfg.overrun,
                 telemetry_dropped: dropped,
                 telemetry_written: logger.as_ref().map(|l| l.written),
-                thread: res.thread,
+                thread,
                 memory_locked: self.memory_locked,
-                duration_s: res.duration_ns as f64 * 1e-9,
-                exit: res.exit.as_str(),
-                stop_requests: res.stop_requests,
+                duration_s: duration_ns as f64 * 1e-9,
+                exit: exit.as_str(),
+                stop_requests,
             },
-            res.wake.summary(),
-            res.compute.summary(),
+            wake.summary(),
+            compute.summary(),
         );
+        stats.telemetry_critical_dropped = critical_dropped;
+        if let Some(l) = &logger {
+            stats.telemetry_complete = l.complete;
+            stats.telemetry_discarded_after_error = l.discarded_after_error;
+            stats.telemetry_file = l.final_path.as_ref().map(|p| p.display().to_string());
+        }
+        stats.start_error.clone_from(&start_error);
+        stats.problems.clone_from(&problems);
         let stats_path = match &self.cfg.out_dir {
-            Some(dir) => Some(stats.write_atomic(dir)?),
+            Some(dir) => match stats.write_with_fallback(dir) {
+                Ok(p) => Some(p),
+                Err(e) => {
+                    problems.push(e);
+                    None
+                }
+            },
             None => None,
         };
         tracing::info!("{}", stats.summary_line());
         Ok(RunOutput {
-            work: res.work,
-            exit: res.exit,
+            work,
+            exit,
             stats,
             stats_path,
             logger,
             supervisor,
-            wake: res.wake,
-            compute: res.compute,
+            wake,
+            compute,
+            start_error,
+            problems,
         })
     }
 }
 
 /// Locks memory, starts the logger, the supervisor and the control thread, and returns at
 /// once. `stop` is the counter from [`install_stop_handler`] (or [`StopRequests::new`]).
+///
+/// Everything the loop needs (ring, histograms, logger buffer, the thread and its stack) is
+/// allocated here, before the work's [`CycleWork::on_start`] enables anything.
 pub fn start_periodic<W, F>(
     cfg: &RtConfig,
     work: W,
@@ -414,25 +576,35 @@ where
         }
     }
     let (producer, logger) = match telemetry.inner {
-        Some((lcfg, fmt)) => {
+        Some((mut lcfg, fmt)) => {
             let (tx, rx) = telemetry_ring::<W::Record>(cfg.ring_capacity);
+            if lcfg.stop.is_none() {
+                lcfg.stop = Some(Arc::clone(&stop));
+            }
             let handle = logger::spawn_logger(lcfg, rx, fmt)?;
             (Some(tx), Some(handle))
         }
         None => (None, None),
     };
-    let drop_counter = producer.as_ref().map(TelemetryProducer::drop_counter);
+    let counters = producer.as_ref().map(|p| TelemetryCounters {
+        dropped: p.drop_counter(),
+        critical_dropped: p.critical_drop_counter(),
+    });
     let heartbeat = Heartbeat::new();
     let supervisor =
         match supervisor::spawn_supervisor(Arc::clone(&heartbeat), cfg.supervisor.clone()) {
             Ok(s) => s,
             Err(e) => {
                 if let Some(l) = logger {
-                    let _ = l.stop();
+                    let _ = l.stop(LogEnd::Abandon);
                 }
                 return Err(e);
             }
         };
+    let (stop_timeout_ns, stop_timeout_cycles) = match cfg.stop_timeout {
+        StopTimeout::Wall(d) => (i64::try_from(d.as_nanos()).unwrap_or(i64::MAX), u64::MAX),
+        StopTimeout::Cycles(n) => (i64::MAX, n),
+    };
     // Allocated here, moved into the control thread: nothing to allocate there.
     let state = LoopState {
         timer,
@@ -442,13 +614,14 @@ where
         stop,
         wake: LatencyHistogram::new(),
         compute: LatencyHistogram::new(),
-        stop_timeout_ns: i64::try_from(cfg.stop_timeout.as_nanos()).unwrap_or(i64::MAX),
+        stop_timeout_ns,
+        stop_timeout_cycles,
     };
     let control = match thread::spawn_rt(&cfg.thread, move |info| state.run(info)) {
         Ok(c) => c,
         Err(e) => {
             if let Some(l) = logger {
-                let _ = l.stop();
+                let _ = l.stop(LogEnd::Abandon);
             }
             let _ = supervisor.stop();
             return Err(e);
@@ -459,7 +632,7 @@ where
         logger,
         supervisor,
         heartbeat,
-        drop_counter,
+        counters,
         cfg: cfg.clone(),
         memory_locked,
     })
@@ -488,16 +661,39 @@ struct LoopState<W: CycleWork> {
     stop: Arc<StopRequests>,
     wake: LatencyHistogram,
     compute: LatencyHistogram,
+    /// [`StopTimeout`], as the two limits (the unused one at its maximum).
     stop_timeout_ns: i64,
+    stop_timeout_cycles: u64,
 }
 
 impl<W: CycleWork> LoopState<W> {
     /// The control thread's body, after the real-time set-up.
     fn run(mut self, info: RtThreadInfo) -> LoopResult<W> {
-        self.work.on_start(&info);
+        if let Err(message) = self.work.on_start(&info) {
+            self.heartbeat.finish();
+            if let Some(r) = self.work.on_exit(LoopExit::StartFailed)
+                && let Some(p) = self.producer.as_mut()
+            {
+                p.push_critical(r);
+            }
+            return LoopResult {
+                exit: LoopExit::StartFailed,
+                cycles: 0,
+                timer: self.timer.counters(),
+                thread: info,
+                duration_ns: 0,
+                stop_requests: self.stop.count(),
+                telemetry_pushed: self.producer.as_ref().map_or(0, TelemetryProducer::pushed),
+                start_error: Some(message),
+                work: self.work,
+                wake: self.wake,
+                compute: self.compute,
+            };
+        }
         let period_ns = self.timer.period_ns();
         let mut cycle = 0u64;
-        let mut first_stop_ns: Option<i64> = None;
+        // Time and cycle of the first stop request.
+        let mut first_stop: Option<(i64, u64)> = None;
         let mut stop_requests: u32;
         self.timer.start();
         let first_deadline = self.timer.next_deadline_ns();
@@ -522,7 +718,11 @@ impl<W: CycleWork> LoopState<W> {
             self.wake.record(wake.latency_ns);
             self.compute.record(t1 - t0);
             if let (Some(p), Some(r)) = (self.producer.as_mut(), out.record) {
-                p.push(r);
+                if out.critical {
+                    p.push_critical(r);
+                } else {
+                    p.push(r);
+                }
             }
             cycle += 1;
             self.heartbeat.beat(cycle, out.state);
@@ -533,15 +733,21 @@ impl<W: CycleWork> LoopState<W> {
                 break LoopExit::ImmediateStop;
             }
             if stop_requests == 1 {
-                let since = *first_stop_ns.get_or_insert(t1);
-                if t1 - since > self.stop_timeout_ns {
+                let (since_ns, since_cycle) = *first_stop.get_or_insert((t1, cycle));
+                if t1 - since_ns > self.stop_timeout_ns
+                    || cycle - since_cycle > self.stop_timeout_cycles
+                {
                     break LoopExit::StopTimeout;
                 }
             }
         };
         // ---- end of the hot path ----
         self.heartbeat.finish();
-        self.work.on_exit(exit);
+        if let Some(r) = self.work.on_exit(exit)
+            && let Some(p) = self.producer.as_mut()
+        {
+            p.push_critical(r);
+        }
         let telemetry_pushed = self.producer.as_ref().map_or(0, TelemetryProducer::pushed);
         // Dropping the producer lets the logger see the ring abandoned.
         drop(self.producer);
@@ -556,6 +762,7 @@ impl<W: CycleWork> LoopState<W> {
             duration_ns: t_end - first_deadline,
             stop_requests,
             telemetry_pushed,
+            start_error: None,
         }
     }
 }
@@ -586,8 +793,9 @@ mod tests {
 
     impl CycleWork for Counter {
         type Record = (u64, i64);
-        fn on_start(&mut self, _t: &RtThreadInfo) {
+        fn on_start(&mut self, _t: &RtThreadInfo) -> Result<(), String> {
             self.started = true;
+            Ok(())
         }
         fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<(u64, i64)> {
             if ctx.stop_requests > 0 && self.saw_stop.is_none() {
@@ -600,8 +808,10 @@ mod tests {
                 CycleOutcome::cont(RunState::Running, rec)
             }
         }
-        fn on_exit(&mut self, exit: LoopExit) {
+        fn on_exit(&mut self, exit: LoopExit) -> Option<(u64, i64)> {
             self.exit = Some(exit);
+            // The final record a cut-short loop leaves (cycle u64::MAX marks it).
+            (exit != LoopExit::Completed).then_some((u64::MAX, 0))
         }
     }
 
@@ -640,8 +850,9 @@ mod tests {
         )
         .expect("run");
         assert_eq!(out.exit, LoopExit::Completed);
-        assert!(out.work.started);
-        assert_eq!(out.work.exit, Some(LoopExit::Completed));
+        let work = out.work.as_ref().expect("work");
+        assert!(work.started);
+        assert_eq!(work.exit, Some(LoopExit::Completed));
         assert_eq!(out.stats.cycles, 500);
         assert_eq!(out.stats.wake_latency_us.count, 500);
         assert_eq!(out.stats.compute_us.count, 500);
@@ -669,7 +880,7 @@ mod tests {
     fn controlled_stop_is_seen_by_the_work_and_times_out() {
         let stop = StopRequests::new();
         let mut cfg = test_cfg(None);
-        cfg.stop_timeout = Duration::from_millis(50);
+        cfg.stop_timeout = StopTimeout::Wall(Duration::from_millis(50));
         let run = start_periodic(
             &cfg,
             Counter::new(u64::MAX),
@@ -684,9 +895,99 @@ mod tests {
         let out = run.wait().expect("run");
         // The work ignores the request: the loop ends on its own after the timeout.
         assert_eq!(out.exit, LoopExit::StopTimeout);
-        assert_eq!(out.work.exit, Some(LoopExit::StopTimeout));
-        assert!(out.work.saw_stop.is_some());
+        let work = out.work.expect("work");
+        assert_eq!(work.exit, Some(LoopExit::StopTimeout));
+        assert!(work.saw_stop.is_some());
         assert_eq!(out.stats.stop_requests, 1);
+    }
+
+    #[test]
+    fn a_cycle_counted_stop_timeout_ignores_wall_time_and_keeps_the_final_record() {
+        let dir = std::env::temp_dir().join(format!("dualv-rt-cycles-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("t.csv");
+        let stop = StopRequests::new();
+        let mut cfg = test_cfg(None);
+        // 40 cycles at 2 kHz = 20 ms of loop; a wall limit this short would have cut it
+        // at once, the cycle count must not.
+        cfg.stop_timeout = StopTimeout::Cycles(40);
+        let fmt =
+            fn_formatter(|r: &(u64, i64), out: &mut dyn Write| writeln!(out, "{},{}", r.0, r.1));
+        let run = start_periodic(
+            &cfg,
+            Counter::new(u64::MAX),
+            Telemetry::to_file(LoggerConfig::new(&path), fmt),
+            Arc::clone(&stop),
+        )
+        .expect("start");
+        while run.heartbeat().cycles() < 20 {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        stop.request();
+        let out = run.wait().expect("run");
+        assert_eq!(out.exit, LoopExit::StopTimeout);
+        let seen = out
+            .work
+            .as_ref()
+            .and_then(|w| w.saw_stop)
+            .expect("saw stop");
+        assert_eq!(
+            out.stats.cycles,
+            seen + 42,
+            "ends 41 cycles after the one that saw the request"
+        );
+        let text = std::fs::read_to_string(&path).expect("telemetry");
+        assert_eq!(
+            text.lines().last(),
+            Some(format!("{},0", u64::MAX).as_str()),
+            "on_exit's final record is the last line"
+        );
+        assert!(out.telemetry_complete());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[derive(Debug)]
+    struct Panicky;
+
+    impl CycleWork for Panicky {
+        type Record = u64;
+        fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<u64> {
+            assert!(ctx.cycle < 10, "deliberate panic at cycle 10");
+            CycleOutcome::cont(RunState::Running, Some(ctx.cycle))
+        }
+    }
+
+    #[test]
+    fn a_panicking_control_thread_is_reported_and_its_telemetry_marked_incomplete() {
+        let dir = std::env::temp_dir().join(format!("dualv-rt-panic-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("t.csv");
+        let fmt = fn_formatter(|r: &u64, out: &mut dyn Write| writeln!(out, "{r}"));
+        let out = run_periodic(
+            &test_cfg(Some(dir.clone())),
+            Panicky,
+            Telemetry::to_file(LoggerConfig::new(&path), fmt),
+            StopRequests::new(),
+        )
+        .expect("a panic is an outcome, not a set-up error");
+        assert_eq!(out.exit, LoopExit::Panicked);
+        assert!(out.work.is_none());
+        assert!(!out.telemetry_complete());
+        assert!(!path.exists(), "never under the complete name");
+        let incomplete = dir.join("t.incomplete.csv");
+        assert_eq!(
+            std::fs::read_to_string(&incomplete)
+                .expect("incomplete file")
+                .lines()
+                .count(),
+            10
+        );
+        let stats: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("rt-stats.json")).expect("stats"))
+                .expect("json");
+        assert_eq!(stats["exit"], "panicked");
+        assert_eq!(stats["telemetry_complete"], false);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
@@ -706,7 +1007,11 @@ mod tests {
         stop.request();
         let out = run.wait().expect("run");
         assert_eq!(out.exit, LoopExit::ImmediateStop);
-        let seen = out.work.saw_stop.expect("saw the stop");
+        let seen = out
+            .work
+            .as_ref()
+            .and_then(|w| w.saw_stop)
+            .expect("saw the stop");
         assert!(
             out.stats.cycles <= seen + 2,
             "ended {} cycles after the stop",

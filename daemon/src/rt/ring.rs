@@ -9,6 +9,13 @@
 //! increments a shared drop counter ([`AtomicU64`], readable by any thread at any time).
 //! The buffer is allocated once, in [`telemetry_ring`].
 //!
+//! The last [`TelemetryProducer::reserved`] slots are kept for *critical* records (state
+//! changes, faults, the final record of a run): an ordinary [`TelemetryProducer::push`]
+//! is refused once only the reserve is free, [`TelemetryProducer::push_critical`] may use
+//! it. A stalled logger therefore loses routine samples first, never the record that says
+//! why the robot stopped (unless more critical records arrive than the reserve holds; those
+//! are counted apart, in [`TelemetryProducer::critical_dropped`]).
+//!
 //! This file is self-contained (std + rtrb only) so that the benchmark can include it.
 
 use std::sync::Arc;
@@ -20,13 +27,16 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub fn telemetry_ring<R: Copy + Send>(
     capacity: usize,
 ) -> (TelemetryProducer<R>, TelemetryConsumer<R>) {
-    let (producer, consumer) = rtrb::RingBuffer::new(capacity.max(1));
+    let capacity = capacity.max(1);
+    let (producer, consumer) = rtrb::RingBuffer::new(capacity);
     let dropped = Arc::new(AtomicU64::new(0));
     (
         TelemetryProducer {
             inner: producer,
             dropped: Arc::clone(&dropped),
+            critical_dropped: Arc::new(AtomicU64::new(0)),
             pushed: 0,
+            reserved: (capacity / 8).min(CRITICAL_RESERVE),
         },
         TelemetryConsumer {
             inner: consumer,
@@ -35,18 +45,34 @@ pub fn telemetry_ring<R: Copy + Send>(
     )
 }
 
+/// Slots kept for critical records (at most an eighth of the ring).
+pub const CRITICAL_RESERVE: usize = 64;
+
 /// The control thread's end of the ring.
 pub struct TelemetryProducer<R> {
     inner: rtrb::Producer<R>,
     dropped: Arc<AtomicU64>,
+    critical_dropped: Arc<AtomicU64>,
     pushed: u64,
+    reserved: usize,
 }
 
 impl<R: Copy + Send> TelemetryProducer<R> {
-    /// Pushes one record; never blocks, never allocates. Returns `false` (and counts a
-    /// drop) when the ring is full.
+    /// Pushes one routine record; never blocks, never allocates. Returns `false` (and
+    /// counts a drop) when only the critical reserve is left.
     #[inline]
     pub fn push(&mut self, record: R) -> bool {
+        if self.inner.slots() <= self.reserved {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
+        self.push_critical(record)
+    }
+
+    /// Pushes one critical record (it may use the reserve). Returns `false` (and counts it
+    /// in both drop counters) only when the ring is completely full.
+    #[inline]
+    pub fn push_critical(&mut self, record: R) -> bool {
         match self.inner.push(record) {
             Ok(()) => {
                 self.pushed += 1;
@@ -54,9 +80,25 @@ impl<R: Copy + Send> TelemetryProducer<R> {
             }
             Err(_) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
+                self.critical_dropped.fetch_add(1, Ordering::Relaxed);
                 false
             }
         }
+    }
+
+    /// Slots kept for critical records.
+    pub fn reserved(&self) -> usize {
+        self.reserved
+    }
+
+    /// Critical records lost because even the reserve was full.
+    pub fn critical_dropped(&self) -> u64 {
+        self.critical_dropped.load(Ordering::Relaxed)
+    }
+
+    /// The shared counter of lost critical records.
+    pub fn critical_drop_counter(&self) -> Arc<AtomicU64> {
+        Arc::clone(&self.critical_dropped)
     }
 
     /// Records accepted by the ring so far.
@@ -150,6 +192,7 @@ mod tests {
     #[test]
     fn full_ring_drops_and_counts() {
         let (mut tx, mut rx) = telemetry_ring::<u64>(4);
+        assert_eq!(tx.reserved(), 0, "a tiny ring keeps no reserve");
         for i in 0..10 {
             tx.push(i);
         }
@@ -163,6 +206,28 @@ mod tests {
         assert!(!rx.is_abandoned());
         drop(tx);
         assert!(rx.is_abandoned());
+    }
+
+    #[test]
+    fn critical_records_use_the_reserve_routine_ones_do_not() {
+        let (mut tx, mut rx) = telemetry_ring::<u64>(1024);
+        assert_eq!(tx.reserved(), CRITICAL_RESERVE);
+        // A stalled consumer: routine records fill the ring up to the reserve.
+        let mut routine = 0;
+        while tx.push(routine) {
+            routine += 1;
+        }
+        assert_eq!(routine as usize, 1024 - CRITICAL_RESERVE);
+        assert_eq!(tx.dropped(), 1);
+        // Critical records still get in, up to the reserve.
+        for i in 0..CRITICAL_RESERVE as u64 {
+            assert!(tx.push_critical(1_000_000 + i), "critical record {i}");
+        }
+        assert!(!tx.push_critical(2_000_000), "the ring is full now");
+        assert_eq!(tx.critical_dropped(), 1);
+        let mut last = 0;
+        rx.drain(|r| last = *r);
+        assert_eq!(last, 1_000_000 + CRITICAL_RESERVE as u64 - 1);
     }
 
     #[test]

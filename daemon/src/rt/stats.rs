@@ -54,6 +54,19 @@ pub struct RtStats {
     pub stop_requests: u32,
     /// Peak resident set size of the process (VmHWM), KiB.
     pub peak_rss_kib: Option<u64>,
+    /// Critical records (state changes, faults, the final record) lost because even the
+    /// ring's reserve was full. 0 in every healthy run.
+    pub telemetry_critical_dropped: u64,
+    /// Records drained after a write error and not written.
+    pub telemetry_discarded_after_error: u64,
+    /// The telemetry file holds every record pushed and is under its final name.
+    pub telemetry_complete: bool,
+    /// Where the telemetry is (its final name, or `*.incomplete.*`).
+    pub telemetry_file: Option<String>,
+    /// Why the work refused to start (no cycle ran).
+    pub start_error: Option<String>,
+    /// Everything else that went wrong (telemetry I/O, helper threads), as logged.
+    pub problems: Vec<String>,
 }
 
 /// Inputs of [`RtStats::new`] that are not histograms.
@@ -95,6 +108,12 @@ impl RtStats {
             exit: i.exit.to_string(),
             stop_requests: i.stop_requests,
             peak_rss_kib: super::privileges::proc_status_kib_field("VmHWM").map(|b| b / 1024),
+            telemetry_critical_dropped: 0,
+            telemetry_discarded_after_error: 0,
+            telemetry_complete: i.telemetry_written.is_none(),
+            telemetry_file: None,
+            start_error: None,
+            problems: Vec::new(),
         }
     }
 
@@ -107,10 +126,50 @@ impl RtStats {
         write_file_atomic(&dir.join(RT_STATS_FILE), &json)
     }
 
+    /// [`write_atomic`](Self::write_atomic) into `dir`; if that fails (full disk, folder
+    /// gone), into the fallback place `$TMPDIR/dualvd-rt-stats-<pid>-<unix time>.json`
+    /// (created exclusively); if that fails too, the JSON goes to stderr (the journal under
+    /// systemd). Every failure is logged; `Err` names both.
+    pub fn write_with_fallback(&self, dir: &Path) -> Result<PathBuf, String> {
+        let first = match self.write_atomic(dir) {
+            Ok(p) => return Ok(p),
+            Err(e) => e.to_string(),
+        };
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let fallback = std::env::temp_dir().join(format!(
+            "dualvd-rt-stats-{}-{secs}.json",
+            std::process::id()
+        ));
+        let json = serde_json::to_vec_pretty(self).unwrap_or_default();
+        let second = crate::fsutil::create_exclusive(&fallback)
+            .and_then(|mut f| f.write_all(&json).and_then(|()| f.sync_all()));
+        match second {
+            Ok(()) => {
+                tracing::error!(
+                    "cannot write {} ({first}): rt-stats written to {} instead",
+                    dir.join(RT_STATS_FILE).display(),
+                    fallback.display()
+                );
+                Ok(fallback)
+            }
+            Err(e) => {
+                let m = format!(
+                    "cannot write rt-stats: {first}; fallback {} failed too: {e}",
+                    fallback.display()
+                );
+                tracing::error!("{m}; the statistics follow on stderr");
+                eprintln!("{}", String::from_utf8_lossy(&json));
+                Err(m)
+            }
+        }
+    }
+
     /// One line for the log.
     pub fn summary_line(&self) -> String {
         format!(
-            "rt: {} cycles at {} Hz in {:.1} s ({}{}), overruns {} (skipped {}), telemetry dropped {}; \
+            "rt: {} cycles at {} Hz in {:.1} s ({}{}), overruns {} (skipped {}), telemetry dropped {}{}; \
              wake latency µs p50 {:.0} p99 {:.0} p99.9 {:.0} max {:.0}; compute µs p50 {:.1} p99 {:.1} \
              p99.9 {:.1} max {:.1}; exit {}",
             self.cycles,
@@ -129,6 +188,11 @@ impl RtStats {
             self.overruns,
             self.skipped_periods,
             self.telemetry_dropped,
+            if self.telemetry_complete {
+                ""
+            } else {
+                " (telemetry INCOMPLETE)"
+            },
             self.wake_latency_us.p50,
             self.wake_latency_us.p99,
             self.wake_latency_us.p999,
@@ -142,37 +206,15 @@ impl RtStats {
     }
 }
 
-/// Writes `path` so that it is either absent/old or complete: `.<name>.tmp` in the same
-/// directory, fsync, rename over `path`, fsync of the directory.
+/// Writes `path` so that it is either absent/old or complete ([`crate::fsutil::write_atomic`]:
+/// an exclusive `PATH.partial`, fsync, rename, fsync of the directory; the temporary is
+/// removed on failure).
 pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> Result<PathBuf, RtError> {
-    let io_err = |source| RtError::Io {
+    crate::fsutil::write_atomic(path, bytes).map_err(|source| RtError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = dir.join(format!(".{name}.tmp"));
-    {
-        let mut f = std::fs::File::create(&tmp).map_err(io_err)?;
-        f.write_all(bytes).map_err(io_err)?;
-        f.sync_all().map_err(io_err)?;
-    }
-    std::fs::rename(&tmp, path).map_err(io_err)?;
-    sync_dir(dir);
+    })?;
     Ok(path.to_path_buf())
-}
-
-/// fsync of a directory (after a rename into it); errors ignored (not all filesystems allow it).
-pub fn sync_dir(dir: &Path) {
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
 }
 
 #[cfg(test)]
@@ -232,8 +274,22 @@ mod tests {
         }
         assert_eq!(v["cycles"], 12);
         assert_eq!(v["wake_latency_us"]["p999"], 153.0);
-        assert!(!dir.join(".rt-stats.json.tmp").exists());
+        assert!(!dir.join("rt-stats.json.partial").exists());
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn stats_go_to_the_fallback_place_when_the_folder_cannot_take_them() {
+        let missing = std::env::temp_dir().join(format!(
+            "dualv-rt-stats-gone-{}/not/here",
+            std::process::id()
+        ));
+        let p = sample().write_with_fallback(&missing).expect("fallback");
+        assert!(p.starts_with(std::env::temp_dir()));
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&p).expect("read")).expect("json");
+        assert_eq!(v["cycles"], 12);
+        let _ = std::fs::remove_file(&p);
     }
 
     #[test]

@@ -1,0 +1,240 @@
+//! Files that are never half-written, temporaries nobody can redirect, and one writer per
+//! output folder.
+//!
+//! - Every output goes to a temporary name in the same folder first and is renamed into
+//!   place only once complete, flushed and fsync'ed ([`AtomicFile`], [`write_atomic`]);
+//!   a failed or abandoned write removes its temporary, so no `*.partial` or `*.tmp` is
+//!   left behind except the one a crash leaves (on purpose: it is post-mortem evidence).
+//! - Temporaries are created with `O_CREAT | O_EXCL | O_NOFOLLOW` ([`create_exclusive`]):
+//!   a symlink planted at the temporary name is unlinked, never followed, and a file that
+//!   reappears between the unlink and the create makes the create fail instead of being
+//!   truncated. `rename(2)` replaces a symlink at the final name without following it.
+//! - [`OutputLock`] holds an exclusive `flock(2)` on `DIR/.dualvd.lock` for as long as a
+//!   run writes into `DIR`: a second run into the same folder is refused at start.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, BufWriter, Write};
+use std::os::unix::fs::OpenOptionsExt;
+use std::os::unix::io::AsRawFd;
+use std::path::{Path, PathBuf};
+
+/// Mode of the files dualvd writes (the unit's `UMask=` may narrow it further).
+const FILE_MODE: u32 = 0o644;
+
+/// Creates `path` for writing, refusing to follow or reuse anything already there: a
+/// stale file or a symlink at `path` is unlinked first (the link, not its target), then
+/// the file is created with `O_EXCL | O_NOFOLLOW`.
+pub fn create_exclusive(path: &Path) -> io::Result<File> {
+    match fs::symlink_metadata(path) {
+        Ok(m) if m.is_dir() => {
+            return Err(io::Error::new(
+                io::ErrorKind::AlreadyExists,
+                format!("{} is a directory", path.display()),
+            ));
+        }
+        Ok(_) => fs::remove_file(path)?,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e),
+    }
+    OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(FILE_MODE)
+        .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+        .open(path)
+}
+
+/// `path` with `suffix` appended to its file name (`telemetry.csv` → `telemetry.csv.partial`).
+pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(suffix);
+    PathBuf::from(s)
+}
+
+/// A file being written; [`AtomicFile::commit`] makes it appear under its final name.
+#[derive(Debug)]
+pub struct AtomicFile {
+    final_path: PathBuf,
+    partial_path: PathBuf,
+    writer: Option<BufWriter<File>>,
+}
+
+impl AtomicFile {
+    /// Starts `PATH.partial` (created exclusively, see [`create_exclusive`]).
+    pub fn create(path: &Path) -> io::Result<Self> {
+        let partial_path = with_suffix(path, ".partial");
+        let file = create_exclusive(&partial_path)?;
+        Ok(Self {
+            final_path: path.to_owned(),
+            partial_path,
+            writer: Some(BufWriter::with_capacity(1 << 20, file)),
+        })
+    }
+
+    /// The writer (present for the file's whole life: `commit` consumes it).
+    pub fn writer(&mut self) -> &mut BufWriter<File> {
+        self.writer
+            .as_mut()
+            .expect("the writer is present until commit, which consumes the file")
+    }
+
+    /// Flush, fsync, rename into place, fsync the folder. On any failure the temporary
+    /// file is removed and the final name is left as it was.
+    pub fn commit(mut self) -> io::Result<()> {
+        let result = self.finish();
+        if result.is_err() {
+            let _ = fs::remove_file(&self.partial_path);
+        }
+        result
+    }
+
+    fn finish(&mut self) -> io::Result<()> {
+        if let Some(writer) = self.writer.take() {
+            let file = writer.into_inner().map_err(|e| e.into_error())?;
+            file.sync_all()?;
+        }
+        fs::rename(&self.partial_path, &self.final_path)?;
+        if let Some(dir) = self.final_path.parent() {
+            sync_dir(dir);
+        }
+        Ok(())
+    }
+}
+
+impl Drop for AtomicFile {
+    fn drop(&mut self) {
+        if self.writer.is_some() {
+            // Abandoned: remove the partial file rather than leave a truncated one.
+            let _ = fs::remove_file(&self.partial_path);
+        }
+    }
+}
+
+/// Writes a whole file atomically (see [`AtomicFile`]).
+pub fn write_atomic(path: &Path, contents: &[u8]) -> io::Result<()> {
+    let mut f = AtomicFile::create(path)?;
+    f.writer().write_all(contents)?;
+    f.commit()
+}
+
+/// fsync of a directory (after a rename into it); errors ignored (not all filesystems allow it).
+pub fn sync_dir(dir: &Path) {
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+}
+
+/// Name of the lock file inside an output folder.
+pub const LOCK_FILE: &str = ".dualvd.lock";
+
+/// An exclusive claim on an output folder, held until dropped (or the process ends: the
+/// kernel releases `flock` locks of a dead process, so a crash never leaves the folder
+/// locked).
+#[derive(Debug)]
+pub struct OutputLock {
+    _file: File,
+    path: PathBuf,
+}
+
+impl OutputLock {
+    /// Takes the lock on `dir` (which must exist) or says who holds it.
+    pub fn acquire(dir: &Path) -> Result<Self, String> {
+        let path = dir.join(LOCK_FILE);
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .mode(FILE_MODE)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_CLOEXEC)
+            .open(&path)
+            .map_err(|e| format!("cannot open the lock file {}: {e}", path.display()))?;
+        // SAFETY: a valid open descriptor; flock has no memory preconditions.
+        let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+        if rc != 0 {
+            let err = io::Error::last_os_error();
+            let holder = fs::read_to_string(&path).unwrap_or_default();
+            let holder = holder.trim();
+            return Err(if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                format!(
+                    "another dualvd is writing to {} ({}): choose another --out, or wait for it to finish",
+                    dir.display(),
+                    if holder.is_empty() {
+                        "holder unknown".to_string()
+                    } else {
+                        format!("pid {holder}")
+                    }
+                )
+            } else {
+                format!("cannot lock {}: {err}", path.display())
+            });
+        }
+        // Who holds it, for the message above (best effort).
+        let _ = file.set_len(0);
+        let _ = writeln!(file, "{}", std::process::id());
+        Ok(Self { _file: file, path })
+    }
+
+    /// The lock file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmpdir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("dualv-fsutil-{tag}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&d);
+        fs::create_dir_all(&d).expect("dir");
+        d
+    }
+
+    #[test]
+    fn a_planted_symlink_is_replaced_not_followed() {
+        let dir = tmpdir("symlink");
+        let victim = dir.join("victim.txt");
+        fs::write(&victim, "precious").expect("victim");
+        let target = dir.join("metrics.json");
+        std::os::unix::fs::symlink(&victim, with_suffix(&target, ".partial")).expect("plant");
+        std::os::unix::fs::symlink(&victim, &target).expect("plant final");
+        write_atomic(&target, b"{}").expect("write");
+        assert_eq!(fs::read_to_string(&victim).expect("victim"), "precious");
+        assert_eq!(fs::read_to_string(&target).expect("target"), "{}");
+        assert!(!fs::symlink_metadata(&target).expect("meta").is_symlink());
+        assert!(!with_suffix(&target, ".partial").exists());
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_failed_commit_leaves_no_partial_file() {
+        let dir = tmpdir("fail");
+        // The final name is a non-empty directory: the rename fails.
+        let target = dir.join("metrics.json");
+        fs::create_dir_all(target.join("inside")).expect("blocker");
+        let mut f = AtomicFile::create(&target).expect("create");
+        f.writer().write_all(b"data").expect("write");
+        assert!(f.commit().is_err());
+        assert!(!with_suffix(&target, ".partial").exists(), "no leftover");
+        let _ = fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_second_lock_on_the_same_folder_is_refused_and_released_on_drop() {
+        let dir = tmpdir("lock");
+        let first = OutputLock::acquire(&dir).expect("first");
+        let e = OutputLock::acquire(&dir).expect_err("second");
+        assert!(e.contains("another dualvd"), "{e}");
+        assert!(e.contains(&std::process::id().to_string()), "{e}");
+        drop(first);
+        OutputLock::acquire(&dir).expect("free again");
+        let _ = fs::remove_dir_all(&dir);
+    }
+}
