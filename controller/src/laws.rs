@@ -178,6 +178,17 @@ impl Controller {
         self.adaptation = Adaptation::new(&self.gains);
     }
 
+    /// Bumpless restart of the feedback from the measured state: forget the error-rate
+    /// filter's history and RISE's `e2(t0)` (captured again at the next step, so the
+    /// `(ks+1)(e2 − e2(t0))` term starts at zero), start RISE's integral at `integral_nm`
+    /// (the torque being applied, so that the first output continues it; zero from torque
+    /// off), and keep Θ̂ (the plate's parameters do not change when the robot stops).
+    pub fn restart_feedback(&mut self, integral_nm: Joints) {
+        self.filter.reset();
+        self.rise = Rise::new();
+        self.rise.integral = integral_nm;
+    }
+
     /// One control period. Fails only when the computed-torque law cannot solve the
     /// forward kinematics of the measured joints (the caller turns that into a fault).
     pub fn step(

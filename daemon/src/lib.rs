@@ -10,4 +10,5 @@ pub mod progress;
 pub mod realtime;
 pub mod rt;
 pub mod run_cmd;
+pub mod service;
 pub mod setup;

@@ -147,6 +147,51 @@ enum Command {
         #[arg(long)]
         control: Option<PathBuf>,
     },
+    /// The service: the control loop runs continuously from start, Idle with torque off,
+    /// and the robot moves only on a command from `dualvd ctl` (or the socket protocol,
+    /// docs/control-protocol.md). Each `run` is recorded under STATE_DIR/runs/.
+    Serve {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// `mock`: the simulated plant advanced in real time (no hardware).
+        #[arg(long, value_enum, default_value = "mock")]
+        drive: DriveKind,
+        /// Plant scenario of the mock drive.
+        #[arg(long, value_enum, default_value = "nominal")]
+        scenario: Scenario,
+        /// The law and gain set the service starts with (default: the configuration's).
+        #[arg(long, value_enum)]
+        law: Option<Law>,
+        #[arg(long)]
+        gains: Option<String>,
+        /// The command socket (mode 0660, group dualv).
+        #[arg(long, default_value = dualvd::service::DEFAULT_SOCKET)]
+        socket: PathBuf,
+        /// Experiments (runs/), the rolling telemetry log (telemetry/), rt-stats.json.
+        #[arg(long, default_value = dualvd::service::DEFAULT_STATE_DIR)]
+        state_dir: PathBuf,
+        /// Run without SCHED_FIFO and locked memory (development only; warns loudly).
+        #[arg(long)]
+        no_rt: bool,
+        /// Mock drive only: the pose the simulated plate starts from, `x_m,y_m,theta_deg`.
+        #[arg(long, default_value = "0.01,-0.02,5")]
+        mock_start_pose: String,
+        /// Size of one rolling-log segment (KiB) and how many old segments are kept.
+        #[arg(long, default_value_t = 16 * 1024)]
+        rolling_segment_kib: u64,
+        #[arg(long, default_value_t = 3)]
+        rolling_segments: u32,
+    },
+    /// Command a running `dualvd serve`. Exit status 0 done, 2 refused, 1 no daemon.
+    Ctl {
+        #[arg(long, default_value = dualvd::service::DEFAULT_SOCKET)]
+        socket: PathBuf,
+        /// Print the daemon's reply as one JSON object.
+        #[arg(long)]
+        json: bool,
+        #[command(subcommand)]
+        command: CtlCmd,
+    },
     /// Every law in both scenarios under every gain set: the paper's Tables I–II, all
     /// laws, the estimates and the figures, in OUT/report.md (simulated plant).
     Compare {
@@ -166,6 +211,89 @@ enum Command {
     },
 }
 
+/// `dualvd ctl` commands.
+#[derive(Debug, Subcommand)]
+enum CtlCmd {
+    /// State, fault, pose, torques, law, Θ̂, cycle statistics, the current experiment.
+    Status {
+        /// Refresh once a second.
+        #[arg(long)]
+        watch: bool,
+    },
+    /// Drives to operation enabled; hold the measured pose.
+    Enable,
+    /// Ramp the torque to zero and disable the drives (from Holding).
+    Disable,
+    /// Brake any motion to rest and hold there.
+    Hold,
+    /// A quintic move from the held pose to X_M Y_M THETA_DEG.
+    #[command(allow_negative_numbers = true)]
+    MoveTo {
+        x_m: f64,
+        y_m: f64,
+        theta_deg: f64,
+        #[arg(long)]
+        duration: Option<f64>,
+    },
+    /// One experiment: approach, trajectory, back to Holding; recorded in its own folder.
+    Run {
+        #[arg(long, value_enum)]
+        law: Option<Law>,
+        #[arg(long)]
+        gains: Option<String>,
+        #[arg(long)]
+        cycles: Option<u32>,
+        /// A TOML file with a [trajectory] section (default: the configuration's).
+        #[arg(long)]
+        trajectory: Option<PathBuf>,
+    },
+    /// Brake the motion to rest and hold (ends an experiment as `stopped`).
+    Stop,
+    /// Zero torque and drives disabled in the next period; Fault until fault-reset.
+    Estop,
+    /// Leave Fault, to Idle (never to motion).
+    FaultReset,
+    /// The recorded experiments.
+    Runs,
+}
+
+fn ctl(socket: &std::path::Path, json: bool, command: CtlCmd) -> ExitCode {
+    use dualvd::service::ctl::CtlCommand as C;
+    let command = match command {
+        CtlCmd::Status { watch } => C::Status { watch },
+        CtlCmd::Enable => C::Enable,
+        CtlCmd::Disable => C::Disable,
+        CtlCmd::Hold => C::Hold,
+        CtlCmd::MoveTo {
+            x_m,
+            y_m,
+            theta_deg,
+            duration,
+        } => C::MoveTo {
+            x_m,
+            y_m,
+            theta_deg,
+            duration_s: duration,
+        },
+        CtlCmd::Run {
+            law,
+            gains,
+            cycles,
+            trajectory,
+        } => C::Run {
+            law: law.map(|l| LawKind::from(l).name().to_owned()),
+            gains,
+            cycles,
+            trajectory,
+        },
+        CtlCmd::Stop => C::Stop,
+        CtlCmd::Estop => C::Estop,
+        CtlCmd::FaultReset => C::FaultReset,
+        CtlCmd::Runs => C::Runs,
+    };
+    ExitCode::from(dualvd::service::ctl::run(socket, json, &command))
+}
+
 /// Load and fully validate (syntax, ranges, trajectory, stability) the given file or the
 /// embedded default.
 fn load_config(path: Option<&PathBuf>) -> Result<Config, String> {
@@ -176,7 +304,18 @@ fn load_config(path: Option<&PathBuf>) -> Result<Config, String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    if matches!(cli.command, Command::Run { .. } | Command::Emulate { .. }) {
+    if let Command::Ctl {
+        socket,
+        json,
+        command,
+    } = cli.command
+    {
+        return ctl(&socket, json, command);
+    }
+    if matches!(
+        cli.command,
+        Command::Run { .. } | Command::Emulate { .. } | Command::Serve { .. }
+    ) {
         // Signals and logging before any real-time thread exists (ctrlc's thread
         // inherits the caller's policy).
         dualvd::rt::logging::init_logging("info");
@@ -216,9 +355,11 @@ fn main() -> ExitCode {
             keep_telemetry,
             out,
         } => compare(duration, config, jobs, keep_telemetry, out),
-        Command::Run { .. } | Command::CheckConfig { .. } | Command::Emulate { .. } => {
-            Err("handled above".into())
-        }
+        Command::Run { .. }
+        | Command::CheckConfig { .. }
+        | Command::Emulate { .. }
+        | Command::Serve { .. }
+        | Command::Ctl { .. } => Err("handled above".into()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -331,6 +472,9 @@ fn parse_pose(text: &str) -> Result<dualv_controller::Pose, String> {
 }
 
 fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Result<u8, String> {
+    if let Command::Serve { .. } = command {
+        return serve(command, stop);
+    }
     if let Command::Emulate {
         iface,
         config,
@@ -399,5 +543,50 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
             let _ = iface;
             Err("the CAN backend needs Linux (SocketCAN)".into())
         }
+    }
+}
+
+fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Result<u8, String> {
+    let Command::Serve {
+        config,
+        drive,
+        scenario,
+        law,
+        gains,
+        socket,
+        state_dir,
+        no_rt,
+        mock_start_pose,
+        rolling_segment_kib,
+        rolling_segments,
+    } = command
+    else {
+        return Err("not a serve command".into());
+    };
+    let cfg = load_config(config.as_ref())?;
+    let text = match &config {
+        Some(path) => std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?,
+        None => dualv_config::EMBEDDED_TOML.to_owned(),
+    };
+    let opts = dualvd::service::ServeOptions {
+        law: law.map(Into::into),
+        gains,
+        scenario,
+        socket,
+        state_dir,
+        no_rt,
+        mock_start_pose: parse_pose(&mock_start_pose)?,
+        rolling: dualvd::service::experiments::RollingLimits {
+            segment_bytes: rolling_segment_kib.max(1) * 1024,
+            segments: rolling_segments,
+        },
+    };
+    match drive {
+        DriveKind::Mock => dualvd::service::serve_mock(&cfg, &text, &opts, stop),
+        DriveKind::Can => Err(
+            "`serve --drive can` is not implemented yet: the service runs on the mock drive; use `dualvd run --drive can` for the CAN backend"
+                .into(),
+        ),
     }
 }

@@ -22,6 +22,10 @@ pub enum RunState {
     Stopping = 5,
     Disabled = 6,
     Fault = 7,
+    /// `dualvd serve`: torque off, drives not in operation enabled, encoders read.
+    Idle = 8,
+    /// `dualvd serve`: an operator's `move-to` (quintic from the held pose).
+    Moving = 9,
 }
 
 impl RunState {
@@ -35,6 +39,8 @@ impl RunState {
             RunState::Stopping => "Stopping",
             RunState::Disabled => "Disabled",
             RunState::Fault => "Fault",
+            RunState::Idle => "Idle",
+            RunState::Moving => "Moving",
         }
     }
 
@@ -49,6 +55,8 @@ impl RunState {
             RunState::Stopping => "stopping",
             RunState::Disabled => "disabled",
             RunState::Fault => "fault",
+            RunState::Idle => "idle",
+            RunState::Moving => "moving",
         }
     }
 
@@ -62,6 +70,8 @@ impl RunState {
             4 => RunState::Running,
             5 => RunState::Stopping,
             6 => RunState::Disabled,
+            8 => RunState::Idle,
+            9 => RunState::Moving,
             _ => RunState::Fault,
         }
     }

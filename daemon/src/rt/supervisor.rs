@@ -393,8 +393,9 @@ mod tests {
         hb.beat(7, RunState::Fault);
         assert_eq!(hb.cycles(), 7);
         assert_eq!(hb.state(), RunState::Fault);
-        for v in 0..=8u8 {
-            assert_eq!(RunState::from_u8(v) as u8, v.min(RunState::Fault as u8));
+        for v in 0..=9u8 {
+            assert_eq!(RunState::from_u8(v) as u8, v);
         }
+        assert_eq!(RunState::from_u8(10), RunState::Fault);
     }
 }

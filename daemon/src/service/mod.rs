@@ -1,0 +1,274 @@
+//! `dualvd serve`: the service a lab operates. It starts Idle (drives brought up, torque
+//! off), runs the control loop continuously, and moves only on an explicit command from
+//! the Unix socket (`docs/service.md`, `docs/control-protocol.md`).
+//!
+//! Threads: the control thread (SCHED_FIFO, [`work::ServiceWork`]), the command thread
+//! and one thread per client ([`socket`], SCHED_OTHER), the recorder ([`experiments`],
+//! SCHED_OTHER), and the supervisor of `rt` (sd_notify READY once the loop runs, STATUS =
+//! the state, WATCHDOG while the loop's heartbeat advances). Commands go to the control
+//! thread through a bounded wait-free SPSC queue of `Copy` commands ([`plan::Command`]);
+//! the status comes back through a triple buffer ([`triple`]); the telemetry through the
+//! SPSC record ring to the recorder.
+
+pub mod ctl;
+pub mod experiments;
+pub mod plan;
+pub mod protocol;
+pub mod socket;
+pub mod status;
+pub mod triple;
+pub mod validate;
+pub mod work;
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use dualv_config::Config;
+use dualv_controller::{LawKind, Pose};
+use dualv_drivers::{Drive, LoopbackDrive, Plant};
+
+use crate::control::ControlStep;
+use crate::offline::files::prepare_output_dir;
+use crate::rt::{self, RtConfig, RtMode, RtThreadConfig, StopRequests, Telemetry, telemetry_ring};
+use crate::setup::{self, Scenario};
+use experiments::{Registry, RollingLimits};
+use plan::law_code;
+use socket::{CommandSide, Queue};
+use status::Snapshot;
+use validate::Validator;
+use work::{ServiceWork, WorkSettings};
+
+/// Where the unit's socket lives (`RuntimeDirectory=dualv`).
+pub const DEFAULT_SOCKET: &str = "/run/dualv/control.sock";
+/// The unit's state directory (`StateDirectory=dualv`).
+pub const DEFAULT_STATE_DIR: &str = "/var/lib/dualv";
+/// Commands waiting for the control thread (one is taken per period).
+pub const COMMAND_QUEUE_CAPACITY: usize = 8;
+
+/// Options of `dualvd serve`.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// The law and gain set the service starts with (default: the configuration's).
+    pub law: Option<LawKind>,
+    pub gains: Option<String>,
+    pub scenario: Scenario,
+    pub socket: PathBuf,
+    pub state_dir: PathBuf,
+    pub no_rt: bool,
+    pub mock_start_pose: Pose,
+    pub rolling: RollingLimits,
+}
+
+/// Everything built before the loop starts (also used by the zero-allocation test).
+#[derive(Debug)]
+pub struct Prepared<D: Drive> {
+    pub work: ServiceWork<D>,
+    pub rt: RtConfig,
+    pub side: Arc<CommandSide>,
+    pub recorder_rx: rt::TelemetryConsumer<status::ServiceRecord>,
+    pub registry: Registry,
+}
+
+/// Checks, the law, the rings and the control work, on a drive that is up but not enabled.
+pub fn prepare<D: Drive + 'static>(
+    cfg: &Config,
+    config_text: &str,
+    opts: &ServeOptions,
+    drive: D,
+    scenario: &str,
+    plant: &'static str,
+    plant_truth: (f64, f64),
+) -> Result<Prepared<D>, String> {
+    let rate_hz = cfg.control.rate_hz;
+    let law = match opts.law {
+        Some(l) => l,
+        None => cfg.law().map_err(|e| e.to_string())?,
+    };
+    let gains = opts
+        .gains
+        .clone()
+        .unwrap_or_else(|| cfg.control.gains.clone());
+    let stability = cfg
+        .check_gain_stability(&gains, law)
+        .map_err(|e| e.to_string())?;
+    tracing::info!(
+        "gain set {gains} under {} at {rate_hz} Hz: spectral radius {:.5} (stable)",
+        law.name(),
+        stability.spectral_radius
+    );
+    prepare_output_dir(&opts.state_dir)?;
+    let kin = setup::kinematics(cfg)?;
+    let controller = setup::controller(cfg, law, &gains, rate_hz)?;
+    let limits = setup::safety_limits(cfg);
+    let step = ControlStep::new(controller, kin, limits);
+    let gains_index = cfg.gains.keys().position(|k| *k == gains).unwrap_or(0) as u8;
+
+    let (producer, consumer) = rtrb::RingBuffer::new(COMMAND_QUEUE_CAPACITY);
+    let initial = Snapshot {
+        law: law_code(law),
+        gains_index,
+        ..Snapshot::default()
+    };
+    let (writer, reader) = triple::triple_buffer(initial);
+    let (record_tx, record_rx) =
+        telemetry_ring(cfg.realtime.telemetry_ring_capacity.max(1024) as usize);
+    let rt_cfg = &cfg.realtime;
+    let settings = WorkSettings {
+        rate_hz,
+        stop_ramp_s: rt_cfg.stop_ramp_s,
+        telemetry_every: rt_cfg.telemetry_every,
+        workspace_min: limits.workspace_min,
+        workspace_max: limits.workspace_max,
+        gains_index,
+    };
+    let work = ServiceWork::new(drive, step, settings, consumer, writer, record_tx);
+    let registry: Registry = Arc::new(Mutex::new(Default::default()));
+    let side = Arc::new(CommandSide {
+        validator: Validator::new(cfg.clone(), config_text)?,
+        config_text: config_text.to_owned(),
+        state_dir: opts.state_dir.clone(),
+        scenario: scenario.to_owned(),
+        plant,
+        plant_truth,
+        registry: Arc::clone(&registry),
+        status: Mutex::new(reader),
+        queue: Mutex::new(Queue {
+            producer,
+            seq: 0,
+            next_experiment: 0,
+        }),
+    });
+    let mode = if opts.no_rt {
+        tracing::warn!(
+            "!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!"
+        );
+        RtMode::BestEffort
+    } else {
+        RtMode::Required
+    };
+    let rt = RtConfig {
+        rate_hz,
+        overrun: match rt_cfg.overrun_policy {
+            dualv_config::OverrunPolicy::Skip => rt::OverrunPolicy::Skip,
+            dualv_config::OverrunPolicy::RunLate => rt::OverrunPolicy::RunLate,
+        },
+        thread: RtThreadConfig {
+            priority: rt_cfg.priority,
+            cpu: rt_cfg.cpu,
+            mode,
+            ..RtThreadConfig::default()
+        },
+        lock_memory: rt_cfg.lock_memory && !opts.no_rt,
+        ring_capacity: 1,
+        // A brake then a torque ramp, with a wide margin (a safety net: the work ends the
+        // loop itself; on a timeout `on_exit` cuts the torque anyway).
+        stop_timeout: Duration::from_secs_f64(2.0 * rt_cfg.stop_ramp_s + 10.0),
+        out_dir: Some(opts.state_dir.clone()),
+        ..RtConfig::default()
+    };
+    Ok(Prepared {
+        work,
+        rt,
+        side,
+        recorder_rx: record_rx,
+        registry,
+    })
+}
+
+/// `dualvd serve --drive mock`: the service on the simulated plant.
+pub fn serve_mock(
+    cfg: &Config,
+    config_text: &str,
+    opts: &ServeOptions,
+    stop: Arc<StopRequests>,
+) -> Result<u8, String> {
+    let kin = setup::kinematics(cfg)?;
+    let params = setup::plant_params(cfg, opts.scenario);
+    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
+    let plant =
+        Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).map_err(|e| {
+            format!(
+                "mock start pose {:?} is not reachable: {e}",
+                opts.mock_start_pose
+            )
+        })?;
+    let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
+    tracing::warn!(
+        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
+    );
+    let prepared = prepare(
+        cfg,
+        config_text,
+        opts,
+        drive,
+        opts.scenario.name(),
+        "simulated (loopback drive)",
+        truth,
+    )?;
+    serve_prepared(prepared, opts, stop)
+}
+
+/// Start the recorder, the socket, the loop and the command thread; wait for the end.
+pub fn serve_prepared<D: Drive + 'static>(
+    prepared: Prepared<D>,
+    opts: &ServeOptions,
+    stop: Arc<StopRequests>,
+) -> Result<u8, String> {
+    let Prepared {
+        work,
+        rt,
+        side,
+        recorder_rx,
+        registry,
+    } = prepared;
+    let recorder =
+        experiments::spawn_recorder(&opts.state_dir, registry, recorder_rx, opts.rolling)
+            .map_err(|e| e.to_string())?;
+    let listener = match socket::bind(&opts.socket) {
+        Ok(l) => l,
+        Err(e) => {
+            recorder.stop();
+            return Err(e);
+        }
+    };
+    let run = match rt::start_periodic(&rt, work, Telemetry::none(), stop) {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_file(&opts.socket);
+            recorder.stop();
+            return Err(e.to_string());
+        }
+    };
+    let commands = match socket::spawn_listener(listener, opts.socket.clone(), Arc::clone(&side)) {
+        Ok(c) => Some(c),
+        Err(e) => {
+            tracing::error!("cannot start the command thread: {e}; stopping");
+            None
+        }
+    };
+    tracing::info!(
+        "serving on {} (state in {}): Idle, torque off; the robot moves only on a command",
+        opts.socket.display(),
+        opts.state_dir.display()
+    );
+    let output = run.wait();
+    if let Some(c) = commands {
+        c.stop();
+    }
+    let output = output.map_err(|e| e.to_string())?;
+    let final_state = output.work.mode();
+    drop(output.work);
+    let report = recorder.stop();
+    println!("{}", output.stats.summary_line());
+    println!(
+        "dualvd serve ended {} ({} experiment(s) recorded, {} rolling-log rows this session)",
+        final_state.as_str(),
+        report.experiments_finished,
+        report.rolling_rows
+    );
+    for e in &report.errors {
+        eprintln!("dualvd: recorder error: {e}");
+    }
+    Ok(0)
+}

@@ -1,0 +1,205 @@
+//! The control protocol, version 1 (`docs/control-protocol.md`): one JSON object per
+//! line each way over the Unix stream socket. A request names its command in `cmd` and
+//! carries the protocol version `v`; an optional `id` is echoed in the reply. A reply
+//! always has `v`, `ok`, `cmd`; a refusal has `error` (`refused`, `bad-request`,
+//! `unavailable`) and `message`.
+
+use serde::Deserialize;
+use serde_json::{Value, json};
+
+/// The protocol version this daemon speaks.
+pub const PROTOCOL_VERSION: u64 = 1;
+
+/// Longest request line accepted (bytes, newline included); a longer one is answered
+/// with `bad-request` and the connection is closed.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// A request, after the envelope (`v`, `id`) is taken off.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "cmd", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Request {
+    Status,
+    Enable,
+    Disable,
+    Hold,
+    MoveTo {
+        x_m: f64,
+        y_m: f64,
+        theta_deg: f64,
+        #[serde(default)]
+        duration_s: Option<f64>,
+    },
+    Run {
+        #[serde(default)]
+        law: Option<String>,
+        #[serde(default)]
+        gains: Option<String>,
+        #[serde(default)]
+        cycles: Option<u32>,
+        /// Path of a TOML file with a `[trajectory]` section, as the daemon sees it.
+        #[serde(default)]
+        trajectory: Option<String>,
+    },
+    Stop,
+    Estop,
+    FaultReset,
+    Runs,
+}
+
+impl Request {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Request::Status => "status",
+            Request::Enable => "enable",
+            Request::Disable => "disable",
+            Request::Hold => "hold",
+            Request::MoveTo { .. } => "move-to",
+            Request::Run { .. } => "run",
+            Request::Stop => "stop",
+            Request::Estop => "estop",
+            Request::FaultReset => "fault-reset",
+            Request::Runs => "runs",
+        }
+    }
+}
+
+/// Why a request failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// Understood, and refused: validation or state. Nothing changed.
+    Refused,
+    /// Not a valid request (JSON, fields, version, line too long). Nothing changed.
+    BadRequest,
+    /// The control loop did not answer (ending, or stalled).
+    Unavailable,
+}
+
+impl ErrorKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorKind::Refused => "refused",
+            ErrorKind::BadRequest => "bad-request",
+            ErrorKind::Unavailable => "unavailable",
+        }
+    }
+}
+
+/// A parsed line: the request and its `id`, or the error reply to send.
+pub fn parse_line(line: &[u8]) -> Result<(Request, Value), Value> {
+    let bad = |id: &Value, message: String| error_reply("?", id, ErrorKind::BadRequest, &message);
+    let text = std::str::from_utf8(line)
+        .map_err(|_| bad(&Value::Null, "the request is not UTF-8".into()))?;
+    let mut value: Value = serde_json::from_str(text.trim())
+        .map_err(|e| bad(&Value::Null, format!("the request is not JSON: {e}")))?;
+    let Some(object) = value.as_object_mut() else {
+        return Err(bad(
+            &Value::Null,
+            "the request must be a JSON object".into(),
+        ));
+    };
+    let id = object.remove("id").unwrap_or(Value::Null);
+    match object.remove("v") {
+        Some(v) if v.as_u64() == Some(PROTOCOL_VERSION) => {}
+        Some(v) => {
+            return Err(bad(
+                &id,
+                format!(
+                    "protocol version {v} is not supported; this daemon speaks v = {PROTOCOL_VERSION}"
+                ),
+            ));
+        }
+        None => {
+            return Err(bad(
+                &id,
+                format!("the request has no protocol version: add \"v\": {PROTOCOL_VERSION}"),
+            ));
+        }
+    }
+    // serde ignores unknown fields of unit variants in an internally tagged enum: check.
+    let allowed: &[&str] = match object.get("cmd").and_then(Value::as_str) {
+        Some("move-to") => &["cmd", "x_m", "y_m", "theta_deg", "duration_s"],
+        Some("run") => &["cmd", "law", "gains", "cycles", "trajectory"],
+        _ => &["cmd"],
+    };
+    if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
+        return Err(bad(
+            &id,
+            format!("invalid request: unknown field `{extra}`, expected one of {allowed:?}"),
+        ));
+    }
+    let request: Request =
+        serde_json::from_value(value).map_err(|e| bad(&id, format!("invalid request: {e}")))?;
+    Ok((request, id))
+}
+
+/// `{"v":1,"ok":true,"cmd":…,"id":…}` plus `fields`.
+pub fn ok_reply(cmd: &str, id: &Value, fields: Value) -> Value {
+    let mut reply = json!({"v": PROTOCOL_VERSION, "ok": true, "cmd": cmd});
+    if !id.is_null() {
+        reply["id"] = id.clone();
+    }
+    if let (Some(r), Value::Object(f)) = (reply.as_object_mut(), fields) {
+        r.extend(f);
+    }
+    reply
+}
+
+/// `{"v":1,"ok":false,"cmd":…,"error":…,"message":…}`.
+pub fn error_reply(cmd: &str, id: &Value, kind: ErrorKind, message: &str) -> Value {
+    let mut reply = json!({
+        "v": PROTOCOL_VERSION,
+        "ok": false,
+        "cmd": cmd,
+        "error": kind.as_str(),
+        "message": message,
+    });
+    if !id.is_null() {
+        reply["id"] = id.clone();
+    }
+    reply
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_parse_and_garbage_is_answered() {
+        let (r, id) =
+            parse_line(br#"{"v":1,"cmd":"move-to","x_m":0.01,"y_m":0,"theta_deg":5,"id":7}"#)
+                .expect("valid");
+        assert_eq!(
+            r,
+            Request::MoveTo {
+                x_m: 0.01,
+                y_m: 0.0,
+                theta_deg: 5.0,
+                duration_s: None
+            }
+        );
+        assert_eq!(id, json!(7));
+        assert!(matches!(
+            parse_line(br#"{"v":1,"cmd":"run","cycles":2}"#),
+            Ok((
+                Request::Run {
+                    cycles: Some(2),
+                    ..
+                },
+                _
+            ))
+        ));
+        for bad in [
+            &b"garbage"[..],
+            br#"{"cmd":"status"}"#,
+            br#"{"v":2,"cmd":"status"}"#,
+            br#"{"v":1,"cmd":"fly"}"#,
+            br#"{"v":1,"cmd":"enable","force":true}"#,
+            br#"[1,2]"#,
+            b"\xff\xfe",
+        ] {
+            let e = parse_line(bad).expect_err("refused");
+            assert_eq!(e["ok"], false);
+            assert_eq!(e["error"], "bad-request", "{e}");
+        }
+    }
+}

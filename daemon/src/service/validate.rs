@@ -1,0 +1,200 @@
+//! Planning and checking a command before anything moves, with the configuration crate's
+//! own checks and messages (those of `check-config`): every path a command would follow
+//! — a `move-to`, the approach of a `run`, its trajectory — is written as a
+//! `[trajectory]` section, put in place of the configuration's, and the whole
+//! configuration is validated again (ranges, then reach, workspace, joint ranges,
+//! conditioning and serial margins every millisecond along the path, torque limit,
+//! stability of the selected gain set), so a command is refused with the first error
+//! `check-config` would print for that path. The gain set of a `run` is checked with
+//! [`Config::check_gain_stability`] at the configured rate.
+
+use std::path::Path;
+
+use dualv_config::Config;
+use dualv_controller::{LawKind, Pose, QuinticMove, Trajectory};
+
+/// The configuration the service runs, kept for re-validation.
+#[derive(Debug, Clone)]
+pub struct Validator {
+    pub cfg: Config,
+    /// The configuration's TOML without its `[trajectory]` section.
+    rest: String,
+}
+
+fn deg(p: &Pose) -> [f64; 3] {
+    [p.x, p.y, p.z.to_degrees()]
+}
+
+/// The first error; with `located`, as `check-config` prints it (`file:line:col: …`),
+/// otherwise without the position (for a path the daemon wrote itself).
+fn first_error(e: &dualv_config::ConfigErrors, located: bool) -> String {
+    match e.iter().next() {
+        Some(first) if located => first.to_string(),
+        Some(first) => format!("{}: {}", first.origin, first.message),
+        None => e.to_string(),
+    }
+}
+
+impl Validator {
+    /// `text` is the configuration's TOML (the file, or the embedded default).
+    pub fn new(cfg: Config, text: &str) -> Result<Self, String> {
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e| format!("cannot re-read the configuration: {e}"))?;
+        table.remove("trajectory");
+        let rest = toml::to_string(&table)
+            .map_err(|e| format!("cannot re-write the configuration: {e}"))?;
+        Ok(Self { cfg, rest })
+    }
+
+    /// Validate a `[trajectory]` section (`origin` names it in the messages) in place of
+    /// the configuration's; the first error if any.
+    pub fn check_trajectory_text(&self, text: &str, origin: &str) -> Result<Config, String> {
+        self.check_section(text, origin, true)
+    }
+
+    fn check_section(&self, text: &str, origin: &str, located: bool) -> Result<Config, String> {
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e| format!("{origin}: TOML syntax error: {e}"))?;
+        if let Some(other) = table.keys().find(|k| *k != "trajectory") {
+            return Err(format!(
+                "{origin}: `{other}`: a trajectory file holds only a [trajectory] section (with [trajectory.waypoints])"
+            ));
+        }
+        if !table.contains_key("trajectory") {
+            return Err(format!(
+                "{origin}: no [trajectory] section (move_duration_s, cycles, sequence, [trajectory.waypoints])"
+            ));
+        }
+        // The section first, so that line numbers in the messages are the file's.
+        let combined = format!("{text}\n{}", self.rest);
+        Config::from_str(&combined, origin).map_err(|e| first_error(&e, located))
+    }
+
+    /// One quintic from `from` to `to` in `duration_s`, checked along the whole path.
+    pub fn check_move(
+        &self,
+        from: &Pose,
+        to: &Pose,
+        duration_s: f64,
+        origin: &str,
+    ) -> Result<(), String> {
+        let [fx, fy, ft] = deg(from);
+        let [tx, ty, tt] = deg(to);
+        let text = format!(
+            "[trajectory]\nmove_duration_s = {duration_s:?}\ncycles = 1\nsequence = [\"current\", \"target\"]\n\n[trajectory.waypoints]\ncurrent = [{fx:?}, {fy:?}, {ft:?}]\ntarget = [{tx:?}, {ty:?}, {tt:?}]\n"
+        );
+        self.check_section(&text, origin, false).map(|_| ())
+    }
+
+    /// The duration of a move at the configured approach speeds (at least 0.2 s).
+    pub fn approach_duration(&self, from: &Pose, to: &Pose) -> f64 {
+        let rt = &self.cfg.realtime;
+        QuinticMove::duration_for_speed(
+            from,
+            to,
+            rt.approach_speed_m_s,
+            rt.approach_speed_deg_s.to_radians(),
+            0.2,
+        )
+    }
+
+    /// Plan and check a `move-to`.
+    pub fn plan_move(
+        &self,
+        from: Pose,
+        to: Pose,
+        duration_s: Option<f64>,
+    ) -> Result<QuinticMove, String> {
+        if !(to.iter().all(|v| v.is_finite())) {
+            return Err("move-to: the target pose must be finite numbers".into());
+        }
+        let duration_s = match duration_s {
+            Some(d) if d > 0.0 && d.is_finite() && d <= 3600.0 => d,
+            Some(d) => {
+                return Err(format!(
+                    "move-to: --duration must be in (0, 3600] s, got {d}"
+                ));
+            }
+            None => self.approach_duration(&from, &to),
+        };
+        self.check_move(&from, &to, duration_s, "move-to")?;
+        Ok(QuinticMove {
+            from,
+            to,
+            duration_s,
+        })
+    }
+
+    /// The trajectory of a `run`: the file's (checked) or the configuration's.
+    pub fn run_trajectory(
+        &self,
+        file: Option<&Path>,
+    ) -> Result<(Trajectory, Option<String>), String> {
+        match file {
+            None => Ok((self.cfg.trajectory().map_err(|e| e.to_string())?, None)),
+            Some(path) => {
+                let origin = path.display().to_string();
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| format!("{origin}: cannot read the trajectory file: {e}"))?;
+                let cfg = self.check_trajectory_text(&text, &origin)?;
+                Ok((cfg.trajectory().map_err(|e| e.to_string())?, Some(text)))
+            }
+        }
+    }
+
+    /// The gain set's linearised loop at the configured rate (same message as
+    /// `check-config` and `run`).
+    pub fn check_gains(&self, gains: &str, law: LawKind) -> Result<(), String> {
+        self.cfg
+            .check_gain_stability(gains, law)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn validator() -> Validator {
+        Validator::new(Config::embedded_default(), dualv_config::EMBEDDED_TOML).expect("validator")
+    }
+
+    #[test]
+    fn moves_are_checked_with_the_configuration_messages() {
+        let v = validator();
+        let here = Pose::new(0.01, -0.02, 5f64.to_radians());
+        v.plan_move(here, Pose::new(0.0, 0.0, 0.0), None)
+            .expect("reachable");
+        let e = v
+            .plan_move(here, Pose::new(0.5, 0.0, 0.0), Some(2.0))
+            .expect_err("far away");
+        assert!(e.contains("workspace"), "{e}");
+        let e = v
+            .plan_move(here, Pose::new(0.0, 0.0, 0.0), Some(-1.0))
+            .expect_err("negative duration");
+        assert!(e.contains("duration"), "{e}");
+    }
+
+    #[test]
+    fn trajectory_files_are_checked_like_the_configuration() {
+        let v = validator();
+        let ok = "[trajectory]\nmove_duration_s = 1.0\ncycles = 1\nsequence = [\"O\", \"A\", \"O\"]\n[trajectory.waypoints]\nO = [0.0, 0.0, 0.0]\nA = [0.01, 0.01, 5.0]\n";
+        v.check_trajectory_text(ok, "t.toml").expect("valid");
+        let outside = ok.replace("A = [0.01, 0.01, 5.0]", "A = [0.09, 0.01, 5.0]");
+        let e = v
+            .check_trajectory_text(&outside, "t.toml")
+            .expect_err("outside");
+        assert!(e.starts_with("t.toml:"), "{e}");
+        assert!(e.contains("waypoint `A`"), "{e}");
+        let typo = ok.replace("cycles", "cycels");
+        let e = v.check_trajectory_text(&typo, "t.toml").expect_err("typo");
+        assert!(e.contains("trajectory.cycles"), "{e}");
+        let e = v
+            .check_trajectory_text("[limits]\ntorque_nm = 1.0\n", "t.toml")
+            .expect_err("not a trajectory");
+        assert!(e.contains("only a [trajectory]"), "{e}");
+    }
+}

@@ -1,0 +1,810 @@
+//! The service's control cycle: [`ServiceWork`], the [`CycleWork`] of `dualvd serve`.
+//!
+//! Every period: take at most one command from the queue (at the period boundary), read
+//! the drives, then by mode — `Idle`/`Fault`: FK and the checks for the status, zero torque
+//! written, drives left disabled; `Holding`/`Moving`/`Running`/`Stopping`: the reference of
+//! the mode, the shared [`ControlStep`] (checks, law, clamp), the drives written — publish
+//! the status snapshot and send one record to the recorder. Allocation-, lock-, log- and
+//! panic-free: the queue and the recorder ring are wait-free SPSC rings, the status a triple
+//! buffer, commands are `Copy`.
+//!
+//! Bumpless switches (`docs/service.md`): every reference the modes hand over is C² at the
+//! switch (quintics from the held pose at rest, the brake from the current desired
+//! position, velocity and acceleration); the law's state is restarted from the measured
+//! state only where the torque source changes (`enable`: from torque off; `run` with
+//! another law or gain set: RISE's integral starts at the torque being applied). Θ̂ is kept,
+//! except that a different law or gain set starts from its set's initial Θ̂.
+
+use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove, ReferenceState};
+use dualv_drivers::{AXES, Drive, DriveError};
+
+use super::plan::{
+    Ack, Brake, Command, Effect, Envelope, Mode, RunPlan, ServiceFault, allowed, law_code,
+};
+use super::status::{ExperimentEnd, Outcome, ServiceRecord, Snapshot};
+use super::triple::Writer;
+use crate::control::sequencer::RunState;
+use crate::control::{ControlStep, FaultReason, TelemetryRecord};
+use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, TelemetryProducer, monotonic_ns};
+
+/// Settings of the cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct WorkSettings {
+    pub rate_hz: f64,
+    /// Brake duration of `stop` and torque ramp of `disable` and of a controlled exit (s).
+    pub stop_ramp_s: f64,
+    /// One CSV row every N periods.
+    pub telemetry_every: u32,
+    /// Workspace box, for clamping the brake's rest pose.
+    pub workspace_min: [f64; 3],
+    pub workspace_max: [f64; 3],
+    pub gains_index: u8,
+}
+
+// Inline, like `Command::Run`: the control thread neither allocates nor frees.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, Copy)]
+enum Motion {
+    None,
+    Move { quintic: QuinticMove, t0: f64 },
+    Run { plan: RunPlan, t0: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AfterBrake {
+    Hold,
+    RampThenExit,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AfterRamp {
+    Idle,
+    Exit,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Stopping {
+    Brake {
+        brake: Brake,
+        t0: f64,
+        then: AfterBrake,
+    },
+    Ramp {
+        t0: f64,
+        then: AfterRamp,
+    },
+}
+
+/// The criteria of the experiment in progress.
+#[derive(Debug, Clone, Copy)]
+struct Experiment {
+    id: u32,
+    all: Criteria,
+    first: Criteria,
+    last: Criteria,
+    window: u64,
+    total: u64,
+    samples: u64,
+    periods: u64,
+    trajectory_s: f64,
+}
+
+/// What the mode asks of this period.
+enum Reference {
+    /// Torque on: this desired state, the law's torque times `scale`, telemetry `state`.
+    Active {
+        sample: CartesianSample,
+        scale: f64,
+        state: RunState,
+        trajectory: bool,
+    },
+    /// Torque off (Idle or Fault), or the end of the process after a controlled stop.
+    Off { exit: bool },
+}
+
+/// The robot's cycle under `dualvd serve`.
+pub struct ServiceWork<D: Drive> {
+    pub drive: D,
+    step: ControlStep,
+    settings: WorkSettings,
+    period_s: f64,
+    telemetry_every: u64,
+    simulated_time: bool,
+    first_deadline_ns: Option<i64>,
+    mode: Mode,
+    hold: Pose,
+    capture_hold: bool,
+    motion: Motion,
+    stopping: Option<Stopping>,
+    last_torque: Joints,
+    fault: Option<(ServiceFault, u64)>,
+    experiment: Option<Experiment>,
+    pending_end: Option<ExperimentEnd>,
+    exiting: bool,
+    commands: rtrb::Consumer<Envelope>,
+    status: Writer<Snapshot>,
+    recorder: TelemetryProducer<ServiceRecord>,
+    snap: Snapshot,
+}
+
+impl<D: Drive> std::fmt::Debug for ServiceWork<D> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServiceWork")
+            .field("mode", &self.mode)
+            .field("cycle", &self.snap.cycle)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Largest |a − b| component.
+fn step_size(a: &Joints, b: &Joints) -> f64 {
+    (a - b).amax()
+}
+
+impl<D: Drive> ServiceWork<D> {
+    /// `drive` is brought up but not enabled (torque off): the service starts Idle.
+    pub fn new(
+        drive: D,
+        step: ControlStep,
+        settings: WorkSettings,
+        commands: rtrb::Consumer<Envelope>,
+        status: Writer<Snapshot>,
+        recorder: TelemetryProducer<ServiceRecord>,
+    ) -> Self {
+        let snap = Snapshot {
+            law: law_code(step.controller.kind()),
+            gains_index: settings.gains_index,
+            ..Snapshot::default()
+        };
+        Self {
+            simulated_time: drive.steps_simulated_time(),
+            drive,
+            step,
+            period_s: 1.0 / settings.rate_hz,
+            telemetry_every: u64::from(settings.telemetry_every.max(1)),
+            settings,
+            first_deadline_ns: None,
+            mode: Mode::Idle,
+            hold: Pose::zeros(),
+            capture_hold: false,
+            motion: Motion::None,
+            stopping: None,
+            last_torque: Joints::zeros(),
+            fault: None,
+            experiment: None,
+            pending_end: None,
+            exiting: false,
+            commands,
+            status,
+            recorder,
+            snap,
+        }
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// The last snapshot published.
+    pub fn snapshot(&self) -> &Snapshot {
+        &self.snap
+    }
+
+    fn time_s(&mut self, ctx: &CycleContext) -> f64 {
+        let first = *self.first_deadline_ns.get_or_insert(ctx.deadline_ns);
+        if self.simulated_time {
+            ctx.cycle as f64 * self.period_s
+        } else {
+            (ctx.deadline_ns - first) as f64 * 1e-9
+        }
+    }
+
+    fn end_experiment(&mut self, outcome: Outcome) {
+        if let Some(e) = self.experiment.take() {
+            self.pending_end = Some(ExperimentEnd {
+                experiment: e.id,
+                outcome,
+                fault: self.fault.map(|f| f.0),
+                all: e.all.summary(),
+                first: e.first.summary(),
+                last: e.last.summary(),
+                theta_hat: self.step.controller.theta_hat().into(),
+                rise_integral_max_nm: self.step.controller.rise_integral().amax(),
+                trajectory_s: e.trajectory_s,
+                periods: e.periods,
+            });
+            self.snap.experiment = 0;
+        }
+    }
+
+    /// Zero torque and drives disabled, now; the reason kept; Fault until `fault-reset`.
+    fn enter_fault(&mut self, reason: ServiceFault, cycle: u64) {
+        let _ = self.drive.write(&[0.0; AXES]);
+        let _ = self.drive.disable();
+        self.last_torque = Joints::zeros();
+        self.mode = Mode::Fault;
+        self.motion = Motion::None;
+        self.stopping = None;
+        self.capture_hold = false;
+        self.fault = Some((reason, cycle));
+        let outcome = match reason {
+            ServiceFault::EmergencyStop => Outcome::EmergencyStop,
+            ServiceFault::Safety(_) => Outcome::Fault,
+        };
+        self.end_experiment(outcome);
+    }
+
+    /// Torque off and drives disabled without a fault (end of a ramp, immediate exit).
+    fn torque_off(&mut self) {
+        let _ = self.drive.write(&[0.0; AXES]);
+        let _ = self.drive.disable();
+        self.last_torque = Joints::zeros();
+        self.motion = Motion::None;
+        self.stopping = None;
+        if self.mode != Mode::Fault {
+            self.mode = Mode::Idle;
+        }
+    }
+
+    /// The desired state of the current motion at `t` (the held pose otherwise).
+    fn motion_sample(&self, t: f64) -> CartesianSample {
+        match self.motion {
+            Motion::None => CartesianSample::at_rest(self.hold),
+            Motion::Move { quintic, t0 } => quintic.sample(t - t0),
+            Motion::Run { plan, t0 } => {
+                let rel = t - t0;
+                if rel < plan.approach.duration_s {
+                    plan.approach.sample(rel)
+                } else {
+                    plan.trajectory.sample(rel - plan.approach.duration_s)
+                }
+            }
+        }
+    }
+
+    fn begin_brake(&mut self, t: f64, then: AfterBrake) {
+        let now = self.motion_sample(t);
+        let brake = Brake::new(
+            &now,
+            self.settings.stop_ramp_s,
+            &self.settings.workspace_min,
+            &self.settings.workspace_max,
+        );
+        self.motion = Motion::None;
+        self.stopping = Some(Stopping::Brake { brake, t0: t, then });
+        self.mode = Mode::Stopping;
+    }
+
+    /// The first SIGTERM/SIGINT: a controlled stop, then the end of the loop.
+    fn begin_shutdown(&mut self, t: f64) {
+        self.snap.shutting_down = true;
+        match self.mode {
+            Mode::Holding => {
+                self.stopping = Some(Stopping::Ramp {
+                    t0: t,
+                    then: AfterRamp::Exit,
+                });
+                self.mode = Mode::Stopping;
+            }
+            Mode::Moving | Mode::Running => {
+                if matches!(self.motion, Motion::Run { .. }) {
+                    self.end_experiment(Outcome::Shutdown);
+                }
+                self.begin_brake(t, AfterBrake::RampThenExit);
+            }
+            Mode::Stopping => match self.stopping {
+                Some(Stopping::Brake { brake, t0, .. }) => {
+                    self.stopping = Some(Stopping::Brake {
+                        brake,
+                        t0,
+                        then: AfterBrake::RampThenExit,
+                    });
+                }
+                Some(Stopping::Ramp { t0, .. }) => {
+                    self.stopping = Some(Stopping::Ramp {
+                        t0,
+                        then: AfterRamp::Exit,
+                    });
+                }
+                None => {}
+            },
+            Mode::Idle | Mode::Fault => {}
+        }
+    }
+
+    /// One command, at the start of the period.
+    fn take(&mut self, env: Envelope, t: f64, cycle: u64) {
+        let ack = match allowed(env.command.kind(), self.mode) {
+            Err(_) => Ack::WrongState(self.mode),
+            Ok(Effect::NoOp) => Ack::NoOp,
+            Ok(Effect::Act) => self.act(env.command, t, cycle),
+        };
+        self.snap.last_seq = env.seq;
+        self.snap.last_ack = ack;
+        self.snap.last_ack_cycle = cycle;
+    }
+
+    fn act(&mut self, command: Command, t: f64, cycle: u64) -> Ack {
+        if let Some(from) = command.planned_from()
+            && from != self.hold
+        {
+            return Ack::Stale;
+        }
+        match command {
+            Command::Enable => match self.drive.enable() {
+                Ok(()) => {
+                    self.mode = Mode::Holding;
+                    self.capture_hold = true;
+                    self.step.controller.restart_feedback(Joints::zeros());
+                    Ack::Taken
+                }
+                Err(e) => {
+                    self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), cycle);
+                    Ack::DriveFailed
+                }
+            },
+            Command::Disable => {
+                self.stopping = Some(Stopping::Ramp {
+                    t0: t,
+                    then: AfterRamp::Idle,
+                });
+                self.mode = Mode::Stopping;
+                Ack::Taken
+            }
+            Command::Hold | Command::Stop => {
+                if matches!(self.motion, Motion::Run { .. }) {
+                    self.end_experiment(Outcome::Stopped);
+                }
+                self.begin_brake(t, AfterBrake::Hold);
+                Ack::Taken
+            }
+            Command::Estop => {
+                self.enter_fault(ServiceFault::EmergencyStop, cycle);
+                Ack::Taken
+            }
+            Command::FaultReset => match self.drive.fault_reset() {
+                Ok(()) => {
+                    let _ = self.drive.disable();
+                    self.fault = None;
+                    self.mode = Mode::Idle;
+                    Ack::Taken
+                }
+                Err(_) => Ack::DriveFailed,
+            },
+            Command::MoveTo(quintic) => {
+                self.motion = Motion::Move { quintic, t0: t };
+                self.mode = Mode::Moving;
+                Ack::Taken
+            }
+            Command::Run(plan) => {
+                let current = &self.step.controller;
+                if plan.controller.kind() != current.kind()
+                    || plan.controller.gains() != current.gains()
+                {
+                    // Another law or gain set: its own initial Θ̂, RISE's integral starting
+                    // at the torque being applied (bumpless for the RISE laws).
+                    self.step.controller = plan.controller;
+                    self.step.controller.restart_feedback(self.last_torque);
+                    self.snap.law = law_code(plan.controller.kind());
+                    self.snap.gains_index = plan.gains_index;
+                }
+                self.experiment = Some(Experiment {
+                    id: plan.experiment,
+                    all: Criteria::default(),
+                    first: Criteria::default(),
+                    last: Criteria::default(),
+                    window: plan.window_samples,
+                    total: plan.total_samples,
+                    samples: 0,
+                    periods: 0,
+                    trajectory_s: 0.0,
+                });
+                self.snap.experiment = plan.experiment;
+                self.snap.experiment_duration_s =
+                    plan.approach.duration_s + plan.trajectory.duration_s();
+                self.motion = Motion::Run { plan, t0: t };
+                self.mode = Mode::Running;
+                Ack::Taken
+            }
+        }
+    }
+
+    /// The reference of the mode at `t`, with the mode changes that happen at `t`.
+    fn reference(&mut self, t: f64) -> Reference {
+        let held = |pose| Reference::Active {
+            sample: CartesianSample::at_rest(pose),
+            scale: 1.0,
+            state: RunState::Holding,
+            trajectory: false,
+        };
+        match self.mode {
+            Mode::Idle | Mode::Fault => Reference::Off { exit: false },
+            Mode::Holding => held(self.hold),
+            Mode::Moving => match self.motion {
+                Motion::Move { quintic, t0 } if t - t0 < quintic.duration_s => Reference::Active {
+                    sample: quintic.sample(t - t0),
+                    scale: 1.0,
+                    state: RunState::Moving,
+                    trajectory: false,
+                },
+                Motion::Move { quintic, .. } => {
+                    self.hold = quintic.to;
+                    self.motion = Motion::None;
+                    self.mode = Mode::Holding;
+                    held(self.hold)
+                }
+                _ => {
+                    self.mode = Mode::Holding;
+                    held(self.hold)
+                }
+            },
+            Mode::Running => {
+                let Motion::Run { plan, t0 } = self.motion else {
+                    self.mode = Mode::Holding;
+                    return held(self.hold);
+                };
+                let rel = t - t0;
+                self.snap.experiment_elapsed_s = rel;
+                if rel < plan.approach.duration_s {
+                    return Reference::Active {
+                        sample: plan.approach.sample(rel),
+                        scale: 1.0,
+                        state: RunState::Approach,
+                        trajectory: false,
+                    };
+                }
+                let tt = rel - plan.approach.duration_s;
+                if tt < plan.trajectory.duration_s() {
+                    if let Some(e) = self.experiment.as_mut() {
+                        e.trajectory_s = tt;
+                    }
+                    return Reference::Active {
+                        sample: plan.trajectory.sample(tt),
+                        scale: 1.0,
+                        state: RunState::Running,
+                        trajectory: true,
+                    };
+                }
+                if let Some(e) = self.experiment.as_mut() {
+                    e.trajectory_s = plan.trajectory.duration_s();
+                }
+                self.end_experiment(Outcome::Completed);
+                self.hold = plan.trajectory.end();
+                self.motion = Motion::None;
+                self.mode = Mode::Holding;
+                held(self.hold)
+            }
+            Mode::Stopping => match self.stopping {
+                Some(Stopping::Brake { brake, t0, then }) => {
+                    if t - t0 < brake.duration_s {
+                        return Reference::Active {
+                            sample: brake.sample(t - t0),
+                            scale: 1.0,
+                            state: RunState::Stopping,
+                            trajectory: false,
+                        };
+                    }
+                    self.hold = brake.to;
+                    match then {
+                        AfterBrake::Hold => {
+                            self.stopping = None;
+                            self.mode = Mode::Holding;
+                            held(self.hold)
+                        }
+                        AfterBrake::RampThenExit => {
+                            self.stopping = Some(Stopping::Ramp {
+                                t0: t,
+                                then: AfterRamp::Exit,
+                            });
+                            Reference::Active {
+                                sample: CartesianSample::at_rest(self.hold),
+                                scale: 1.0,
+                                state: RunState::Stopping,
+                                trajectory: false,
+                            }
+                        }
+                    }
+                }
+                Some(Stopping::Ramp { t0, then }) => {
+                    let ramp = self.settings.stop_ramp_s;
+                    let scale = if ramp > 0.0 {
+                        1.0 - (t - t0) / ramp
+                    } else {
+                        0.0
+                    };
+                    if scale > 0.0 {
+                        return Reference::Active {
+                            sample: CartesianSample::at_rest(self.hold),
+                            scale,
+                            state: RunState::Stopping,
+                            trajectory: false,
+                        };
+                    }
+                    self.torque_off();
+                    Reference::Off {
+                        exit: then == AfterRamp::Exit,
+                    }
+                }
+                None => {
+                    self.mode = Mode::Holding;
+                    held(self.hold)
+                }
+            },
+        }
+    }
+
+    /// Torque off: FK and the checks for the status; a failed check faults (from Idle).
+    fn idle_period(&mut self, q: &Joints, cycle: u64, record: &mut TelemetryRecord) {
+        let limits = self.step.limits;
+        let checked = limits.check_feedback(q).and_then(|()| {
+            let fk = self
+                .step
+                .kin
+                .forward(q)
+                .map_err(|_| FaultReason::Kinematics)?;
+            self.snap.pose = fk.pose.into();
+            self.snap.pose_valid = true;
+            limits.check_pose(&fk.pose, fk.consistency_residual_m)
+        });
+        if checked.is_err() {
+            self.snap.pose_valid = self.snap.pose_valid && q.iter().all(|v| v.is_finite());
+        }
+        record.pose = self.snap.pose;
+        let write = self.drive.write(&[0.0; AXES]);
+        if self.mode == Mode::Idle {
+            if let Err(reason) = checked {
+                self.enter_fault(ServiceFault::Safety(reason), cycle);
+            } else if let Err(e) = write
+                && e != DriveError::NotEnabled
+            {
+                self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), cycle);
+            }
+        }
+        self.last_torque = Joints::zeros();
+    }
+
+    fn publish(&mut self, record: &TelemetryRecord, started_ns: i64) {
+        let s = &mut self.snap;
+        s.cycle = record.cycle + 1;
+        s.t_s = record.t_s;
+        s.mode = self.mode;
+        s.fault = self.fault.map(|f| f.0);
+        s.fault_cycle = self.fault.map_or(0, |f| f.1);
+        s.q_rad = record.q_rad;
+        s.tau_nm = record.tau_nm;
+        s.pose_desired = record.pose_desired;
+        s.theta_hat = self.step.controller.theta_hat().into();
+        s.hold_pose = self.hold.into();
+        s.approaching = record.state == RunState::Approach as u8;
+        s.telemetry_dropped = self.recorder.dropped();
+        let compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
+        s.compute_last_us = compute_us;
+        if compute_us > s.compute_max_us {
+            s.compute_max_us = compute_us;
+        }
+        self.status.publish(*s);
+    }
+
+    fn send(&mut self, record: TelemetryRecord, csv: bool) {
+        if let Some(end) = self.pending_end
+            && self.recorder.push(ServiceRecord::End(end))
+        {
+            self.pending_end = None;
+        }
+        let experiment = self.experiment.map_or(0, |e| e.id);
+        if experiment != 0 || csv {
+            self.recorder.push(ServiceRecord::Cycle {
+                record,
+                experiment,
+                csv,
+            });
+        }
+    }
+}
+
+impl<D: Drive> Drop for ServiceWork<D> {
+    /// Whatever happens to the loop, the drives do not stay enabled.
+    fn drop(&mut self) {
+        let _ = self.drive.disable();
+    }
+}
+
+impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
+    type Record = ();
+
+    fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<()> {
+        let started_ns = monotonic_ns();
+        let t = self.time_s(ctx);
+        let mode_before = self.mode;
+        let torque_before = self.last_torque;
+        let law_before = (self.snap.law, self.snap.gains_index);
+        self.snap.overruns += u64::from(ctx.overrun);
+        self.snap.skipped_periods += ctx.skipped_periods;
+        let wake_us = ctx.wake_latency_ns as f32 * 1e-3;
+        if wake_us > self.snap.wake_latency_max_us {
+            self.snap.wake_latency_max_us = wake_us;
+        }
+        let mut record = TelemetryRecord {
+            cycle: ctx.cycle,
+            t_s: t,
+            wake_latency_us: wake_us,
+            ..TelemetryRecord::default()
+        };
+
+        if ctx.stop_requests >= 2 {
+            // A second signal: zero torque at once, and out.
+            if matches!(self.motion, Motion::Run { .. }) {
+                self.end_experiment(Outcome::Shutdown);
+            }
+            self.torque_off();
+            record.state = self.mode.run_state() as u8;
+            self.publish(&record, started_ns);
+            self.send(record, true);
+            return CycleOutcome::stop(self.mode.run_state(), None);
+        }
+        if ctx.stop_requests == 1 && !self.exiting {
+            self.exiting = true;
+            self.begin_shutdown(t);
+        }
+        if !self.exiting
+            && let Ok(env) = self.commands.pop()
+        {
+            self.take(env, t, ctx.cycle);
+        }
+
+        let feedback = match self.drive.read() {
+            Ok(f) => Some(f),
+            Err(e) => {
+                if self.mode != Mode::Fault {
+                    self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), ctx.cycle);
+                }
+                None
+            }
+        };
+        let mut exit = false;
+        match feedback {
+            None => {
+                let _ = self.drive.write(&[0.0; AXES]);
+                self.last_torque = Joints::zeros();
+            }
+            Some(feedback) => {
+                record.q_rad = feedback.position_rad;
+                let q = Joints::from(feedback.position_rad);
+                if self.capture_hold {
+                    // `enable`: hold the pose measured in this period.
+                    self.capture_hold = false;
+                    match self.step.kin.forward(&q) {
+                        Ok(fk) => self.hold = fk.pose,
+                        Err(_) => {
+                            self.enter_fault(
+                                ServiceFault::Safety(FaultReason::Kinematics),
+                                ctx.cycle,
+                            );
+                        }
+                    }
+                }
+                match self.reference(t) {
+                    Reference::Off { exit: e } => {
+                        exit = e;
+                        self.idle_period(&q, ctx.cycle, &mut record);
+                    }
+                    Reference::Active {
+                        sample,
+                        scale,
+                        state,
+                        trajectory,
+                    } => {
+                        record.state = state as u8;
+                        record.pose_desired = sample.pose.into();
+                        self.active_period(&feedback, &sample, scale, trajectory, &mut record);
+                    }
+                }
+            }
+        }
+        if self.mode == Mode::Fault {
+            record.tau_nm = [0.0; AXES];
+        }
+        if self.mode == Mode::Fault || self.mode == Mode::Idle {
+            record.state = self.mode.run_state() as u8;
+        }
+        record.fault = self.fault.map_or(0, |f| f.0.code());
+        if let Some(e) = self.experiment.as_mut() {
+            e.periods += 1;
+        }
+        let switched =
+            self.mode != mode_before || (self.snap.law, self.snap.gains_index) != law_before;
+        if switched {
+            let jump = step_size(&self.last_torque, &torque_before);
+            // estop and faults cut the torque on purpose: not a bumpless switch.
+            if self.mode != Mode::Fault {
+                self.snap.switches += 1;
+                self.snap.last_switch_step_nm = jump;
+                if jump > self.snap.max_switch_step_nm {
+                    self.snap.max_switch_step_nm = jump;
+                }
+            }
+        }
+        record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
+        self.publish(&record, started_ns);
+        let csv = ctx.cycle.is_multiple_of(self.telemetry_every)
+            || self.mode == Mode::Stopping
+            || switched;
+        self.send(record, csv);
+        let state = self.mode.run_state();
+        if exit || (self.exiting && matches!(self.mode, Mode::Idle | Mode::Fault)) {
+            CycleOutcome::stop(state, None)
+        } else {
+            CycleOutcome::cont(state, None)
+        }
+    }
+
+    fn on_exit(&mut self, _exit: LoopExit) {
+        // Whatever ended the loop (a stop timeout, an immediate stop): nothing stays enabled.
+        if matches!(self.motion, Motion::Run { .. }) {
+            self.end_experiment(Outcome::Shutdown);
+        }
+        self.torque_off();
+        self.snap.mode = self.mode;
+        self.status.publish(self.snap);
+        // The experiment's end must reach the recorder (outside the timed loop: may wait).
+        for _ in 0..1000 {
+            match self.pending_end {
+                Some(end) if !self.recorder.push(ServiceRecord::End(end)) => {
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+                _ => break,
+            }
+        }
+        self.pending_end = None;
+    }
+}
+
+impl<D: Drive> ServiceWork<D> {
+    /// Torque on: the law on the mode's reference, scaled, written; criteria of a run.
+    fn active_period(
+        &mut self,
+        feedback: &dualv_drivers::JointFeedback,
+        sample: &CartesianSample,
+        scale: f64,
+        trajectory: bool,
+        record: &mut TelemetryRecord,
+    ) {
+        let cycle = record.cycle;
+        let reference = match ReferenceState::new(&self.step.kin, sample) {
+            Ok(r) => r,
+            Err(_) => {
+                self.enter_fault(ServiceFault::Safety(FaultReason::Reference), cycle);
+                return;
+            }
+        };
+        record.q_desired_rad = reference.q.into();
+        let output = match self.step.run(feedback, &reference) {
+            Ok(o) => o,
+            Err(reason) => {
+                self.enter_fault(ServiceFault::Safety(reason), cycle);
+                return;
+            }
+        };
+        let torque = output.torque_nm * scale;
+        if let Err(e) = self.drive.write(&torque.into()) {
+            self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), cycle);
+            return;
+        }
+        self.last_torque = torque;
+        self.snap.pose = output.pose.into();
+        self.snap.pose_valid = true;
+        record.pose = output.pose.into();
+        record.tau_nm = torque.into();
+        record.theta_hat = output.law.theta_hat.into();
+        if trajectory && let Some(e) = self.experiment.as_mut() {
+            e.all.add(&sample.pose, &output.pose, &torque);
+            if e.samples < e.window {
+                e.first.add(&sample.pose, &output.pose, &torque);
+            }
+            if e.samples >= e.total.saturating_sub(e.window) {
+                e.last.add(&sample.pose, &output.pose, &torque);
+            }
+            e.samples += 1;
+        }
+    }
+}
