@@ -328,7 +328,7 @@ impl CommandSide {
         };
         self.validator.check_gains(&gains, law).map_err(refused)?;
         let gains_index = cfg.gains.keys().position(|k| *k == gains).unwrap_or(0) as u8;
-        let (trajectory_path, (traj, file_text)) = match trajectory {
+        let (trajectory_path, (traj, file_cycles, file_text)) = match trajectory {
             Some(p) => {
                 let path = PathBuf::from(p);
                 let t = self
@@ -340,7 +340,7 @@ impl CommandSide {
             None => (None, self.validator.run_trajectory(None).map_err(refused)?),
         };
         let cycles = match cycles {
-            None => cfg.trajectory.cycles,
+            None => file_cycles,
             Some(n) if (1..=1_000_000).contains(&n) => n,
             Some(n) => return Err(refused(format!("--cycles must be in 1..=1000000, got {n}"))),
         };

@@ -127,19 +127,28 @@ impl Validator {
         })
     }
 
-    /// The trajectory of a `run`: the file's (checked) or the configuration's.
+    /// The trajectory of a `run` (the file's, checked, or the configuration's), its
+    /// `cycles`, and the file's text.
     pub fn run_trajectory(
         &self,
         file: Option<&Path>,
-    ) -> Result<(Trajectory, Option<String>), String> {
+    ) -> Result<(Trajectory, u32, Option<String>), String> {
         match file {
-            None => Ok((self.cfg.trajectory().map_err(|e| e.to_string())?, None)),
+            None => Ok((
+                self.cfg.trajectory().map_err(|e| e.to_string())?,
+                self.cfg.trajectory.cycles,
+                None,
+            )),
             Some(path) => {
                 let origin = path.display().to_string();
                 let text = std::fs::read_to_string(path)
                     .map_err(|e| format!("{origin}: cannot read the trajectory file: {e}"))?;
                 let cfg = self.check_trajectory_text(&text, &origin)?;
-                Ok((cfg.trajectory().map_err(|e| e.to_string())?, Some(text)))
+                Ok((
+                    cfg.trajectory().map_err(|e| e.to_string())?,
+                    cfg.trajectory.cycles,
+                    Some(text),
+                ))
             }
         }
     }

@@ -120,6 +120,9 @@ pub struct ServiceWork<D: Drive> {
     fault: Option<(ServiceFault, u64)>,
     experiment: Option<Experiment>,
     pending_end: Option<ExperimentEnd>,
+    /// How the experiment in progress will end once its stop (brake, ramp) is over: its
+    /// folder holds the stop too.
+    ending: Option<Outcome>,
     exiting: bool,
     commands: rtrb::Consumer<Envelope>,
     status: Writer<Snapshot>,
@@ -173,6 +176,7 @@ impl<D: Drive> ServiceWork<D> {
             fault: None,
             experiment: None,
             pending_end: None,
+            ending: None,
             exiting: false,
             commands,
             status,
@@ -200,6 +204,7 @@ impl<D: Drive> ServiceWork<D> {
     }
 
     fn end_experiment(&mut self, outcome: Outcome) {
+        self.ending = None;
         if let Some(e) = self.experiment.take() {
             self.pending_end = Some(ExperimentEnd {
                 experiment: e.id,
@@ -236,6 +241,10 @@ impl<D: Drive> ServiceWork<D> {
 
     /// Torque off and drives disabled without a fault (end of a ramp, immediate exit).
     fn torque_off(&mut self) {
+        if self.experiment.is_some() {
+            let outcome = self.ending.unwrap_or(Outcome::Shutdown);
+            self.end_experiment(outcome);
+        }
         let _ = self.drive.write(&[0.0; AXES]);
         let _ = self.drive.disable();
         self.last_torque = Joints::zeros();
@@ -287,13 +296,16 @@ impl<D: Drive> ServiceWork<D> {
                 self.mode = Mode::Stopping;
             }
             Mode::Moving | Mode::Running => {
-                if matches!(self.motion, Motion::Run { .. }) {
-                    self.end_experiment(Outcome::Shutdown);
+                if self.experiment.is_some() {
+                    self.ending = Some(Outcome::Shutdown);
                 }
                 self.begin_brake(t, AfterBrake::RampThenExit);
             }
             Mode::Stopping => match self.stopping {
                 Some(Stopping::Brake { brake, t0, .. }) => {
+                    if self.experiment.is_some() {
+                        self.ending = Some(Outcome::Shutdown);
+                    }
                     self.stopping = Some(Stopping::Brake {
                         brake,
                         t0,
@@ -352,8 +364,8 @@ impl<D: Drive> ServiceWork<D> {
                 Ack::Taken
             }
             Command::Hold | Command::Stop => {
-                if matches!(self.motion, Motion::Run { .. }) {
-                    self.end_experiment(Outcome::Stopped);
+                if self.experiment.is_some() {
+                    self.ending = Some(Outcome::Stopped);
                 }
                 self.begin_brake(t, AfterBrake::Hold);
                 Ack::Taken
@@ -487,6 +499,9 @@ impl<D: Drive> ServiceWork<D> {
                     self.hold = brake.to;
                     match then {
                         AfterBrake::Hold => {
+                            if let Some(outcome) = self.ending {
+                                self.end_experiment(outcome);
+                            }
                             self.stopping = None;
                             self.mode = Mode::Holding;
                             held(self.hold)
@@ -585,19 +600,25 @@ impl<D: Drive> ServiceWork<D> {
         self.status.publish(*s);
     }
 
+    /// The period's record to the recorder, then an experiment's end if one is waiting
+    /// (so the period that ended it is the last row of its telemetry).
     fn send(&mut self, record: TelemetryRecord, csv: bool) {
-        if let Some(end) = self.pending_end
-            && self.recorder.push(ServiceRecord::End(end))
-        {
-            self.pending_end = None;
-        }
-        let experiment = self.experiment.map_or(0, |e| e.id);
+        let experiment = self
+            .experiment
+            .map(|e| e.id)
+            .or(self.pending_end.map(|e| e.experiment))
+            .unwrap_or(0);
         if experiment != 0 || csv {
             self.recorder.push(ServiceRecord::Cycle {
                 record,
                 experiment,
                 csv,
             });
+        }
+        if let Some(end) = self.pending_end
+            && self.recorder.push(ServiceRecord::End(end))
+        {
+            self.pending_end = None;
         }
     }
 }
@@ -633,9 +654,6 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
 
         if ctx.stop_requests >= 2 {
             // A second signal: zero torque at once, and out.
-            if matches!(self.motion, Motion::Run { .. }) {
-                self.end_experiment(Outcome::Shutdown);
-            }
             self.torque_off();
             record.state = self.mode.run_state() as u8;
             self.publish(&record, started_ns);
@@ -740,9 +758,6 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
 
     fn on_exit(&mut self, _exit: LoopExit) {
         // Whatever ended the loop (a stop timeout, an immediate stop): nothing stays enabled.
-        if matches!(self.motion, Motion::Run { .. }) {
-            self.end_experiment(Outcome::Shutdown);
-        }
         self.torque_off();
         self.snap.mode = self.mode;
         self.status.publish(self.snap);

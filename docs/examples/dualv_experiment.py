@@ -1,0 +1,97 @@
+#!/usr/bin/env python3
+"""Drive one experiment on a running `dualvd serve`, with the standard library only.
+
+    python3 dualv_experiment.py [--socket /run/dualv/control.sock] [--law rise]
+        [--gains soft] [--cycles 1] [--trajectory FILE]
+
+Enables the drives if the service is Idle, starts a run, waits until the robot is back
+in Holding, prints the experiment's folder and its metrics, and exits 0 (2 if the daemon
+refused a command, 1 if there is no daemon). Protocol: docs/control-protocol.md.
+"""
+import argparse
+import json
+import os
+import socket
+import sys
+import time
+
+
+class Refused(Exception):
+    pass
+
+
+class Client:
+    def __init__(self, path):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.connect(path)
+        self.file = self.sock.makefile("rwb")
+
+    def call(self, cmd, **fields):
+        request = {"v": 1, "cmd": cmd}
+        request.update({k: v for k, v in fields.items() if v is not None})
+        self.file.write(json.dumps(request).encode() + b"\n")
+        self.file.flush()
+        line = self.file.readline()
+        if not line:
+            raise ConnectionError("the daemon closed the connection")
+        reply = json.loads(line)
+        if not reply["ok"]:
+            raise Refused("%s %s: %s" % (cmd, reply["error"], reply["message"]))
+        return reply
+
+    def status(self):
+        return self.call("status")["status"]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--socket", default="/run/dualv/control.sock")
+    ap.add_argument("--law")
+    ap.add_argument("--gains")
+    ap.add_argument("--cycles", type=int)
+    ap.add_argument("--trajectory")
+    ap.add_argument("--timeout", type=float, default=600.0)
+    args = ap.parse_args()
+    try:
+        client = Client(args.socket)
+    except OSError as e:
+        print("no daemon on %s: %s" % (args.socket, e), file=sys.stderr)
+        return 1
+    try:
+        if client.status()["state"] == "idle":
+            client.call("enable")
+        trajectory = os.path.abspath(args.trajectory) if args.trajectory else None
+        run = client.call("run", law=args.law, gains=args.gains,
+                          cycles=args.cycles, trajectory=trajectory)
+        print("experiment %s started (%.1f s), folder %s"
+              % (run["experiment"], run["duration_s"], run["path"]))
+        deadline = time.monotonic() + args.timeout
+        while True:
+            s = client.status()
+            if s["state"] == "holding" and s["experiment"] is None:
+                break
+            if s["state"] == "fault":
+                print("FAULT: %s" % s["fault"]["reason"], file=sys.stderr)
+                return 2
+            if time.monotonic() > deadline:
+                client.call("stop")
+                print("timed out: stopped", file=sys.stderr)
+                return 2
+            time.sleep(0.2)
+        metrics_path = os.path.join(run["path"], "metrics.json")
+        for _ in range(100):  # the recorder writes metrics.json right after the end
+            if os.path.exists(metrics_path):
+                break
+            time.sleep(0.1)
+        with open(metrics_path) as f:
+            m = json.load(f)
+        print("%s: %s, RMS_exy %.4f mm, RMS_etheta %.4f deg, E %.1f N.m"
+              % (m["name"], m["outcome"], m["rms_exy_mm"], m["rms_etheta_deg"], m["energy_nm"]))
+        return 0
+    except Refused as e:
+        print("refused: %s" % e, file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
