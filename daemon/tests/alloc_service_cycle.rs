@@ -1,0 +1,223 @@
+//! The service's control cycle allocates nothing, commands included: `ServiceWork` on the
+//! loopback drive under the real periodic loop, with a counting global allocator, while
+//! the command side (on this test's thread) queues enable, move-to, runs with a law
+//! switch and a trajectory file, stop, disable, estop, fault-reset, and a controlled
+//! shutdown ends the loop in the middle of a run. Taking each command from the queue,
+//! switching mode, publishing the status and sending the records all happen on the
+//! counted thread.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use dualv_config::Config;
+use dualv_drivers::{LoopbackDrive, Plant};
+use dualvd::rt::{
+    self, CycleContext, CycleOutcome, CycleWork, LoopExit, RtMode, RtThreadInfo, StopRequests,
+    Telemetry,
+};
+use dualvd::service::experiments::{RollingLimits, spawn_recorder};
+use dualvd::service::plan::Mode;
+use dualvd::service::protocol::Request;
+use dualvd::service::work::ServiceWork;
+use dualvd::service::{ServeOptions, prepare};
+use dualvd::setup::{self, Scenario};
+
+static COUNTED: AtomicU64 = AtomicU64::new(0);
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+struct CountingAlloc;
+
+// SAFETY: forwards every call to the system allocator; counting touches an atomic and a
+// const-initialised thread-local only.
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.try_with(Cell::get).unwrap_or(false) {
+            COUNTED.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+struct Counted {
+    inner: ServiceWork<LoopbackDrive>,
+    cycles: u64,
+    counter_works: bool,
+}
+
+impl CycleWork for Counted {
+    type Record = ();
+    fn on_start(&mut self, info: &RtThreadInfo) {
+        self.inner.on_start(info);
+        COUNTING.with(|c| c.set(true));
+        let before = COUNTED.load(Ordering::Relaxed);
+        drop(std::hint::black_box(vec![1u8; 64]));
+        self.counter_works = COUNTED.load(Ordering::Relaxed) >= before + 2;
+        COUNTED.store(0, Ordering::Relaxed);
+    }
+    fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<()> {
+        self.cycles += 1;
+        self.inner.cycle(ctx)
+    }
+    fn on_exit(&mut self, exit: LoopExit) {
+        COUNTING.with(|c| c.set(false));
+        self.inner.on_exit(exit);
+    }
+}
+
+#[test]
+fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
+    let cfg = Config::embedded_default();
+    let dir = std::env::temp_dir().join(format!("dualv-alloc-serve-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let opts = ServeOptions {
+        law: None,
+        gains: None,
+        scenario: Scenario::Payload,
+        socket: dir.join("unused.sock"),
+        state_dir: dir.join("state"),
+        no_rt: true,
+        mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
+        rolling: RollingLimits::default(),
+    };
+    let kin = setup::kinematics(&cfg).expect("kinematics");
+    let params = setup::plant_params(&cfg, opts.scenario);
+    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
+    let plant = Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).expect("plant");
+    let mut prepared = prepare(
+        &cfg,
+        dualv_config::EMBEDDED_TOML,
+        &opts,
+        LoopbackDrive::new(plant),
+        "payload",
+        "simulated (loopback drive)",
+        truth,
+    )
+    .expect("prepared");
+    prepared.rt.thread.mode = RtMode::BestEffort;
+    let recorder = spawn_recorder(
+        &opts.state_dir,
+        prepared.registry,
+        prepared.recorder_rx,
+        opts.rolling,
+    )
+    .expect("recorder");
+    let side = prepared.side;
+    let stop = StopRequests::new();
+    let work = Counted {
+        inner: prepared.work,
+        cycles: 0,
+        counter_works: false,
+    };
+    let run =
+        rt::start_periodic(&prepared.rt, work, Telemetry::none(), stop.clone()).expect("loop");
+
+    let traj = dir.join("short.toml");
+    std::fs::write(
+        &traj,
+        "[trajectory]\nmove_duration_s = 0.4\ncycles = 1\nsequence = [\"O\", \"A\", \"O\"]\n[trajectory.waypoints]\nO = [0.0, 0.0, 0.0]\nA = [0.01, 0.02, 5.0]\n",
+    )
+    .expect("trajectory");
+    let wait = |mode: Mode| {
+        let t0 = Instant::now();
+        while side.snapshot().mode != mode {
+            assert!(t0.elapsed() < Duration::from_secs(120), "never {mode:?}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let ok = |r: Request| {
+        side.handle(&r)
+            .unwrap_or_else(|e| panic!("{r:?} refused: {e:?}"))
+    };
+    let run_with = |law: &str| Request::Run {
+        law: Some(law.into()),
+        gains: None,
+        cycles: None,
+        trajectory: Some(traj.display().to_string()),
+    };
+    let mut submitted = 0u64;
+    ok(Request::Enable);
+    submitted += 1;
+    wait(Mode::Holding);
+    ok(Request::MoveTo {
+        x_m: 0.0,
+        y_m: 0.0,
+        theta_deg: 0.0,
+        duration_s: Some(0.3),
+    });
+    submitted += 1;
+    wait(Mode::Holding);
+    ok(run_with("rise"));
+    submitted += 1;
+    wait(Mode::Holding);
+    // Another law: a controller switch on the control thread; stopped halfway.
+    ok(run_with("rise-adaptive-torque"));
+    submitted += 1;
+    std::thread::sleep(Duration::from_millis(300));
+    ok(Request::Stop);
+    submitted += 1;
+    wait(Mode::Holding);
+    ok(Request::Disable);
+    submitted += 1;
+    wait(Mode::Idle);
+    ok(Request::Enable);
+    ok(Request::Estop);
+    ok(Request::FaultReset);
+    ok(Request::Enable);
+    submitted += 4;
+    wait(Mode::Holding);
+    ok(run_with("rise-adaptive-torque"));
+    submitted += 1;
+    std::thread::sleep(Duration::from_millis(200));
+    let snapshot = side.snapshot();
+    stop.request();
+    let output = run.wait().expect("loop ends");
+    let report = recorder.stop();
+    let work = output.work;
+    assert!(
+        work.counter_works,
+        "the counter sees the control thread's allocations"
+    );
+    assert!(work.cycles >= 10_000, "{} cycles", work.cycles);
+    assert_eq!(snapshot.last_seq, submitted, "every command was taken");
+    assert_eq!(work.inner.mode(), Mode::Idle, "a controlled stop to Idle");
+    assert_eq!(
+        COUNTED.load(Ordering::Relaxed),
+        0,
+        "allocations on the control thread during {} cycles",
+        work.cycles
+    );
+    assert!(report.errors.is_empty(), "{:?}", report.errors);
+    assert!(report.experiments_finished >= 3, "{report:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
