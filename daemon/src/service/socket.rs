@@ -155,6 +155,7 @@ impl CommandSide {
                 "count": s.switches,
                 "last_torque_step_nm": s.last_switch_step_nm,
                 "max_torque_step_nm": s.max_switch_step_nm,
+                "max_holding_step_nm": s.max_hold_step_nm,
             },
             "last_command": {"seq": s.last_seq, "cycle": s.last_ack_cycle},
             "plant": self.plant,

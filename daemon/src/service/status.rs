@@ -50,6 +50,9 @@ pub struct Snapshot {
     pub switches: u64,
     pub last_switch_step_nm: f64,
     pub max_switch_step_nm: f64,
+    /// For comparison: the largest period-to-period torque step while Holding without a
+    /// switch (encoder quantisation and noise through the feedback).
+    pub max_hold_step_nm: f64,
     /// A SIGTERM/SIGINT is being handled (controlled stop, then exit).
     pub shutting_down: bool,
 }

@@ -741,6 +741,11 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
                     self.snap.max_switch_step_nm = jump;
                 }
             }
+        } else if self.mode == Mode::Holding {
+            let jump = step_size(&self.last_torque, &torque_before);
+            if jump > self.snap.max_hold_step_nm {
+                self.snap.max_hold_step_nm = jump;
+            }
         }
         record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
         self.publish(&record, started_ns);
