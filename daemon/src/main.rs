@@ -192,6 +192,15 @@ enum Command {
         #[command(subcommand)]
         command: CtlCmd,
     },
+    /// Recorded experiments (serve's STATE_DIR/runs/*) and simulated runs (simulate's
+    /// output folders) side by side: OUT/report.md and OUT/report.json.
+    Report {
+        #[arg(long)]
+        out: PathBuf,
+        /// Folders holding a metrics.json.
+        #[arg(required = true)]
+        folders: Vec<PathBuf>,
+    },
     /// Every law in both scenarios under every gain set: the paper's Tables I–II, all
     /// laws, the estimates and the figures, in OUT/report.md (simulated plant).
     Compare {
@@ -355,6 +364,8 @@ fn main() -> ExitCode {
             keep_telemetry,
             out,
         } => compare(duration, config, jobs, keep_telemetry, out),
+        Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
+            .map(|p| println!("wrote {}", p.display())),
         Command::Run { .. }
         | Command::CheckConfig { .. }
         | Command::Emulate { .. }

@@ -14,6 +14,7 @@ pub mod ctl;
 pub mod experiments;
 pub mod plan;
 pub mod protocol;
+pub mod report;
 pub mod socket;
 pub mod status;
 pub mod triple;

@@ -551,6 +551,7 @@ impl<D: Drive> ServiceWork<D> {
     /// Torque off: FK and the checks for the status; a failed check faults (from Idle).
     fn idle_period(&mut self, q: &Joints, cycle: u64, record: &mut TelemetryRecord) {
         let limits = self.step.limits;
+        self.snap.pose_valid = false;
         let checked = limits.check_feedback(q).and_then(|()| {
             let fk = self
                 .step
@@ -561,9 +562,6 @@ impl<D: Drive> ServiceWork<D> {
             self.snap.pose_valid = true;
             limits.check_pose(&fk.pose, fk.consistency_residual_m)
         });
-        if checked.is_err() {
-            self.snap.pose_valid = self.snap.pose_valid && q.iter().all(|v| v.is_finite());
-        }
         record.pose = self.snap.pose;
         let write = self.drive.write(&[0.0; AXES]);
         if self.mode == Mode::Idle {
