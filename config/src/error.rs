@@ -49,19 +49,21 @@ pub struct ConfigError {
 }
 
 impl ConfigError {
+    /// An error without key or location. The message is passed through
+    /// [`shorten_segments`]: a value echoed from the file is never repeated in full.
     pub(crate) fn new(origin: &str, kind: ErrorKind, message: impl Into<String>) -> Self {
         Self {
-            origin: origin.to_owned(),
+            origin: echo(origin),
             key: None,
             location: None,
             kind,
             suggestion: None,
-            message: message.into(),
+            message: shorten_segments(&message.into()),
         }
     }
 
     pub(crate) fn with_key(mut self, key: impl Into<String>) -> Self {
-        self.key = Some(key.into());
+        self.key = Some(echo(&key.into()));
         self
     }
 
@@ -137,6 +139,66 @@ impl<'a> IntoIterator for &'a ConfigErrors {
     type IntoIter = std::slice::Iter<'a, ConfigError>;
     fn into_iter(self) -> Self::IntoIter {
         self.errors.iter()
+    }
+}
+
+/// Longest echoed value (characters) an error message repeats in full.
+pub const MAX_ECHO_CHARS: usize = 64;
+
+/// `text` if it is short, else its start and how long it was: errors never repeat a
+/// huge value (a 50 MB string) back to the terminal.
+pub(crate) fn echo(text: &str) -> String {
+    let count = text.chars().count();
+    if count <= MAX_ECHO_CHARS {
+        return text.to_owned();
+    }
+    let head: String = text.chars().take(MAX_ECHO_CHARS - 16).collect();
+    format!("{head}… ({count} characters in all)")
+}
+
+/// Longest run of a message between quotes (or outside them) kept as it is; longer runs
+/// are values echoed from the file (serde's "invalid type: string \"…\"") and are cut by
+/// [`echo`]. Every message this crate writes itself has shorter runs.
+const MAX_SEGMENT_CHARS: usize = 400;
+
+/// Cut every over-long segment of `message` (split at `"` and `` ` ``).
+pub(crate) fn shorten_segments(message: &str) -> String {
+    if message.len() <= MAX_SEGMENT_CHARS {
+        return message.to_owned();
+    }
+    let mut out = String::with_capacity(MAX_SEGMENT_CHARS);
+    let mut rest = message;
+    loop {
+        let cut = rest.find(['"', '`']);
+        let (segment, tail) = match cut {
+            Some(i) => (&rest[..i], Some(&rest[i..])),
+            None => (rest, None),
+        };
+        if segment.chars().count() > MAX_SEGMENT_CHARS {
+            out.push_str(&echo(segment));
+        } else {
+            out.push_str(segment);
+        }
+        match tail {
+            Some(tail) => {
+                let quote = tail.chars().next().map_or(1, char::len_utf8);
+                out.push_str(&tail[..quote]);
+                rest = &tail[quote..];
+            }
+            None => break,
+        }
+    }
+    out
+}
+
+/// A number for a message: the shortest exact form for ordinary magnitudes, scientific
+/// notation for huge and tiny ones (`1e308`, not 309 digits).
+pub fn compact_number(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || !v.is_finite() || (1e-4..1e9).contains(&a) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
     }
 }
 

@@ -35,8 +35,12 @@ mod source;
 use std::path::Path;
 
 pub use convert::{SafetyLimits, waypoint_pose};
-pub use error::{ConfigError, ConfigErrors, ErrorKind};
-pub use ranges::{PDO_MAX_BYTES, PDO_MAX_COUNT};
+pub use error::{ConfigError, ConfigErrors, ErrorKind, MAX_ECHO_CHARS, compact_number};
+pub use parse::{MAX_FILE_BYTES, MAX_REPORTED_ERRORS};
+pub use ranges::{
+    DEFAULT_MASTER_NODE_ID, MAX_CYCLE_S, MAX_GAIN_SETS, MAX_SEQUENCE_ENTRIES, MAX_WAYPOINTS,
+    PDO_MAX_BYTES, PDO_MAX_COUNT,
+};
 pub use schema::{
     CanSection, Config, ControlSection, GainSet, GeometrySection, LimitsSection, ModelSection,
     OverrunPolicy, PdoObject, PlantSection, RealtimeSection, RobotSection, TrajectorySection,
@@ -44,7 +48,7 @@ pub use schema::{
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,
 };
-pub use source::Location;
+pub use source::{LineIndex, Location};
 
 /// The shipped default configuration (`config/dual-v.toml`).
 pub const EMBEDDED_TOML: &str = include_str!("../dual-v.toml");
@@ -80,11 +84,27 @@ impl Config {
     /// [`Config::load`], also returning what the semantic validation measured.
     pub fn load_with_report(path: &Path) -> Result<(Config, SemanticReport), ConfigErrors> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            ConfigErrors::from(ConfigError::new(
-                &origin,
-                ErrorKind::Io,
-                format!("cannot read the configuration file: {e}"),
+        let io_error =
+            |message: String| ConfigErrors::from(ConfigError::new(&origin, ErrorKind::Io, message));
+        // Never read more than the size limit (plus one byte, to know it was passed).
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| {
+                std::io::Read::read_to_end(
+                    &mut std::io::Read::take(f, MAX_FILE_BYTES as u64 + 1),
+                    &mut bytes,
+                )
+            })
+            .map_err(|e| io_error(format!("cannot read the configuration file: {e}")))?;
+        if bytes.len() > MAX_FILE_BYTES {
+            return Err(io_error(format!(
+                "the file has more than {MAX_FILE_BYTES} bytes (1 MiB), the largest configuration allowed"
+            )));
+        }
+        let text = String::from_utf8(bytes).map_err(|e| {
+            io_error(format!(
+                "cannot read the configuration file: not UTF-8 text (invalid byte at offset {})",
+                e.utf8_error().valid_up_to()
             ))
         })?;
         Self::from_str_with_report(&text, &origin)

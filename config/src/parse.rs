@@ -14,9 +14,9 @@ use serde::Deserialize;
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
-use crate::error::{ConfigError, ConfigErrors, ErrorKind, closest};
+use crate::error::{ConfigError, ConfigErrors, ErrorKind, closest, echo};
 use crate::schema::Config;
-use crate::source::{Location, Segment, SourceMap, locate, render_path};
+use crate::source::{LineIndex, Segment, SourceMap, join_key, locate, render_path};
 use crate::{CAN_EXAMPLE_TOML, EMBEDDED_TOML};
 
 /// The trees of the shipped defaults, the source of repairs.
@@ -31,25 +31,39 @@ static CAN_TREE: LazyLock<Option<DeTable<'static>>> = LazyLock::new(|| {
 /// How many repairs one file may need before we give up.
 const MAX_REPAIRS: usize = 200;
 
+/// Largest configuration file (bytes): a full file with every limit used is far smaller.
+pub const MAX_FILE_BYTES: usize = 1 << 20;
+
+/// At most this many errors are listed; the rest are counted in one last error.
+pub const MAX_REPORTED_ERRORS: usize = 100;
+
 /// Parse and range-check; no trajectory or stability checks.
 pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
+    if text.len() > MAX_FILE_BYTES {
+        let index = LineIndex::new(text);
+        return Err(ConfigErrors::from(
+            ConfigError::new(
+                origin,
+                ErrorKind::Invalid,
+                format!(
+                    "the file has {} bytes: a configuration is at most {MAX_FILE_BYTES} bytes (1 MiB); the limit is passed here",
+                    text.len()
+                ),
+            )
+            .at(Some(index.locate(MAX_FILE_BYTES))),
+        ));
+    }
+    let index = LineIndex::new(text);
     let (root, syntax) = DeTable::parse_recoverable(text);
     if !syntax.is_empty() {
-        return Err(ConfigErrors {
-            errors: syntax
-                .iter()
-                .map(|e| {
-                    ConfigError::new(
-                        origin,
-                        ErrorKind::Syntax,
-                        format!("TOML syntax error: {}", e.message()),
-                    )
-                    .at(e.span().map(|s| Location::of_offset(text, s.start)))
-                })
-                .collect(),
-        });
+        let mut errors: Vec<ConfigError> = syntax
+            .iter()
+            .map(|e| syntax_error(e, text, &index, root.get_ref(), origin))
+            .collect();
+        limit_errors(&mut errors);
+        return Err(ConfigErrors { errors });
     }
-    let source = SourceMap::new(origin, text, root.get_ref());
+    let source = SourceMap::new(origin, &index, root.get_ref());
     let mut tree = root;
     let mut errors: Vec<ConfigError> = Vec::new();
     // Paths whose values came from the defaults: their spans belong to another text.
@@ -57,10 +71,12 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
     let mut reported: BTreeSet<String> = BTreeSet::new();
 
     let mut config = None;
+    let mut repairs_exhausted = true;
     for _ in 0..MAX_REPAIRS {
         match Config::deserialize(toml::de::Deserializer::from(tree.clone())) {
             Ok(cfg) => {
                 config = Some(cfg);
+                repairs_exhausted = false;
                 break;
             }
             Err(e) => {
@@ -72,14 +88,16 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
                     &issue,
                     &path,
                     &span,
-                    text,
+                    &index,
                     &source,
                     &mut errors,
                     &mut reported,
                 ) else {
+                    repairs_exhausted = false;
                     break;
                 };
                 if !apply(tree.get_mut(), &repair) {
+                    repairs_exhausted = false;
                     break;
                 }
                 if let Repair::Set(p) = &repair {
@@ -88,7 +106,21 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
             }
         }
     }
+    if config.is_none() && repairs_exhausted {
+        let at = errors.last().and_then(|e| e.location);
+        errors.push(
+            ConfigError::new(
+                origin,
+                ErrorKind::Invalid,
+                format!(
+                    "stopped after {MAX_REPAIRS} structural errors: more may follow; fix these first"
+                ),
+            )
+            .at(at),
+        );
+    }
     let Some(mut config) = config else {
+        limit_errors(&mut errors);
         if errors.is_empty() {
             errors.push(ConfigError::new(
                 origin,
@@ -112,8 +144,194 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<Config, ConfigErrors> {
         Ok(config)
     } else {
         sort_errors(&mut errors);
+        limit_errors(&mut errors);
         Err(ConfigErrors { errors })
     }
+}
+
+/// Keep the first [`MAX_REPORTED_ERRORS`] errors and count the others in one more.
+pub(crate) fn limit_errors(errors: &mut Vec<ConfigError>) {
+    if errors.len() <= MAX_REPORTED_ERRORS {
+        return;
+    }
+    let omitted = errors.len() - MAX_REPORTED_ERRORS;
+    let first = errors[MAX_REPORTED_ERRORS].clone();
+    errors.truncate(MAX_REPORTED_ERRORS);
+    let mut more = ConfigError::new(
+        &first.origin,
+        first.kind,
+        format!("… and {omitted} more error(s) not listed (the first {MAX_REPORTED_ERRORS} are)"),
+    )
+    .at(first.location);
+    more.key = first.key;
+    errors.push(more);
+}
+
+/// A TOML syntax error, with the key it concerns when the text shows it: a duplicate
+/// key or table names the dotted key and where it was first defined, and a key with
+/// nothing after `=` says that its value is missing.
+fn syntax_error(
+    e: &toml::de::Error,
+    text: &str,
+    index: &LineIndex,
+    root: &DeTable<'_>,
+    origin: &str,
+) -> ConfigError {
+    let span = e.span();
+    let location = span.as_ref().map(|s| index.locate(s.start));
+    let raw = e.message().trim_end();
+    let error = |message: String, key: Option<String>| {
+        let error = ConfigError::new(origin, ErrorKind::Syntax, message).at(location);
+        match key {
+            Some(k) => error.with_key(k),
+            None => error,
+        }
+    };
+    let Some(span) = span else {
+        return error(format!("TOML syntax error: {raw}"), None);
+    };
+    let line = location.map_or(0, |l| l.line);
+    let line_text = index.line_text(line);
+    if raw.starts_with("duplicate key") {
+        let written = text.get(span.clone()).unwrap_or("").trim();
+        let name = written.trim_matches(['"', '\'']);
+        let header = line_text.trim_start().starts_with('[');
+        let (key, first) = if header {
+            // The recovered tree keeps the duplicate's span: find the first header in
+            // the text.
+            let table = header_at(index, line);
+            let first = table
+                .as_ref()
+                .and_then(|t| (1..line).find(|l| header_at(index, *l).as_ref() == Some(t)));
+            (table, first)
+        } else {
+            match first_definition(root, name, span.start, index) {
+                Some((key, at)) => (Some(key), Some(at.line)),
+                None => (
+                    Some(join_key(
+                        &enclosing_table(index, line).unwrap_or_default(),
+                        name,
+                    )),
+                    None,
+                ),
+            }
+        };
+        let shown = key.clone().unwrap_or_else(|| name.to_owned());
+        let what = if header {
+            format!("duplicate table `[{shown}]`")
+        } else {
+            format!("duplicate key `{shown}`")
+        };
+        let before = first.map_or_else(String::new, |line| {
+            format!(": already defined at line {line}")
+        });
+        return error(
+            format!("TOML syntax error: {what}{before} (a key or table may be defined only once)"),
+            key,
+        );
+    }
+    // `key =` with nothing (or only a comment) after it.
+    let after = text.get(span.start..).unwrap_or("");
+    let rest_of_line = after.split('\n').next().unwrap_or("").trim();
+    let key = line_key(index, line);
+    if let Some(key) = &key
+        && (rest_of_line.is_empty() || rest_of_line.starts_with('#'))
+        && line_text.contains('=')
+        && line_text.find('=').is_some_and(|eq| {
+            let col = location.map_or(0, |l| l.column);
+            line_text[..eq].chars().count() < col
+        })
+    {
+        return error(
+            format!(
+                "missing value for key `{key}`: nothing follows `=` (write a number, a quoted string, true/false or an array)"
+            ),
+            Some(key.clone()),
+        );
+    }
+    match key {
+        Some(key) => error(format!("TOML syntax error in `{key}`: {raw}"), Some(key)),
+        None => error(format!("TOML syntax error: {raw}"), None),
+    }
+}
+
+/// The dotted path and location of the key called `name` defined last before `offset`
+/// (the first definition of a duplicated key).
+fn first_definition(
+    root: &DeTable<'_>,
+    name: &str,
+    offset: usize,
+    index: &LineIndex,
+) -> Option<(String, crate::source::Location)> {
+    fn visit(
+        table: &DeTable<'_>,
+        prefix: &str,
+        name: &str,
+        offset: usize,
+        best: &mut Option<(usize, String)>,
+    ) {
+        for (key, value) in table.iter() {
+            let path = join_key(prefix, key.get_ref());
+            let start = key.span().start;
+            if key.get_ref() == name
+                && start < offset
+                && best.as_ref().is_none_or(|(b, _)| start >= *b)
+            {
+                *best = Some((start, path.clone()));
+            }
+            if let DeValue::Table(t) = value.get_ref() {
+                visit(t, &path, name, offset, best);
+            }
+        }
+    }
+    let mut best = None;
+    visit(root, "", name, offset, &mut best);
+    best.map(|(start, path)| (path, index.locate(start)))
+}
+
+/// The header `[a.b]` (or `[[a.b]]`) in force at 1-based `line`, read from the text.
+fn enclosing_table(index: &LineIndex, line: usize) -> Option<String> {
+    (1..line.min(index.lines() + 1))
+        .rev()
+        .find_map(|l| header_at(index, l))
+}
+
+/// The dotted path of the table header on 1-based `line`, if that line is one.
+fn header_at(index: &LineIndex, line: usize) -> Option<String> {
+    let t = index.line_text(line).trim();
+    let t = t.split('#').next().unwrap_or("").trim();
+    let inner = t.strip_prefix('[')?.strip_suffix(']')?;
+    let inner = inner.trim_start_matches('[').trim_end_matches(']').trim();
+    let plain = !inner.is_empty()
+        && inner
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.' | ' ' | '"' | '\''));
+    plain.then(|| {
+        inner
+            .split('.')
+            .map(|k| k.trim().trim_matches(['"', '\'']))
+            .fold(String::new(), |acc, k| join_key(&acc, k))
+    })
+}
+
+/// The dotted key written at the start of 1-based `line` (`key = …`), with its table.
+fn line_key(index: &LineIndex, line: usize) -> Option<String> {
+    let text = index.line_text(line);
+    let (left, _) = text.split_once('=')?;
+    let left = left.trim();
+    let plain = !left.is_empty()
+        && left
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.' | ' ' | '"' | '\''));
+    if !plain {
+        return None;
+    }
+    let table = enclosing_table(index, line).unwrap_or_default();
+    Some(
+        left.split('.')
+            .map(|k| k.trim().trim_matches(['"', '\'']))
+            .fold(table, |acc, k| join_key(&acc, k)),
+    )
 }
 
 /// Order errors as they appear in the file; unlocated ones keep their order, last.
@@ -194,13 +412,13 @@ fn record(
     issue: &Issue,
     path: &[Segment],
     span: &Range<usize>,
-    text: &str,
+    index: &LineIndex,
     source: &SourceMap,
     errors: &mut Vec<ConfigError>,
     reported: &mut BTreeSet<String>,
 ) -> Option<Repair> {
     let origin = source.origin();
-    let here = (!span.is_empty() || span.start > 0).then(|| Location::of_offset(text, span.start));
+    let here = (!span.is_empty() || span.start > 0).then(|| index.locate(span.start));
     match issue {
         Issue::UnknownField { name, expected } => {
             let key = render_path(path);
@@ -259,7 +477,8 @@ fn record(
             let key = render_path(path);
             let suggestion = closest(name, expected.iter().map(String::as_str));
             let mut message = format!(
-                "`{key}` = \"{name}\" is not a valid name; allowed: {}",
+                "`{key}` = \"{}\" is not a valid name; allowed: {}",
+                echo(name),
                 expected.join(", ")
             );
             if let Some(s) = &suggestion {
@@ -280,9 +499,13 @@ fn record(
             let whole = key_part(path);
             reported.insert(render_path(&whole));
             errors.push(
-                ConfigError::new(origin, ErrorKind::WrongType, format!("`{key}`: {message}"))
-                    .with_key(key)
-                    .at(here),
+                ConfigError::new(
+                    origin,
+                    ErrorKind::WrongType,
+                    wrong_type_message(&key, message),
+                )
+                .with_key(key)
+                .at(here),
             );
             default_value(&whole).map(|_| Repair::Set(whole))
         }
@@ -306,6 +529,20 @@ fn record(
             None
         }
     }
+}
+
+/// serde's wrong-type message, with an array's length put in words.
+fn wrong_type_message(key: &str, message: &str) -> String {
+    // From `schema::exact`: "invalid length 7, expected exactly 4 elements".
+    if let Some(rest) = message.strip_prefix("invalid length ")
+        && let Some((found, expected)) = rest.split_once(", expected ")
+    {
+        return format!(
+            "`{key}` has {found} element{}: allowed length {expected} (longer arrays are refused, not truncated)",
+            if found == "1" { "" } else { "s" }
+        );
+    }
+    format!("`{key}`: {message}")
 }
 
 /// The shipped default for a key path: gain sets of any name take `gains.soft`, waypoints

@@ -6,7 +6,7 @@ use std::collections::BTreeSet;
 
 use dualv_controller::LawKind;
 
-use crate::error::{ConfigError, ErrorKind, closest};
+use crate::error::{ConfigError, ErrorKind, closest, echo};
 use crate::schema::{CanSection, Config, PdoObject};
 use crate::source::{SourceMap, join_key};
 
@@ -19,13 +19,24 @@ pub(crate) enum Bound {
 
 use Bound::{Excl, Incl};
 
+/// Most waypoints a file may define (`[trajectory.waypoints]`).
+pub const MAX_WAYPOINTS: usize = 1000;
+/// Most entries of `trajectory.sequence` (one cycle of at most 1000 moves).
+pub const MAX_SEQUENCE_ENTRIES: usize = 1001;
+/// Longest cycle (s): the semantic check samples one cycle every millisecond.
+pub const MAX_CYCLE_S: f64 = 600.0;
+/// Most gain sets (`[gains.NAME]`): each one's stability is analysed at load.
+pub const MAX_GAIN_SETS: usize = 32;
+/// The CAN master's own node id unless `can.master_node_id` says otherwise.
+pub const DEFAULT_MASTER_NODE_ID: u8 = 127;
+
 /// Largest classic-CAN PDO payload (bytes).
 pub const PDO_MAX_BYTES: usize = 8;
 /// CiA 301 default number of PDOs per direction.
 pub const PDO_MAX_COUNT: usize = 4;
 
-fn number(v: f64) -> String {
-    format!("{v}")
+pub(crate) fn number(v: f64) -> String {
+    crate::error::compact_number(v)
 }
 
 pub(crate) struct Checker<'a> {
@@ -120,7 +131,8 @@ impl<'a> Checker<'a> {
         let names: Vec<&str> = available.clone().into_iter().collect();
         let suggestion = closest(value, available);
         let mut message = format!(
-            "`{key}` = \"{value}\" is not a known {what}; available: {}",
+            "`{key}` = \"{}\" is not a known {what}; available: {}",
+            echo(value),
             if names.is_empty() {
                 "(none)".to_owned()
             } else {
@@ -161,7 +173,7 @@ impl Config {
                 "robot.name",
                 format!(
                     "`robot.name` = \"{}\" must be 1 to 64 characters, not blank",
-                    self.robot.name
+                    echo(&self.robot.name)
                 ),
             );
         }
@@ -204,10 +216,20 @@ impl Config {
             "control law",
             LawKind::ALL.iter().map(|l| l.name()),
         );
+        let too_many_sets = self.gains.len() > MAX_GAIN_SETS;
         if self.gains.is_empty() {
             c.invalid(
                 "gains",
                 "`[gains]` must define at least one gain set, e.g. `[gains.soft]`".to_owned(),
+            );
+        } else if too_many_sets {
+            c.push(
+                ErrorKind::OutOfRange,
+                "gains",
+                format!(
+                    "`[gains]` defines {} gain sets: allowed at most {MAX_GAIN_SETS}",
+                    self.gains.len()
+                ),
             );
         } else {
             c.name(
@@ -528,6 +550,43 @@ impl Config {
             "s",
         );
         c.int("trajectory.cycles", t.cycles.into(), 1, 1_000_000, "cycles");
+        let too_long = t.sequence.len() > MAX_SEQUENCE_ENTRIES;
+        let too_many_waypoints = t.waypoints.len() > MAX_WAYPOINTS;
+        if too_long {
+            c.push(
+                ErrorKind::OutOfRange,
+                "trajectory.sequence",
+                format!(
+                    "`trajectory.sequence` has {} entries: allowed at most {MAX_SEQUENCE_ENTRIES} ({} moves per cycle)",
+                    t.sequence.len(),
+                    MAX_SEQUENCE_ENTRIES - 1
+                ),
+            );
+        }
+        if too_many_waypoints {
+            c.push(
+                ErrorKind::OutOfRange,
+                "trajectory.waypoints",
+                format!(
+                    "`[trajectory.waypoints]` has {} waypoints: allowed at most {MAX_WAYPOINTS}",
+                    t.waypoints.len()
+                ),
+            );
+        }
+        let cycle_s = t.sequence.len().saturating_sub(1) as f64 * t.move_duration_s;
+        if !too_long && t.move_duration_s.is_finite() && cycle_s > MAX_CYCLE_S {
+            c.push(
+                ErrorKind::OutOfRange,
+                "trajectory.sequence",
+                format!(
+                    "one cycle of `trajectory.sequence` lasts {} moves × {} s = {} s: allowed at most {} s (the check samples a whole cycle every millisecond)",
+                    t.sequence.len() - 1,
+                    number(t.move_duration_s),
+                    number(cycle_s),
+                    number(MAX_CYCLE_S)
+                ),
+            );
+        }
         if t.sequence.len() < 2 {
             c.invalid(
                 "trajectory.sequence",
@@ -538,7 +597,12 @@ impl Config {
                 ),
             );
         }
-        for (i, name) in t.sequence.iter().enumerate() {
+        let names_checked = if too_long || too_many_waypoints {
+            0
+        } else {
+            t.sequence.len()
+        };
+        for (i, name) in t.sequence.iter().take(names_checked).enumerate() {
             c.name(
                 &format!("trajectory.sequence[{i}]"),
                 name,
@@ -546,7 +610,12 @@ impl Config {
                 t.waypoints.keys().map(String::as_str),
             );
         }
-        for (name, point) in &t.waypoints {
+        let waypoints_checked = if too_many_waypoints {
+            0
+        } else {
+            t.waypoints.len()
+        };
+        for (name, point) in t.waypoints.iter().take(waypoints_checked) {
             let key = join_key("trajectory.waypoints", name);
             c.real(
                 &format!("{key}[0]"),
@@ -572,7 +641,8 @@ impl Config {
         }
 
         // [gains.*]
-        for (name, gs) in &self.gains {
+        let sets_checked = if too_many_sets { 0 } else { self.gains.len() };
+        for (name, gs) in self.gains.iter().take(sets_checked) {
             let k = |leaf: &str| format!("{}.{leaf}", join_key("gains", name));
             c.real(&k("alpha1"), gs.alpha1, Excl(0.0), Incl(MAX_GAIN), "1/s");
             c.real(
@@ -737,7 +807,7 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
     {
         c.invalid(
             "can.interface",
-            format!("`can.interface` = \"{iface}\" is not a network interface name (1 to 15 characters, no spaces or '/')"),
+            format!("`can.interface` = \"{}\" is not a network interface name (1 to 15 characters, no spaces or '/')", echo(iface)),
         );
     }
     c.int(
@@ -754,6 +824,13 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
         Incl(100.0),
         "%",
     );
+    c.int(
+        "can.master_node_id",
+        can.master_node_id.into(),
+        1,
+        127,
+        "CANopen node id of the master's own heartbeat",
+    );
     let mut seen = BTreeSet::new();
     for (i, id) in can.node_ids.iter().enumerate() {
         let key = format!("can.node_ids[{i}]");
@@ -762,6 +839,19 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
             c.invalid(
                 &key,
                 format!("`{key}` = {id} is used by two axes: node ids must be distinct"),
+            );
+        } else if *id == can.master_node_id {
+            c.invalid(
+                &key,
+                format!(
+                    "`{key}` = {id} is the CAN master's own node id (`can.master_node_id` = {}{}): the drives need ids distinct from the master's; renumber the drive or set `can.master_node_id`",
+                    can.master_node_id,
+                    if can.master_node_id == DEFAULT_MASTER_NODE_ID {
+                        ", the default"
+                    } else {
+                        ""
+                    }
+                ),
             );
         }
     }
@@ -847,6 +937,22 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
         &PdoObject::TRANSMIT,
         &[PdoObject::PositionActual, PdoObject::Statusword],
     );
+    // The CAN master enables only TPDO1 (`dualvd`'s bus configuration): what the loop
+    // needs must be there, not in a TPDO written to the drives but left disabled.
+    for (i, pdo) in can.tpdo.iter().enumerate().skip(1).take(PDO_MAX_COUNT) {
+        for object in [PdoObject::Statusword, PdoObject::PositionActual] {
+            if pdo.contains(&object) {
+                let key = format!("can.tpdo[{i}]");
+                c.invalid(
+                    &key,
+                    format!(
+                        "`{key}` maps \"{0}\", but \"{0}\" must be mapped in `can.tpdo[0]`: the CAN master enables only TPDO1 (`can.tpdo[0]`); later TPDOs are written to the drives but left disabled",
+                        object.name()
+                    ),
+                );
+            }
+        }
+    }
 }
 
 fn check_pdos(
@@ -871,8 +977,20 @@ fn check_pdos(
         );
     }
     let mut mapped = BTreeSet::new();
-    for (i, pdo) in pdos.iter().enumerate() {
+    // Past the count limit the count error says enough (a file may hold a million).
+    for (i, pdo) in pdos.iter().enumerate().take(PDO_MAX_COUNT) {
         let pdo_key = format!("{key}[{i}]");
+        if pdo.len() > 8 {
+            c.push(
+                ErrorKind::OutOfRange,
+                &pdo_key,
+                format!(
+                    "`{pdo_key}` maps {} objects: a PDO carries at most {PDO_MAX_BYTES} bytes",
+                    pdo.len()
+                ),
+            );
+            continue;
+        }
         if pdo.is_empty() {
             c.invalid(
                 &pdo_key,

@@ -9,6 +9,97 @@ use serde::Deserialize;
 
 use crate::source::SourceMap;
 
+/// Fixed-length arrays that refuse extra elements. serde's `[T; N]` reads N elements and
+/// stops, so `node_ids = [1, 2, 3, 4, 1, 0, 200]` used to load as `[1, 2, 3, 4]`; these
+/// count every element and report `invalid length 7, expected 4`.
+pub(crate) mod exact {
+    use std::collections::BTreeMap;
+    use std::fmt;
+    use std::marker::PhantomData;
+
+    use serde::Deserialize;
+    use serde::de::{Deserializer, Error, Expected, IgnoredAny, SeqAccess, Visitor};
+
+    /// `[T; N]`, exactly N elements.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    pub(crate) struct Exact<T, const N: usize>(pub [T; N]);
+
+    struct Length(usize);
+
+    impl Expected for Length {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "{}", self.0)
+        }
+    }
+
+    struct ExactVisitor<T, const N: usize>(PhantomData<T>);
+
+    impl<'de, T: Deserialize<'de>, const N: usize> Visitor<'de> for ExactVisitor<T, N> {
+        type Value = Exact<T, N>;
+
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "an array of exactly {N} elements")
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+            let mut items = Vec::with_capacity(N);
+            while items.len() < N {
+                match seq.next_element::<T>()? {
+                    Some(item) => items.push(item),
+                    None => return Err(A::Error::invalid_length(items.len(), &Length(N))),
+                }
+            }
+            let mut extra = 0usize;
+            while seq.next_element::<IgnoredAny>()?.is_some() {
+                extra += 1;
+            }
+            if extra > 0 {
+                return Err(A::Error::invalid_length(N + extra, &Length(N)));
+            }
+            items
+                .try_into()
+                .map(Exact)
+                .map_err(|v: Vec<T>| A::Error::invalid_length(v.len(), &Length(N)))
+        }
+    }
+
+    impl<'de, T: Deserialize<'de>, const N: usize> Deserialize<'de> for Exact<T, N> {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            d.deserialize_seq(ExactVisitor(PhantomData))
+        }
+    }
+
+    /// `[T; N]`.
+    pub(crate) fn array<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+    where
+        D: Deserializer<'de>,
+        T: Deserialize<'de>,
+    {
+        Exact::<T, N>::deserialize(d).map(|e| e.0)
+    }
+
+    /// `[[T; M]; N]`.
+    pub(crate) fn nested<'de, D, T, const M: usize, const N: usize>(
+        d: D,
+    ) -> Result<[[T; M]; N], D::Error>
+    where
+        D: Deserializer<'de>,
+        T: Deserialize<'de>,
+    {
+        Exact::<Exact<T, M>, N>::deserialize(d).map(|e| e.0.map(|inner| inner.0))
+    }
+
+    /// `NAME = [T; N]` tables.
+    pub(crate) fn map<'de, D, T, const N: usize>(d: D) -> Result<BTreeMap<String, [T; N]>, D::Error>
+    where
+        D: Deserializer<'de>,
+        T: Deserialize<'de>,
+    {
+        BTreeMap::<String, Exact<T, N>>::deserialize(d)
+            .map(|m| m.into_iter().map(|(k, v)| (k, v.0)).collect())
+    }
+}
+
 /// A whole configuration file.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -55,10 +146,12 @@ pub struct ControlSection {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GeometrySection {
+    #[serde(deserialize_with = "exact::nested")]
     pub base_joints_m: [[f64; 2]; 4],
     pub plate_joint_spacing_m: f64,
     pub crank_length_m: f64,
     pub coupler_length_m: f64,
+    #[serde(deserialize_with = "exact::array")]
     pub working_modes: [i8; 4],
 }
 
@@ -98,10 +191,15 @@ pub struct PlantSection {
 #[serde(deny_unknown_fields)]
 pub struct LimitsSection {
     pub torque_nm: f64,
+    #[serde(deserialize_with = "exact::array")]
     pub joint_min_deg: [f64; 4],
+    #[serde(deserialize_with = "exact::array")]
     pub joint_max_deg: [f64; 4],
+    #[serde(deserialize_with = "exact::array")]
     pub workspace_x_m: [f64; 2],
+    #[serde(deserialize_with = "exact::array")]
     pub workspace_y_m: [f64; 2],
+    #[serde(deserialize_with = "exact::array")]
     pub workspace_theta_deg: [f64; 2],
     pub following_error_deg: f64,
     pub encoder_consistency_mm: f64,
@@ -117,6 +215,7 @@ pub struct TrajectorySection {
     /// Waypoint names of one cycle, first and last included.
     pub sequence: Vec<String>,
     /// `NAME = [x_m, y_m, theta_deg]`.
+    #[serde(deserialize_with = "exact::map")]
     pub waypoints: BTreeMap<String, [f64; 3]>,
 }
 
@@ -128,10 +227,15 @@ pub struct GainSet {
     pub ks: f64,
     pub alpha2: f64,
     pub beta: f64,
+    #[serde(deserialize_with = "exact::array")]
     pub adapt_gain: [f64; 2],
+    #[serde(deserialize_with = "exact::array")]
     pub adapt_gain_torque: [f64; 2],
+    #[serde(deserialize_with = "exact::array")]
     pub theta_hat_initial: [f64; 2],
+    #[serde(deserialize_with = "exact::array")]
     pub theta_hat_min: [f64; 2],
+    #[serde(deserialize_with = "exact::array")]
     pub theta_hat_max: [f64; 2],
     pub project_theta_hat: bool,
     pub pd_kp: f64,
@@ -261,6 +365,9 @@ fn default_heartbeat_producer_ms() -> u32 {
 fn default_heartbeat_consumer_ms() -> u32 {
     300
 }
+fn default_master_node_id() -> u8 {
+    crate::ranges::DEFAULT_MASTER_NODE_ID
+}
 fn default_rpdo() -> Vec<Vec<PdoObject>> {
     vec![vec![PdoObject::Controlword, PdoObject::TargetTorque]]
 }
@@ -283,7 +390,12 @@ pub struct CanSection {
     #[serde(default = "default_bus_load")]
     pub max_bus_load_percent: f64,
     /// CANopen node id of each axis (q1..q4).
+    #[serde(deserialize_with = "exact::array")]
     pub node_ids: [u8; 4],
+    /// The master's own node id (its heartbeat, watched by the drives); no drive may use
+    /// it.
+    #[serde(default = "default_master_node_id")]
+    pub master_node_id: u8,
     /// Position increments per motor revolution (0x6064 scaling).
     pub encoder_increments_per_rev: u32,
     /// Rated torque 0x6076 (mN·m): target torque 0x6071 is in per mille of it.
@@ -307,7 +419,8 @@ pub struct CanSection {
     /// RPDO1.. mappings (master → drive).
     #[serde(default = "default_rpdo")]
     pub rpdo: Vec<Vec<PdoObject>>,
-    /// TPDO1.. mappings (drive → master).
+    /// TPDO1.. mappings (drive → master). Only TPDO1 (`tpdo[0]`) is enabled on the bus;
+    /// later ones are written to the drives' mapping but left disabled.
     #[serde(default = "default_tpdo")]
     pub tpdo: Vec<Vec<PdoObject>>,
 }

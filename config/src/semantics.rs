@@ -14,7 +14,7 @@ use nalgebra::Vector2;
 
 use crate::convert::waypoint_pose;
 use crate::error::{ConfigError, ConfigErrors, ErrorKind};
-use crate::parse::sort_errors;
+use crate::parse::{limit_errors, sort_errors};
 use crate::schema::Config;
 use crate::source::join_key;
 
@@ -632,8 +632,19 @@ impl Config {
             stability.push(s);
         }
 
+        if let Some(can) = &self.can {
+            for (i, pdo) in can.tpdo.iter().enumerate().skip(1) {
+                let names: Vec<&str> = pdo.iter().map(|o| o.name()).collect();
+                warnings.push(format!(
+                    "`can.tpdo[{i}]` ({}) is written to the drives' PDO mapping but never enabled: the CAN master enables only TPDO1 (`can.tpdo[0]`), and the controller estimates the joint velocity itself; remove it to silence this warning",
+                    names.join(", ")
+                ));
+            }
+        }
+
         if !errors.is_empty() {
             sort_errors(&mut errors);
+            limit_errors(&mut errors);
             return Err(ConfigErrors { errors });
         }
         let t = &self.trajectory;

@@ -25,19 +25,75 @@ impl fmt::Display for Location {
 }
 
 impl Location {
-    /// The location of byte `offset` in `text` (clamped to the text).
+    /// The location of byte `offset` in `text` (clamped to the text). Builds a line
+    /// index each time: to locate many offsets of one text, use a [`LineIndex`].
     pub fn of_offset(text: &str, offset: usize) -> Self {
-        let mut offset = offset.min(text.len());
-        while !text.is_char_boundary(offset) {
+        LineIndex::new(text).locate(offset)
+    }
+}
+
+/// The byte offset of every line start of a text, so that an offset becomes a
+/// `line:column` by binary search instead of a rescan of the text before it. Columns
+/// count characters; the last located position is remembered so that walking the values
+/// of one long line in order stays linear.
+#[derive(Debug)]
+pub struct LineIndex<'t> {
+    text: &'t str,
+    /// Byte offset of the start of each line; `starts[0] == 0`.
+    starts: Vec<usize>,
+    /// The last lookup: (line index, byte offset, column at that offset).
+    last: std::cell::Cell<Option<(usize, usize, usize)>>,
+}
+
+impl<'t> LineIndex<'t> {
+    pub fn new(text: &'t str) -> Self {
+        let mut starts = vec![0];
+        starts.extend(
+            text.bytes()
+                .enumerate()
+                .filter(|(_, b)| *b == b'\n')
+                .map(|(i, _)| i + 1),
+        );
+        Self {
+            text,
+            starts,
+            last: std::cell::Cell::new(None),
+        }
+    }
+
+    /// The location of byte `offset` (clamped to the text, moved back to a character
+    /// boundary).
+    pub fn locate(&self, offset: usize) -> Location {
+        let mut offset = offset.min(self.text.len());
+        while !self.text.is_char_boundary(offset) {
             offset -= 1;
         }
-        let before = &text[..offset];
-        let line = before.matches('\n').count() + 1;
-        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
-        Self {
-            line,
-            column: text[line_start..offset].chars().count() + 1,
+        // The last line whose start is at or before `offset`.
+        let line = self.starts.partition_point(|&s| s <= offset) - 1;
+        let (from, column_from) = match self.last.get() {
+            Some((l, o, c)) if l == line && o <= offset => (o, c),
+            _ => (self.starts[line], 1),
+        };
+        let column = column_from + self.text[from..offset].chars().count();
+        self.last.set(Some((line, offset, column)));
+        Location {
+            line: line + 1,
+            column,
         }
+    }
+
+    /// The text of the 1-based `line`, without its line break.
+    pub(crate) fn line_text(&self, line: usize) -> &'t str {
+        let Some(&start) = self.starts.get(line.wrapping_sub(1)) else {
+            return "";
+        };
+        let end = self.starts.get(line).map_or(self.text.len(), |&e| e - 1);
+        self.text[start..end.max(start)].trim_end_matches('\r')
+    }
+
+    /// Number of lines (a text without a final line break still has its last line).
+    pub(crate) fn lines(&self) -> usize {
+        self.starts.len()
     }
 }
 
@@ -49,14 +105,14 @@ pub struct SourceMap {
 }
 
 impl SourceMap {
-    pub(crate) fn new(origin: &str, text: &str, root: &DeTable<'_>) -> Self {
+    pub(crate) fn new(origin: &str, index: &LineIndex<'_>, root: &DeTable<'_>) -> Self {
         let mut map = Self {
             origin: origin.to_owned(),
             locations: BTreeMap::new(),
         };
         let mut visit = |path: &str, span: Range<usize>| {
             map.locations
-                .insert(path.to_owned(), Location::of_offset(text, span.start));
+                .insert(path.to_owned(), index.locate(span.start));
         };
         walk_table(root, "", &mut visit);
         map

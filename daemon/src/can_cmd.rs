@@ -31,8 +31,10 @@ fn mapped(object: PdoObject) -> MappedObject {
 }
 
 /// The backend's configuration from the `[can]` section (keys the TOML does not carry
-/// keep the backend's Dual-V defaults). TPDOs after the first carry velocity, which the
-/// controller does not use: they are configured but left disabled to save bus time.
+/// keep the backend's Dual-V defaults). Only TPDO1 (`tpdo[0]`) is enabled: TPDOs after
+/// the first carry velocity, which the controller does not use; they are written to the
+/// drives but left disabled to save bus time (the config crate refuses statusword or
+/// position in them, and check-config warns about each).
 pub fn bus_config(cfg: &Config, interface: Option<&str>) -> Result<CanBusConfig, String> {
     let section: &CanSection = cfg.can.as_ref().ok_or_else(|| {
         format!(
@@ -45,6 +47,7 @@ pub fn bus_config(cfg: &Config, interface: Option<&str>) -> Result<CanBusConfig,
     bus.bitrate_bps = section.bitrate_bps;
     bus.max_bus_load = section.max_bus_load_percent / 100.0;
     bus.node_ids = section.node_ids;
+    bus.master_node_id = section.master_node_id;
     bus.encoder_increments_per_rev = section.encoder_increments_per_rev;
     bus.rated_torque_mnm = section.rated_torque_mnm;
     bus.torque_limit_nm = cfg.limits.torque_nm;
