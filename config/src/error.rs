@@ -202,6 +202,19 @@ pub fn compact_number(v: f64) -> String {
     }
 }
 
+/// A measured quantity for a message, to three significant digits (`0.0134`, `2.5e-9`).
+pub fn three_digits(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || !v.is_finite() {
+        format!("{v}")
+    } else if (1e-3..1e6).contains(&a) {
+        let decimals = (2 - a.log10().floor() as i32).max(0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        format!("{v:.2e}")
+    }
+}
+
 /// The candidate closest to `given` (Jaro–Winkler ≥ 0.7), if any.
 pub(crate) fn closest<'a>(
     given: &str,

@@ -641,6 +641,7 @@ impl Config {
         }
 
         // [gains.*]
+        let l_torque = self.limits.torque_nm;
         let sets_checked = if too_many_sets { 0 } else { self.gains.len() };
         for (name, gs) in self.gains.iter().take(sets_checked) {
             let k = |leaf: &str| format!("{}.{leaf}", join_key("gains", name));
@@ -654,6 +655,28 @@ impl Config {
             );
             c.real(&k("alpha2"), gs.alpha2, Excl(0.0), Incl(MAX_GAIN), "1/s");
             c.real(&k("beta"), gs.beta, Excl(0.0), Incl(MAX_GAIN), "N·m/s");
+            // The sign term integrates β·sgn(e2): per control period it moves the torque
+            // by β / rate. More than the whole torque range in one period is a bang-bang
+            // switch, not a gain (β = 1e7 at 10 kHz: 1000 N·m per period).
+            if gs.beta.is_finite()
+                && (100.0..=20_000.0).contains(&ctl.rate_hz)
+                && l_torque.is_finite()
+                && gs.beta / ctl.rate_hz > l_torque
+            {
+                c.push(
+                    ErrorKind::OutOfRange,
+                    &k("beta"),
+                    format!(
+                        "`{}` = {} moves the RISE torque by β / control.rate_hz = {} N·m per control period, more than limits.torque_nm = {} N·m: allowed β ≤ {} N·m/s at {} Hz",
+                        k("beta"),
+                        number(gs.beta),
+                        number(gs.beta / ctl.rate_hz),
+                        number(l_torque),
+                        number(l_torque * ctl.rate_hz),
+                        number(ctl.rate_hz)
+                    ),
+                );
+            }
             for (leaf, pair, unit) in [
                 ("adapt_gain", gs.adapt_gain, ["", ""]),
                 ("adapt_gain_torque", gs.adapt_gain_torque, ["", ""]),

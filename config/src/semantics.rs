@@ -13,8 +13,9 @@ use dualv_controller::{
 use nalgebra::Vector2;
 
 use crate::convert::waypoint_pose;
-use crate::error::{ConfigError, ConfigErrors, ErrorKind};
+use crate::error::{ConfigError, ConfigErrors, ErrorKind, three_digits};
 use crate::parse::{limit_errors, sort_errors};
+use crate::ranges::number;
 use crate::schema::Config;
 use crate::source::join_key;
 
@@ -189,7 +190,12 @@ impl Config {
         let models = [self.nominal_model(), self.plant_lumped_model(true)];
         let mut poses = vec![Pose::zeros()];
         if let Ok(moves) = self.moves() {
+            let mut seen: Vec<(Pose, Pose)> = Vec::new();
             for (_, m) in &moves {
+                if seen.contains(&(m.from, m.to)) {
+                    continue;
+                }
+                seen.push((m.from, m.to));
                 let n = (m.duration_s / INERTIA_SAMPLE_PERIOD_S).ceil() as usize;
                 poses.extend((0..=n).map(|k| m.sample(k as f64 * INERTIA_SAMPLE_PERIOD_S).pose));
             }
@@ -308,6 +314,158 @@ impl Config {
         )
     }
 
+    /// The encoders the configuration describes: (key of the resolution, counts per
+    /// revolution, noise key and counts). The simulated plant's, and the drives' when a
+    /// `[can]` section is present (their noise is not known: none assumed).
+    fn encoders(&self) -> Vec<(&'static str, f64, Option<(&'static str, f64)>)> {
+        let mut out = vec![(
+            "plant.encoder_counts_per_rev",
+            self.plant.encoder_counts_per_rev as f64,
+            Some((
+                "plant.encoder_noise_counts",
+                self.plant.encoder_noise_counts,
+            )),
+        )];
+        if let Some(can) = &self.can {
+            out.push((
+                "can.encoder_increments_per_rev",
+                f64::from(can.encoder_increments_per_rev),
+                None,
+            ));
+        }
+        out
+    }
+
+    /// Worst joint reading error (rad) of every encoder, and an error for each whose
+    /// resolution alone makes the two V's disagree on |P1P2| by half the tolerance or
+    /// more. Returns the largest reading error, and whether an encoder was refused.
+    fn encoder_checks(
+        &self,
+        kin: &Kinematics,
+        survey: &[Pose],
+        errors: &mut Vec<ConfigError>,
+    ) -> (f64, bool) {
+        let tolerance_m = self.limits.encoder_consistency_mm / 1000.0;
+        // At most ~2000 poses: the residual's sensitivity varies smoothly along the path.
+        let stride = survey.len().div_ceil(2000).max(1);
+        let poses: Vec<(Pose, dualv_controller::Joints)> = survey
+            .iter()
+            .step_by(stride)
+            .filter_map(|p| kin.inverse(p).ok().map(|q| (*p, q)))
+            .collect();
+        // The largest |P1P2| disagreement over the poses when each joint reads up to
+        // ±delta off (every sign combination), and where.
+        let worst_residual = |delta: f64| {
+            let mut worst: Option<(f64, Pose)> = None;
+            for (pose, q) in &poses {
+                for corner in 0..16u32 {
+                    let mut qm = *q;
+                    for axis in 0..4 {
+                        let sign = if corner & (1 << axis) == 0 { 1.0 } else { -1.0 };
+                        qm[axis] += sign * delta;
+                    }
+                    let residual = kin
+                        .forward(&qm)
+                        .map_or(f64::INFINITY, |f| f.consistency_residual_m.abs());
+                    if worst.is_none_or(|(w, _)| residual > w) {
+                        worst = Some((residual, *pose));
+                    }
+                }
+            }
+            worst
+        };
+        let mut largest = 0.0_f64;
+        let mut failed = false;
+        for (key, counts, noise) in self.encoders() {
+            let noise_counts = noise.map_or(0.0, |(_, n)| n);
+            // Rounded to the nearest count, plus uniform noise of ± noise counts.
+            let count_rad = std::f64::consts::TAU / counts;
+            let delta = (0.5 + noise_counts) * count_rad;
+            largest = largest.max(delta);
+            let Some((residual, pose)) = worst_residual(delta) else {
+                continue;
+            };
+            if residual < 0.5 * tolerance_m {
+                continue;
+            }
+            failed = true;
+            // The noise is to blame when the resolution alone would pass.
+            let noise_to_blame = noise_counts > 0.0
+                && worst_residual(0.5 * count_rad).is_some_and(|(r, _)| r < 0.5 * tolerance_m);
+            let (named, cause) = match noise {
+                Some((noise_key, n)) if noise_to_blame => (
+                    noise_key,
+                    format!(
+                        "`{noise_key}` = {} on `{key}` = {} counts per revolution",
+                        number(n),
+                        number(counts)
+                    ),
+                ),
+                Some((noise_key, n)) => (
+                    key,
+                    format!(
+                        "`{key}` = {} counts per revolution (with `{noise_key}` = {})",
+                        number(counts),
+                        number(n)
+                    ),
+                ),
+                None => (
+                    key,
+                    format!("`{key}` = {} increments per revolution", number(counts)),
+                ),
+            };
+            let shown = if residual.is_finite() {
+                format!("{} mm", three_digits(residual * 1e3))
+            } else {
+                "more than the geometry allows (no forward kinematics)".to_owned()
+            };
+            errors.push(self.error(
+                ErrorKind::Invalid,
+                named,
+                format!(
+                    "{cause} reads each joint only to within ±{}° (half a count plus the noise): the two V's then disagree on |P1P2| by up to {shown} (at pose {}), not below half of limits.encoder_consistency_mm = {} mm; the redundant-encoder check would fault on resolution alone",
+                    three_digits(delta.to_degrees()),
+                    pose_text(&pose),
+                    number(self.limits.encoder_consistency_mm)
+                ),
+            ));
+        }
+        (largest, failed)
+    }
+
+    /// The following error cannot be smaller than the encoders' reading error plus the
+    /// reference's motion during the sensing and actuation delay; a limit not at least
+    /// twice that trips on the reference alone.
+    fn following_floor_check(
+        &self,
+        reading_rad: f64,
+        peak_speed: &[f64; 4],
+        errors: &mut Vec<ConfigError>,
+    ) {
+        let delay = self.analysis_delay_periods();
+        let speed = peak_speed.iter().copied().fold(0.0, f64::max);
+        let lag_rad = speed * f64::from(delay + 1) / self.control.rate_hz;
+        let floor_rad = reading_rad + lag_rad;
+        let limit_rad = self.limits.following_error_deg.to_radians();
+        if limit_rad < 2.0 * floor_rad {
+            errors.push(self.error(
+                ErrorKind::OutOfRange,
+                "limits.following_error_deg",
+                format!(
+                    "`limits.following_error_deg` = {} is below what the reference itself demands: the encoders read to ±{}° and the reference moves up to {}° in the {} period(s) of sensing and actuation delay (peak |q̇d| {} rad/s at {} Hz), so the following error is at least {}°; allowed ≥ {}° (twice that)",
+                    number(self.limits.following_error_deg),
+                    three_digits(reading_rad.to_degrees()),
+                    three_digits(lag_rad.to_degrees()),
+                    delay + 1,
+                    three_digits(speed),
+                    number(self.control.rate_hz),
+                    three_digits(floor_rad.to_degrees()),
+                    three_digits(2.0 * floor_rad.to_degrees())
+                ),
+            ));
+        }
+    }
+
     /// Check the trajectory, the torques and the stability of the gain sets; `Config::load`
     /// runs this. Assumes the ranges hold (as after parsing).
     pub fn validate_semantics(&self) -> Result<SemanticReport, ConfigErrors> {
@@ -401,9 +559,16 @@ impl Config {
         let mut torque_reported = [false; 4];
         let mut torque_plant_reported = [false; 4];
 
+        // A move repeated in the sequence samples the same: check it once.
+        let mut sampled_moves = std::collections::BTreeSet::new();
+        // Poses every 10 ms for the encoder-resolution check.
+        let mut survey: Vec<Pose> = Vec::new();
         for (index, (label, quintic)) in moves.iter().enumerate() {
             let names = &self.trajectory.sequence;
             if bad_waypoints.contains(&names[index]) || bad_waypoints.contains(&names[index + 1]) {
+                continue;
+            }
+            if !sampled_moves.insert((&names[index], &names[index + 1])) {
                 continue;
             }
             let mut found = MoveFindings::default();
@@ -412,6 +577,9 @@ impl Config {
                 let t = (k as f64 * SAMPLE_PERIOD_S).min(quintic.duration_s);
                 let sample: CartesianSample = quintic.sample(t);
                 samples += 1;
+                if k % 10 == 0 {
+                    survey.push(sample.pose);
+                }
                 let at = || TrajectoryPoint {
                     move_index: index,
                     move_label: label.clone(),
@@ -523,9 +691,11 @@ impl Config {
                     if which == 1 {
                         for axis in 0..4 {
                             let v = reference.q_dot[axis];
-                            tau[axis] += p.coulomb_friction_nm
-                                * (v / p.coulomb_smoothing_rad_s).tanh()
+                            // Cogging pushes either way: its amplitude adds to the need.
+                            let need = tau[axis]
+                                + p.coulomb_friction_nm * (v / p.coulomb_smoothing_rad_s).tanh()
                                 + p.viscous_friction_nms_per_rad * v;
+                            tau[axis] = need + p.cogging_amplitude_nm * need.signum();
                         }
                     }
                     for axis in 0..4 {
@@ -545,7 +715,7 @@ impl Config {
                             let what = if which == 0 {
                                 "the nominal feedforward torque (model, CAD plate)"
                             } else {
-                                "the torque the plant needs (with payload and friction)"
+                                "the torque the plant needs (with payload, friction and cogging)"
                             };
                             errors.push(self.error(
                                 ErrorKind::Torque,
@@ -589,6 +759,16 @@ impl Config {
                         at.describe()
                     ),
                 ));
+            }
+        }
+
+        // Encoder resolution against the redundant-encoder tolerance and the following
+        // error limit (only once the trajectory itself is sound: the poses are reachable).
+        if errors.is_empty() {
+            let (reading_rad, refused) = self.encoder_checks(&kin, &survey, &mut errors);
+            // A refused encoder explains a following-error floor too: say it once.
+            if !refused {
+                self.following_floor_check(reading_rad, &peak_speed, &mut errors);
             }
         }
 
