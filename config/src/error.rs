@@ -31,6 +31,12 @@ pub enum ErrorKind {
     Torque,
     /// A gain set whose linearised joint loop is unstable at the configured rate.
     Stability,
+    /// A short closed-loop simulation of the configured trajectory faulted (the daemon's
+    /// check-config screen).
+    Simulation,
+    /// The configuration does not fit the host it is checked on (e.g. `realtime.cpu`
+    /// beyond the host's CPUs): found by the daemon, not by this crate.
+    Host,
 }
 
 /// One problem found in a configuration.

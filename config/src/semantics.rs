@@ -146,6 +146,10 @@ fn serial_margins(legs: &Legs) -> [f64; 4] {
     })
 }
 
+/// An encoder of the configuration: the key of its resolution, counts per revolution,
+/// and the key and value of its noise (counts) when the file has one.
+type Encoder = (&'static str, f64, Option<(&'static str, f64)>);
+
 fn theta_of(model: &NominalModel) -> Vector2<f64> {
     Vector2::new(model.plate_mass_kg, model.plate_inertia_kgm2)
 }
@@ -155,6 +159,12 @@ impl Config {
         ConfigError::new(self.origin(), kind, message)
             .with_key(key)
             .at(self.location_of(key))
+    }
+
+    /// An error about `key` of this configuration, located at the key's value (for checks
+    /// made outside this crate, e.g. the daemon's host checks and simulation screen).
+    pub fn key_error(&self, kind: ErrorKind, key: &str, message: impl Into<String>) -> ConfigError {
+        self.error(kind, key, message.into())
     }
 
     /// The moves of one cycle with their labels.
@@ -317,7 +327,7 @@ impl Config {
     /// The encoders the configuration describes: (key of the resolution, counts per
     /// revolution, noise key and counts). The simulated plant's, and the drives' when a
     /// `[can]` section is present (their noise is not known: none assumed).
-    fn encoders(&self) -> Vec<(&'static str, f64, Option<(&'static str, f64)>)> {
+    fn encoders(&self) -> Vec<Encoder> {
         let mut out = vec![(
             "plant.encoder_counts_per_rev",
             self.plant.encoder_counts_per_rev as f64,

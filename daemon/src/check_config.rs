@@ -1,33 +1,477 @@
 //! `dualvd check-config [FILE]`: load and validate a configuration (the embedded default
 //! without FILE), print what was checked to stdout and exit 0; or print every error to
 //! stderr and exit 2.
+//!
+//! Beyond the config crate's checks (syntax, schema, ranges, trajectory, torque,
+//! stability), which are host-independent, this adds:
+//! - [`host_checks`]: what the configuration asks of this host (`realtime.cpu` must be a
+//!   CPU the process may run on); `run` calls it too;
+//! - the CAN bus load (Linux);
+//! - [`screen`]: a short closed-loop simulation of the configured trajectory (the first
+//!   cycle, at most [`SCREEN_MAX_S`]) with the configured law and gain set on the
+//!   simulated plant. A fault there is a configuration error naming the key most likely
+//!   at fault: the screen is re-run with each key that differs from the shipped default
+//!   set back to its shipped value, and a key whose reset removes the fault is named.
 
 use std::path::Path;
 use std::process::ExitCode;
+use std::time::Instant;
 
-use dualv_config::{Config, ConfigErrors, SemanticReport, TrajectoryPoint};
+use dualv_config::{
+    Config, ConfigError, ConfigErrors, EMBEDDED_TOML, ErrorKind, SemanticReport, TrajectoryPoint,
+};
 use dualv_controller::stability::StabilityReport;
+use dualv_controller::{Joints, ReferenceState};
+use dualv_drivers::{Drive, LoopbackDrive, Plant};
+
+use crate::control::{ControlStep, FaultReason};
+use crate::setup::{self, Scenario};
 
 /// Exit code for an invalid configuration.
 pub const EXIT_INVALID: u8 = 2;
 
+/// Longest stretch (s) of the trajectory the closed-loop screen simulates: the first
+/// cycle visits every waypoint of the sequence; a longer cycle is screened up to here.
+pub const SCREEN_MAX_S: f64 = 20.0;
+
+/// How long past the first fault a diagnostic re-run must stay fault-free (s).
+const DIAGNOSIS_MARGIN_S: f64 = 0.1;
+
+/// Most keys tried by the diagnosis of a screen fault.
+const DIAGNOSIS_MAX_KEYS: usize = 24;
+
 /// Run the check; see the module docs.
 pub fn run(path: Option<&Path>) -> ExitCode {
-    match Config::load_or_default(path) {
-        Ok((cfg, report)) => {
-            // The CAN bus-load check needs the backend's frame layout (Linux only).
-            #[cfg(target_os = "linux")]
-            if let Err(e) = crate::can_cmd::bus_load_summary(&cfg) {
-                eprintln!("error: {e}");
-                eprintln!("configuration refused");
-                return ExitCode::from(EXIT_INVALID);
-            }
-            print!("{}", summary(&cfg, &report));
+    match check(path) {
+        Ok(text) => {
+            print!("{text}");
             ExitCode::SUCCESS
         }
-        Err(errors) => {
-            eprint!("{}", error_text(&errors));
+        Err(text) => {
+            eprint!("{text}");
             ExitCode::from(EXIT_INVALID)
+        }
+    }
+}
+
+/// Everything `check-config` checks: the summary on success, the error listing if not.
+pub fn check(path: Option<&Path>) -> Result<String, String> {
+    let (cfg, report) = Config::load_or_default(path).map_err(|e| error_text(&e))?;
+    let mut errors = host_errors(&cfg);
+    // The CAN bus-load check needs the backend's frame layout (Linux only).
+    #[cfg(target_os = "linux")]
+    if let Err(e) = crate::can_cmd::bus_load_summary(&cfg) {
+        errors.push(cfg.key_error(ErrorKind::Invalid, "control.rate_hz", e));
+    }
+    let screened = if errors.is_empty() {
+        match screen(&cfg) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                errors.push(e);
+                None
+            }
+        }
+    } else {
+        None
+    };
+    match screened {
+        Some(s) if errors.is_empty() => Ok(summary_with_screen(&cfg, &report, Some(&s))),
+        _ => Err(error_text(&ConfigErrors { errors })),
+    }
+}
+
+/// What this host cannot give the configuration, as configuration errors.
+fn host_errors(cfg: &Config) -> Vec<ConfigError> {
+    let mut errors = Vec::new();
+    let cpu = cfg.realtime.cpu;
+    if cpu >= 0 {
+        let allowed = allowed_cpus();
+        if !allowed.is_empty() && !allowed.contains(&(cpu as usize)) {
+            errors.push(cfg.key_error(
+                ErrorKind::Host,
+                "realtime.cpu",
+                format!(
+                    "`realtime.cpu` = {cpu} is not a CPU this process may run on: this host allows {} ({} CPU{}); pin to one of them or set -1 (no pinning)",
+                    cpu_list(&allowed),
+                    allowed.len(),
+                    if allowed.len() == 1 { "" } else { "s" }
+                ),
+            ));
+        }
+    }
+    errors
+}
+
+/// The checks of the configuration against this host (the config crate's checks are
+/// host-independent): an error naming the file, the key and what the host allows. `run`
+/// calls this before it touches a drive.
+pub fn host_checks(cfg: &Config) -> Result<(), String> {
+    let errors = host_errors(cfg);
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(ConfigErrors { errors }.to_string())
+    }
+}
+
+/// The CPUs this process may run on (its affinity mask), empty if unknown.
+#[cfg(target_os = "linux")]
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: `set` is a plain bit set the kernel fills; its size is passed.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    let rc =
+        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
+    if rc != 0 {
+        return Vec::new();
+    }
+    (0..libc::CPU_SETSIZE as usize)
+        // SAFETY: `i` is below CPU_SETSIZE, the size of `set`.
+        .filter(|&i| unsafe { libc::CPU_ISSET(i, &set) })
+        .collect()
+}
+
+/// The CPUs this process may run on: 0 .. available parallelism.
+#[cfg(not(target_os = "linux"))]
+fn allowed_cpus() -> Vec<usize> {
+    std::thread::available_parallelism().map_or_else(|_| Vec::new(), |n| (0..n.get()).collect())
+}
+
+/// `0-1`, `0,2-3`.
+fn cpu_list(cpus: &[usize]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < cpus.len() {
+        let start = cpus[i];
+        let mut end = start;
+        while i + 1 < cpus.len() && cpus[i + 1] == end + 1 {
+            i += 1;
+            end = cpus[i];
+        }
+        parts.push(if start == end {
+            format!("CPU {start}")
+        } else {
+            format!("CPUs {start}-{end}")
+        });
+        i += 1;
+    }
+    parts.join(", ")
+}
+
+/// What the closed-loop screen measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScreenReport {
+    pub law: String,
+    pub gains: String,
+    /// Simulated time (s) and whether that is the whole first cycle.
+    pub simulated_s: f64,
+    pub whole_cycle: bool,
+    pub peak_following_error_rad: f64,
+    /// Peak |measured − desired| pose: x, y (m), θ (rad).
+    pub peak_pose_error: [f64; 3],
+    /// Smallest distance (m, m, rad) of the measured pose to the workspace box faces.
+    pub min_workspace_margin: [f64; 3],
+    pub peak_torque_nm: f64,
+    /// Worst | |P1P2| − d | of the measured joints (m).
+    pub peak_consistency_residual_m: f64,
+    pub wall_s: f64,
+}
+
+/// The first fault of a screen run.
+#[derive(Debug, Clone, PartialEq)]
+struct ScreenFault {
+    t_s: f64,
+    reason: FaultReason,
+}
+
+/// Simulate `duration_s` of the configured trajectory with the configured law and gain set
+/// on the simulated plant (nominal scenario), from rest at the first waypoint.
+fn screen_run(cfg: &Config, duration_s: f64) -> Result<Result<ScreenReport, ScreenFault>, String> {
+    let rate_hz = cfg.control.rate_hz;
+    let law = cfg.law().map_err(|e| e.to_string())?;
+    let gains = cfg.control.gains.clone();
+    let kin = setup::kinematics(cfg)?;
+    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+    let params = setup::plant_params(cfg, Scenario::Nominal);
+    let plant = Plant::new(kin, params, rate_hz, trajectory.start()).map_err(|e| e.to_string())?;
+    let mut drive = LoopbackDrive::new(plant);
+    let controller = setup::controller(cfg, law, &gains, rate_hz)?;
+    let limits = setup::safety_limits(cfg);
+    let mut step = ControlStep::new(controller, kin, limits);
+    drive.enable().map_err(|e| e.to_string())?;
+    let started = Instant::now();
+    let total = (duration_s * rate_hz).round() as u64;
+    let mut report = ScreenReport {
+        law: law.name().to_owned(),
+        gains,
+        simulated_s: total as f64 / rate_hz,
+        whole_cycle: false,
+        peak_following_error_rad: 0.0,
+        peak_pose_error: [0.0; 3],
+        min_workspace_margin: [f64::INFINITY; 3],
+        peak_torque_nm: 0.0,
+        peak_consistency_residual_m: 0.0,
+        wall_s: 0.0,
+    };
+    let fault = |t_s: f64, reason: FaultReason| Ok(Err(ScreenFault { t_s, reason }));
+    for k in 0..total {
+        let t_s = k as f64 / rate_hz;
+        let feedback = match drive.read() {
+            Ok(f) => f,
+            Err(e) => return fault(t_s, FaultReason::Drive(e)),
+        };
+        let desired = trajectory.sample(t_s);
+        let Ok(reference) = ReferenceState::new(&kin, &desired) else {
+            return fault(t_s, FaultReason::Reference);
+        };
+        let out = match step.run(&feedback, &reference) {
+            Ok(out) => out,
+            Err(reason) => return fault(t_s, reason),
+        };
+        if let Err(e) = drive.write(&out.torque_nm.into()) {
+            return fault(t_s, FaultReason::Drive(e));
+        }
+        let q = Joints::from(feedback.position_rad);
+        if let Ok(fk) = kin.forward(&q) {
+            report.peak_consistency_residual_m = report
+                .peak_consistency_residual_m
+                .max(fk.consistency_residual_m.abs());
+        }
+        report.peak_following_error_rad = report.peak_following_error_rad.max(out.law.e1.amax());
+        for i in 0..3 {
+            let error = (out.pose[i] - desired.pose[i]).abs();
+            report.peak_pose_error[i] = report.peak_pose_error[i].max(error);
+            let margin =
+                (out.pose[i] - limits.workspace_min[i]).min(limits.workspace_max[i] - out.pose[i]);
+            report.min_workspace_margin[i] = report.min_workspace_margin[i].min(margin);
+        }
+        report.peak_torque_nm = report.peak_torque_nm.max(out.torque_nm.amax());
+    }
+    report.wall_s = started.elapsed().as_secs_f64();
+    Ok(Ok(report))
+}
+
+/// The closed-loop screen (see the module docs): its measurements, or a configuration
+/// error naming the key most likely at fault.
+// Built once per check, never in the control loop (as in the config crate).
+#[allow(clippy::result_large_err)]
+pub fn screen(cfg: &Config) -> Result<ScreenReport, ConfigError> {
+    let cycle_s = cfg
+        .trajectory()
+        .map_err(|e| cfg.key_error(ErrorKind::Simulation, "trajectory", e.to_string()))?
+        .cycle_duration_s();
+    let duration_s = cycle_s.min(SCREEN_MAX_S);
+    let started = Instant::now();
+    let outcome = screen_run(cfg, duration_s).map_err(|e| {
+        cfg.key_error(
+            ErrorKind::Simulation,
+            "trajectory.sequence",
+            format!("the closed-loop screen could not start: {e}"),
+        )
+    })?;
+    match outcome {
+        Ok(mut report) => {
+            report.whole_cycle = duration_s >= cycle_s;
+            report.wall_s = started.elapsed().as_secs_f64();
+            Ok(report)
+        }
+        Err(fault) => Err(diagnose(cfg, &fault)),
+    }
+}
+
+/// A key of the configuration the diagnosis can set back to its shipped value.
+struct Candidate {
+    key: String,
+    /// The shipped value, as the file would write it.
+    shipped: String,
+    reset: Box<dyn Fn(&mut Config)>,
+}
+
+/// The screened keys whose values differ from the shipped default (the selected gain set
+/// against the shipped set of the same name, or `soft`; waypoints by name).
+fn candidates(cfg: &Config) -> Vec<Candidate> {
+    let shipped = match Config::parse(EMBEDDED_TOML, "shipped") {
+        Ok(c) => c,
+        Err(_) => return Vec::new(),
+    };
+    let mut out: Vec<Candidate> = Vec::new();
+    macro_rules! field {
+        ($key:expr, $($path:tt)+) => {
+            if cfg.$($path)+ != shipped.$($path)+ {
+                let value = shipped.$($path)+.clone();
+                out.push(Candidate {
+                    key: $key.to_string(),
+                    shipped: format!("{:?}", value),
+                    reset: Box::new(move |c: &mut Config| c.$($path)+ = value.clone()),
+                });
+            }
+        };
+    }
+    let sel = cfg.control.gains.clone();
+    let shipped_set = shipped
+        .gains
+        .get(&sel)
+        .or_else(|| shipped.gains.get("soft"))
+        .cloned();
+    if let (Some(mine), Some(theirs)) = (cfg.gains.get(&sel), shipped_set) {
+        macro_rules! gain {
+            ($($leaf:ident),+) => {$(
+                if mine.$leaf != theirs.$leaf {
+                    let value = theirs.$leaf.clone();
+                    let name = sel.clone();
+                    out.push(Candidate {
+                        key: format!("gains.{sel}.{}", stringify!($leaf)),
+                        shipped: format!("{:?}", value),
+                        reset: Box::new(move |c: &mut Config| {
+                            if let Some(set) = c.gains.get_mut(&name) {
+                                set.$leaf = value.clone();
+                            }
+                        }),
+                    });
+                }
+            )+};
+        }
+        gain!(
+            beta,
+            alpha1,
+            alpha2,
+            ks,
+            adapt_gain,
+            adapt_gain_torque,
+            theta_hat_initial,
+            theta_hat_min,
+            theta_hat_max,
+            project_theta_hat,
+            pd_kp,
+            pd_kd,
+            ct_natural_frequency_hz,
+            ct_damping
+        );
+    }
+    field!("trajectory.move_duration_s", trajectory.move_duration_s);
+    for name in &cfg.trajectory.sequence {
+        let key = format!("trajectory.waypoints.{name}");
+        if out.iter().any(|c| c.key == key) {
+            continue;
+        }
+        if let (Some(mine), Some(theirs)) = (
+            cfg.trajectory.waypoints.get(name),
+            shipped.trajectory.waypoints.get(name),
+        ) && mine != theirs
+        {
+            let value = *theirs;
+            let name = name.clone();
+            out.push(Candidate {
+                key,
+                shipped: format!("{value:?}"),
+                reset: Box::new(move |c: &mut Config| {
+                    c.trajectory.waypoints.insert(name.clone(), value);
+                }),
+            });
+        }
+    }
+    field!("limits.following_error_deg", limits.following_error_deg);
+    field!(
+        "limits.encoder_consistency_mm",
+        limits.encoder_consistency_mm
+    );
+    field!("limits.workspace_x_m", limits.workspace_x_m);
+    field!("limits.workspace_y_m", limits.workspace_y_m);
+    field!("limits.workspace_theta_deg", limits.workspace_theta_deg);
+    field!("limits.torque_nm", limits.torque_nm);
+    field!("limits.joint_min_deg", limits.joint_min_deg);
+    field!("limits.joint_max_deg", limits.joint_max_deg);
+    field!("plant.cogging_amplitude_nm", plant.cogging_amplitude_nm);
+    field!(
+        "plant.cogging_periods_per_rev",
+        plant.cogging_periods_per_rev
+    );
+    field!("plant.coulomb_friction_nm", plant.coulomb_friction_nm);
+    field!(
+        "plant.coulomb_smoothing_rad_s",
+        plant.coulomb_smoothing_rad_s
+    );
+    field!(
+        "plant.viscous_friction_nms_per_rad",
+        plant.viscous_friction_nms_per_rad
+    );
+    field!("plant.encoder_counts_per_rev", plant.encoder_counts_per_rev);
+    field!("plant.encoder_noise_counts", plant.encoder_noise_counts);
+    field!(
+        "plant.actuation_delay_periods",
+        plant.actuation_delay_periods
+    );
+    field!("plant.plate_mass_kg", plant.plate_mass_kg);
+    field!("plant.plate_inertia_kgm2", plant.plate_inertia_kgm2);
+    field!("plant.crank_inertia_kgm2", plant.crank_inertia_kgm2);
+    field!("plant.coupler_mass_kg", plant.coupler_mass_kg);
+    field!("plant.coupler_inertia_kgm2", plant.coupler_inertia_kgm2);
+    field!("plant.substeps", plant.substeps);
+    field!("model.crank_inertia_kgm2", model.crank_inertia_kgm2);
+    field!("model.plate_mass_kg", model.plate_mass_kg);
+    field!("model.plate_inertia_kgm2", model.plate_inertia_kgm2);
+    field!("control.velocity_filter_hz", control.velocity_filter_hz);
+    field!("control.project_torque", control.project_torque);
+    field!("control.law", control.law);
+    out
+}
+
+/// The keys to look at first for each kind of fault, when no single reset clears it.
+fn keys_for(reason: &FaultReason, gains: &str) -> String {
+    match reason {
+        FaultReason::FollowingError { .. } => format!(
+            "`limits.following_error_deg`, `trajectory.move_duration_s`, `gains.{gains}.*`, `plant.cogging_amplitude_nm` or the friction of `[plant]`"
+        ),
+        FaultReason::Workspace { .. } => "`limits.workspace_*` or a waypoint near the box's edge in `[trajectory.waypoints]` (the measured pose overshoots the reference)".to_owned(),
+        FaultReason::EncoderConsistency { .. } => "`plant.encoder_counts_per_rev`, `plant.encoder_noise_counts` or `limits.encoder_consistency_mm`".to_owned(),
+        FaultReason::JointRange { .. } => "`limits.joint_min_deg` / `limits.joint_max_deg`".to_owned(),
+        FaultReason::NonFinite { .. } => format!("the gains of `[gains.{gains}]`"),
+        FaultReason::Kinematics | FaultReason::Reference => "`[geometry]` or `[trajectory.waypoints]`".to_owned(),
+        FaultReason::Drive(_) => "`[plant]`".to_owned(),
+    }
+}
+
+/// The key a screen fault is most likely due to, as a configuration error.
+fn diagnose(cfg: &Config, fault: &ScreenFault) -> ConfigError {
+    let horizon = fault.t_s + DIAGNOSIS_MARGIN_S;
+    let mut cleared: Vec<(String, String)> = Vec::new();
+    for candidate in candidates(cfg).into_iter().take(DIAGNOSIS_MAX_KEYS) {
+        let mut trial = cfg.clone();
+        (candidate.reset)(&mut trial);
+        if matches!(screen_run(&trial, horizon), Ok(Ok(_))) {
+            cleared.push((candidate.key, candidate.shipped));
+            break;
+        }
+    }
+    let what = format!(
+        "the closed-loop screen (law {}, gains \"{}\", nominal scenario, simulated plant) faulted at t = {:.4} s of the trajectory: {}",
+        cfg.control.law, cfg.control.gains, fault.t_s, fault.reason
+    );
+    match cleared.first() {
+        Some((key, shipped)) => cfg.key_error(
+            ErrorKind::Simulation,
+            key,
+            format!(
+                "{what}; with `{key}` at its shipped value {shipped} the screen runs past that point without a fault: `{key}` is the likely cause"
+            ),
+        ),
+        None => {
+            let key = match &fault.reason {
+                FaultReason::FollowingError { .. } => "limits.following_error_deg",
+                FaultReason::Workspace { .. } => "trajectory.waypoints",
+                FaultReason::EncoderConsistency { .. } => "limits.encoder_consistency_mm",
+                FaultReason::JointRange { .. } => "limits.joint_max_deg",
+                FaultReason::NonFinite { .. } => "control.gains",
+                FaultReason::Kinematics | FaultReason::Reference => "trajectory.sequence",
+                FaultReason::Drive(_) => "plant",
+            };
+            cfg.key_error(
+                ErrorKind::Simulation,
+                key,
+                format!(
+                    "{what}; no single key reset to its shipped value removes the fault: look at {}",
+                    keys_for(&fault.reason, &cfg.control.gains)
+                ),
+            )
         }
     }
 }
@@ -77,8 +521,17 @@ fn loop_text(r: &StabilityReport) -> String {
     )
 }
 
-/// The summary printed for a valid configuration.
+/// The summary printed for a valid configuration (without a screen).
 pub fn summary(cfg: &Config, report: &SemanticReport) -> String {
+    summary_with_screen(cfg, report, None)
+}
+
+/// The summary, with what the closed-loop screen measured.
+pub fn summary_with_screen(
+    cfg: &Config,
+    report: &SemanticReport,
+    screened: Option<&ScreenReport>,
+) -> String {
     let mut out = String::new();
     let mut line = |s: String| {
         out.push_str(&s);
@@ -181,10 +634,11 @@ pub fn summary(cfg: &Config, report: &SemanticReport) -> String {
     match &cfg.can {
         Some(can) => {
             line(format!(
-                "can: interface {}, {} bit/s, nodes {:?}, {} RPDO / {} TPDO per axis (TPDOs after the first configured but disabled)",
+                "can: interface {}, {} bit/s, nodes {:?} (master {}), {} RPDO / {} TPDO per axis (only TPDO1 is enabled)",
                 can.interface,
                 can.bitrate_bps,
                 can.node_ids,
+                can.master_node_id,
                 can.rpdo.len(),
                 can.tpdo.len()
             ));
@@ -196,6 +650,34 @@ pub fn summary(cfg: &Config, report: &SemanticReport) -> String {
             }
         }
         None => line("can: no [can] section (loopback drive)".to_owned()),
+    }
+    if let Some(s) = screened {
+        line(format!(
+            "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, in {:.2} s of CPU",
+            s.law,
+            s.gains,
+            s.simulated_s,
+            if s.whole_cycle {
+                "the whole first cycle"
+            } else {
+                "the start of the first cycle"
+            },
+            s.wall_s
+        ));
+        line(format!(
+            "  peak following error {:.4}° (limit {}°), peak pose error {:.3} mm / {:.3} mm / {:.4}°, smallest workspace margin {:.2} mm / {:.2} mm / {:.2}°, peak |τ| {:.3} N·m, peak encoder residual {:.4} mm (limit {} mm)",
+            s.peak_following_error_rad.to_degrees(),
+            cfg.limits.following_error_deg,
+            s.peak_pose_error[0] * 1e3,
+            s.peak_pose_error[1] * 1e3,
+            s.peak_pose_error[2].to_degrees(),
+            s.min_workspace_margin[0] * 1e3,
+            s.min_workspace_margin[1] * 1e3,
+            s.min_workspace_margin[2].to_degrees(),
+            s.peak_torque_nm,
+            s.peak_consistency_residual_m * 1e3,
+            cfg.limits.encoder_consistency_mm
+        ));
     }
     for w in &report.warnings {
         line(format!("warning: {w}"));
@@ -250,6 +732,107 @@ mod tests {
             shown.ends_with("bad.toml: 2 errors, configuration refused\n"),
             "{shown}"
         );
+    }
+
+    fn shipped(file: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config")
+            .join(file)
+    }
+
+    #[test]
+    fn the_shipped_files_pass_with_the_screen() {
+        // Both pin the control thread to CPU 1: a host without it must refuse them.
+        if !allowed_cpus().contains(&1) {
+            let e = check(Some(&shipped("dual-v.toml"))).expect_err("no CPU 1 here");
+            assert!(e.contains("`realtime.cpu` = 1 is not a CPU"), "{e}");
+            return;
+        }
+        for file in ["dual-v.toml", "dual-v-can.toml"] {
+            let text = check(Some(&shipped(file))).unwrap_or_else(|e| panic!("{file}: {e}"));
+            assert!(
+                text.contains("closed-loop screen: law rise-adaptive-torque, gains \"soft\"")
+                    && text.contains("(the whole first cycle)")
+                    && text.contains("no fault"),
+                "{text}"
+            );
+            assert!(text.ends_with("configuration OK\n"), "{text}");
+        }
+    }
+
+    /// The shipped file edited, the screen's error.
+    fn screened(from: &str, to: &str) -> ConfigError {
+        assert!(dualv_config::EMBEDDED_TOML.contains(from), "{from}");
+        let text = dualv_config::EMBEDDED_TOML.replacen(from, to, 1);
+        let cfg = Config::from_str(&text, "edited.toml")
+            .unwrap_or_else(|e| panic!("the config crate accepts {to}: {e}"));
+        match screen(&cfg) {
+            Ok(r) => panic!("{to}: the screen ran without a fault: {r:?}"),
+            Err(e) => e,
+        }
+    }
+
+    #[test]
+    fn the_screen_names_the_key_of_a_configuration_that_faults() {
+        for (from, to, key, fault) in [
+            (
+                "adapt_gain_torque = [60.0, 0.0706]\ntheta_hat_initial = [0.0, 0.0]\ntheta_hat_min = [0.0, 0.0]\ntheta_hat_max = [10.0, 0.1]\nproject_theta_hat = false\npd_kp = 120.0",
+                "adapt_gain_torque = [1e7, 1e7]\ntheta_hat_initial = [0.0, 0.0]\ntheta_hat_min = [0.0, 0.0]\ntheta_hat_max = [10.0, 0.1]\nproject_theta_hat = false\npd_kp = 120.0",
+                "gains.soft.adapt_gain_torque",
+                "following error",
+            ),
+            (
+                "move_duration_s = 0.8",
+                "move_duration_s = 0.05",
+                "trajectory.move_duration_s",
+                "following error",
+            ),
+            (
+                "A = [0.02, 0.04, 15.0]",
+                "A = [0.02, 0.04, 30.0]",
+                "trajectory.waypoints.A",
+                "out of the workspace",
+            ),
+            (
+                "cogging_amplitude_nm = 0.05",
+                "cogging_amplitude_nm = 100.0",
+                "plant.cogging_amplitude_nm",
+                "following error",
+            ),
+        ] {
+            let e = screened(from, to);
+            assert_eq!(e.kind, ErrorKind::Simulation, "{e}");
+            assert_eq!(e.key.as_deref(), Some(key), "{e}");
+            assert!(e.location.is_some(), "{e}");
+            assert!(
+                e.message.contains(fault) && e.message.contains("is the likely cause"),
+                "{e}"
+            );
+            assert!(e.to_string().starts_with("edited.toml:"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_cpu_the_host_does_not_have_is_refused_with_its_line() {
+        let mut cfg = Config::embedded_default();
+        let allowed = allowed_cpus();
+        let beyond = allowed.iter().max().map_or(1023, |m| m + 1).min(1023);
+        cfg.realtime.cpu = beyond as i32;
+        let e = host_checks(&cfg).expect_err("refused");
+        assert!(
+            e.contains(&format!(
+                "`realtime.cpu` = {beyond} is not a CPU this process may run on"
+            )) && e.contains("dual-v.toml (embedded default):")
+                && e.contains("set -1 (no pinning)"),
+            "{e}"
+        );
+        cfg.realtime.cpu = -1;
+        host_checks(&cfg).expect("no pinning always fits");
+        if let Some(&first) = allowed.first() {
+            cfg.realtime.cpu = first as i32;
+            host_checks(&cfg).expect("an allowed CPU fits");
+        }
+        assert_eq!(cpu_list(&[0, 1, 2, 5, 7, 8]), "CPUs 0-2, CPU 5, CPUs 7-8");
     }
 
     #[test]

@@ -83,6 +83,11 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
     if opts.telemetry_every == 0 {
         return Err("--telemetry-every must be at least 1".into());
     }
+    // As `run` does (run_cmd::prepare): a law and gain set whose linearised joint loop
+    // is unstable at this rate are refused, also when chosen on the command line; before
+    // any file is created. `compare` goes through here too.
+    cfg.check_gain_stability(&opts.gains, opts.law)
+        .map_err(|e| e.to_string())?;
     if let Some(dir) = &opts.out_dir {
         prepare_output_dir(dir)?;
     }
@@ -230,5 +235,43 @@ fn make_record(
         tau_nm: out.torque_nm.into(),
         theta_hat: out.law.theta_hat.into(),
         ..TelemetryRecord::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unstable_law_and_gain_set_are_refused_before_any_file() {
+        // The `paper` gains are unstable at 1 kHz (config crate test); `run` refuses them.
+        let text = dualv_config::EMBEDDED_TOML.replacen("rate_hz = 10000.0", "rate_hz = 1000.0", 1);
+        let cfg = Config::parse(&text, "slow.toml").expect("parses");
+        let out = std::env::temp_dir().join(format!("dualv-sim-unstable-{}", std::process::id()));
+        let opts = SimulationOptions {
+            law: LawKind::RiseAdaptive,
+            scenario: Scenario::Nominal,
+            gains: "paper".into(),
+            duration_s: 0.1,
+            telemetry_every: 10,
+            out_dir: Some(out.clone()),
+            keep_records: false,
+            progress: false,
+        };
+        let e = run_simulation(&cfg, &opts).expect_err("refused");
+        assert!(
+            e.contains(
+                "gain set `paper` is unstable under law rise-adaptive at control.rate_hz = 1000 Hz"
+            ),
+            "{e}"
+        );
+        assert!(!out.exists(), "nothing is created for a refused run");
+        // The same rate with the stable `soft` set runs.
+        let soft = SimulationOptions {
+            gains: "soft".into(),
+            out_dir: None,
+            ..opts
+        };
+        run_simulation(&cfg, &soft).expect("soft is stable at 1 kHz");
     }
 }
