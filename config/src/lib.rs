@@ -102,10 +102,13 @@ impl Config {
             )));
         }
         let text = String::from_utf8(bytes).map_err(|e| {
-            io_error(format!(
-                "cannot read the configuration file: not UTF-8 text (invalid byte at offset {})",
-                e.utf8_error().valid_up_to()
-            ))
+            let valid = e.utf8_error().valid_up_to();
+            let prefix = std::str::from_utf8(&e.as_bytes()[..valid]).unwrap_or("");
+            let mut errors = io_error(format!(
+                "cannot read the configuration file: not UTF-8 text (invalid byte at offset {valid})"
+            ));
+            errors.errors[0].location = Some(LineIndex::new(prefix).locate(valid));
+            errors
         })?;
         Self::from_str_with_report(&text, &origin)
     }
