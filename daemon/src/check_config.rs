@@ -603,7 +603,7 @@ pub fn summary_with_screen(
         report.torque_limit_nm
     ));
     line(format!(
-        "peak plant torque (N·m, payload + Coulomb/viscous friction): {}  (limit {} N·m)",
+        "peak plant torque (N·m, payload + Coulomb/viscous friction + cogging): {}  (limit {} N·m)",
         axes(&report.peak_torque_plant_nm, 1.0, 3),
         report.torque_limit_nm
     ));
