@@ -61,7 +61,15 @@ pub fn check(path: Option<&Path>) -> Result<String, String> {
     // The CAN bus-load check needs the backend's frame layout (Linux only).
     #[cfg(target_os = "linux")]
     if let Err(e) = crate::can_cmd::bus_load_summary(&cfg) {
-        errors.push(cfg.key_error(ErrorKind::Invalid, "control.rate_hz", e));
+        // The message starts with the origin, which the error's display adds again.
+        let prefix = format!("{}: ", cfg.origin());
+        let message = e.strip_prefix(&prefix).unwrap_or(&e).to_owned();
+        let key = if message.contains("control.rate_hz =") {
+            "control.rate_hz"
+        } else {
+            "can"
+        };
+        errors.push(cfg.key_error(ErrorKind::Invalid, key, message));
     }
     let screened = if errors.is_empty() {
         match screen(&cfg) {
@@ -653,7 +661,7 @@ pub fn summary_with_screen(
     }
     if let Some(s) = screened {
         line(format!(
-            "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, in {:.2} s of CPU",
+            "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, took {:.2} s",
             s.law,
             s.gains,
             s.simulated_s,
