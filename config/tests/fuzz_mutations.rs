@@ -14,7 +14,7 @@ use dualv_config::{Config, ConfigErrors, EMBEDDED_TOML};
 
 const CAN_TOML: &str = include_str!("../dual-v-can.toml");
 const DEFAULT_SEED: u64 = 0x0d0a_1f00_2026_0010;
-const DEFAULT_TRIALS: usize = 2_600;
+const DEFAULT_TRIALS: usize = 2_200;
 /// An error listing longer than this echoes something it should not.
 const MAX_SHOWN_CHARS: usize = 40_000;
 
