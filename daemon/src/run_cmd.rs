@@ -193,7 +193,7 @@ pub fn prepare<D: Drive + 'static>(
 ) -> Result<PreparedRun<D>, String> {
     let lock = claim_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
-    host_checks(cfg)?;
+    crate::check_config::host_checks(cfg)?;
     let law = match opts.law {
         Some(l) => l,
         None => cfg.law().map_err(|e| e.to_string())?,
@@ -286,29 +286,6 @@ pub fn prepare<D: Drive + 'static>(
         sabotage,
         lock,
     })
-}
-
-/// What the configuration asks of this host: the control CPU must exist.
-pub fn host_checks(cfg: &Config) -> Result<(), String> {
-    let cpu = cfg.realtime.cpu;
-    if cpu >= 0 {
-        let cpus = online_cpus();
-        if cpu as usize >= cpus {
-            return Err(format!(
-                "{}: `realtime.cpu` = {cpu} does not exist on this host ({cpus} CPUs online: allowed -1 or 0..={})",
-                cfg.origin(),
-                cpus - 1
-            ));
-        }
-    }
-    Ok(())
-}
-
-/// CPUs the kernel has online (at least 1).
-fn online_cpus() -> usize {
-    // SAFETY: sysconf has no preconditions.
-    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
-    usize::try_from(n).unwrap_or(1).max(1)
 }
 
 /// Start-up, the loop, and the report, on any drive.

@@ -418,7 +418,7 @@ fn impossible_options_are_refused_before_anything_moves() {
         ),
         (
             vec!["run", "--no-rt", "--config", cpu, "--out", o],
-            "does not exist on this host",
+            "is not a CPU this process may run on",
         ),
     ];
     for (args, expect) in cases {
