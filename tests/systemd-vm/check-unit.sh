@@ -1,0 +1,418 @@
+#!/usr/bin/env bash
+# End-to-end checks of systemd/dualvd.service under a real systemd as PID 1.
+# Runs as root inside the throw-away VM of scripts/systemd-vm.sh (never on a host:
+# it installs into /usr/local, /etc and /usr/lib/sysusers.d, and kills the daemon):
+#   scripts/systemd-vm.sh --with target/x86_64-unknown-linux-musl/release/dualvd
+#
+# Each check is a function check_NAME that prints one line
+#   DUALV-CHECK PASS NAME: what was seen      or      DUALV-CHECK FAIL NAME: why
+# (plus any detail lines before it) and returns 0 or 1. CHECKS below lists them in
+# order; each runs in a subshell (a check cannot end the script), and one that needs
+# an earlier check says so with `requires` and fails loudly, never skips. The exit
+# status is the number of failed checks.
+#
+# Today the unit's ExecStart is `dualvd run ...` (a one-shot motion); the test adds a
+# drop-in that keeps the same command line with `--drive mock` (the simulated robot),
+# and `--duration` long enough that the run outlives the checks. Once ExecStart is
+# `dualvd serve`, make_dropin keeps `--drive mock` only, the state names in STATE_RE
+# change, and the serve checks (ctl as a member of dualv, ctl refused for an outsider,
+# an experiment folder, idle after the watchdog restart) slot into CHECKS; the helpers
+# as_user, wait_until, wait_journal and prop are meant for them.
+set -uo pipefail
+
+PAYLOAD=${DUALV_VM_PAYLOAD:-/opt/dualv-vm}
+SRC=${DUALV_VM_REPO:-$PAYLOAD/repo}
+UNIT=dualvd.service
+BIN=/usr/local/bin/dualvd
+STATE_DIR=/var/lib/dualv
+OUT_DIR=$STATE_DIR/run
+MAX_EXPOSURE=${MAX_EXPOSURE:-2.0}
+# `dualvd run --duration` of the test's drop-in: longer than all the checks together.
+RUN_DURATION_S=${DUALV_VM_RUN_DURATION:-3600}
+# The guest CPU is emulated (TCG): it executes about 1 500 cycles/s of the shipped
+# 10 kHz loop (the rest are skipped overruns), so the stop ramp (stop_ramp_s of cycle
+# time) outlasts the daemon's wall-clock stop timeout (ramp + 2 s) and the stop ends
+# "stop-timeout" instead of "completed". The drop-in therefore points --config at a
+# copy of the shipped configuration with only control.rate_hz changed to this rate
+# (the selected gain set must be stable there: dualvd checks). "shipped" keeps the
+# shipped configuration as it is.
+VM_RATE_HZ=${DUALV_VM_RATE_HZ:-1000}
+VM_CONFIG=/etc/dualv/vm-test.toml
+# STATUS= of the supervisor: "<state> (cycle N)" (rt/supervisor.rs), states of
+# control/sequencer.rs. For `serve`: add idle, moving, ...
+STATE_RE='(init|enabled|holding|approach|running|stopping|disabled|fault)'
+MEMBER=operator  # added to group dualv by check_install
+OUTSIDER=outsider
+RESULTS=/run/dualv-checks
+mkdir -p "$RESULTS"
+
+CHECKS=(
+    install
+    enable
+    vcan_modules
+    start_ready
+    status_text
+    journal
+    watchdog_restart
+    controlled_stop
+    security
+    state_dir_access
+    no_spurious_watchdog
+)
+
+# ------------------------------------------------------------------ helpers
+say() { printf '%s\n' "$*"; }
+pass() { say "DUALV-CHECK PASS $CHECK: $*"; return 0; }
+fail() { say "DUALV-CHECK FAIL $CHECK: $*"; return 1; }
+# Fails the current check unless check NAME passed earlier.
+requires() {
+    local n
+    for n in "$@"; do
+        [[ -f $RESULTS/$n.pass ]] || { fail "needs check '$n', which did not pass"; return 1; }
+    done
+}
+# `... | has PATTERN`: like grep -q, but reads all its input. (With pipefail, grep -q
+# exiting at the first match makes the writer die of SIGPIPE and the pipe "fail".)
+has() { grep "$@" >/dev/null; }
+# One property of the unit, e.g. `prop ActiveState`.
+prop() { systemctl show -P "$1" "$UNIT"; }
+now_s() { cut -d' ' -f1 /proc/uptime; }
+monotonic_us() { local u; u=$(now_s); printf '%s\n' "$(( ${u%.*} * 1000000 + 10#${u#*.} * 10000 ))"; }
+# wait_until SECS CMD...: polls CMD every 0.1 s until it succeeds; fails after SECS.
+wait_until() {
+    local limit=$1 t0
+    shift
+    t0=$SECONDS
+    until "$@"; do
+        ((SECONDS - t0 < limit)) || return 1
+        sleep 0.1
+    done
+}
+# journal_cursor [MATCHES]: the cursor of the last entry matching MATCHES (e.g. -u
+# UNIT), to read only what comes after it with the same MATCHES. Take it with the
+# matches you read with: journalctl 252 given --after-cursor of an entry that the
+# matches exclude showed nothing new at all (seen here with -u).
+journal_cursor() { journalctl -q -n 1 -o export "$@" 2>/dev/null | sed -n 's/^__CURSOR=//p'; }
+# journal_after CURSOR [journalctl args]: the messages after CURSOR (of this boot if
+# CURSOR is empty); a later -o FORMAT in the args wins over -o cat.
+journal_after() {
+    local c=$1
+    shift
+    if [[ -n $c ]]; then journalctl -q --no-pager -o cat --after-cursor="$c" "$@"; else journalctl -q --no-pager -o cat -b "$@"; fi
+}
+# wait_journal SECS CURSOR ERE [journalctl args]: until a message after CURSOR matches.
+wait_journal() {
+    local limit=$1 c=$2 re=$3
+    shift 3
+    wait_until "$limit" _journal_has "$c" "$re" "$@"
+}
+_journal_has() { local c=$1 re=$2; shift 2; journal_after "$c" "$@" | has -E -- "$re"; }
+# as_user USER CMD...: runs CMD as USER with that user's groups, nothing else.
+as_user() {
+    local u=$1
+    shift
+    setpriv --reuid="$u" --regid="$u" --init-groups --inh-caps=-all -- "$@"
+}
+is_active() { [[ $(prop ActiveState) == active ]]; }
+# Seconds, from a monotonic µs difference.
+us_to_s() { printf '%d.%03d' "$(($1 / 1000000))" "$((($1 % 1000000) / 1000))"; }
+
+# The test's drop-in: the shipped ExecStart with the mock drive, so the robot is the
+# simulated plant, whatever the configuration names.
+make_dropin() {
+    local exec
+    exec=$(sed -n 's/^ExecStart=//p' /etc/systemd/system/$UNIT | tail -n1)
+    [[ -n $exec ]] || { say "no ExecStart= in the installed unit"; return 1; }
+    exec=$(sed -E 's/ --drive[ =][a-z]+//g' <<<"$exec")
+    exec+=" --drive mock"
+    if [[ $VM_RATE_HZ != shipped ]]; then
+        local cfg
+        cfg=$(sed -nE 's/.* --config[ =]([^ ]+).*/\1/p' <<<"$exec")
+        [[ -n $cfg ]] || { cfg=$SRC/config/dual-v.toml; exec+=" --config $cfg"; }
+        [[ -f $cfg ]] || { say "the configuration $cfg of ExecStart does not exist"; return 1; }
+        grep -qE '^rate_hz *= *[0-9.]+' "$cfg" || { say "no rate_hz = ... line in $cfg"; return 1; }
+        sed -E "s/^rate_hz *= *[0-9.]+/rate_hz = $VM_RATE_HZ.0/" "$cfg" >"$VM_CONFIG"
+        chmod 0644 "$VM_CONFIG"
+        exec=$(sed -E "s# --config[ =][^ ]+# --config $VM_CONFIG#" <<<"$exec")
+        say "  $VM_CONFIG: $cfg with rate_hz = $VM_RATE_HZ (emulated CPU; DUALV_VM_RATE_HZ=shipped keeps $(sed -nE 's/^rate_hz *= *([0-9.]+).*/\1/p' "$cfg") Hz)"
+    fi
+    case " $exec " in
+        *" run "*) [[ " $exec " == *" --duration "* ]] || exec+=" --duration $RUN_DURATION_S" ;;
+    esac
+    mkdir -p /etc/systemd/system/$UNIT.d
+    cat >/etc/systemd/system/$UNIT.d/50-vm-test-mock.conf <<EOF
+# Written by tests/systemd-vm/check-unit.sh: the shipped command on the mock drive.
+[Service]
+ExecStart=
+ExecStart=$exec
+EOF
+    say "  drop-in ExecStart=$exec"
+}
+
+# ------------------------------------------------------------------- checks
+# Installs as systemd/README.md says (section Install), plus the test's drop-in.
+check_install() {
+    local f
+    for f in "$PAYLOAD/bin/dualvd" "$SRC/systemd/dualvd.service" "$SRC/systemd/dualv.sysusers.conf" "$SRC/config/dual-v.toml"; do
+        [[ -f $f ]] || { fail "missing $f (pass --with .../dualvd to scripts/systemd-vm.sh)"; return; }
+    done
+    install -m 0755 "$PAYLOAD/bin/dualvd" "$BIN" &&
+        install -m 0644 "$SRC/systemd/dualv.sysusers.conf" /usr/lib/sysusers.d/dualv.conf &&
+        systemd-sysusers dualv.conf &&
+        install -d -m 0755 /etc/dualv &&
+        install -m 0644 "$SRC/config/dual-v.toml" /etc/dualv/dual-v.toml &&
+        install -m 0644 "$SRC/systemd/dualvd.service" /etc/systemd/system/$UNIT ||
+        { fail "an install step of systemd/README.md failed"; return; }
+    getent passwd dualv >/dev/null || { fail "systemd-sysusers did not create user dualv"; return; }
+    getent group dualv >/dev/null || { fail "systemd-sysusers did not create group dualv"; return; }
+    # The test's member of group dualv (a user of the lab who may read and command).
+    printf 'm %s dualv\n' "$MEMBER" | systemd-sysusers - || { fail "cannot add $MEMBER to group dualv"; return; }
+    id -nG "$MEMBER" | has -w dualv || { fail "$MEMBER is not in group dualv"; return; }
+    id -nG "$OUTSIDER" | has -w dualv && { fail "$OUTSIDER is in group dualv"; return; }
+    make_dropin || { fail "cannot write the drop-in"; return; }
+    systemctl daemon-reload || { fail "systemctl daemon-reload failed"; return; }
+    local out
+    out=$(systemd-analyze verify --man=no /etc/systemd/system/$UNIT 2>&1) || { say "$out"; fail "systemd-analyze verify failed"; return; }
+    [[ -z $out ]] || { say "$out"; fail "systemd-analyze verify printed diagnostics"; return; }
+    [[ $(prop LoadState) == loaded ]] || { fail "LoadState is $(prop LoadState)"; return; }
+    pass "installed per systemd/README.md; user and group dualv exist (uid $(id -u dualv)); verify clean"
+}
+
+check_enable() {
+    requires install || return
+    systemctl enable "$UNIT" 2>&1 | sed 's/^/  /'
+    [[ $(systemctl is-enabled "$UNIT") == enabled ]] || { fail "is-enabled says $(systemctl is-enabled "$UNIT")"; return; }
+    [[ -L /etc/systemd/system/multi-user.target.wants/$UNIT ]] || { fail "no multi-user.target.wants link"; return; }
+    pass "systemctl enable: wanted by multi-user.target"
+}
+
+# Not needed by the mock, but the CAN emulator may later run in this VM.
+check_vcan_modules() {
+    modprobe vcan || { fail "modprobe vcan failed"; return; }
+    modprobe can-raw || { fail "modprobe can-raw failed"; return; }
+    ip link add dev vcan0 type vcan || { fail "ip link add dev vcan0 type vcan failed"; return; }
+    ip link set up dev vcan0 || { fail "ip link set up vcan0 failed"; return; }
+    ip -d link show dev vcan0 | has link/can || { fail "vcan0 is not a CAN interface"; return; }
+    pass "modprobe vcan can-raw; vcan0 up ($(lsmod | awk '/^(vcan|can_raw|can|can_dev) /{printf "%s ", $1}'))"
+}
+
+# Type=notify: the unit is `activating` until the daemon's READY=1, then `active`.
+# systemd's debug log (on only for this start) shows the notification itself.
+check_start_ready() {
+    requires install || return
+    [[ $(prop Type) == notify ]] || { fail "Type=$(prop Type), not notify"; return; }
+    [[ $(prop NotifyAccess) == main ]] || { fail "NotifyAccess=$(prop NotifyAccess), not main"; return; }
+    local c states="" s last="" t0
+    c=$(journal_cursor -u "$UNIT")
+    systemctl log-level debug
+    t0=$(now_s)
+    systemctl start --no-block "$UNIT" || { systemctl log-level info; fail "systemctl start failed"; return; }
+    local limit=$((SECONDS + 120))
+    while ((SECONDS < limit)); do
+        s=$(systemctl show --value -p ActiveState -p SubState "$UNIT" | paste -sd/)
+        [[ $s == "$last" ]] || { states+="${states:+ -> }$s"; last=$s; }
+        [[ $s == active/* || $s == failed/* || $s == inactive/dead && -n ${states#inactive/dead} ]] && break
+        sleep 0.05
+    done
+    systemctl log-level info
+    say "  states seen: $states"
+    [[ $last == active/running ]] || { journalctl -u "$UNIT" -b --no-pager -n 30 | sed 's/^/  /'; fail "the unit did not reach active/running (last: $last)"; return; }
+    [[ $states == *activating/start* ]] || { fail "never saw activating/start before active (states: $states)"; return; }
+    local pid start_us active_us j order
+    pid=$(prop MainPID)
+    start_us=$(prop ExecMainStartTimestampMonotonic)
+    active_us=$(prop ActiveEnterTimestampMonotonic)
+    # The READY=1 message from the main process, as systemd logged it, and what systemd
+    # did next. PID 1 handles one event at a time and logs in that order, so the
+    # journal's order is the order of events (its timestamps are journald's times of
+    # receipt, later than the events: they cannot be compared with ActiveEnter).
+    wait_journal 10 "$c" "Got notification message from PID $pid \\(READY=1" -u "$UNIT" ||
+        { fail "systemd logged no READY=1 notification from PID $pid"; return; }
+    j=$(journal_after "$c" -u "$UNIT")
+    order=$(grep -oE "Got notification message from PID $pid \\(READY=1|Changed start -> running|Started dualvd" <<<"$j" |
+        head -n 3 | sed 's/Got notification.*/READY/; s/Changed.*/running/; s/Started.*/started/' | paste -sd' ')
+    say "  systemd's messages, in order: $order"
+    [[ $order == "READY running started" ]] || { fail "expected READY=1, then 'Changed start -> running', then 'Started': got '$order'"; return; }
+    # And the daemon had logged its start-up (configuration, law, plan) before active:
+    # journald stamped that line when it received it, so it was sent before that stamp.
+    local plan_us
+    plan_us=$(journal_after "$c" -u "$UNIT" -o json SYSLOG_IDENTIFIER=dualvd |
+        grep -F '"MESSAGE":"law ' | head -n1 | sed -n 's/.*"__MONOTONIC_TIMESTAMP":"\([0-9]*\)".*/\1/p')
+    [[ -n $plan_us ]] || { fail "no 'law ... hold ... approach' start-up line of the daemon in the journal"; return; }
+    ((plan_us < active_us)) || { fail "active (${active_us} µs) before the daemon's start-up line was received (${plan_us} µs)"; return; }
+    us_to_s $((active_us - start_us)) >"$RESULTS/ready_s"
+    pass "activating until READY=1 from the main PID $pid (StatusText then '$(prop StatusText)'); exec to active $(us_to_s $((active_us - start_us))) s, $(us_to_s $((active_us - plan_us))) s after the daemon logged its plan (start called at ${t0} s of uptime)"
+}
+
+# STATUS=: "<state> (cycle N)", and the cycle count moves.
+check_status_text() {
+    requires start_ready || return
+    local s1 s2 n1 n2
+    s1=$(prop StatusText)
+    [[ $s1 =~ ^$STATE_RE\ \(cycle\ ([0-9]+)\)$ ]] || { fail "StatusText '$s1' is not '<state> (cycle N)'"; return; }
+    n1=${BASH_REMATCH[2]}
+    _status_moved() { s2=$(prop StatusText); [[ $s2 =~ ^$STATE_RE\ \(cycle\ ([0-9]+)\)$ ]] && n2=${BASH_REMATCH[2]} && ((n2 > n1)); }
+    wait_until 10 _status_moved || { fail "StatusText did not advance in 10 s: '$s1' then '$s2'"; return; }
+    pass "StatusText '$s1' then '$s2'"
+}
+
+# The daemon logs to the journal natively (tracing-journald, with priorities).
+check_journal() {
+    requires start_ready || return
+    local inv n
+    inv=$(prop InvocationID)
+    wait_until 10 _journal_has "" "robot is SIMULATED" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" ||
+        { journalctl -b -u "$UNIT" --no-pager | tail -n 20 | sed 's/^/  /'; fail "journalctl -u $UNIT has no 'robot is SIMULATED' line of this start"; return; }
+    journalctl -q -b -u "$UNIT" -p warning SYSLOG_IDENTIFIER=dualvd -o cat --no-pager | has "robot is SIMULATED" ||
+        { fail "the mock warning is not logged at priority warning under SYSLOG_IDENTIFIER=dualvd"; return; }
+    journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | has -E "gain set .* Hz" ||
+        { fail "no gain-set line in the journal"; return; }
+    n=$(journalctl -q -b -u "$UNIT" SYSLOG_IDENTIFIER=dualvd -o cat --no-pager | wc -l)
+    journalctl -q -b -u "$UNIT" SYSLOG_IDENTIFIER=dualvd -o short-monotonic --no-pager | head -n 5 | sed 's/^/  /'
+    pass "$n daemon line(s) in journalctl -u $UNIT (the mock warning at priority warning)"
+}
+
+# SIGSTOP of the main process: no WATCHDOG=1 for longer than WatchdogSec, so systemd
+# kills it with SIGABRT (WatchdogSignal) and Restart=on-failure starts it again.
+check_watchdog_restart() {
+    requires start_ready || return
+    is_active || { fail "the unit is not active before the test ($(prop ActiveState))"; return; }
+    local pid n0 wd c t0 pid2 n1
+    pid=$(prop MainPID)
+    n0=$(prop NRestarts)
+    wd=$(prop WatchdogUSec)
+    [[ $wd != 0 && -n $wd ]] || { fail "no watchdog configured (WatchdogUSec=$wd)"; return; }
+    [[ $(prop WatchdogSignal) == 6 ]] || say "  note: WatchdogSignal=$(prop WatchdogSignal) (not SIGABRT)"
+    c=$(journal_cursor -u "$UNIT")
+    t0=$(now_s)
+    kill -STOP "$pid" || { fail "kill -STOP $pid failed"; return; }
+    echo "$pid" >>"$RESULTS/watchdog_provoked"
+    say "  SIGSTOP to PID $pid at ${t0} s (WatchdogSec=$wd, RestartSec=$(prop RestartUSec))"
+    wait_journal 30 "$c" "Watchdog timeout" -u "$UNIT" || { kill -CONT "$pid"; fail "no 'Watchdog timeout' from systemd within 30 s"; return; }
+    local t_wd
+    t_wd=$(now_s)
+    _restarted() { pid2=$(prop MainPID); [[ $pid2 != 0 && $pid2 != "$pid" ]] && is_active; }
+    wait_until 120 _restarted || { journal_after "$c" -u "$UNIT" | sed 's/^/  /'; fail "not active again with a new PID within 120 s (MainPID=$(prop MainPID), $(prop ActiveState)/$(prop SubState))"; return; }
+    local t_up
+    t_up=$(now_s)
+    journal_after "$c" -u "$UNIT" | grep -E "Watchdog|[Kk]illing|signal|exited|Failed|restart|Started|Stopped" | sed 's/^/  /'
+    local j
+    j=$(journal_after "$c" -u "$UNIT")
+    grep -qE "Watchdog timeout \(limit [^)]*\)!" <<<"$j" || { fail "no 'Watchdog timeout (limit ...)!'"; return; }
+    grep -qE "Killing process $pid \(dualvd\) with signal SIGABRT" <<<"$j" || { fail "no 'Killing process $pid (dualvd) with signal SIGABRT'"; return; }
+    grep -qE "Main process exited, code=(dumped|killed), status=6/ABRT" <<<"$j" || { fail "the main process did not end by SIGABRT"; return; }
+    grep -qE "Failed with result 'watchdog'" <<<"$j" || { fail "no \"Failed with result 'watchdog'\""; return; }
+    n1=$(prop NRestarts)
+    ((n1 == n0 + 1)) || { fail "NRestarts went from $n0 to $n1, expected $((n0 + 1))"; return; }
+    # The new process is up through READY=1 again, with its own STATUS=.
+    [[ $(prop StatusText) =~ ^$STATE_RE\ \(cycle ]] || { fail "the restarted daemon's StatusText is '$(prop StatusText)'"; return; }
+    pass "SIGSTOP of $pid: watchdog timeout after $(awk -v a="$t0" -v b="$t_wd" 'BEGIN{printf "%.1f", b-a}') s (seen by the poll), SIGABRT, restarted as PID $pid2 and active again $(awk -v a="$t0" -v b="$t_up" 'BEGIN{printf "%.1f", b-a}') s after the SIGSTOP; NRestarts $n0 -> $n1"
+}
+
+# systemctl stop = SIGTERM = controlled stop: exit 0, rt-stats.json, the ramp.
+check_controlled_stop() {
+    requires start_ready || return
+    is_active || { fail "the unit is not active before the stop ($(prop ActiveState))"; return; }
+    local inv pid c t0 t1 j
+    inv=$(prop InvocationID)
+    pid=$(prop MainPID)
+    rm -f -- "$OUT_DIR/rt-stats.json"
+    c=$(journal_cursor -u "$UNIT")
+    t0=$(now_s)
+    systemctl stop "$UNIT" || { fail "systemctl stop failed"; return; }
+    t1=$(now_s)
+    say "  ExecMainCode=$(prop ExecMainCode) ExecMainStatus=$(prop ExecMainStatus) Result=$(prop Result) ActiveState=$(prop ActiveState)"
+    [[ $(prop ActiveState) == inactive ]] || { fail "ActiveState=$(prop ActiveState) after the stop"; return; }
+    [[ $(prop ExecMainCode) == 1 ]] || { fail "ExecMainCode=$(prop ExecMainCode): the process did not exit by itself (1 = exited)"; return; }
+    [[ $(prop ExecMainStatus) == 0 ]] || { fail "ExecMainStatus=$(prop ExecMainStatus), not 0"; return; }
+    [[ $(prop Result) == success ]] || { fail "Result=$(prop Result)"; return; }
+    j=$(journal_after "$c" -u "$UNIT")
+    if grep -qE "timed out|SIGKILL" <<<"$j"; then fail "systemd had to escalate: $(grep -E 'timed out|SIGKILL' <<<"$j" | head -n1)"; return; fi
+    wait_until 10 _journal_has "" "^ended disabled after [0-9]+ running cycles" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" ||
+        { journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | tail -n 10 | sed 's/^/  /'; fail "the log has no 'ended disabled after N running cycles' (the ramp to Disabled)"; return; }
+    journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | grep -E "^(rt: |ended )" | sed 's/^/  /'
+    [[ -f $OUT_DIR/rt-stats.json ]] || { fail "no $OUT_DIR/rt-stats.json after the stop"; return; }
+    grep -qE '"exit": *"completed"' "$OUT_DIR/rt-stats.json" || { fail "rt-stats.json: exit is not \"completed\""; return; }
+    grep -qE '"stop_requests": *1\b' "$OUT_DIR/rt-stats.json" || { fail "rt-stats.json: stop_requests is not 1"; return; }
+    # The ramp itself, in the telemetry: rows in state Stopping (5), then Disabled (6).
+    local csv=$OUT_DIR/telemetry.csv ramp
+    [[ -f $csv ]] || { fail "no $csv"; return; }
+    ramp=$(awk -F, 'NR==1{for(i=1;i<=NF;i++) if($i=="state") c=i; next}
+        c && $c==5 {n++} c {last=$c} END{printf "%d %s", n, last}' "$csv")
+    [[ ${ramp% *} -gt 0 && ${ramp#* } == 6 ]] || { fail "telemetry.csv has no stop ramp (rows in Stopping: ${ramp% *}, last state ${ramp#* })"; return; }
+    pass "PID $pid: stopped in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}') s, exit status 0, result success; rt-stats.json written (exit completed, 1 stop request); ${ramp% *} telemetry rows of stop ramp, then disabled"
+}
+
+# systemd-analyze security of the loaded unit, by the running manager.
+check_security() {
+    requires install || return
+    local out line score
+    out=$(systemd-analyze security --no-pager "$UNIT" 2>&1)
+    line=$(grep -E 'Overall exposure level for' <<<"$out")
+    score=$(sed -nE 's/.*: *([0-9]+(\.[0-9]+)?).*/\1/p' <<<"$line")
+    [[ -n $score ]] || { say "$out"; fail "no 'Overall exposure level' in systemd-analyze security"; return; }
+    grep -E '^✗' <<<"$out" | sed 's/^/  /'
+    awk -v s="$score" -v m="$MAX_EXPOSURE" 'BEGIN { exit !(s + 0 <= m + 0) }' || { fail "exposure $score > $MAX_EXPOSURE"; return; }
+    pass "$line (<= $MAX_EXPOSURE)"
+}
+
+# The state directory: dualv:dualv 0750; a member of dualv reads it, anyone else not.
+check_state_dir_access() {
+    requires install controlled_stop || return
+    local d m
+    for d in "$STATE_DIR" "$OUT_DIR"; do
+        m=$(stat -c '%U:%G %a' "$d") || { fail "no $d"; return; }
+        [[ $m == "dualv:dualv 750" ]] || { fail "$d is $m, expected dualv:dualv 750"; return; }
+    done
+    local f=$OUT_DIR/rt-stats.json out
+    as_user "$MEMBER" cat "$f" >/dev/null || { fail "$MEMBER (in group dualv) cannot read $f: the negative test below would prove nothing"; return; }
+    if out=$(as_user "$OUTSIDER" ls "$STATE_DIR" 2>&1); then fail "$OUTSIDER can list $STATE_DIR: $out"; return; fi
+    [[ $out == *"Permission denied"* ]] || { fail "listing $STATE_DIR as $OUTSIDER failed, but not with EACCES: $out"; return; }
+    if out=$(as_user "$OUTSIDER" cat "$f" 2>&1); then fail "$OUTSIDER can read $f"; return; fi
+    [[ $out == *"Permission denied"* ]] || { fail "reading $f as $OUTSIDER failed, but not with EACCES: $out"; return; }
+    pass "$STATE_DIR and $OUT_DIR dualv:dualv 0750; $MEMBER reads rt-stats.json, $OUTSIDER gets 'Permission denied'"
+}
+
+# Under TCG the 1 s watchdog must still not fire on its own: only the provoked one.
+check_no_spurious_watchdog() {
+    requires start_ready || return
+    local n provoked
+    n=$(journalctl -q -b -u "$UNIT" -o cat --no-pager | grep -c "Watchdog timeout")
+    provoked=$(cat "$RESULTS/watchdog_provoked" 2>/dev/null | wc -l)
+    ((n == provoked)) || { journalctl -q -b -u "$UNIT" -o short-monotonic --no-pager | grep -B2 -A2 "Watchdog timeout" | sed 's/^/  /'; fail "$n watchdog timeout(s) in this boot, $provoked provoked"; return; }
+    pass "$n watchdog timeout(s), all provoked by the test"
+}
+
+# -------------------------------------------------------------------- main
+# Sourced (e.g. by a debugging script in the VM): the functions only.
+[[ ${BASH_SOURCE[0]} == "$0" ]] || return 0
+# DUALV_CHECKS="install start_ready ...": run only these (in the order given).
+if [[ -n ${DUALV_CHECKS:-} ]]; then read -r -a CHECKS <<<"$DUALV_CHECKS"; fi
+say "check-unit: $(systemctl --version | head -n1) as PID 1 ($(cat /proc/1/comm)), $(nproc) CPU(s), uptime $(now_s) s"
+failed=0
+for CHECK in "${CHECKS[@]}"; do
+    t0=$SECONDS
+    say "---- $CHECK"
+    out=$(mktemp)
+    # DUALV_CHECK_TRACE="NAME ...": run these checks under set -x.
+    if [[ " ${DUALV_CHECK_TRACE:-} " == *" $CHECK "* ]]; then
+        ( set -x; "check_$CHECK" ) 2>&1 | tee "$out"
+    else
+        ( "check_$CHECK" ) 2>&1 | tee "$out"
+    fi
+    rc=${PIPESTATUS[0]}
+    if ((rc == 0)) && grep -q "^DUALV-CHECK PASS $CHECK:" "$out"; then
+        : >"$RESULTS/$CHECK.pass"
+    else
+        grep -q "^DUALV-CHECK FAIL $CHECK:" "$out" || say "DUALV-CHECK FAIL $CHECK: ended with status $rc and no verdict"
+        failed=$((failed + 1))
+    fi
+    rm -f -- "$out"
+    say "     ($CHECK: $((SECONDS - t0)) s)"
+done
+say "check-unit: $((${#CHECKS[@]} - failed)) of ${#CHECKS[@]} check(s) passed"
+if ((failed)); then
+    say "check-unit: journal of $UNIT (last 40 lines):"
+    journalctl -q -b -u "$UNIT" -o short-monotonic --no-pager | tail -n 40 | sed 's/^/  /'
+fi
+exit "$((failed > 100 ? 100 : failed))"
