@@ -79,6 +79,7 @@ Environment
   DUALV_VM_MIRROR, DUALV_VM_SECURITY_MIRROR   Debian mirrors for mmdebstrap
   DUALV_VM_KERNEL_PKG  Debian kernel package to boot (see vcan-tests.sh --help)
   DUALV_VM_KEEP=1   keep the VM work folder (initramfs, console log)
+  DUALV_VM_APPEND   more kernel arguments, e.g. systemd.log_level=debug
 
 Exit status: 0 the test passed; 1 the test failed (it printed why); 2 the VM could
 not be prepared, did not boot systemd, timed out, or reported no result for this
@@ -366,7 +367,7 @@ run_vm() {
     # root file system (there is no /etc/initrd-release, so systemd does not act as an
     # initrd and never switches root). TERM=dumb and log_color=0 keep ANSI codes out of
     # CI logs.
-    QEMU_APPEND_EXTRA="rdinit=/lib/systemd/systemd systemd.log_color=0 TERM=dumb"
+    QEMU_APPEND_EXTRA="rdinit=/lib/systemd/systemd systemd.log_color=0 TERM=dumb${DUALV_VM_APPEND:+ $DUALV_VM_APPEND}"
     qemu_base "$ACCEL"
     log "initramfs: $(du -h "$WORK/initrd.cpio" | cut -f1) (image + $(du -h "$WORK/payload.cpio" | cut -f1) for this run); booting $(cat "$KDIR/release") with systemd as PID 1 under ${ACCEL^^} (timeout ${TIMEOUT}s)"
     log "---------------------------------------------------------------- guest console"

@@ -5,7 +5,12 @@
 #   3. the vcan integration tests (CAN backend against the CiA 402 emulator), natively
 #      where vcan0 can be created, otherwise inside a throw-away qemu VM
 #      (scripts/vcan-tests.sh installs and downloads what it needs). Never skipped:
-#      if neither way works this script fails and says why.
+#      if neither way works this script fails and says why;
+#   4. systemd/dualvd.service under a real systemd as PID 1, inside a throw-away qemu VM
+#      (scripts/systemd-vm.sh builds and caches a minimal Debian image; needs root):
+#      install, READY, status, journal, watchdog restart, controlled stop, security
+#      score, state directory permissions (tests/systemd-vm/check-unit.sh). Never
+#      skipped either: if the VM cannot be built or booted, this script fails.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
@@ -28,4 +33,7 @@ vcan_exe=$(cargo test --release --locked --target "$musl" -p dualv-tests --test 
 [ -x "$vcan_exe" ] || { echo "test-all: could not build the vcan test executable" >&2; exit 1; }
 scripts/vcan-tests.sh --auto --with "target/$musl/release/dualvd" --env DUALVD_BIN=/bin/dualvd \
     --args "--ignored --test-threads=1" -- "$PWD/$vcan_exe"
+
+step "dualvd.service under systemd as PID 1 (throw-away qemu VM)"
+scripts/systemd-vm.sh --with "target/$musl/release/dualvd"
 step "all test stages passed"

@@ -29,14 +29,17 @@ OUT_DIR=$STATE_DIR/run
 MAX_EXPOSURE=${MAX_EXPOSURE:-2.0}
 # `dualvd run --duration` of the test's drop-in: longer than all the checks together.
 RUN_DURATION_S=${DUALV_VM_RUN_DURATION:-3600}
-# The guest CPU is emulated (TCG): it executes about 1 500 cycles/s of the shipped
-# 10 kHz loop (the rest are skipped overruns), so the stop ramp (stop_ramp_s of cycle
-# time) outlasts the daemon's wall-clock stop timeout (ramp + 2 s) and the stop ends
-# "stop-timeout" instead of "completed". The drop-in therefore points --config at a
-# copy of the shipped configuration with only control.rate_hz changed to this rate
-# (the selected gain set must be stable there: dualvd checks). "shipped" keeps the
-# shipped configuration as it is.
-VM_RATE_HZ=${DUALV_VM_RATE_HZ:-1000}
+# The guest CPU is emulated (TCG): a control step costs 150-200 µs there instead of
+# 3 µs, and the guest executes about 1 500 cycles/s of the shipped 10 kHz loop (the
+# rest are skipped overruns; the mock's plant advances per executed cycle). So the
+# stop ramp (stop_ramp_s = 0.5 s of cycle time, 5 000 cycles) outlasts the daemon's
+# wall-clock stop timeout (ramp + 2 s): the stop ends "stop-timeout, ended stopping"
+# instead of "completed, ended disabled". At 1 kHz, on a host at load 10, the guest
+# still executed only 32 % of the cycles (ramp 1.6 s of the 2.5 s allowed). The
+# drop-in therefore points --config at a copy of the shipped configuration with only
+# control.rate_hz changed to this rate (the selected gain set, soft, is stable down to
+# 500 Hz: dualvd checks it at start). "shipped" keeps the shipped configuration.
+VM_RATE_HZ=${DUALV_VM_RATE_HZ:-500}
 VM_CONFIG=/etc/dualv/vm-test.toml
 # STATUS= of the supervisor: "<state> (cycle N)" (rt/supervisor.rs), states of
 # control/sequencer.rs. For `serve`: add idle, moving, ...
