@@ -34,11 +34,16 @@ SECURITY_MIRROR=${DUALV_VM_SECURITY_MIRROR:-http://deb.debian.org/debian-securit
 ROOTFS_PACKAGES=(systemd kmod iproute2)
 # Units a test VM does not need; masked so that boot is shorter and quiet. No getty
 # (nobody logs in; a login prompt would mix into the test output), no logind (no
-# D-Bus in the image), no first-boot prompts, no timers.
+# D-Bus in the image), no first-boot prompts, no timers, no utmp, no journal flush
+# (the journal is volatile), no modprobe of configfs/dm_mod/fuse/loop/drm (each unit
+# costs 1-2 s of emulated CPU at boot; their mounts are skipped by their conditions).
 MASKED_UNITS=(getty.target getty@tty1.service serial-getty@ttyS0.service console-getty.service
     systemd-firstboot.service systemd-logind.service systemd-pstore.service
     proc-sys-fs-binfmt_misc.automount dpkg-db-backup.timer fstrim.timer e2scrub_all.timer
-    e2scrub_reap.service apt-daily.timer apt-daily-upgrade.timer)
+    e2scrub_reap.service apt-daily.timer apt-daily-upgrade.timer
+    systemd-journal-flush.service systemd-update-utmp.service systemd-update-utmp-runlevel.service
+    modprobe@configfs.service modprobe@dm_mod.service modprobe@fuse.service modprobe@loop.service
+    modprobe@drm.service modprobe@efi_pstore.service)
 
 usage() {
     cat <<EOF

@@ -46,8 +46,7 @@ VM_CONFIG=/etc/dualv/vm-test.toml
 STATE_RE='(init|enabled|holding|approach|running|stopping|disabled|fault)'
 MEMBER=operator  # added to group dualv by check_install
 OUTSIDER=outsider
-RESULTS=/run/dualv-checks
-mkdir -p "$RESULTS"
+RESULTS=/run/dualv-checks  # NAME.pass for each check that passed
 
 CHECKS=(
     install
@@ -61,6 +60,9 @@ CHECKS=(
     security
     state_dir_access
     no_spurious_watchdog
+    # With `dualvd serve` (service issue, item 7), e.g.: ctl_member (as_user operator
+    # dualvd ctl status), ctl_outsider (refused: socket 0660 root:dualv),
+    # experiment_folder, restart_idle (after watchdog_restart: idle, no motion).
 )
 
 # ------------------------------------------------------------------ helpers
@@ -115,6 +117,14 @@ as_user() {
     local u=$1
     shift
     setpriv --reuid="$u" --regid="$u" --init-groups --inh-caps=-all -- "$@"
+}
+# load_props NAME...: several properties in one systemctl call, into P[NAME].
+declare -A P
+# (systemctl prints them in its own order, as NAME=VALUE lines.)
+load_props() {
+    local line
+    P=()
+    while IFS= read -r line; do P[${line%%=*}]=${line#*=}; done < <(systemctl show "${@/#/-p}" "$UNIT")
 }
 is_active() { [[ $(prop ActiveState) == active ]]; }
 # Seconds, from a monotonic µs difference.
@@ -171,7 +181,7 @@ check_install() {
     # The test's member of group dualv (a user of the lab who may read and command).
     printf 'm %s dualv\n' "$MEMBER" | systemd-sysusers - || { fail "cannot add $MEMBER to group dualv"; return; }
     id -nG "$MEMBER" | has -w dualv || { fail "$MEMBER is not in group dualv"; return; }
-    id -nG "$OUTSIDER" | has -w dualv && { fail "$OUTSIDER is in group dualv"; return; }
+    if id -nG "$OUTSIDER" | has -w dualv; then fail "$OUTSIDER is in group dualv"; return; fi
     make_dropin || { fail "cannot write the drop-in"; return; }
     systemctl daemon-reload || { fail "systemctl daemon-reload failed"; return; }
     local out
@@ -203,8 +213,9 @@ check_vcan_modules() {
 # systemd's debug log (on only for this start) shows the notification itself.
 check_start_ready() {
     requires install || return
-    [[ $(prop Type) == notify ]] || { fail "Type=$(prop Type), not notify"; return; }
-    [[ $(prop NotifyAccess) == main ]] || { fail "NotifyAccess=$(prop NotifyAccess), not main"; return; }
+    load_props Type NotifyAccess
+    [[ ${P[Type]} == notify ]] || { fail "Type=${P[Type]}, not notify"; return; }
+    [[ ${P[NotifyAccess]} == main ]] || { fail "NotifyAccess=${P[NotifyAccess]}, not main"; return; }
     local c states="" s last="" t0
     c=$(journal_cursor -u "$UNIT")
     systemctl log-level debug
@@ -222,9 +233,8 @@ check_start_ready() {
     [[ $last == active/running ]] || { journalctl -u "$UNIT" -b --no-pager -n 30 | sed 's/^/  /'; fail "the unit did not reach active/running (last: $last)"; return; }
     [[ $states == *activating/start* ]] || { fail "never saw activating/start before active (states: $states)"; return; }
     local pid start_us active_us j order
-    pid=$(prop MainPID)
-    start_us=$(prop ExecMainStartTimestampMonotonic)
-    active_us=$(prop ActiveEnterTimestampMonotonic)
+    load_props MainPID ExecMainStartTimestampMonotonic ActiveEnterTimestampMonotonic
+    pid=${P[MainPID]} start_us=${P[ExecMainStartTimestampMonotonic]} active_us=${P[ActiveEnterTimestampMonotonic]}
     # The READY=1 message from the main process, as systemd logged it, and what systemd
     # did next. PID 1 handles one event at a time and logs in that order, so the
     # journal's order is the order of events (its timestamps are journald's times of
@@ -280,21 +290,20 @@ check_journal() {
 check_watchdog_restart() {
     requires start_ready || return
     is_active || { fail "the unit is not active before the test ($(prop ActiveState))"; return; }
-    local pid n0 wd c t0 pid2 n1
-    pid=$(prop MainPID)
-    n0=$(prop NRestarts)
-    wd=$(prop WatchdogUSec)
+    local pid n0 wd c t0 pid2 n1 restart_s
+    load_props MainPID NRestarts WatchdogUSec WatchdogSignal RestartUSec Restart
+    pid=${P[MainPID]} n0=${P[NRestarts]} wd=${P[WatchdogUSec]} restart_s="Restart=${P[Restart]}, RestartSec=${P[RestartUSec]}"
     [[ $wd != 0 && -n $wd ]] || { fail "no watchdog configured (WatchdogUSec=$wd)"; return; }
-    [[ $(prop WatchdogSignal) == 6 ]] || say "  note: WatchdogSignal=$(prop WatchdogSignal) (not SIGABRT)"
+    [[ ${P[WatchdogSignal]} == 6 ]] || say "  note: WatchdogSignal=${P[WatchdogSignal]} (not SIGABRT)"
     c=$(journal_cursor -u "$UNIT")
     t0=$(now_s)
     kill -STOP "$pid" || { fail "kill -STOP $pid failed"; return; }
     echo "$pid" >>"$RESULTS/watchdog_provoked"
-    say "  SIGSTOP to PID $pid at ${t0} s (WatchdogSec=$wd, RestartSec=$(prop RestartUSec))"
+    say "  SIGSTOP to PID $pid at ${t0} s (WatchdogSec=$wd, $restart_s)"
     wait_journal 30 "$c" "Watchdog timeout" -u "$UNIT" || { kill -CONT "$pid"; fail "no 'Watchdog timeout' from systemd within 30 s"; return; }
     local t_wd
     t_wd=$(now_s)
-    _restarted() { pid2=$(prop MainPID); [[ $pid2 != 0 && $pid2 != "$pid" ]] && is_active; }
+    _restarted() { load_props MainPID ActiveState; pid2=${P[MainPID]}; [[ $pid2 != 0 && $pid2 != "$pid" && ${P[ActiveState]} == active ]]; }
     wait_until 120 _restarted || { journal_after "$c" -u "$UNIT" | sed 's/^/  /'; fail "not active again with a new PID within 120 s (MainPID=$(prop MainPID), $(prop ActiveState)/$(prop SubState))"; return; }
     local t_up
     t_up=$(now_s)
@@ -305,11 +314,17 @@ check_watchdog_restart() {
     grep -qE "Killing process $pid \(dualvd\) with signal SIGABRT" <<<"$j" || { fail "no 'Killing process $pid (dualvd) with signal SIGABRT'"; return; }
     grep -qE "Main process exited, code=(dumped|killed), status=6/ABRT" <<<"$j" || { fail "the main process did not end by SIGABRT"; return; }
     grep -qE "Failed with result 'watchdog'" <<<"$j" || { fail "no \"Failed with result 'watchdog'\""; return; }
+    # The pause before the restart, from journald's receipt times of systemd's two
+    # messages (shown, not asserted: a delayed receipt would skew it).
+    local gap
+    gap=$(journal_after "$c" -u "$UNIT" -o json | grep -E "Failed with result 'watchdog'|Scheduled restart job" |
+        sed -n 's/.*"__MONOTONIC_TIMESTAMP":"\([0-9]*\)".*/\1/p' | head -n 2 | paste -sd' ' |
+        awk 'NF == 2 { printf "%.1f", ($2 - $1) / 1e6 }')
     n1=$(prop NRestarts)
     ((n1 == n0 + 1)) || { fail "NRestarts went from $n0 to $n1, expected $((n0 + 1))"; return; }
     # The new process is up through READY=1 again, with its own STATUS=.
     [[ $(prop StatusText) =~ ^$STATE_RE\ \(cycle ]] || { fail "the restarted daemon's StatusText is '$(prop StatusText)'"; return; }
-    pass "SIGSTOP of $pid: watchdog timeout after $(awk -v a="$t0" -v b="$t_wd" 'BEGIN{printf "%.1f", b-a}') s (seen by the poll), SIGABRT, restarted as PID $pid2 and active again $(awk -v a="$t0" -v b="$t_up" 'BEGIN{printf "%.1f", b-a}') s after the SIGSTOP; NRestarts $n0 -> $n1"
+    pass "SIGSTOP of $pid: watchdog timeout after $(awk -v a="$t0" -v b="$t_wd" 'BEGIN{printf "%.1f", b-a}') s (seen by the poll), SIGABRT, restart scheduled ${gap:-?} s after the kill ($restart_s), PID $pid2 active again $(awk -v a="$t0" -v b="$t_up" 'BEGIN{printf "%.1f", b-a}') s after the SIGSTOP; NRestarts $n0 -> $n1"
 }
 
 # systemctl stop = SIGTERM = controlled stop: exit 0, rt-stats.json, the ramp.
@@ -317,18 +332,19 @@ check_controlled_stop() {
     requires start_ready || return
     is_active || { fail "the unit is not active before the stop ($(prop ActiveState))"; return; }
     local inv pid c t0 t1 j
-    inv=$(prop InvocationID)
-    pid=$(prop MainPID)
+    load_props InvocationID MainPID
+    inv=${P[InvocationID]} pid=${P[MainPID]}
     rm -f -- "$OUT_DIR/rt-stats.json"
     c=$(journal_cursor -u "$UNIT")
     t0=$(now_s)
     systemctl stop "$UNIT" || { fail "systemctl stop failed"; return; }
     t1=$(now_s)
-    say "  ExecMainCode=$(prop ExecMainCode) ExecMainStatus=$(prop ExecMainStatus) Result=$(prop Result) ActiveState=$(prop ActiveState)"
-    [[ $(prop ActiveState) == inactive ]] || { fail "ActiveState=$(prop ActiveState) after the stop"; return; }
-    [[ $(prop ExecMainCode) == 1 ]] || { fail "ExecMainCode=$(prop ExecMainCode): the process did not exit by itself (1 = exited)"; return; }
-    [[ $(prop ExecMainStatus) == 0 ]] || { fail "ExecMainStatus=$(prop ExecMainStatus), not 0"; return; }
-    [[ $(prop Result) == success ]] || { fail "Result=$(prop Result)"; return; }
+    load_props ActiveState ExecMainCode ExecMainStatus Result
+    say "  ExecMainCode=${P[ExecMainCode]} ExecMainStatus=${P[ExecMainStatus]} Result=${P[Result]} ActiveState=${P[ActiveState]}"
+    [[ ${P[ActiveState]} == inactive ]] || { fail "ActiveState=${P[ActiveState]} after the stop"; return; }
+    [[ ${P[ExecMainCode]} == 1 ]] || { fail "ExecMainCode=${P[ExecMainCode]}: the process did not exit by itself (1 = exited)"; return; }
+    [[ ${P[ExecMainStatus]} == 0 ]] || { fail "ExecMainStatus=${P[ExecMainStatus]}, not 0"; return; }
+    [[ ${P[Result]} == success ]] || { fail "Result=${P[Result]}"; return; }
     j=$(journal_after "$c" -u "$UNIT")
     if grep -qE "timed out|SIGKILL" <<<"$j"; then fail "systemd had to escalate: $(grep -E 'timed out|SIGKILL' <<<"$j" | head -n1)"; return; fi
     wait_until 10 _journal_has "" "^ended disabled after [0-9]+ running cycles" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" ||
@@ -391,6 +407,8 @@ check_no_spurious_watchdog() {
 [[ ${BASH_SOURCE[0]} == "$0" ]] || return 0
 # DUALV_CHECKS="install start_ready ...": run only these (in the order given).
 if [[ -n ${DUALV_CHECKS:-} ]]; then read -r -a CHECKS <<<"$DUALV_CHECKS"; fi
+rm -rf -- "$RESULTS"
+mkdir -p "$RESULTS"
 say "check-unit: $(systemctl --version | head -n1) as PID 1 ($(cat /proc/1/comm)), $(nproc) CPU(s), uptime $(now_s) s"
 failed=0
 for CHECK in "${CHECKS[@]}"; do
