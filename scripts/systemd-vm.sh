@@ -131,7 +131,9 @@ if ((!SETUP_ONLY)); then
 fi
 
 WORK=
+STAGE= # a half-built image in the cache, removed if the build fails
 cleanup() {
+    [[ -z $STAGE ]] || rm -rf -- "$STAGE"
     if [[ -n $WORK && -d $WORK ]]; then
         if [[ ${DUALV_VM_KEEP:-0} == 1 ]]; then log "work folder kept: $WORK"; else rm -rf -- "$WORK"; fi
     fi
@@ -201,11 +203,13 @@ ensure_rootfs() {
         return 0
     fi
     stage=$dir.tmp.$$
+    STAGE=$stage
     rm -rf -- "$stage"; mkdir -p "$stage"
     local t0=$SECONDS
     build_rootfs "$stage" "$rel"
     touch "$stage/.ready"
     rm -rf -- "$dir"; mv -- "$stage" "$dir"
+    STAGE=
     log "root filesystem built in $((SECONDS - t0)) s: $ROOTFS ($(du -h "$ROOTFS" | cut -f1)), key $key"
     # Keep only this image (each one is about 100 MB).
     local old

@@ -405,6 +405,10 @@ check_no_spurious_watchdog() {
 # -------------------------------------------------------------------- main
 # Sourced (e.g. by a debugging script in the VM): the functions only.
 [[ ${BASH_SOURCE[0]} == "$0" ]] || return 0
+if [[ ${DUALV_VM:-} != 1 || $$ == 1 || $(cat /proc/1/comm) != systemd ]]; then
+    say "check-unit: refusing to run outside the VM of scripts/systemd-vm.sh (DUALV_VM=1, systemd as PID 1): it installs into /usr/local, /etc and kills dualvd"
+    exit 64
+fi
 # DUALV_CHECKS="install start_ready ...": run only these (in the order given).
 if [[ -n ${DUALV_CHECKS:-} ]]; then read -r -a CHECKS <<<"$DUALV_CHECKS"; fi
 rm -rf -- "$RESULTS"
