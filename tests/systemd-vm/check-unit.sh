@@ -328,8 +328,12 @@ check_watchdog_restart() {
 }
 
 # systemctl stop = SIGTERM = controlled stop: exit 0, rt-stats.json, the ramp.
+# Needs `enable`: an inactive unit that nothing references is unloaded at once, and
+# `systemctl show` then reports a fresh unit (ExecMainCode=0). systemd's debug message
+# "Main process exited, code=exited, status=0/SUCCESS" (debug is on only for the stop)
+# is the direct evidence; the properties must agree with it.
 check_controlled_stop() {
-    requires start_ready || return
+    requires start_ready enable || return
     is_active || { fail "the unit is not active before the stop ($(prop ActiveState))"; return; }
     local inv pid c t0 t1 j
     load_props InvocationID MainPID
@@ -337,8 +341,12 @@ check_controlled_stop() {
     rm -f -- "$OUT_DIR/rt-stats.json"
     c=$(journal_cursor -u "$UNIT")
     t0=$(now_s)
-    systemctl stop "$UNIT" || { fail "systemctl stop failed"; return; }
+    systemctl log-level debug
+    systemctl stop "$UNIT" || { systemctl log-level info; fail "systemctl stop failed"; return; }
     t1=$(now_s)
+    systemctl log-level info
+    wait_journal 10 "$c" "Main process exited, code=exited, status=0/SUCCESS" -u "$UNIT" ||
+        { journal_after "$c" -u "$UNIT" | grep -E "Main process|Failed|Killing|timed out" | sed 's/^/  /'; fail "systemd logged no 'Main process exited, code=exited, status=0/SUCCESS'"; return; }
     load_props ActiveState ExecMainCode ExecMainStatus Result
     say "  ExecMainCode=${P[ExecMainCode]} ExecMainStatus=${P[ExecMainStatus]} Result=${P[Result]} ActiveState=${P[ActiveState]}"
     [[ ${P[ActiveState]} == inactive ]] || { fail "ActiveState=${P[ActiveState]} after the stop"; return; }
@@ -359,7 +367,7 @@ check_controlled_stop() {
     ramp=$(awk -F, 'NR==1{for(i=1;i<=NF;i++) if($i=="state") c=i; next}
         c && $c==5 {n++} c {last=$c} END{printf "%d %s", n, last}' "$csv")
     [[ ${ramp% *} -gt 0 && ${ramp#* } == 6 ]] || { fail "telemetry.csv has no stop ramp (rows in Stopping: ${ramp% *}, last state ${ramp#* })"; return; }
-    pass "PID $pid: stopped in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}') s, exit status 0, result success; rt-stats.json written (exit completed, 1 stop request); ${ramp% *} telemetry rows of stop ramp, then disabled"
+    pass "PID $pid: stopped in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}') s, exit status 0 (systemd: code=exited, status=0/SUCCESS), result success; rt-stats.json written (exit completed, 1 stop request); ${ramp% *} telemetry rows of stop ramp, then disabled"
 }
 
 # systemd-analyze security of the loaded unit, by the running manager.
