@@ -16,6 +16,7 @@ DUALV_CAMPAIGN_OUT) when it exists.
 
 Usage: scripts/reliability-campaign.py [--bin target/release/dualvd] [--seed N]
        [--trials-per-signal N] [--out docs/reliability.md] [--json bench/reliability.json]
+       [--config-fuzz-json FILE]
 Exit status 0 when every trial passed, 1 otherwise (the table says which).
 """
 
@@ -304,7 +305,17 @@ def sigkill_trial(c, rng):
              f"crash file {'kept' if partial.exists() else 'MISSING'}, rows {'whole' if whole else 'TRUNCATED'}")
 
 
-def config_fuzz(c):
+def config_fuzz(c, summary_path=None):
+    if summary_path:
+        # The summary the fuzzer left during the test command's `cargo test --workspace`.
+        p = Path(summary_path)
+        if not p.exists():
+            c.record("configuration mutations", False, f"no fuzzer summary at {p}")
+            return None
+        summary = json.loads(p.read_text())
+        c.record("configuration mutations", summary.get("panics", 1) == 0,
+                 f"{summary.get('trials')} mutated files, {summary.get('panics')} panics")
+        return summary
     test = REPO / "config" / "tests" / "fuzz_mutations.rs"
     if not test.exists():
         c.record("configuration mutations", False, "NOT RUN: config/tests/fuzz_mutations.rs is missing")
@@ -393,6 +404,9 @@ def main():
     ap.add_argument("--trials-per-signal", type=int, default=2)
     ap.add_argument("--out", default=str(REPO / "docs" / "reliability.md"))
     ap.add_argument("--json", default=str(REPO / "bench" / "reliability.json"))
+    ap.add_argument("--config-fuzz-json", default=None,
+                    help="the summary config/tests/fuzz_mutations.rs wrote (DUALV_CAMPAIGN_OUT); "
+                         "without it the fuzzer is run here through cargo")
     args = ap.parse_args()
     if not os.access(args.bin, os.X_OK):
         sys.exit(f"reliability-campaign: {args.bin} is not an executable (cargo build --release -p dualvd)")
@@ -413,7 +427,7 @@ def main():
         file_size_limit_trial(c)
         concurrent_trial(c)
         sigkill_trial(c, rng)
-        fuzz = config_fuzz(c)
+        fuzz = config_fuzz(c, args.config_fuzz_json)
         ok = write_report(c, args, fuzz, time.monotonic() - t0)
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # The whole dualv test suite: exactly what CI runs (.ci/run) and what a user runs.
 #   1. every unit, physics, configuration, simulation and end-to-end test (cargo test);
-#   2. the systemd unit checks (systemd-analyze verify, security score <= 2.0);
+#   2. the systemd unit checks (systemd-analyze verify, security score <= 2.0), and the
+#      reliability campaign (scripts/reliability-campaign.py: bad command lines, signals
+#      at random times, injected faults and a panic, a full disk, two writers, SIGKILL,
+#      plus the configuration fuzzer's summary) regenerating docs/reliability.md;
 #   3. the vcan integration tests (CAN backend against the CiA 402 emulator), natively
 #      where vcan0 can be created, otherwise inside a throw-away qemu VM
 #      (scripts/vcan-tests.sh installs and downloads what it needs). Never skipped:
@@ -17,11 +20,19 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 step() { printf '\n==== %s\n' "$*"; }
 
 step "cargo test --workspace (unit, physics, config, simulation, real-time end-to-end)"
-cargo test --workspace --locked --no-fail-fast
+# The configuration fuzzer (config/tests/fuzz_mutations.rs) leaves its summary here for
+# the reliability campaign below.
+campaign_tmp=$(mktemp -d "${TMPDIR:-/tmp}/dualv-campaign.XXXXXX")
+trap 'rm -rf -- "$campaign_tmp"' EXIT
+DUALV_CAMPAIGN_OUT="$campaign_tmp/config-fuzz.json" cargo test --workspace --locked --no-fail-fast
 
 step "systemd unit checks"
 cargo build --release --locked -p dualvd
 DUALVD_BIN="$PWD/target/release/dualvd" scripts/check-systemd.sh
+
+step "reliability campaign (signals, faults, full disk, concurrent runs, bad input) -> docs/reliability.md"
+python3 scripts/reliability-campaign.py --bin target/release/dualvd \
+    --config-fuzz-json "$campaign_tmp/config-fuzz.json"
 
 step "vcan integration tests (CAN backend against the CiA 402 emulator)"
 # Static (musl) binaries run both natively and inside the VM's initramfs.
