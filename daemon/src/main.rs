@@ -186,8 +186,8 @@ enum Command {
     Ctl {
         #[arg(long, default_value = dualvd::service::DEFAULT_SOCKET)]
         socket: PathBuf,
-        /// Print the daemon's reply as one JSON object.
-        #[arg(long)]
+        /// Print the daemon's reply as one JSON object (before or after the command).
+        #[arg(long, global = true)]
         json: bool,
         #[command(subcommand)]
         command: CtlCmd,

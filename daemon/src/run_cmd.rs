@@ -245,16 +245,36 @@ pub fn prepare<D: Drive + 'static>(
         );
         work.use_cycle_time();
     }
-    // The stop's timeout counts in the ramp's own time base: a host that cannot keep
-    // real time must not cut a ramp that is counted in cycles.
-    let stop_limit_s = rt_cfg.stop_ramp_s + STOP_TIMEOUT_MARGIN_S;
-    let stop_timeout = if cycle_time {
-        StopTimeout::Cycles((stop_limit_s * rate_hz).ceil() as u64)
-    } else {
-        StopTimeout::Wall(Duration::from_secs_f64(stop_limit_s))
-    };
+    let rt = rt_config(
+        cfg,
+        opts.no_rt,
+        cycle_time,
+        rt_cfg.stop_ramp_s + STOP_TIMEOUT_MARGIN_S,
+        &opts.out_dir,
+    );
+    Ok(PreparedRun {
+        work,
+        rt,
+        sabotage,
+        lock,
+    })
+}
 
-    let mode = if opts.no_rt {
+/// The real-time settings of the configuration's `[realtime]` section, for `run` and
+/// `serve`: `no_rt` disables SCHED_FIFO and locked memory (loudly); a controlled stop
+/// is cut short after `stop_limit_s`, counted in the reference's own time base (executed
+/// cycles when `cycle_time`, else the wall clock: a host that cannot keep real time must
+/// not cut a ramp that is counted in cycles).
+pub fn rt_config(
+    cfg: &Config,
+    no_rt: bool,
+    cycle_time: bool,
+    stop_limit_s: f64,
+    out_dir: &Path,
+) -> RtConfig {
+    let rt_cfg = &cfg.realtime;
+    let rate_hz = cfg.control.rate_hz;
+    let mode = if no_rt {
         tracing::warn!(
             "!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!"
         );
@@ -262,7 +282,7 @@ pub fn prepare<D: Drive + 'static>(
     } else {
         RtMode::Required
     };
-    let rt = RtConfig {
+    RtConfig {
         rate_hz,
         overrun: match rt_cfg.overrun_policy {
             dualv_config::OverrunPolicy::Skip => rt::OverrunPolicy::Skip,
@@ -274,18 +294,16 @@ pub fn prepare<D: Drive + 'static>(
             mode,
             ..RtThreadConfig::default()
         },
-        lock_memory: rt_cfg.lock_memory && !opts.no_rt,
+        lock_memory: rt_cfg.lock_memory && !no_rt,
         ring_capacity: rt_cfg.telemetry_ring_capacity as usize,
-        stop_timeout,
-        out_dir: Some(opts.out_dir.clone()),
+        stop_timeout: if cycle_time {
+            StopTimeout::Cycles((stop_limit_s * rate_hz).ceil() as u64)
+        } else {
+            StopTimeout::Wall(Duration::from_secs_f64(stop_limit_s))
+        },
+        out_dir: Some(out_dir.to_path_buf()),
         ..RtConfig::default()
-    };
-    Ok(PreparedRun {
-        work,
-        rt,
-        sabotage,
-        lock,
-    })
+    }
 }
 
 /// Start-up, the loop, and the report, on any drive.

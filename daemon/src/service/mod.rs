@@ -23,7 +23,6 @@ pub mod work;
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
@@ -31,7 +30,7 @@ use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use crate::control::ControlStep;
 use crate::offline::files::prepare_output_dir;
-use crate::rt::{self, RtConfig, RtMode, RtThreadConfig, StopRequests, Telemetry, telemetry_ring};
+use crate::rt::{self, RtConfig, StopRequests, Telemetry, telemetry_ring};
 use crate::setup::{self, Scenario};
 use experiments::{Registry, RollingLimits};
 use plan::law_code;
@@ -143,41 +142,17 @@ pub fn prepare<D: Drive + 'static>(
             next_experiment: 0,
         }),
     });
-    let mode = if opts.no_rt {
-        tracing::warn!(
-            "!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!"
-        );
-        RtMode::BestEffort
-    } else {
-        RtMode::Required
-    };
-    let rt = RtConfig {
-        rate_hz,
-        overrun: match rt_cfg.overrun_policy {
-            dualv_config::OverrunPolicy::Skip => rt::OverrunPolicy::Skip,
-            dualv_config::OverrunPolicy::RunLate => rt::OverrunPolicy::RunLate,
-        },
-        thread: RtThreadConfig {
-            priority: rt_cfg.priority,
-            cpu: rt_cfg.cpu,
-            mode,
-            ..RtThreadConfig::default()
-        },
-        lock_memory: rt_cfg.lock_memory && !opts.no_rt,
-        ring_capacity: 1,
-        // A brake then a torque ramp, with a wide margin (a safety net: the work ends the
-        // loop itself; on a timeout `on_exit` cuts the torque anyway).
-        stop_timeout: {
-            let limit_s = 2.0 * rt_cfg.stop_ramp_s + 10.0;
-            if cycle_time {
-                rt::StopTimeout::Cycles((limit_s * rate_hz).ceil() as u64)
-            } else {
-                rt::StopTimeout::Wall(Duration::from_secs_f64(limit_s))
-            }
-        },
-        out_dir: Some(opts.state_dir.clone()),
-        ..RtConfig::default()
-    };
+    // A brake then a torque ramp, with a wide margin (a safety net: the work ends the
+    // loop itself; on a timeout `on_exit` cuts the torque anyway). No telemetry ring: the
+    // service records through its own recorder.
+    let mut rt = crate::run_cmd::rt_config(
+        cfg,
+        opts.no_rt,
+        cycle_time,
+        2.0 * rt_cfg.stop_ramp_s + 10.0,
+        &opts.state_dir,
+    );
+    rt.ring_capacity = 1;
     Ok(Prepared {
         work,
         rt,

@@ -110,6 +110,23 @@ impl Validator {
         if !(to.iter().all(|v| v.is_finite())) {
             return Err("move-to: the target pose must be finite numbers".into());
         }
+        // The box first: a target far outside it would otherwise be refused for the
+        // duration its distance implies, which names the wrong problem.
+        let l = self.cfg.limits_si();
+        if !l.in_workspace(&to) {
+            return Err(format!(
+                "move-to: the target ({:.2} mm, {:.2} mm, {:.3}°) is outside the workspace: allowed x [{:.1}, {:.1}] mm, y [{:.1}, {:.1}] mm, θ [{:.1}, {:.1}]° (limits.workspace_x_m, workspace_y_m, workspace_theta_deg)",
+                to.x * 1e3,
+                to.y * 1e3,
+                to.z.to_degrees(),
+                l.workspace_x_m[0] * 1e3,
+                l.workspace_x_m[1] * 1e3,
+                l.workspace_y_m[0] * 1e3,
+                l.workspace_y_m[1] * 1e3,
+                l.workspace_theta_rad[0].to_degrees(),
+                l.workspace_theta_rad[1].to_degrees()
+            ));
+        }
         let duration_s = match duration_s {
             Some(d) if d > 0.0 && d.is_finite() && d <= 3600.0 => d,
             Some(d) => {
@@ -169,6 +186,16 @@ mod tests {
 
     fn validator() -> Validator {
         Validator::new(Config::embedded_default(), dualv_config::EMBEDDED_TOML).expect("validator")
+    }
+
+    #[test]
+    fn a_target_far_outside_the_workspace_is_refused_for_that_reason() {
+        let v = validator();
+        let e = v
+            .plan_move(Pose::new(0.0, 0.0, 0.0), Pose::new(5.0, 0.0, 0.0), None)
+            .expect_err("5 m away");
+        assert!(e.contains("outside the workspace"), "{e}");
+        assert!(e.contains("limits.workspace_x_m"), "{e}");
     }
 
     #[test]
