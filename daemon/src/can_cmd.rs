@@ -114,6 +114,28 @@ pub fn bus_load_summary(cfg: &Config) -> Result<Option<String>, String> {
     Ok(Some(line))
 }
 
+/// One daemon per CAN bus: an abstract Unix socket named after the interface, held for
+/// the process's life (the kernel frees the name when the process ends, however it ends).
+#[derive(Debug)]
+pub struct BusClaim {
+    _socket: std::os::unix::net::UnixListener,
+}
+
+/// Claims `interface` for this process, or says that another dualvd drives it.
+pub fn claim_bus(interface: &str) -> Result<BusClaim, String> {
+    use std::os::linux::net::SocketAddrExt;
+    let name = format!("dualvd-can-bus-{interface}");
+    let addr = std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes())
+        .map_err(|e| format!("cannot name the bus claim for {interface}: {e}"))?;
+    match std::os::unix::net::UnixListener::bind_addr(&addr) {
+        Ok(socket) => Ok(BusClaim { _socket: socket }),
+        Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => Err(format!(
+            "another dualvd already drives the CAN bus {interface}: one daemon per bus (stop it first)"
+        )),
+        Err(e) => Err(format!("cannot claim the CAN bus {interface}: {e}")),
+    }
+}
+
 /// `dualvd run --drive can`.
 pub fn run_can(
     cfg: &Config,
@@ -123,6 +145,7 @@ pub fn run_can(
 ) -> Result<u8, String> {
     let bus_cfg = bus_config(cfg, interface)?;
     bus_load_summary(cfg)?;
+    let _claim = claim_bus(&bus_cfg.interface)?;
     let bus = SocketCanBus::open_for_nodes(&bus_cfg.interface, &bus_cfg.node_ids)
         .map_err(|e| format!("cannot open CAN interface {}: {e}", bus_cfg.interface))?;
     let interface = bus_cfg.interface.clone();
@@ -255,4 +278,17 @@ fn make_fifo(path: &std::path::Path) -> Result<(), String> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod claim_tests {
+    #[test]
+    fn a_bus_is_claimed_once_and_freed_with_its_claim() {
+        let iface = format!("test{}", std::process::id());
+        let first = super::claim_bus(&iface).expect("first claim");
+        let e = super::claim_bus(&iface).expect_err("second claim");
+        assert!(e.contains("one daemon per bus"), "{e}");
+        drop(first);
+        super::claim_bus(&iface).expect("free again");
+    }
 }

@@ -437,3 +437,50 @@ fn impossible_options_are_refused_before_anything_moves() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_second_service_on_the_same_state_folder_is_refused() {
+    let dir = temp_dir("two-serve");
+    let state = dir.join("state");
+    let s = |name: &str| dir.join(name).to_str().expect("utf8").to_string();
+    let state_arg = state.to_str().expect("utf8");
+    let first_socket = s("a.sock");
+    let first = spawn(&[
+        "serve",
+        "--no-rt",
+        "--socket",
+        &first_socket,
+        "--state-dir",
+        state_arg,
+    ]);
+    let t0 = Instant::now();
+    while !Path::new(&first_socket).exists() && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(Path::new(&first_socket).exists(), "the first service is up");
+    let second_socket = s("b.sock");
+    let second = spawn(&[
+        "serve",
+        "--no-rt",
+        "--socket",
+        &second_socket,
+        "--state-dir",
+        state_arg,
+    ])
+    .wait_with_output()
+    .expect("second");
+    signal(&first, libc::SIGTERM);
+    let first = first.wait_with_output().expect("first");
+    assert_eq!(second.status.code(), Some(EXIT_USAGE), "{}", text(&second));
+    assert!(
+        text(&second).contains("another dualvd is writing to"),
+        "{}",
+        text(&second)
+    );
+    assert!(
+        !Path::new(&second_socket).exists(),
+        "the second never listened"
+    );
+    assert_eq!(first.status.code(), Some(0), "{}", text(&first));
+    let _ = std::fs::remove_dir_all(&dir);
+}

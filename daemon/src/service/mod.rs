@@ -29,7 +29,7 @@ use dualv_controller::{LawKind, Pose};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use crate::control::ControlStep;
-use crate::offline::files::prepare_output_dir;
+use crate::offline::files::claim_output_dir;
 use crate::rt::{self, RtConfig, StopRequests, Telemetry, telemetry_ring};
 use crate::setup::{self, Scenario};
 use experiments::{Registry, RollingLimits};
@@ -68,6 +68,8 @@ pub struct Prepared<D: Drive> {
     pub side: Arc<CommandSide>,
     pub recorder_rx: rt::TelemetryConsumer<status::ServiceRecord>,
     pub registry: Registry,
+    /// The state folder, claimed for this service (one daemon per robot's state).
+    pub lock: crate::fsutil::OutputLock,
 }
 
 /// Checks, the law, the rings and the control work, on a drive that is up but not enabled.
@@ -100,7 +102,7 @@ pub fn prepare<D: Drive + 'static>(
         law.name(),
         stability.spectral_radius
     );
-    prepare_output_dir(&opts.state_dir)?;
+    let lock = claim_output_dir(&opts.state_dir)?;
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let limits = setup::safety_limits(cfg);
@@ -159,6 +161,7 @@ pub fn prepare<D: Drive + 'static>(
         side,
         recorder_rx: record_rx,
         registry,
+        lock,
     })
 }
 
@@ -207,6 +210,7 @@ pub fn serve_prepared<D: Drive + 'static>(
         side,
         recorder_rx,
         registry,
+        lock: _lock,
     } = prepared;
     let recorder =
         experiments::spawn_recorder(&opts.state_dir, registry, recorder_rx, opts.rolling)
