@@ -194,22 +194,7 @@ pub fn prepare<D: Drive + 'static>(
     let lock = claim_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
     crate::check_config::host_checks(cfg)?;
-    let law = match opts.law {
-        Some(l) => l,
-        None => cfg.law().map_err(|e| e.to_string())?,
-    };
-    let gains = opts
-        .gains
-        .clone()
-        .unwrap_or_else(|| cfg.control.gains.clone());
-    // The robot never runs a gain set the linearised joint loop says is unstable at this rate.
-    let stability = cfg
-        .check_gain_stability(&gains, law)
-        .map_err(|e| e.to_string())?;
-    tracing::info!(
-        "gain set {gains} at {rate_hz} Hz: spectral radius {:.5} (stable)",
-        stability.spectral_radius
-    );
+    let (law, gains) = setup::stable_law_and_gains(cfg, opts.law, opts.gains.as_deref())?;
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;

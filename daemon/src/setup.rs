@@ -106,6 +106,31 @@ pub fn controller(
     ))
 }
 
+/// The law and gain set a command asked for (or the configuration's), refused unless the
+/// linearised joint loop is stable at the configured rate: the robot never runs a gain set
+/// that analysis says is unstable. Logs the spectral radius.
+pub fn stable_law_and_gains(
+    cfg: &Config,
+    law: Option<LawKind>,
+    gains: Option<&str>,
+) -> Result<(LawKind, String), String> {
+    let law = match law {
+        Some(l) => l,
+        None => cfg.law().map_err(|e| e.to_string())?,
+    };
+    let gains = gains.map_or_else(|| cfg.control.gains.clone(), str::to_owned);
+    let stability = cfg
+        .check_gain_stability(&gains, law)
+        .map_err(|e| e.to_string())?;
+    tracing::info!(
+        "gain set {gains} under {} at {} Hz: spectral radius {:.5} (stable)",
+        law.name(),
+        cfg.control.rate_hz,
+        stability.spectral_radius
+    );
+    Ok((law, gains))
+}
+
 /// The longest run or simulation a command line may ask for, s (one day).
 pub const MAX_DURATION_S: f64 = 86_400.0;
 

@@ -86,22 +86,7 @@ pub fn prepare<D: Drive + 'static>(
     crate::check_config::host_checks(cfg)?;
     // The stop's safety-net timeout counts in the work's own time base (see `run`).
     let cycle_time = drive.steps_simulated_time();
-    let law = match opts.law {
-        Some(l) => l,
-        None => cfg.law().map_err(|e| e.to_string())?,
-    };
-    let gains = opts
-        .gains
-        .clone()
-        .unwrap_or_else(|| cfg.control.gains.clone());
-    let stability = cfg
-        .check_gain_stability(&gains, law)
-        .map_err(|e| e.to_string())?;
-    tracing::info!(
-        "gain set {gains} under {} at {rate_hz} Hz: spectral radius {:.5} (stable)",
-        law.name(),
-        stability.spectral_radius
-    );
+    let (law, gains) = setup::stable_law_and_gains(cfg, opts.law, opts.gains.as_deref())?;
     let lock = claim_output_dir(&opts.state_dir)?;
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
