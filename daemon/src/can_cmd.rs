@@ -14,7 +14,7 @@ use dualv_drivers::can::{
     CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, MappedObject,
     PdoConfig, SocketCanBus,
 };
-use dualv_drivers::{AXES, Plant};
+use dualv_drivers::{AXES, Drive, Plant};
 
 use crate::rt::StopRequests;
 use crate::run_cmd::{RunOptions, run_on_drive};
@@ -131,6 +131,58 @@ pub fn run_can(
     tracing::info!("drive = can: CiA 402 master on {interface}");
     let status = run_on_drive(cfg, opts, master, stop, None);
     // Malformed, unexpected and missing frames are counted by the master, never trusted.
+    let c = counters.snapshot();
+    println!("CAN counters: tpdo_missed {:?}, {c:?}", c.tpdo_missed);
+    status
+}
+
+/// `dualvd serve --drive can`: the bring-up runs here, before the loop (boot-up wait,
+/// SDO configuration and PDO mapping, NMT start, controlword shutdown until every drive
+/// is *ready to switch on*: torque off, never operation enabled); then the service loop,
+/// in which `enable` walks switch on → enable operation over the PDOs one step per
+/// period, without SDO, waits or allocation (`Drive::request_enable`).
+pub fn serve_can(
+    cfg: &Config,
+    config_text: &str,
+    opts: &crate::service::ServeOptions,
+    interface: Option<&str>,
+    stop: Arc<StopRequests>,
+) -> Result<u8, String> {
+    let mut bus_cfg = bus_config(cfg, interface)?;
+    bus_load_summary(cfg)?;
+    // The in-loop sequences (enable, fault reset) are bounded in periods: the blocking
+    // bring-up's enable_timeout at the control rate.
+    bus_cfg.enable_timeout_cycles =
+        ((bus_cfg.enable_timeout.as_secs_f64() * cfg.control.rate_hz).ceil() as u32).max(3);
+    let bus = SocketCanBus::open_for_nodes(&bus_cfg.interface, &bus_cfg.node_ids)
+        .map_err(|e| format!("cannot open CAN interface {}: {e}", bus_cfg.interface))?;
+    let interface = bus_cfg.interface.clone();
+    let master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
+    let counters = master.shared_counters();
+    tracing::info!("drive = can: CiA 402 master on {interface}");
+    // What `simulate` would take as the plate (the emulator's nominal plant); on real
+    // drives only a reference for the Θ̂ columns of metrics.json.
+    let truth = setup::plant_params(cfg, Scenario::Nominal)
+        .lumped_plate(cfg.geometry.plate_joint_spacing_m);
+    let mut prepared = crate::service::prepare(
+        cfg,
+        config_text,
+        opts,
+        master,
+        "can",
+        "CiA 402 drives over CAN",
+        truth,
+    )?;
+    // Blocking, before the loop: the control thread never sees SDO traffic.
+    prepared
+        .work
+        .drive
+        .bring_up()
+        .map_err(|e| format!("CAN bring-up failed: {e}"))?;
+    tracing::info!(
+        "CAN drives up: NMT operational, ready to switch on, torque off (enable walks them to operation enabled)"
+    );
+    let status = crate::service::serve_prepared(prepared, opts, stop);
     let c = counters.snapshot();
     println!("CAN counters: tpdo_missed {:?}, {c:?}", c.tpdo_missed);
     status

@@ -153,9 +153,18 @@ enum Command {
     Serve {
         #[arg(long)]
         config: Option<PathBuf>,
-        /// `mock`: the simulated plant advanced in real time (no hardware).
+        /// `mock`: the simulated plant advanced in real time (no hardware). `can`: CiA 402
+        /// drives over SocketCAN, brought up at start (torque off), enabled on command.
         #[arg(long, value_enum, default_value = "mock")]
         drive: DriveKind,
+        /// CAN drive only: the SocketCAN interface (default: can.interface).
+        #[arg(long)]
+        iface: Option<String>,
+        /// `wall`: the references follow the wall clock (real drives). `cycles`: they
+        /// advance one period per executed cycle, for emulated drives on a host that
+        /// cannot keep real time (the mock drive always runs this way).
+        #[arg(long, value_enum, default_value = "wall")]
+        time_base: TimeBase,
         /// Plant scenario of the mock drive.
         #[arg(long, value_enum, default_value = "nominal")]
         scenario: Scenario,
@@ -597,6 +606,8 @@ fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Re
     let Command::Serve {
         config,
         drive,
+        iface,
+        time_base,
         scenario,
         law,
         gains,
@@ -628,12 +639,16 @@ fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Re
             segment_bytes: rolling_segment_kib.max(1) * 1024,
             segments: rolling_segments,
         },
+        cycle_time: time_base == TimeBase::Cycles,
     };
     match drive {
         DriveKind::Mock => dualvd::service::serve_mock(&cfg, &text, &opts, stop),
-        DriveKind::Can => Err(
-            "`serve --drive can` is not implemented yet: the service runs on the mock drive; use `dualvd run --drive can` for the CAN backend"
-                .into(),
-        ),
+        #[cfg(target_os = "linux")]
+        DriveKind::Can => dualvd::can_cmd::serve_can(&cfg, &text, &opts, iface.as_deref(), stop),
+        #[cfg(not(target_os = "linux"))]
+        DriveKind::Can => {
+            let _ = iface;
+            Err("the CAN backend needs Linux (SocketCAN)".into())
+        }
     }
 }

@@ -110,6 +110,7 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
         no_rt: true,
         mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
         rolling: RollingLimits::default(),
+        cycle_time: false,
     };
     let kin = setup::kinematics(&cfg).expect("kinematics");
     let params = setup::plant_params(&cfg, opts.scenario);

@@ -96,10 +96,59 @@ impl fmt::Display for DriveError {
 
 impl std::error::Error for DriveError {}
 
+/// Progress of a non-blocking drive state change ([`Drive::request_enable`],
+/// [`Drive::request_fault_reset`]), as seen by [`Drive::poll_transition`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transition {
+    /// Still stepping (one step per period, driven by `read`/`write`).
+    Pending,
+    /// The requested state is reached.
+    Done,
+}
+
 /// The actuator group of one robot.
+///
+/// Two ways to use it. `dualvd run`: [`Drive::enable`] (blocking: bring-up and the whole
+/// enable sequence), the loop, [`Drive::disable`]. `dualvd serve`: [`Drive::bring_up`]
+/// before the loop (blocking; the drives end communicating, torque off, *not* in
+/// operation enabled), then on the control thread only the non-blocking calls:
+/// [`Drive::request_enable`] / [`Drive::poll_transition`] (one step per period),
+/// [`Drive::request_disable`], [`Drive::request_fault_reset`]. A drive whose enable is
+/// immediate and real-time safe (the loopback drive) keeps the defaults.
 pub trait Drive: Send {
     /// Bring the drives to operation enabled, torque zero. May block and allocate.
     fn enable(&mut self) -> Result<(), DriveError>;
+    /// Bring the drives up to *torque off, ready to enable* (CiA 402: NMT operational,
+    /// "ready to switch on"), never operation enabled. Before the control loop: may
+    /// block and allocate. After it `read` works and `write` sends zero torque.
+    fn bring_up(&mut self) -> Result<(), DriveError> {
+        Ok(())
+    }
+    /// Start the way to operation enabled. Real-time safe (no block, no allocation); the
+    /// steps happen in the following `read`/`write` periods, bounded; watch them with
+    /// [`Drive::poll_transition`]. Default: [`Drive::enable`], for drives whose enable
+    /// is immediate.
+    fn request_enable(&mut self) -> Result<(), DriveError> {
+        self.enable()
+    }
+    /// Where the requested change stands. Real-time safe. `Err` when it failed (a fault,
+    /// or the bounded number of periods ran out): the drives are then torque off.
+    fn poll_transition(&mut self) -> Result<Transition, DriveError> {
+        match self.status() {
+            DriveStatus::Fault(e) => Err(e),
+            _ => Ok(Transition::Done),
+        }
+    }
+    /// Torque off now, drives back to the brought-up state (communication kept, encoders
+    /// still read). Real-time safe. Default: [`Drive::disable`].
+    fn request_disable(&mut self) -> Result<(), DriveError> {
+        self.disable()
+    }
+    /// Start a fault reset that ends torque off, ready to enable (never enabled).
+    /// Real-time safe. Default: [`Drive::fault_reset`].
+    fn request_fault_reset(&mut self) -> Result<(), DriveError> {
+        self.fault_reset()
+    }
     /// Torque off and drives disabled. Must be safe to call in any state, repeatedly.
     fn disable(&mut self) -> Result<(), DriveError>;
     /// Feedback for the current period. Real-time safe: no allocation, no lock.

@@ -6,6 +6,6 @@ pub mod drive;
 pub mod loopback;
 pub mod plant;
 
-pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback};
+pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 pub use loopback::{FaultInjector, LoopbackDrive};
 pub use plant::{Plant, PlantParams, PlantState};

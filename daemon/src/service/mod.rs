@@ -59,6 +59,9 @@ pub struct ServeOptions {
     pub no_rt: bool,
     pub mock_start_pose: Pose,
     pub rolling: RollingLimits,
+    /// `--time-base cycles`: the references advance one period per executed cycle (for
+    /// emulated drives on a host that cannot keep real time; the mock always does).
+    pub cycle_time: bool,
 }
 
 /// Everything built before the loop starts (also used by the zero-allocation test).
@@ -84,7 +87,12 @@ pub fn prepare<D: Drive + 'static>(
     let rate_hz = cfg.control.rate_hz;
     crate::check_config::host_checks(cfg)?;
     // The stop's safety-net timeout counts in the work's own time base (see `run`).
-    let cycle_time = drive.steps_simulated_time();
+    let cycle_time = opts.cycle_time || drive.steps_simulated_time();
+    if opts.cycle_time {
+        tracing::warn!(
+            "--time-base cycles: the references advance one period per executed cycle, not with the wall clock (emulated drives only)"
+        );
+    }
     let law = match opts.law {
         Some(l) => l,
         None => cfg.law().map_err(|e| e.to_string())?,
@@ -126,7 +134,10 @@ pub fn prepare<D: Drive + 'static>(
         workspace_max: limits.workspace_max,
         gains_index,
     };
-    let work = ServiceWork::new(drive, step, settings, consumer, writer, record_tx);
+    let mut work = ServiceWork::new(drive, step, settings, consumer, writer, record_tx);
+    if cycle_time {
+        work.use_cycle_time();
+    }
     let registry: Registry = Arc::new(Mutex::new(Default::default()));
     let side = Arc::new(CommandSide {
         validator: Validator::new(cfg.clone(), config_text)?,

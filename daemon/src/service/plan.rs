@@ -17,6 +17,10 @@ pub enum Mode {
     /// Torque off, drives not in operation enabled; encoders read every period.
     #[default]
     Idle,
+    /// Torque off, the drives stepping to operation enabled (`enable` on a drive whose
+    /// enable takes periods: CiA 402 switch on → enable operation over the PDOs, one step
+    /// per period, bounded); Holding once they are there, Fault if they do not get there.
+    Enabling,
     /// Holding a pose (the measured one after `enable`, the end of a move or run after).
     Holding,
     /// A `move-to` in progress.
@@ -34,6 +38,7 @@ impl Mode {
     pub fn as_str(self) -> &'static str {
         match self {
             Mode::Idle => "idle",
+            Mode::Enabling => "enabling",
             Mode::Holding => "holding",
             Mode::Moving => "moving",
             Mode::Running => "running",
@@ -45,7 +50,8 @@ impl Mode {
     /// The state number of the heartbeat, the sd_notify STATUS and the telemetry column.
     pub fn run_state(self) -> RunState {
         match self {
-            Mode::Idle => RunState::Idle,
+            // Torque off: the telemetry calls it Idle.
+            Mode::Idle | Mode::Enabling => RunState::Idle,
             Mode::Holding => RunState::Holding,
             Mode::Moving => RunState::Moving,
             Mode::Running => RunState::Running,
@@ -283,7 +289,12 @@ pub fn allowed(kind: CommandKind, mode: Mode) -> Result<Effect, &'static str> {
         (K::FaultReset, _) => Err("there is no fault to reset"),
         (_, M::Fault) => Err("the service is in Fault: `fault-reset` first (it goes to Idle)"),
         (K::Enable, M::Idle) => Ok(Effect::Act),
-        (K::Enable, M::Holding) => Ok(Effect::NoOp),
+        (K::Enable, M::Holding | M::Enabling) => Ok(Effect::NoOp),
+        (K::Disable, M::Enabling) => Ok(Effect::Act),
+        (K::Stop, M::Enabling) => Ok(Effect::NoOp),
+        (_, M::Enabling) => {
+            Err("the drives are being enabled: wait for Holding (or `disable` to cancel)")
+        }
         (K::Enable, _) => Err("the drives are already enabled and the robot is moving or stopping"),
         (K::Disable, M::Idle) => Ok(Effect::NoOp),
         (K::Disable, M::Holding) => Ok(Effect::Act),

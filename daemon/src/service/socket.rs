@@ -121,7 +121,7 @@ impl CommandSide {
             s.pose_desired[1] - s.pose[1],
             s.pose_desired[2] - s.pose[2],
         ];
-        let active = !matches!(s.mode, Mode::Idle | Mode::Fault);
+        let active = !matches!(s.mode, Mode::Idle | Mode::Enabling | Mode::Fault);
         json!({
             "state": s.mode.as_str(),
             "phase": if s.mode == Mode::Running { Value::from(if s.approaching { "approach" } else { "trajectory" }) } else { Value::Null },
@@ -160,6 +160,7 @@ impl CommandSide {
             "last_command": {"seq": s.last_seq, "cycle": s.last_ack_cycle},
             "plant": self.plant,
             "shutting_down": s.shutting_down,
+            "drive": {"enable_periods": s.enable_periods, "resetting": s.resetting},
         })
     }
 
@@ -271,6 +272,30 @@ impl CommandSide {
                 ));
             }
             std::thread::sleep(Duration::from_micros(200));
+        };
+        // `enable` and `fault-reset` step in the drives over several periods (CiA 402
+        // over the PDOs): the reply waits for the outcome, bounded, so that `ctl enable`
+        // answers Holding or the fault.
+        let snap = if matches!(command, Command::Enable | Command::FaultReset)
+            && snap.last_ack == Ack::Taken
+        {
+            let started = Instant::now();
+            let mut s = snap;
+            while (s.mode == Mode::Enabling || s.resetting) && started.elapsed() < ACK_TIMEOUT {
+                std::thread::sleep(Duration::from_millis(1));
+                s = self.snapshot();
+            }
+            if s.mode == Mode::Fault {
+                return Err(refused(format!(
+                    "`{}`: the drives did not get there; the service is in Fault ({})",
+                    command.kind().name(),
+                    s.fault
+                        .map_or_else(|| "no detail".to_owned(), |f| f.to_string())
+                )));
+            }
+            s
+        } else {
+            snap
         };
         let kind = command.kind().name();
         let base = json!({

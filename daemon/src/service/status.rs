@@ -55,6 +55,11 @@ pub struct Snapshot {
     pub max_hold_step_nm: f64,
     /// A SIGTERM/SIGINT is being handled (controlled stop, then exit).
     pub shutting_down: bool,
+    /// A fault reset is stepping in the drives (the mode stays Fault until it is done).
+    pub resetting: bool,
+    /// Periods from taking the last `enable` to the drives in operation enabled (the
+    /// period Holding began counts; 1 for the mock).
+    pub enable_periods: u32,
 }
 
 /// How an experiment ended.

@@ -16,7 +16,7 @@
 //! except that a different law or gain set starts from its set's initial Θ̂.
 
 use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove, ReferenceState};
-use dualv_drivers::{AXES, Drive, DriveError};
+use dualv_drivers::{AXES, Drive, DriveError, Transition};
 
 use super::plan::{
     Ack, Brake, Command, Effect, Envelope, Mode, RunPlan, ServiceFault, allowed, law_code,
@@ -124,6 +124,10 @@ pub struct ServiceWork<D: Drive> {
     /// folder holds the stop too.
     ending: Option<Outcome>,
     exiting: bool,
+    /// The cycle an `enable` was taken (Enabling until the drives say enabled).
+    enable_taken: u64,
+    /// A fault reset is stepping in the drives (Fault until it is done).
+    resetting: bool,
     commands: rtrb::Consumer<Envelope>,
     status: Writer<Snapshot>,
     recorder: TelemetryProducer<ServiceRecord>,
@@ -178,6 +182,8 @@ impl<D: Drive> ServiceWork<D> {
             pending_end: None,
             ending: None,
             exiting: false,
+            enable_taken: 0,
+            resetting: false,
             commands,
             status,
             recorder,
@@ -187,6 +193,11 @@ impl<D: Drive> ServiceWork<D> {
 
     pub fn mode(&self) -> Mode {
         self.mode
+    }
+
+    /// The references advance one period per executed cycle (`--time-base cycles`).
+    pub fn use_cycle_time(&mut self) {
+        self.simulated_time = true;
     }
 
     /// The last snapshot published.
@@ -231,6 +242,7 @@ impl<D: Drive> ServiceWork<D> {
         self.motion = Motion::None;
         self.stopping = None;
         self.capture_hold = false;
+        self.resetting = false;
         self.fault = Some((reason, cycle));
         let outcome = match reason {
             ServiceFault::EmergencyStop => Outcome::EmergencyStop,
@@ -239,14 +251,16 @@ impl<D: Drive> ServiceWork<D> {
         self.end_experiment(outcome);
     }
 
-    /// Torque off and drives disabled without a fault (end of a ramp, immediate exit).
+    /// Torque off and drives back to torque-off-ready without a fault (end of a ramp,
+    /// cancelled enable, immediate exit): `request_disable` keeps the drives
+    /// communicating, so the encoders are still read in Idle.
     fn torque_off(&mut self) {
         if self.experiment.is_some() {
             let outcome = self.ending.unwrap_or(Outcome::Shutdown);
             self.end_experiment(outcome);
         }
         let _ = self.drive.write(&[0.0; AXES]);
-        let _ = self.drive.disable();
+        let _ = self.drive.request_disable();
         self.last_torque = Joints::zeros();
         self.motion = Motion::None;
         self.stopping = None;
@@ -320,7 +334,41 @@ impl<D: Drive> ServiceWork<D> {
                 }
                 None => {}
             },
+            Mode::Enabling => self.torque_off(),
             Mode::Idle | Mode::Fault => {}
+        }
+    }
+
+    /// The drives have reached operation enabled: hold the pose measured in this period.
+    fn enabled(&mut self, cycle: u64) {
+        self.mode = Mode::Holding;
+        self.capture_hold = true;
+        self.step.controller.restart_feedback(Joints::zeros());
+        self.snap.enable_periods =
+            u32::try_from(cycle.saturating_sub(self.enable_taken) + 1).unwrap_or(u32::MAX);
+    }
+
+    /// A pending enable or fault reset, after this period's `read` stepped it.
+    fn poll_drive(&mut self, cycle: u64) {
+        if self.mode == Mode::Enabling {
+            match self.drive.poll_transition() {
+                Ok(Transition::Done) => self.enabled(cycle),
+                Ok(Transition::Pending) => {}
+                Err(e) => self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), cycle),
+            }
+        } else if self.resetting {
+            match self.drive.poll_transition() {
+                Ok(Transition::Done) => {
+                    self.resetting = false;
+                    self.fault = None;
+                    self.mode = Mode::Idle;
+                }
+                Ok(Transition::Pending) => {}
+                Err(e) => {
+                    self.resetting = false;
+                    self.fault = Some((ServiceFault::Safety(FaultReason::Drive(e)), cycle));
+                }
+            }
         }
     }
 
@@ -343,11 +391,12 @@ impl<D: Drive> ServiceWork<D> {
             return Ack::Stale;
         }
         match command {
-            Command::Enable => match self.drive.enable() {
+            // Non-blocking: the drive steps toward operation enabled in the following
+            // periods (`poll_drive`); the mock is there at once.
+            Command::Enable => match self.drive.request_enable() {
                 Ok(()) => {
-                    self.mode = Mode::Holding;
-                    self.capture_hold = true;
-                    self.step.controller.restart_feedback(Joints::zeros());
+                    self.mode = Mode::Enabling;
+                    self.enable_taken = cycle;
                     Ack::Taken
                 }
                 Err(e) => {
@@ -355,6 +404,10 @@ impl<D: Drive> ServiceWork<D> {
                     Ack::DriveFailed
                 }
             },
+            Command::Disable if self.mode == Mode::Enabling => {
+                self.torque_off();
+                Ack::Taken
+            }
             Command::Disable => {
                 self.stopping = Some(Stopping::Ramp {
                     t0: t,
@@ -374,11 +427,11 @@ impl<D: Drive> ServiceWork<D> {
                 self.enter_fault(ServiceFault::EmergencyStop, cycle);
                 Ack::Taken
             }
-            Command::FaultReset => match self.drive.fault_reset() {
+            // Non-blocking: the drive resets in the following periods and ends torque
+            // off, ready (never enabled); the service stays in Fault until it is done.
+            Command::FaultReset => match self.drive.request_fault_reset() {
                 Ok(()) => {
-                    let _ = self.drive.disable();
-                    self.fault = None;
-                    self.mode = Mode::Idle;
+                    self.resetting = true;
                     Ack::Taken
                 }
                 Err(_) => Ack::DriveFailed,
@@ -430,7 +483,7 @@ impl<D: Drive> ServiceWork<D> {
             trajectory: false,
         };
         match self.mode {
-            Mode::Idle | Mode::Fault => Reference::Off { exit: false },
+            Mode::Idle | Mode::Enabling | Mode::Fault => Reference::Off { exit: false },
             Mode::Holding => held(self.hold),
             Mode::Moving => match self.motion {
                 Motion::Move { quintic, t0 } if t - t0 < quintic.duration_s => Reference::Active {
@@ -564,7 +617,7 @@ impl<D: Drive> ServiceWork<D> {
         });
         record.pose = self.snap.pose;
         let write = self.drive.write(&[0.0; AXES]);
-        if self.mode == Mode::Idle {
+        if matches!(self.mode, Mode::Idle | Mode::Enabling) {
             if let Err(reason) = checked {
                 self.enter_fault(ServiceFault::Safety(reason), cycle);
             } else if let Err(e) = write
@@ -589,6 +642,7 @@ impl<D: Drive> ServiceWork<D> {
         s.theta_hat = self.step.controller.theta_hat().into();
         s.hold_pose = self.hold.into();
         s.approaching = record.state == RunState::Approach as u8;
+        s.resetting = self.resetting;
         s.telemetry_dropped = self.recorder.dropped();
         let compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
         s.compute_last_us = compute_us;
@@ -677,6 +731,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
                 None
             }
         };
+        self.poll_drive(ctx.cycle);
         let mut exit = false;
         match feedback {
             None => {
@@ -720,7 +775,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
         if self.mode == Mode::Fault {
             record.tau_nm = [0.0; AXES];
         }
-        if self.mode == Mode::Fault || self.mode == Mode::Idle {
+        if matches!(self.mode, Mode::Fault | Mode::Idle | Mode::Enabling) {
             record.state = self.mode.run_state() as u8;
         }
         record.fault = self.fault.map_or(0, |f| f.0.code());
@@ -752,7 +807,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
             || switched;
         self.send(record, csv);
         let state = self.mode.run_state();
-        if exit || (self.exiting && matches!(self.mode, Mode::Idle | Mode::Fault)) {
+        if exit || (self.exiting && matches!(self.mode, Mode::Idle | Mode::Enabling | Mode::Fault)) {
             CycleOutcome::stop(state, None)
         } else {
             CycleOutcome::cont(state, None)

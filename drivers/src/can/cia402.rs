@@ -185,6 +185,9 @@ pub enum Target {
     OperationEnabled,
     /// Switch on disabled (torque off, fault cleared): what fault reset ends in.
     SwitchOnDisabled,
+    /// Ready to switch on (torque off, one `switch on` + `enable operation` away from
+    /// torque): where `dualvd serve` keeps idle drives.
+    ReadyToSwitchOn,
 }
 
 /// Limits of the master-side sequencer. Steps are master cycles (one statusword each).
@@ -258,6 +261,7 @@ impl Sequencer {
         let done = match (self.target, state) {
             (Target::OperationEnabled, Some(State::OperationEnabled)) => Some(cw::ENABLE_OPERATION),
             (Target::SwitchOnDisabled, Some(State::SwitchOnDisabled)) => Some(cw::DISABLE_VOLTAGE),
+            (Target::ReadyToSwitchOn, Some(State::ReadyToSwitchOn)) => Some(cw::SHUTDOWN),
             _ => None,
         };
         if let Some(c) = done {
@@ -280,6 +284,10 @@ impl Sequencer {
                 cw::DISABLE_VOLTAGE
             }
             (Target::SwitchOnDisabled, Some(_)) => cw::DISABLE_VOLTAGE,
+            // Transitions 2 (from switch on disabled), 6 (switched on), 8 (operation
+            // enabled): shutdown; out of quick stop through switch on disabled (12).
+            (Target::ReadyToSwitchOn, Some(State::QuickStopActive)) => cw::DISABLE_VOLTAGE,
+            (Target::ReadyToSwitchOn, Some(_)) => cw::SHUTDOWN,
             (Target::OperationEnabled, Some(s)) => match s {
                 State::SwitchOnDisabled => cw::SHUTDOWN,
                 State::ReadyToSwitchOn => cw::SWITCH_ON,

@@ -73,6 +73,10 @@ pub struct CanBusConfig {
     pub enable_timeout: Duration,
     /// Period of the bring-up cycles (SYNC + controlword) during the enable sequence.
     pub bringup_period: Duration,
+    /// Bound, in control periods, of the non-blocking controlword sequences run inside
+    /// the control loop (`request_enable`, `request_fault_reset`): past it the master
+    /// latches a `BringUp { step: StateMachine }` fault.
+    pub enable_timeout_cycles: u32,
     /// A node whose TPDOs are missing for this many consecutive cycles is reported as
     /// `NoResponse` (earlier misses reuse the last position and are counted).
     pub pdo_timeout_cycles: u32,
@@ -227,6 +231,7 @@ impl CanBusConfig {
             sdo_timeout: Duration::from_millis(100),
             enable_timeout: Duration::from_secs(2),
             bringup_period: Duration::from_millis(5),
+            enable_timeout_cycles: 1000,
             pdo_timeout_cycles: 3,
             heartbeat_producer_ms: 100,
             heartbeat_consumer_ms: 300,
@@ -313,6 +318,15 @@ impl CanBusConfig {
             if d.is_zero() || d > Duration::from_secs(60) {
                 return Err(err(field, format!("{d:?} outside (0, 60 s]")));
             }
+        }
+        if self.enable_timeout_cycles < 3 {
+            return Err(err(
+                "enable_timeout_cycles",
+                format!(
+                    "{} is below 3 (shutdown, switch on, enable operation take a period each)",
+                    self.enable_timeout_cycles
+                ),
+            ));
         }
         if self.pdo_timeout_cycles == 0 || self.pdo_timeout_cycles > 1000 {
             return Err(err(

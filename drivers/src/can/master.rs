@@ -35,7 +35,7 @@ use super::nmt::{self, NmtCommand};
 use super::pdo::{self, PdoKind, PdoValues, SdoWrite, Signal};
 use super::sdo::{self, AbortCode, SdoData, SdoRequest, SdoResponse};
 use crate::drive::BringUpStep;
-use crate::{AXES, Drive, DriveError, DriveStatus, JointFeedback};
+use crate::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 
 /// Codes the master reports in [`DriveError::DriveFault`] when the drive itself gave
 /// none. They lie in the CiA 301 "device specific" range 0xFF00..; the drive's own EMCY
@@ -178,6 +178,42 @@ struct NodeRt {
     last_emcy: Option<Emcy>,
 }
 
+/// Where the master stands with the drives. `dualvd run` goes Down → Enabled (blocking
+/// `enable`) → Down; `dualvd serve` goes Down → Ready (`bring_up`, before the loop) and
+/// then, inside the loop, Ready ⇄ Stepping → Enabled, Enabled → Ready (`request_disable`),
+/// and from a fault Stepping (fault reset) → Ready.
+#[derive(Debug, Clone, Copy)]
+enum Phase {
+    /// Not brought up, or stopped (`disable`: NMT stop): `read`/`write` → `NotEnabled`.
+    Down,
+    /// NMT operational, controlword *shutdown* (ready to switch on), target torque 0
+    /// whatever `write` is given; TPDOs read every cycle.
+    Ready,
+    /// A non-blocking controlword sequence toward `target`, one step per `read`, the
+    /// controlwords sent by `write` (torque 0), bounded by `enable_timeout_cycles`.
+    Stepping {
+        target: Target,
+        seqs: [Sequencer; AXES],
+        cws: [u16; AXES],
+        periods: u32,
+    },
+    /// Operation enabled: torque commands applied.
+    Enabled,
+}
+
+/// How strictly a cycle's statuswords and events are judged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Judge {
+    /// Operation enabled expected: any other state is a fault.
+    Enabled,
+    /// Torque off (ready, or on the way to operation enabled): the fault states, EMCY,
+    /// NMT and silence are faults; the other states are accepted.
+    TorqueOff,
+    /// A fault reset in progress: the fault is what is being cleared and the nodes were
+    /// just restarted, so only the sequence's own bound judges.
+    Resetting,
+}
+
 /// Why an SDO transfer failed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum SdoFailure {
@@ -201,7 +237,7 @@ pub struct CanMaster<B: CanBus> {
     counters: BusCounters,
     shared: SharedBusCounters,
     status: DriveStatus,
-    enabled: bool,
+    phase: Phase,
     configured: bool,
     last_master_heartbeat: Option<Instant>,
 }
@@ -236,7 +272,7 @@ impl<B: CanBus> CanMaster<B> {
             counters: BusCounters::default(),
             shared: SharedBusCounters::default(),
             status: DriveStatus::Disabled,
-            enabled: false,
+            phase: Phase::Down,
             configured: false,
             last_master_heartbeat: None,
         })
@@ -461,7 +497,20 @@ impl<B: CanBus> CanMaster<B> {
     }
 
     /// Judge the cycle: the first drive fault, else the first silent node.
+    #[cfg(test)]
     fn evaluate(&mut self) -> Option<DriveError> {
+        self.evaluate_as(Judge::Enabled)
+    }
+
+    fn evaluate_as(&mut self, judge: Judge) -> Option<DriveError> {
+        if judge == Judge::Resetting {
+            for n in &mut self.nodes {
+                n.emcy_event = None;
+                n.heartbeat_event = false;
+                n.missed = 0;
+            }
+            return None;
+        }
         let mask = self.tpdo_mask;
         let mut fault = None;
         let mut silent = None;
@@ -488,6 +537,7 @@ impl<B: CanBus> CanMaster<B> {
                         let code = n.last_emcy.map_or(fault_codes::GENERIC, |e| e.code);
                         fault.get_or_insert(DriveError::DriveFault { axis, code });
                     }
+                    _ if judge == Judge::TorqueOff => {}
                     _ => {
                         fault.get_or_insert(DriveError::DriveFault {
                             axis,
@@ -538,7 +588,7 @@ impl<B: CanBus> CanMaster<B> {
 
     fn latch(&mut self, e: DriveError) -> DriveError {
         self.status = DriveStatus::Fault(e);
-        self.enabled = false;
+        self.phase = Phase::Down;
         let _ = self.zero_torque_all();
         self.publish();
         e
@@ -805,9 +855,9 @@ impl<B: CanBus> CanMaster<B> {
         }
     }
 
-    /// Controlword sequence to operation enabled over the PDOs, one bring-up cycle per
-    /// `bringup_period`, bounded by `enable_timeout`.
-    fn run_enable_sequence(&mut self) -> Result<(), DriveError> {
+    /// Controlword sequence to `target` over the PDOs, one bring-up cycle per
+    /// `bringup_period`, bounded by `enable_timeout` (blocking: before the loop only).
+    fn run_enable_sequence(&mut self, target: Target) -> Result<(), DriveError> {
         let per_state =
             self.cfg.enable_timeout.as_nanos() / self.cfg.bringup_period.as_nanos().max(1);
         let limits = SequencerLimits {
@@ -815,7 +865,7 @@ impl<B: CanBus> CanMaster<B> {
             allow_fault_reset: false,
             ..SequencerLimits::default()
         };
-        let mut seqs = [Sequencer::new(Target::OperationEnabled, limits); AXES];
+        let mut seqs = [Sequencer::new(target, limits); AXES];
         let mut cws = [cia402::controlword::DISABLE_VOLTAGE; AXES];
         let deadline = Instant::now() + self.cfg.enable_timeout;
         loop {
@@ -855,8 +905,11 @@ impl<B: CanBus> CanMaster<B> {
                 let axis = (0..AXES)
                     .find(|&a| {
                         self.nodes[a].received & self.statusword_bit == 0
-                            || State::from_statusword(self.nodes[a].values.statusword)
-                                != Some(State::OperationEnabled)
+                            || !matches!(
+                                (target, State::from_statusword(self.nodes[a].values.statusword)),
+                                (Target::OperationEnabled, Some(State::OperationEnabled))
+                                    | (Target::ReadyToSwitchOn, Some(State::ReadyToSwitchOn))
+                            )
                     })
                     .unwrap_or(0);
                 let n = &self.nodes[axis];
@@ -882,7 +935,8 @@ impl<B: CanBus> CanMaster<B> {
         self.bus.send(&nmt::encode(cmd, node)).map_err(bus_error)
     }
 
-    fn enable_inner(&mut self) -> Result<(), DriveError> {
+    /// Bring-up without the enable sequence: the nodes configured and NMT operational.
+    fn bring_up_inner(&mut self) -> Result<(), DriveError> {
         self.reset_runtime();
         self.drain(usize::MAX).map_err(bus_error)?;
         self.reset_runtime();
@@ -897,12 +951,105 @@ impl<B: CanBus> CanMaster<B> {
         for axis in 0..AXES {
             self.send_nmt(NmtCommand::Start, self.nodes[axis].node_id)?;
         }
-        self.run_enable_sequence()?;
+        Ok(())
+    }
+
+    fn settle_nodes(&mut self) {
         for n in &mut self.nodes {
             n.missed = 0;
             n.emcy_event = None;
             n.heartbeat_event = false;
         }
+    }
+
+    /// The fault a failed sequencer step stands for (no SDO: real-time safe).
+    fn sequence_failure(&self, axis: usize, failure: EnableFailure) -> DriveError {
+        match failure {
+            EnableFailure::Fault { .. } => DriveError::DriveFault {
+                axis,
+                code: self.nodes[axis]
+                    .last_emcy
+                    .map_or(fault_codes::GENERIC, |e| e.code),
+            },
+            EnableFailure::Timeout { statusword, .. } => DriveError::BringUp {
+                axis,
+                step: BringUpStep::StateMachine,
+                code: u32::from(statusword),
+            },
+        }
+    }
+
+    /// One step of a non-blocking sequence with this cycle's statuswords (from `read`).
+    fn step_sequence(&mut self) -> Result<(), DriveError> {
+        let Phase::Stepping {
+            target,
+            mut seqs,
+            mut cws,
+            periods,
+        } = self.phase
+        else {
+            return Ok(());
+        };
+        let mut done = [false; AXES];
+        for axis in 0..AXES {
+            if self.nodes[axis].received & self.statusword_bit == 0 {
+                continue;
+            }
+            match seqs[axis].step(self.nodes[axis].values.statusword) {
+                Step::Send(cw) => cws[axis] = cw,
+                Step::Done(cw) => {
+                    cws[axis] = cw;
+                    done[axis] = true;
+                }
+                Step::Failed(f) => return Err(self.sequence_failure(axis, f)),
+            }
+        }
+        let all_done = done.iter().all(|&d| d);
+        let periods = periods.saturating_add(1);
+        if all_done {
+            self.settle_nodes();
+            self.phase = match target {
+                Target::OperationEnabled => Phase::Enabled,
+                _ => Phase::Ready,
+            };
+            self.status = if matches!(self.phase, Phase::Enabled) {
+                DriveStatus::Enabled
+            } else {
+                DriveStatus::Disabled
+            };
+            return Ok(());
+        }
+        if periods > self.cfg.enable_timeout_cycles {
+            let axis = done.iter().position(|&d| !d).unwrap_or(0);
+            let n = &self.nodes[axis];
+            return Err(if n.ever_received {
+                DriveError::BringUp {
+                    axis,
+                    step: BringUpStep::StateMachine,
+                    code: u32::from(n.values.statusword),
+                }
+            } else {
+                DriveError::NoResponse {
+                    axis,
+                    missed_cycles: periods,
+                }
+            });
+        }
+        self.phase = Phase::Stepping {
+            target,
+            seqs,
+            cws,
+            periods,
+        };
+        Ok(())
+    }
+
+    fn enable_inner(&mut self) -> Result<(), DriveError> {
+        if matches!(self.phase, Phase::Down) {
+            self.bring_up_inner()?;
+        }
+        self.run_enable_sequence(Target::OperationEnabled)?;
+        self.settle_nodes();
         Ok(())
     }
 
@@ -993,12 +1140,12 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         if let DriveStatus::Fault(e) = self.status {
             return Err(e);
         }
-        if self.enabled {
+        if matches!(self.phase, Phase::Enabled) {
             return Ok(());
         }
         match self.enable_inner() {
             Ok(()) => {
-                self.enabled = true;
+                self.phase = Phase::Enabled;
                 self.status = DriveStatus::Enabled;
                 self.publish();
                 Ok(())
@@ -1029,7 +1176,7 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         if let Err(e) = self.send_nmt(NmtCommand::Stop, 0) {
             first = first.and(Err(e));
         }
-        self.enabled = false;
+        self.phase = Phase::Down;
         if !matches!(self.status, DriveStatus::Fault(_)) {
             self.status = DriveStatus::Disabled;
         }
@@ -1041,14 +1188,24 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         if let DriveStatus::Fault(e) = self.status {
             return Err(e);
         }
-        if !self.enabled {
-            return Err(DriveError::NotEnabled);
-        }
+        let judge = match self.phase {
+            Phase::Down => return Err(DriveError::NotEnabled),
+            Phase::Enabled => Judge::Enabled,
+            Phase::Ready => Judge::TorqueOff,
+            Phase::Stepping {
+                target: Target::OperationEnabled,
+                ..
+            } => Judge::TorqueOff,
+            Phase::Stepping { .. } => Judge::Resetting,
+        };
         self.counters.cycles += 1;
         if let Err(e) = self.cycle_io() {
             return Err(self.latch(bus_error(e)));
         }
-        if let Some(e) = self.evaluate() {
+        if let Some(e) = self.evaluate_as(judge) {
+            return Err(self.latch(e));
+        }
+        if let Err(e) = self.step_sequence() {
             return Err(self.latch(e));
         }
         let mut fb = JointFeedback {
@@ -1071,8 +1228,20 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         if let DriveStatus::Fault(e) = self.status {
             return Err(e);
         }
-        if !self.enabled {
-            return Err(DriveError::NotEnabled);
+        // Torque off outside operation enabled, whatever was asked.
+        let cws = match self.phase {
+            Phase::Down => return Err(DriveError::NotEnabled),
+            Phase::Ready => Some([cia402::controlword::SHUTDOWN; AXES]),
+            Phase::Stepping { cws, .. } => Some(cws),
+            Phase::Enabled => None,
+        };
+        if let Some(cws) = cws {
+            for (axis, &cw) in cws.iter().enumerate() {
+                if let Err(e) = self.send_rpdos(axis, cw, 0) {
+                    return Err(self.latch(bus_error(e)));
+                }
+            }
+            return Ok(());
         }
         for (axis, &t) in torque_nm.iter().enumerate() {
             if !t.is_finite() {
@@ -1093,11 +1262,134 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         self.status
     }
 
+    /// The blocking part of `dualvd serve`'s start (before the loop): every node heard,
+    /// configured by SDO, NMT operational, then controlword shutdown until every
+    /// statusword says *ready to switch on* (torque off; never operation enabled).
+    fn bring_up(&mut self) -> Result<(), DriveError> {
+        if let DriveStatus::Fault(e) = self.status {
+            return Err(e);
+        }
+        if !matches!(self.phase, Phase::Down) {
+            return Ok(());
+        }
+        let r = self
+            .bring_up_inner()
+            .and_then(|()| self.run_enable_sequence(Target::ReadyToSwitchOn));
+        match r {
+            Ok(()) => {
+                self.settle_nodes();
+                self.phase = Phase::Ready;
+                self.status = DriveStatus::Disabled;
+            }
+            Err(e) => {
+                let _ = self.disable();
+                if matches!(e, DriveError::DriveFault { .. } | DriveError::Bus { .. }) {
+                    self.status = DriveStatus::Fault(e);
+                }
+            }
+        }
+        self.publish();
+        r
+    }
+
+    /// Start the controlwords switch on → enable operation over the PDOs, one step per
+    /// `read` (no SDO, no wait). Needs [`Drive::bring_up`] first.
+    fn request_enable(&mut self) -> Result<(), DriveError> {
+        if let DriveStatus::Fault(e) = self.status {
+            return Err(e);
+        }
+        match self.phase {
+            Phase::Enabled
+            | Phase::Stepping {
+                target: Target::OperationEnabled,
+                ..
+            } => Ok(()),
+            Phase::Ready => {
+                let limits = SequencerLimits {
+                    max_steps_per_state: self.cfg.enable_timeout_cycles,
+                    allow_fault_reset: false,
+                    ..SequencerLimits::default()
+                };
+                self.phase = Phase::Stepping {
+                    target: Target::OperationEnabled,
+                    seqs: [Sequencer::new(Target::OperationEnabled, limits); AXES],
+                    cws: [cia402::controlword::SHUTDOWN; AXES],
+                    periods: 0,
+                };
+                Ok(())
+            }
+            Phase::Down | Phase::Stepping { .. } => Err(DriveError::NotEnabled),
+        }
+    }
+
+    fn poll_transition(&mut self) -> Result<Transition, DriveError> {
+        match (self.status, self.phase) {
+            (DriveStatus::Fault(e), _) => Err(e),
+            (_, Phase::Stepping { .. }) => Ok(Transition::Pending),
+            _ => Ok(Transition::Done),
+        }
+    }
+
+    /// Zero torque with controlword shutdown now (the drives leave operation enabled at
+    /// the next SYNC), then Ready: TPDOs still read, NMT still operational. No wait.
+    fn request_disable(&mut self) -> Result<(), DriveError> {
+        if matches!(self.status, DriveStatus::Fault(_)) || matches!(self.phase, Phase::Down) {
+            return self.disable();
+        }
+        self.phase = Phase::Ready;
+        self.status = DriveStatus::Disabled;
+        let mut first = Ok(());
+        for axis in 0..AXES {
+            if let Err(e) = self.send_rpdos(axis, cia402::controlword::SHUTDOWN, 0) {
+                first = first.and(Err(bus_error(e)));
+            }
+        }
+        self.publish();
+        first
+    }
+
+    /// The non-blocking fault reset of `dualvd serve`: NMT start to all nodes (a fault
+    /// stopped them), then over the PDOs the rising edge of controlword bit 7 (bounded
+    /// number of edges) and shutdown, until every drive is *ready to switch on*; bounded
+    /// by `enable_timeout_cycles`. Ends Ready, never enabled. A node that lost its
+    /// configuration (reset, power cycle) does not come back this way: restart the
+    /// service (bring-up).
+    fn request_fault_reset(&mut self) -> Result<(), DriveError> {
+        if !self.configured {
+            return Err(DriveError::NotEnabled);
+        }
+        self.status = DriveStatus::Disabled;
+        for n in &mut self.nodes {
+            n.emcy_event = None;
+            n.last_emcy = None;
+            n.heartbeat_event = false;
+            n.missed = 0;
+        }
+        let limits = SequencerLimits {
+            max_steps_per_state: self.cfg.enable_timeout_cycles,
+            allow_fault_reset: true,
+            max_fault_resets: 3,
+            fault_reset_hold_steps: 2,
+        };
+        self.phase = Phase::Stepping {
+            target: Target::ReadyToSwitchOn,
+            seqs: [Sequencer::new(Target::ReadyToSwitchOn, limits); AXES],
+            cws: [cia402::controlword::DISABLE_VOLTAGE; AXES],
+            periods: 0,
+        };
+        let r = self.send_nmt(NmtCommand::Start, 0);
+        if let Err(e) = r {
+            self.latch(e);
+        }
+        self.publish();
+        r
+    }
+
     /// NMT pre-operational, then per node by SDO: read 0x6041, fault reset by a rising
     /// edge of controlword bit 7 (bounded number of edges), end in switch on disabled.
     /// Clears the latched fault; the drives end disabled and `enable` must follow.
     fn fault_reset(&mut self) -> Result<(), DriveError> {
-        self.enabled = false;
+        self.phase = Phase::Down;
         let r = self.fault_reset_inner();
         match r {
             Ok(()) => {
