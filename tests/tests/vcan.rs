@@ -483,3 +483,345 @@ fn sigterm_stops_in_a_controlled_way_with_disable_and_nmt_stop_on_the_bus() {
     );
     assert_eq!(rows.last().expect("rows")[state] as u8, 6, "ends Disabled");
 }
+
+/// `dualvd ctl --json …` against the service's socket: exit status and the reply.
+fn ctl(socket: &std::path::Path, args: &[&str]) -> (i32, serde_json::Value, String) {
+    let out = Command::new(dualvd())
+        .arg("ctl")
+        .arg("--socket")
+        .arg(socket)
+        .arg("--json")
+        .args(args)
+        .output()
+        .expect("ctl runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let value = serde_json::from_str(stdout.trim()).unwrap_or(serde_json::Value::Null);
+    (
+        out.status.code().unwrap_or(-1),
+        value,
+        format!("{stdout}{}", String::from_utf8_lossy(&out.stderr)),
+    )
+}
+
+fn serve_status(socket: &std::path::Path) -> Option<serde_json::Value> {
+    let (code, v, _) = ctl(socket, &["status"]);
+    (code == 0).then(|| v["status"].clone())
+}
+
+fn wait_serve_state(socket: &std::path::Path, state: &str, timeout: Duration) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        let s = serve_status(socket).expect("status answers");
+        if s["state"] == state {
+            return s;
+        }
+        assert!(t0.elapsed() < timeout, "never reached {state}: {s}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn controlword(d: &[u8]) -> u16 {
+    u16::from_le_bytes([d[0], d[1]])
+}
+
+fn target_torque(d: &[u8]) -> i16 {
+    i16::from_le_bytes([d[2], d[3]])
+}
+
+fn is_rpdo1(id: u32, d: &[u8]) -> bool {
+    (0x201..=0x204).contains(&id) && d.len() >= 4
+}
+
+/// Statusword of a TPDO1 frame (statusword + position), if it is one.
+fn statusword(id: u32, d: &[u8]) -> Option<u16> {
+    ((0x181..=0x184).contains(&id) && d.len() >= 2).then(|| u16::from_le_bytes([d[0], d[1]]))
+}
+
+/// Frames recorded so far (the recorder keeps running).
+fn frames_so_far(rec: &Recorder) -> Vec<Recorded> {
+    rec.frames.lock().expect("lock").clone()
+}
+
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn serve_over_vcan_idles_enables_on_command_estops_resets_and_stops_on_sigterm() {
+    let dir = temp_dir("serve");
+    let cfg = config(&dir);
+    let socket = dir.join("control.sock");
+    let state = dir.join("state");
+    let rec = Recorder::start();
+    let emu = emulator(&cfg, None);
+    let time_base = if emulated_cpu() { "cycles" } else { "wall" };
+    let serve = spawn(&[
+        "serve",
+        "--drive",
+        "can",
+        "--time-base",
+        time_base,
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--socket",
+        socket.to_str().expect("utf8"),
+        "--state-dir",
+        state.to_str().expect("utf8"),
+    ]);
+    let mut serve = Some(serve);
+    let fail = |serve: &mut Option<Child>, what: &str| -> ! {
+        let out = stop_child(serve.take().expect("running"));
+        panic!("{what}\ndaemon: {}", text(&out));
+    };
+
+    // 1. Start: bring-up, then Idle with torque off for a good number of periods.
+    let t0 = Instant::now();
+    let idle = loop {
+        if let Some(s) = serve_status(&socket) {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(120) {
+            fail(&mut serve, "the socket never answered");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(idle["state"], "idle", "starts idle: {idle}");
+    let c0 = idle["cycle"].as_u64().expect("cycle");
+    while serve_status(&socket).expect("status")["cycle"]
+        .as_u64()
+        .expect("cycle")
+        < c0 + 300
+    {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let before_enable = frames_so_far(&rec);
+    let syncs_idle = before_enable
+        .iter()
+        .filter(|(_, id, _)| *id == 0x080)
+        .count();
+    assert!(
+        syncs_idle >= 300,
+        "the loop runs while idle: {syncs_idle} SYNCs"
+    );
+    for (_, id, d) in &before_enable {
+        if is_rpdo1(*id, d) {
+            assert_eq!(
+                target_torque(d),
+                0,
+                "idle: zero torque in every RPDO ({id:03X})"
+            );
+            assert_ne!(
+                controlword(d) & 0x0F,
+                0x0F,
+                "idle: never enable operation on the bus ({id:03X})"
+            );
+        }
+        if let Some(sw) = statusword(*id, d) {
+            assert_ne!(
+                sw & 0x6F,
+                0x27,
+                "idle: no drive in operation enabled ({id:03X})"
+            );
+        }
+    }
+    for node in 1..=4u32 {
+        let last = before_enable
+            .iter()
+            .rev()
+            .find_map(|(_, id, d)| (*id == 0x180 + node).then(|| statusword(*id, d)).flatten())
+            .expect("TPDOs while idle");
+        assert_eq!(
+            last & 0x6F,
+            0x21,
+            "node {node}: idle in ready to switch on (statusword 0x{last:04X})"
+        );
+    }
+    let status = serve_status(&socket).expect("status");
+    assert!(
+        status["torque_nm"]
+            .as_array()
+            .expect("torque")
+            .iter()
+            .all(|t| t.as_f64() == Some(0.0)),
+        "idle: zero torque in the status: {status}"
+    );
+
+    // 2. enable → operation enabled on the bus, Holding.
+    let mark_enable = before_enable.len();
+    let (code, reply, out) = ctl(&socket, &["enable"]);
+    if code != 0 {
+        fail(&mut serve, &format!("enable: {out}"));
+    }
+    assert_eq!(reply["state"], "holding", "enable answers Holding: {reply}");
+    let holding = wait_serve_state(&socket, "holding", Duration::from_secs(30));
+    let periods = holding["drive"]["enable_periods"]
+        .as_u64()
+        .expect("enable_periods");
+    eprintln!("enable: {periods} periods from the command to operation enabled");
+    assert!(
+        periods >= 3,
+        "switch on and enable operation take a SYNC each: {periods}"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let after_enable = frames_so_far(&rec);
+    for node in 1..=4u32 {
+        assert!(
+            after_enable[mark_enable..]
+                .iter()
+                .any(|(_, id, d)| *id == 0x180 + node
+                    && statusword(*id, d).is_some_and(|sw| sw & 0x6F == 0x27)),
+            "node {node}: operation enabled in its statusword after enable"
+        );
+        let cws: Vec<u16> = after_enable[mark_enable..]
+            .iter()
+            .filter(|(_, id, d)| *id == 0x200 + node && d.len() >= 4)
+            .map(|(_, _, d)| controlword(d))
+            .collect();
+        let (on, op) = (
+            cws.iter().position(|&c| c == 0x07),
+            cws.iter().position(|&c| c == 0x0F),
+        );
+        assert!(
+            matches!((on, op), (Some(a), Some(b)) if a < b),
+            "node {node}: switch on, then enable operation: {cws:04X?}"
+        );
+    }
+
+    // 3. move-to, then a one-cycle run that leaves its experiment folder.
+    let (code, _, out) = ctl(
+        &socket,
+        &["move-to", "0.0", "0.0", "0", "--duration", "0.5"],
+    );
+    if code != 0 {
+        fail(&mut serve, &format!("move-to: {out}"));
+    }
+    wait_serve_state(&socket, "holding", Duration::from_secs(60));
+    let (code, _, out) = ctl(&socket, &["run", "--cycles", "1"]);
+    if code != 0 {
+        fail(&mut serve, &format!("run: {out}"));
+    }
+    let t0 = Instant::now();
+    loop {
+        let s = serve_status(&socket).expect("status");
+        if s["state"] == "holding" && s["experiment"].is_null() {
+            break;
+        }
+        if s["state"] == "fault" || t0.elapsed() > Duration::from_secs(240) {
+            fail(&mut serve, &format!("the run did not end in Holding: {s}"));
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    let (_, runs, _) = ctl(&socket, &["runs"]);
+    let run = runs["runs"]
+        .as_array()
+        .and_then(|r| r.last())
+        .cloned()
+        .unwrap_or_default();
+    let name = run["name"].as_str().unwrap_or_default().to_owned();
+    let folder = state.join("runs").join(&name);
+    let t0 = Instant::now();
+    while !folder.join("metrics.json").is_file() && t0.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(
+        !name.is_empty()
+            && folder.join("metrics.json").is_file()
+            && folder.join("telemetry.csv").is_file(),
+        "the run's folder with metrics.json and telemetry.csv: {runs}"
+    );
+    let metrics: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(folder.join("metrics.json")).expect("metrics"),
+    )
+    .expect("metrics json");
+    assert_eq!(metrics["outcome"], "completed", "{metrics}");
+
+    // 4. estop → zero torque and the disable controlword in the next SYNC.
+    let mark_estop = frames_so_far(&rec).len();
+    let (code, reply, out) = ctl(&socket, &["estop"]);
+    assert_eq!(code, 0, "estop: {out}");
+    assert_eq!(reply["state"], "fault", "{reply}");
+    std::thread::sleep(Duration::from_millis(500));
+    let frames = frames_so_far(&rec);
+    let after: &[Recorded] = &frames[mark_estop..];
+    let disable = after
+        .iter()
+        .position(|(_, id, d)| is_rpdo1(*id, d) && controlword(d) == 0x0000)
+        .expect("a disable-voltage controlword after estop");
+    let last_enabled = after[..disable]
+        .iter()
+        .rposition(|(_, id, d)| is_rpdo1(*id, d) && controlword(d) == 0x000F)
+        .map_or(0, |i| i + 1);
+    let syncs_between = after[last_enabled..disable]
+        .iter()
+        .filter(|(_, id, _)| *id == 0x080)
+        .count();
+    // Enable operation goes out every period while holding: at most one SYNC between the
+    // last one and the disable means the torque was cut in the next period.
+    assert!(
+        syncs_between <= 1,
+        "the disable follows the last enable-operation command within one SYNC ({syncs_between})"
+    );
+    for (_, id, d) in &after[disable..] {
+        if is_rpdo1(*id, d) {
+            assert_eq!(target_torque(d), 0, "after estop: zero torque ({id:03X})");
+            assert_ne!(controlword(d), 0x000F, "after estop: not enable operation");
+        }
+    }
+    let fault = serve_status(&socket).expect("status");
+    assert_eq!(fault["state"], "fault");
+    assert_eq!(fault["fault"]["code"], 9, "estop is fault code 9: {fault}");
+
+    // 5. fault-reset → Idle, never enabled; enable again works.
+    let mark_reset = frames_so_far(&rec).len();
+    let (code, reply, out) = ctl(&socket, &["fault-reset"]);
+    if code != 0 {
+        fail(&mut serve, &format!("fault-reset: {out}"));
+    }
+    assert_eq!(reply["state"], "idle", "fault-reset ends Idle: {reply}");
+    std::thread::sleep(Duration::from_millis(500));
+    let frames = frames_so_far(&rec);
+    for (_, id, d) in &frames[mark_reset..] {
+        if is_rpdo1(*id, d) {
+            assert_eq!(target_torque(d), 0, "after fault-reset: zero torque");
+            assert_ne!(
+                controlword(d) & 0x0F,
+                0x0F,
+                "after fault-reset: never enable operation"
+            );
+        }
+        if let Some(sw) = statusword(*id, d) {
+            assert_ne!(sw & 0x6F, 0x27, "after fault-reset: not operation enabled");
+        }
+    }
+    assert_eq!(serve_status(&socket).expect("status")["state"], "idle");
+    let (code, reply, out) = ctl(&socket, &["enable"]);
+    if code != 0 {
+        fail(&mut serve, &format!("enable after fault-reset: {out}"));
+    }
+    assert_eq!(reply["state"], "holding", "{reply}");
+
+    // 6. SIGTERM while holding → controlled stop: disable controlword, NMT stop, exit 0.
+    let mark_term = frames_so_far(&rec).len();
+    let out = stop_child(serve.take().expect("running"));
+    let _ = stop_child(emu);
+    let frames = rec.finish();
+    let output = text(&out);
+    assert!(out.status.success(), "controlled stop exits 0: {output}");
+    let after = &frames[mark_term..];
+    for node in 1..=4u32 {
+        assert!(
+            after.iter().any(|(_, id, d)| *id == 0x200 + node
+                && d.len() >= 4
+                && matches!(controlword(d), 0x0000 | 0x0002 | 0x0006)
+                && target_torque(d) == 0),
+            "node {node}: disable controlword with zero torque after SIGTERM"
+        );
+    }
+    assert!(
+        after
+            .iter()
+            .any(|(_, id, d)| *id == 0 && d.first() == Some(&0x02)),
+        "NMT stop on the bus"
+    );
+    assert!(
+        output.contains("tpdo_missed"),
+        "the CAN counters are printed: {output}"
+    );
+}

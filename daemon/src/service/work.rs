@@ -807,7 +807,8 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
             || switched;
         self.send(record, csv);
         let state = self.mode.run_state();
-        if exit || (self.exiting && matches!(self.mode, Mode::Idle | Mode::Enabling | Mode::Fault)) {
+        if exit || (self.exiting && matches!(self.mode, Mode::Idle | Mode::Enabling | Mode::Fault))
+        {
             CycleOutcome::stop(state, None)
         } else {
             CycleOutcome::cont(state, None)

@@ -906,7 +906,10 @@ impl<B: CanBus> CanMaster<B> {
                     .find(|&a| {
                         self.nodes[a].received & self.statusword_bit == 0
                             || !matches!(
-                                (target, State::from_statusword(self.nodes[a].values.statusword)),
+                                (
+                                    target,
+                                    State::from_statusword(self.nodes[a].values.statusword)
+                                ),
                                 (Target::OperationEnabled, Some(State::OperationEnabled))
                                     | (Target::ReadyToSwitchOn, Some(State::ReadyToSwitchOn))
                             )
