@@ -1,13 +1,151 @@
 //! `dualvd report`: recorded experiments (`serve`'s run folders) and simulated runs
 //! (`simulate`'s output folders) side by side, from their `metrics.json` (the same
-//! fields), in one Markdown table and one JSON list.
+//! fields), in one Markdown table and one JSON list, and from their `telemetry.csv` the
+//! figures `compare` draws (Cartesian errors, joint torques, estimates, path), drawn by
+//! the same functions of `offline::plots`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use serde_json::{Value, json};
 
+use crate::control::TelemetryRecord;
+use crate::control::sequencer::RunState;
 use crate::offline::files::write_atomic;
+use crate::offline::plots::{self, PlotSeries, PlotTruth};
+
+/// The records of a folder's `telemetry.csv`, either form (`simulate`'s columns or the
+/// real-time loop's, with `cycle` and `state`), by column name. For a recorded
+/// experiment only the trajectory rows (state Running) are kept, so that it lines up
+/// with a simulated run; times start at zero at the first row kept.
+pub fn read_telemetry(dir: &Path) -> Result<Vec<TelemetryRecord>, String> {
+    let path = dir.join("telemetry.csv");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| format!("{}: empty", path.display()))?
+        .split(',')
+        .collect();
+    let col = |name: &str| header.iter().position(|c| *c == name);
+    let need =
+        |name: &str| col(name).ok_or_else(|| format!("{}: no column {name}", path.display()));
+    let t = need("t_s")?;
+    let pose = [need("x_m")?, need("y_m")?, need("theta_rad")?];
+    let desired = [need("xd_m")?, need("yd_m")?, need("thetad_rad")?];
+    let tau = [
+        need("tau1_nm")?,
+        need("tau2_nm")?,
+        need("tau3_nm")?,
+        need("tau4_nm")?,
+    ];
+    let q = [col("q1_rad"), col("q2_rad"), col("q3_rad"), col("q4_rad")];
+    let theta = [col("m_tp_hat"), col("i_tp_hat")];
+    let state = col("state");
+    let mut records = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|x| x.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| format!("{} line {}: {e}", path.display(), n + 2))?;
+        let at = |i: usize| v.get(i).copied().unwrap_or(f64::NAN);
+        let opt = |i: Option<usize>| i.map_or(0.0, at);
+        records.push(TelemetryRecord {
+            t_s: at(t),
+            pose: pose.map(at),
+            pose_desired: desired.map(at),
+            q_rad: q.map(opt),
+            tau_nm: tau.map(at),
+            theta_hat: theta.map(opt),
+            state: state.map_or(0, |i| at(i) as u8),
+            ..TelemetryRecord::default()
+        });
+    }
+    let running = RunState::Running as u8;
+    if state.is_some() && records.iter().any(|r| r.state == running) {
+        records.retain(|r| r.state == running);
+    }
+    if let Some(t0) = records.first().map(|r| r.t_s) {
+        for r in &mut records {
+            r.t_s -= t0;
+        }
+    }
+    Ok(records)
+}
+
+fn label(dir: &Path, m: &Value) -> String {
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let kind = if m["recorded"] == true {
+        "recorded"
+    } else {
+        "simulated"
+    };
+    format!("{name} ({kind})")
+}
+
+/// The figures of `compare` for these folders (those with a telemetry.csv), into `out`;
+/// returns (title, file) per figure and a note per folder without telemetry.
+fn figures(
+    rows: &[(PathBuf, Value)],
+    out: &Path,
+) -> Result<(Vec<(String, PathBuf)>, Vec<String>), String> {
+    let mut notes = Vec::new();
+    let mut loaded: Vec<(String, Vec<TelemetryRecord>)> = Vec::new();
+    let mut truth = None;
+    for (dir, m) in rows {
+        match read_telemetry(dir) {
+            Ok(r) if !r.is_empty() => {
+                loaded.push((label(dir, m), r));
+                if truth.is_none()
+                    && let (Some(m_tp_kg), Some(i_tp_kgm2)) = (
+                        m["m_tp_true_lumped"].as_f64(),
+                        m["i_tp_true_lumped"].as_f64(),
+                    )
+                {
+                    truth = Some(PlotTruth { m_tp_kg, i_tp_kgm2 });
+                }
+            }
+            Ok(_) => notes.push(format!("{}: telemetry.csv has no rows", dir.display())),
+            Err(e) => notes.push(format!("no figures for {e}")),
+        }
+    }
+    let mut figs = Vec::new();
+    if loaded.is_empty() {
+        return Ok((figs, notes));
+    }
+    let series: Vec<PlotSeries> = loaded
+        .iter()
+        .map(|(label, records)| PlotSeries {
+            label: label.clone(),
+            records,
+        })
+        .collect();
+    let title = "Cartesian tracking errors (trajectory), recorded and simulated".to_owned();
+    figs.push((
+        title.clone(),
+        plots::cartesian_errors(out, "cartesian-errors.png", &title, &series)?,
+    ));
+    for (i, s) in series.iter().enumerate() {
+        let title = format!("Joint torques, {}", s.label);
+        let file = format!("joint-torques-{}.png", i + 1);
+        figs.push((title.clone(), plots::joint_torques(out, &file, &title, s)?));
+    }
+    let title = "Estimated plate parameters".to_owned();
+    figs.push((
+        title.clone(),
+        plots::parameter_estimates(out, "parameter-estimates.png", &title, &series, truth)?,
+    ));
+    let title = "Desired and measured path".to_owned();
+    figs.push((
+        title.clone(),
+        plots::path_in_plane(out, "path.png", &title, &series)?,
+    ));
+    Ok((figs, notes))
+}
 
 /// One folder's metrics, or why it cannot be read.
 pub fn read_metrics(dir: &Path) -> Result<Value, String> {
@@ -64,10 +202,24 @@ pub fn run_report(folders: &[PathBuf], out: &Path) -> Result<PathBuf, String> {
         .map(|d| read_metrics(d).map(|m| (d.clone(), m)))
         .collect::<Result<Vec<_>, _>>()?;
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let md = format!(
+    let mut md = format!(
         "# Runs side by side\n\nCriteria (18)–(20) from each folder's metrics.json: recorded experiments of `dualvd serve` and simulated runs of `dualvd simulate`. A recorded run on the mock drive is still a SIMULATED plant.\n\n{}",
         table(&rows)
     );
+    let (figs, notes) = figures(&rows, out)?;
+    if !figs.is_empty() {
+        md.push_str("\n## Figures\n\nFrom each folder's telemetry.csv (a recorded experiment: its trajectory rows; time from the start of the trajectory).\n\n");
+        for (title, file) in &figs {
+            let name = file
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let _ = writeln!(md, "### {title}\n\n![{title}]({name})\n");
+        }
+    }
+    for n in &notes {
+        let _ = writeln!(md, "- {n}");
+    }
     let report = out.join("report.md");
     write_atomic(&report, md.as_bytes()).map_err(|e| format!("{}: {e}", report.display()))?;
     let list: Vec<Value> = rows
@@ -102,8 +254,55 @@ mod tests {
             std::fs::create_dir_all(d).expect("dir");
             std::fs::write(d.join("metrics.json"), m.to_string()).expect("write");
         }
+        // Telemetry: the recorded one in the real-time form (approach rows before the
+        // trajectory), the simulated one in simulate's.
+        let mut rec = Vec::new();
+        TelemetryRecord::write_header(&mut rec, true).expect("header");
+        let mut sim = Vec::new();
+        TelemetryRecord::write_header(&mut sim, false).expect("header");
+        for i in 0..200u64 {
+            let t = i as f64 * 0.01;
+            let r = TelemetryRecord {
+                cycle: i,
+                t_s: 5.0 + t,
+                pose: [0.01 * t.sin(), 0.01 * t.cos(), 0.0],
+                pose_desired: [0.01 * t.sin() + 1e-5, 0.01 * t.cos(), 0.001],
+                tau_nm: [0.1, -0.1, 0.2, -0.2],
+                theta_hat: [0.1 * t, 0.001 * t],
+                state: if i < 50 { 3 } else { 4 },
+                ..TelemetryRecord::default()
+            };
+            r.write_csv(&mut rec, true).expect("row");
+            TelemetryRecord { t_s: t, ..r }
+                .write_csv(&mut sim, false)
+                .expect("row");
+        }
+        std::fs::write(a.join("telemetry.csv"), rec).expect("write");
+        std::fs::write(b.join("telemetry.csv"), sim).expect("write");
+        let recorded = read_telemetry(&a).expect("recorded telemetry");
+        assert_eq!(recorded.len(), 150, "the trajectory rows only");
+        assert!(
+            recorded[0].t_s.abs() < 1e-9,
+            "time from the trajectory's start"
+        );
+        assert_eq!(read_telemetry(&b).expect("simulated").len(), 200);
         let report = run_report(&[a.clone(), b.clone()], &dir.join("out")).expect("report");
+        for png in [
+            "cartesian-errors.png",
+            "joint-torques-1.png",
+            "joint-torques-2.png",
+            "parameter-estimates.png",
+            "path.png",
+        ] {
+            let p = dir.join("out").join(png);
+            let bytes = std::fs::read(&p).unwrap_or_default();
+            assert!(bytes.starts_with(b"\x89PNG"), "{} drawn", p.display());
+        }
         let text = std::fs::read_to_string(report).expect("read");
+        assert!(
+            text.contains("![Desired and measured path](path.png)"),
+            "{text}"
+        );
         assert!(
             text.contains("| rec | recorded (simulated (loopback drive))"),
             "{text}"
