@@ -654,7 +654,15 @@ fn serve_over_vcan_idles_enables_on_command_estops_resets_and_stops_on_sigterm()
     let periods = holding["drive"]["enable_periods"]
         .as_u64()
         .expect("enable_periods");
-    eprintln!("enable: {periods} periods from the command to operation enabled");
+    // Straight to the process's stderr (not libtest's capture), so that the number shows
+    // in the VM's console log of a passing run too.
+    {
+        use std::io::Write as _;
+        let _ = writeln!(
+            std::io::stderr(),
+            "serve --drive can: enable took {periods} periods from the command to operation enabled (Holding)"
+        );
+    }
     assert!(
         periods >= 3,
         "switch on and enable operation take a SYNC each: {periods}"

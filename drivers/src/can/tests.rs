@@ -612,6 +612,7 @@ fn serve_split_bring_up_idles_torque_off_then_enables_over_pdos_one_step_per_per
         }
     }
     assert_eq!(r.master.status(), DriveStatus::Enabled);
+    eprintln!("request_enable → operation enabled: {periods} periods");
     assert!(
         (2..=10).contains(&periods),
         "switch on, enable operation: {periods} periods"
