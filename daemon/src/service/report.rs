@@ -87,12 +87,11 @@ fn label(dir: &Path, m: &Value) -> String {
     format!("{name} ({kind})")
 }
 
-/// The figures of `compare` for these folders (those with a telemetry.csv), into `out`;
-/// returns (title, file) per figure and a note per folder without telemetry.
-fn figures(
-    rows: &[(PathBuf, Value)],
-    out: &Path,
-) -> Result<(Vec<(String, PathBuf)>, Vec<String>), String> {
+/// (title, file) per figure drawn, and a note per folder that has no figures.
+type Figures = (Vec<(String, PathBuf)>, Vec<String>);
+
+/// The figures of `compare` for these folders (those with a telemetry.csv), into `out`.
+fn figures(rows: &[(PathBuf, Value)], out: &Path) -> Result<Figures, String> {
     let mut notes = Vec::new();
     let mut loaded: Vec<(String, Vec<TelemetryRecord>)> = Vec::new();
     let mut truth = None;
