@@ -1,0 +1,268 @@
+//! The service on a drive whose enable and fault reset take periods (as CiA 402 drives
+//! over CAN do): `enable` goes through Enabling with torque off to Holding, an enable
+//! the drive gives up on is a Fault (and the reply says so), a fault reset keeps the
+//! service in Fault until the drive is done and then ends Idle, never enabled. The
+//! loopback plant underneath; the stepping is the wrapper's.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use dualv_config::Config;
+use dualv_drivers::drive::BringUpStep;
+use dualv_drivers::{
+    AXES, Drive, DriveError, DriveStatus, JointFeedback, LoopbackDrive, Plant, Transition,
+};
+use dualvd::rt::{self, RtMode, StopRequests, Telemetry};
+use dualvd::service::experiments::{RollingLimits, spawn_recorder};
+use dualvd::service::plan::Mode;
+use dualvd::service::protocol::Request;
+use dualvd::service::{ServeOptions, prepare};
+use dualvd::setup::{self, Scenario};
+
+/// Periods an enable or a reset takes; `fail_enable`: the drive gives up instead.
+#[derive(Debug, Default)]
+struct Knobs {
+    steps: AtomicU32,
+    fail_enable: AtomicBool,
+    /// Periods `write` was asked for a non-zero torque while not enabled.
+    torque_while_off: AtomicU32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pending {
+    None,
+    Enable(u32),
+    Reset(u32),
+}
+
+struct Stepped {
+    inner: LoopbackDrive,
+    knobs: Arc<Knobs>,
+    pending: Pending,
+    failed: Option<DriveError>,
+}
+
+impl Drive for Stepped {
+    fn enable(&mut self) -> Result<(), DriveError> {
+        self.inner.enable()
+    }
+    fn disable(&mut self) -> Result<(), DriveError> {
+        self.pending = Pending::None;
+        self.inner.disable()
+    }
+    fn read(&mut self) -> Result<JointFeedback, DriveError> {
+        if let Some(e) = self.failed {
+            return Err(e);
+        }
+        let fb = self.inner.read()?;
+        self.pending = match self.pending {
+            Pending::Enable(0) if self.knobs.fail_enable.load(Ordering::Relaxed) => {
+                let e = DriveError::BringUp {
+                    axis: 2,
+                    step: BringUpStep::StateMachine,
+                    code: 0x0233,
+                };
+                self.failed = Some(e);
+                return Err(e);
+            }
+            Pending::Enable(0) => {
+                self.inner.enable()?;
+                Pending::None
+            }
+            Pending::Reset(0) => {
+                self.inner.fault_reset()?;
+                Pending::None
+            }
+            Pending::Enable(n) => Pending::Enable(n - 1),
+            Pending::Reset(n) => Pending::Reset(n - 1),
+            Pending::None => Pending::None,
+        };
+        Ok(fb)
+    }
+    fn write(&mut self, torque_nm: &[f64; AXES]) -> Result<(), DriveError> {
+        if self.inner.status() != DriveStatus::Enabled && torque_nm.iter().any(|t| *t != 0.0) {
+            self.knobs.torque_while_off.fetch_add(1, Ordering::Relaxed);
+        }
+        if self.failed.is_some() || self.pending != Pending::None {
+            // Torque off while stepping, as the CAN master does.
+            let _ = self.inner.write(&[0.0; AXES]);
+            return Ok(());
+        }
+        self.inner.write(torque_nm)
+    }
+    fn status(&self) -> DriveStatus {
+        match self.failed {
+            Some(e) => DriveStatus::Fault(e),
+            None => self.inner.status(),
+        }
+    }
+    fn fault_reset(&mut self) -> Result<(), DriveError> {
+        self.failed = None;
+        self.inner.fault_reset()
+    }
+    fn request_enable(&mut self) -> Result<(), DriveError> {
+        self.pending = Pending::Enable(self.knobs.steps.load(Ordering::Relaxed));
+        Ok(())
+    }
+    fn poll_transition(&mut self) -> Result<Transition, DriveError> {
+        if let Some(e) = self.failed {
+            return Err(e);
+        }
+        Ok(if self.pending == Pending::None {
+            Transition::Done
+        } else {
+            Transition::Pending
+        })
+    }
+    fn request_fault_reset(&mut self) -> Result<(), DriveError> {
+        self.failed = None;
+        self.pending = Pending::Reset(self.knobs.steps.load(Ordering::Relaxed));
+        Ok(())
+    }
+    fn steps_simulated_time(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_to_motion() {
+    let cfg = Config::embedded_default();
+    let dir = std::env::temp_dir().join(format!("dualv-stepped-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let opts = ServeOptions {
+        law: None,
+        gains: None,
+        scenario: Scenario::Nominal,
+        socket: dir.join("unused.sock"),
+        state_dir: dir.join("state"),
+        no_rt: true,
+        mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
+        rolling: RollingLimits::default(),
+        cycle_time: false,
+    };
+    let kin = setup::kinematics(&cfg).expect("kinematics");
+    let params = setup::plant_params(&cfg, opts.scenario);
+    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
+    let plant = Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).expect("plant");
+    let knobs = Arc::new(Knobs::default());
+    // Long enough to be seen from this thread at the configured rate.
+    let steps = (cfg.control.rate_hz * 0.3) as u32;
+    knobs.steps.store(steps, Ordering::Relaxed);
+    let drive = Stepped {
+        inner: LoopbackDrive::new(plant),
+        knobs: Arc::clone(&knobs),
+        pending: Pending::None,
+        failed: None,
+    };
+    let mut prepared = prepare(
+        &cfg,
+        dualv_config::EMBEDDED_TOML,
+        &opts,
+        drive,
+        "nominal",
+        "simulated (stepped loopback drive)",
+        truth,
+    )
+    .expect("prepared");
+    prepared.rt.thread.mode = RtMode::BestEffort;
+    let recorder = spawn_recorder(
+        &opts.state_dir,
+        prepared.registry,
+        prepared.recorder_rx,
+        opts.rolling,
+    )
+    .expect("recorder");
+    let side = prepared.side;
+    let stop = StopRequests::new();
+    let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
+        .expect("loop");
+    let wait = |mode: Mode| {
+        let t0 = Instant::now();
+        while side.snapshot().mode != mode {
+            assert!(t0.elapsed() < Duration::from_secs(60), "never {mode:?}");
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    };
+    wait(Mode::Idle);
+
+    // enable: the reply waits for the drive and answers Holding; Enabling was torque off.
+    let watcher = {
+        let side = Arc::clone(&side);
+        std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let mut seen = None;
+            while t0.elapsed() < Duration::from_secs(30) {
+                let s = side.snapshot();
+                if s.mode == Mode::Enabling {
+                    seen = Some(s.tau_nm);
+                    break;
+                }
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            seen
+        })
+    };
+    let reply = side.handle(&Request::Enable).expect("enable");
+    assert_eq!(reply["state"], "holding", "{reply}");
+    let torque_enabling = watcher.join().expect("watcher").expect("Enabling was seen");
+    assert_eq!(torque_enabling, [0.0; AXES], "torque off while enabling");
+    let s = side.snapshot();
+    assert_eq!(s.mode, Mode::Holding);
+    assert!(
+        s.enable_periods > steps,
+        "Holding only once the drive is enabled: {} periods for {steps} steps",
+        s.enable_periods
+    );
+    // Refusals while holding still work; a move while enabling was never possible.
+    side.handle(&Request::Disable).expect("disable");
+    wait(Mode::Idle);
+
+    // An enable the drive gives up on: Fault, the reply refuses with the reason.
+    knobs.fail_enable.store(true, Ordering::Relaxed);
+    let refused = side.handle(&Request::Enable).expect_err("the drive failed");
+    assert!(
+        refused.1.contains("Fault") && refused.1.contains("axis 3"),
+        "{refused:?}"
+    );
+    assert_eq!(side.snapshot().mode, Mode::Fault);
+    let moved = side.handle(&Request::MoveTo {
+        x_m: 0.0,
+        y_m: 0.0,
+        theta_deg: 0.0,
+        duration_s: Some(0.3),
+    });
+    assert!(moved.is_err(), "no move in Fault");
+
+    // fault-reset: Fault until the drive is done, then Idle (never Holding).
+    knobs.fail_enable.store(false, Ordering::Relaxed);
+    let reply = side.handle(&Request::FaultReset).expect("fault-reset");
+    assert_eq!(reply["state"], "idle", "{reply}");
+    let s = side.snapshot();
+    assert_eq!(s.mode, Mode::Idle);
+    assert!(s.fault.is_none() && !s.resetting);
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(
+        side.snapshot().mode,
+        Mode::Idle,
+        "stays Idle: never to motion"
+    );
+    // And it enables again.
+    let reply = side
+        .handle(&Request::Enable)
+        .expect("enable after the reset");
+    assert_eq!(reply["state"], "holding");
+
+    stop.request();
+    let output = run.wait().expect("loop ends");
+    let _ = recorder.stop();
+    let work = output.work.expect("no panic");
+    assert_eq!(work.mode(), Mode::Idle, "a controlled stop to Idle");
+    assert_eq!(
+        knobs.torque_while_off.load(Ordering::Relaxed),
+        0,
+        "the service never asked for torque from a drive that was not enabled"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
