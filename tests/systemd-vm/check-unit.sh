@@ -11,13 +11,11 @@
 # an earlier check says so with `requires` and fails loudly, never skips. The exit
 # status is the number of failed checks.
 #
-# Today the unit's ExecStart is `dualvd run ...` (a one-shot motion); the test adds a
-# drop-in that keeps the same command line with `--drive mock` (the simulated robot),
-# and `--duration` long enough that the run outlives the checks. Once ExecStart is
-# `dualvd serve`, make_dropin keeps `--drive mock` only, the state names in STATE_RE
-# change, and the serve checks (ctl as a member of dualv, ctl refused for an outsider,
-# an experiment folder, idle after the watchdog restart) slot into CHECKS; the helpers
-# as_user, wait_until, wait_journal and prop are meant for them.
+# The unit's ExecStart is `dualvd serve` (the service: Idle with torque off at start,
+# commanded through /run/dualv/control.sock by `dualvd ctl`). The test adds a drop-in
+# that keeps the shipped command line with `--drive mock` (the simulated robot) and a
+# copy of the configuration at the VM's control rate (below). The robot is commanded
+# only by `operator`, a member of group dualv, through `dualvd ctl`, as a lab would.
 set -uo pipefail
 
 PAYLOAD=${DUALV_VM_PAYLOAD:-/opt/dualv-vm}
@@ -25,25 +23,34 @@ SRC=${DUALV_VM_REPO:-$PAYLOAD/repo}
 UNIT=dualvd.service
 BIN=/usr/local/bin/dualvd
 STATE_DIR=/var/lib/dualv
+# `StateDirectory=dualv dualv/run`: the second one is the one-shot `run`'s folder.
 OUT_DIR=$STATE_DIR/run
 MAX_EXPOSURE=${MAX_EXPOSURE:-2.0}
-# `dualvd run --duration` of the test's drop-in: longer than all the checks together.
-RUN_DURATION_S=${DUALV_VM_RUN_DURATION:-3600}
 # The guest CPU is emulated (TCG): a control step costs 150-200 µs there instead of
-# 3 µs, and the guest executes about 1 500 cycles/s of the shipped 10 kHz loop (the
-# rest are skipped overruns; the mock's plant advances per executed cycle). So the
-# stop ramp (stop_ramp_s = 0.5 s of cycle time, 5 000 cycles) outlasts the daemon's
-# wall-clock stop timeout (ramp + 2 s): the stop ends "stop-timeout, ended stopping"
-# instead of "completed, ended disabled". At 1 kHz, on a host at load 10, the guest
-# still executed only 32 % of the cycles (ramp 1.6 s of the 2.5 s allowed). The
+# 3 µs, and the guest executes only about 1 500 cycles/s of the shipped 10 kHz loop (the
+# rest are skipped overruns). The mock's plant advances per executed cycle, and so does
+# everything timed on it: a move, a run (one trajectory cycle is 6.4 s), the brake and
+# the torque ramp of a stop (stop_ramp_s = 0.5 s each), and since `serve`, the daemon's
+# own stop timeout too (it counts cycles on the mock, in the same time base as the
+# ramp, so a slow guest no longer ends a stop in "stop-timeout"; the earlier failures
+# of this check came from a wall-clock stop timeout). What a slow guest still costs is
+# time: at 10 kHz every simulated second takes about 7 s of wall time, so a one-cycle
+# experiment would take about a minute instead of 8 s, a stop about 7 s of systemd's
+# TimeoutStopSec=20s, and the control thread would keep one of the two vCPUs busy. The
 # drop-in therefore points --config at a copy of the shipped configuration with only
-# control.rate_hz changed to this rate (the selected gain set, soft, is stable down to
-# 500 Hz: dualvd checks it at start). "shipped" keeps the shipped configuration.
+# control.rate_hz changed to this rate, for speed: at 500 Hz the guest has time for every
+# period. The selected gain set, soft, is stable at 500 Hz (dualvd checks it at start,
+# and `run` checks it again). "shipped" keeps the shipped configuration.
 VM_RATE_HZ=${DUALV_VM_RATE_HZ:-500}
 VM_CONFIG=/etc/dualv/vm-test.toml
-# STATUS= of the supervisor: "<state> (cycle N)" (rt/supervisor.rs), states of
-# control/sequencer.rs. For `serve`: add idle, moving, ...
-STATE_RE='(init|enabled|holding|approach|running|stopping|disabled|fault)'
+# STATUS= of the supervisor: "<state> (cycle N)" (rt/supervisor.rs), the states of
+# `serve` (service/plan.rs, Mode::as_str).
+STATE_RE='(idle|holding|moving|running|stopping|fault)'
+SOCKET=/run/dualv/control.sock
+RUNS_DIR=$STATE_DIR/runs
+# Trajectory cycles of the experiments that are interrupted (by the watchdog kill and by
+# the stop): long enough to be still running when the test acts (6.4 s per cycle).
+LONG_RUN_CYCLES=3
 MEMBER=operator  # added to group dualv by check_install
 OUTSIDER=outsider
 RESULTS=/run/dualv-checks  # NAME.pass for each check that passed
@@ -55,14 +62,15 @@ CHECKS=(
     start_ready
     status_text
     journal
+    ctl_member
+    ctl_outsider
+    experiment
     watchdog_restart
+    restart_idle
     controlled_stop
     security
     state_dir_access
     no_spurious_watchdog
-    # With `dualvd serve` (service issue, item 7), e.g.: ctl_member (as_user operator
-    # dualvd ctl status), ctl_outsider (refused: socket 0660 root:dualv),
-    # experiment_folder, restart_idle (after watchdog_restart: idle, no motion).
 )
 
 # ------------------------------------------------------------------ helpers
@@ -127,15 +135,72 @@ load_props() {
     while IFS= read -r line; do P[${line%%=*}]=${line#*=}; done < <(systemctl show "${@/#/-p}" "$UNIT")
 }
 is_active() { [[ $(prop ActiveState) == active ]]; }
+# ctl ARGS...: `dualvd ctl --json ARGS` as the member of dualv; the reply line in CTL,
+# the exit status returned (0 done, 2 refused, 1 no daemon), stderr in CTL_ERR.
+CTL='' CTL_ERR=''
+ctl() {
+    local rc e
+    e=$(mktemp)
+    CTL=$(as_user "$MEMBER" "$BIN" ctl --json "$@" 2>"$e")
+    rc=$?
+    CTL_ERR=$(cat "$e")
+    rm -f -- "$e"
+    return "$rc"
+}
+# jget KEY JSON: the value of "KEY" in one line of serde_json's compact output: a string
+# (without its quotes), a number, true/false/null or a flat array; an object gives its
+# first member, so test objects only against null. The image has no jq: KEY must occur
+# once in the line. In a status reply these do: state, phase, fault, pose, desired_pose,
+# torque_nm, experiment, name, elapsed_s, shutting_down; in a run reply: experiment,
+# path, state.
+jget() {
+    local v
+    v=$(grep -oE "\"$1\":(\"[^\"]*\"|\\[[^]]*\\]|[^,}]*)" <<<"$2" | head -n1)
+    [[ -n $v ]] || return 1
+    v=${v#\""$1"\":}
+    v=${v#\"}
+    printf '%s\n' "${v%\"}"
+}
+# zero_torque JSON: every component of the status's torque_nm is 0.
+zero_torque() {
+    local t
+    t=$(jget torque_nm "$1") || return 1
+    awk -v t="$t" 'BEGIN { gsub(/[][]/, "", t); n = split(t, a, ","); if (n != 4) exit 1; for (i = 1; i <= n; i++) if (a[i] + 0 != 0) exit 1; exit 0 }'
+}
+# status_json: `ctl status` as the member, into CTL (fails if ctl does).
+status_json() { ctl status; }
+# start_run CYCLES: from Idle or Holding, `ctl enable` then `ctl run --cycles CYCLES`;
+# RUN_NAME, RUN_PATH of the experiment; waits until it has run 1 s.
+RUN_NAME='' RUN_PATH=''
+start_run() {
+    status_json || { say "  ctl status failed: $CTL_ERR"; return 1; }
+    if [[ $(jget state "$CTL") == idle ]]; then
+        ctl enable || { say "  ctl enable failed (exit $?): $CTL $CTL_ERR"; return 1; }
+    fi
+    ctl run --cycles "$1" || { say "  ctl run failed (exit $?): $CTL $CTL_ERR"; return 1; }
+    RUN_NAME=$(jget experiment "$CTL") RUN_PATH=$(jget path "$CTL")
+    [[ -n $RUN_NAME && $RUN_PATH == "$RUNS_DIR/$RUN_NAME" ]] || { say "  the run reply names no folder under $RUNS_DIR: $CTL"; return 1; }
+    _ran_1s() { status_json && [[ $(jget state "$CTL") == running ]] && awk -v e="$(jget elapsed_s "$CTL")" 'BEGIN { exit !(e + 0 >= 1.0) }'; }
+    wait_until 60 _ran_1s || { say "  the experiment did not run for 1 s: $CTL"; return 1; }
+}
+# csv_summary CSV: "ROWS_IN_STOPPING LAST_STATE MAX_ABS_TORQUE_OF_THE_LAST_ROW" of a
+# telemetry.csv (states: 5 Stopping, 8 Idle; docs/service.md).
+csv_summary() {
+    awk -F, 'NR == 1 { for (i = 1; i <= NF; i++) { if ($i == "state") c = i; if ($i ~ /^tau[1-4]_nm$/) t[$i] = i } next }
+        c { if ($c == 5) n++; last = $c; m = 0; for (k in t) { v = $t[k] < 0 ? -$t[k] : $t[k]; if (v > m) m = v } }
+        END { printf "%d %s %g\n", n, last, m }' "$1"
+}
 # Seconds, from a monotonic µs difference.
 us_to_s() { printf '%d.%03d' "$(($1 / 1000000))" "$((($1 % 1000000) / 1000))"; }
 
-# The test's drop-in: the shipped ExecStart with the mock drive, so the robot is the
-# simulated plant, whatever the configuration names.
+# The test's drop-in: the shipped ExecStart (`dualvd serve ...`) with the mock drive, so
+# the robot is the simulated plant whatever the configuration names (`serve` has no
+# --duration: it runs until stopped), and --config at the VM's rate.
 make_dropin() {
     local exec
     exec=$(sed -n 's/^ExecStart=//p' /etc/systemd/system/$UNIT | tail -n1)
     [[ -n $exec ]] || { say "no ExecStart= in the installed unit"; return 1; }
+    [[ " $exec " == *" serve "* ]] || { say "the unit's ExecStart is not \`dualvd serve ...\`: $exec"; return 1; }
     exec=$(sed -E 's/ --drive[ =][a-z]+//g' <<<"$exec")
     exec+=" --drive mock"
     if [[ $VM_RATE_HZ != shipped ]]; then
@@ -149,9 +214,6 @@ make_dropin() {
         exec=$(sed -E "s# --config[ =][^ ]+# --config $VM_CONFIG#" <<<"$exec")
         say "  $VM_CONFIG: $cfg with rate_hz = $VM_RATE_HZ (emulated CPU; DUALV_VM_RATE_HZ=shipped keeps $(sed -nE 's/^rate_hz *= *([0-9.]+).*/\1/p' "$cfg") Hz)"
     fi
-    case " $exec " in
-        *" run "*) [[ " $exec " == *" --duration "* ]] || exec+=" --duration $RUN_DURATION_S" ;;
-    esac
     mkdir -p /etc/systemd/system/$UNIT.d
     cat >/etc/systemd/system/$UNIT.d/50-vm-test-mock.conf <<EOF
 # Written by tests/systemd-vm/check-unit.sh: the shipped command on the mock drive.
@@ -209,8 +271,9 @@ check_vcan_modules() {
     pass "modprobe vcan can-raw; vcan0 up ($(lsmod | awk '/^(vcan|can_raw|can|can_dev) /{printf "%s ", $1}'))"
 }
 
-# Type=notify: the unit is `activating` until the daemon's READY=1, then `active`.
-# systemd's debug log (on only for this start) shows the notification itself.
+# Type=notify: the unit is `activating` until the daemon's READY=1, then `active`, and
+# the service starts Idle: the READY=1 notification itself carries STATUS=idle (...).
+# systemd's debug log (on only for this start) shows the notification.
 check_start_ready() {
     requires install || return
     load_props Type NotifyAccess
@@ -246,15 +309,24 @@ check_start_ready() {
         head -n 3 | sed 's/Got notification.*/READY/; s/Changed.*/running/; s/Started.*/started/' | paste -sd' ')
     say "  systemd's messages, in order: $order"
     [[ $order == "READY running started" ]] || { fail "expected READY=1, then 'Changed start -> running', then 'Started': got '$order'"; return; }
-    # And the daemon had logged its start-up (configuration, law, plan) before active:
-    # journald stamped that line when it received it, so it was sent before that stamp.
+    # Idle from the first notification on: READY=1 and STATUS=idle in the same message.
+    local ready_msg
+    ready_msg=$(grep -E "Got notification message from PID $pid \\(READY=1" <<<"$j" | head -n1)
+    say "  $ready_msg"
+    [[ $ready_msg =~ STATUS=idle\ \(cycle\ [0-9]+ ]] || { fail "the READY=1 notification does not carry STATUS=idle (cycle N): '$ready_msg'"; return; }
+    # And the daemon had logged its start-up (configuration, gain set checked at the
+    # rate) before active: journald stamped that line when it received it, so it was
+    # sent before that stamp.
     local plan_us
     plan_us=$(journal_after "$c" -u "$UNIT" -o json SYSLOG_IDENTIFIER=dualvd |
-        grep -F '"MESSAGE":"law ' | head -n1 | sed -n 's/.*"__MONOTONIC_TIMESTAMP":"\([0-9]*\)".*/\1/p')
-    [[ -n $plan_us ]] || { fail "no 'law ... hold ... approach' start-up line of the daemon in the journal"; return; }
+        grep -F '"MESSAGE":"gain set ' | head -n1 | sed -n 's/.*"__MONOTONIC_TIMESTAMP":"\([0-9]*\)".*/\1/p')
+    [[ -n $plan_us ]] || { fail "no 'gain set ... Hz ... (stable)' start-up line of the daemon in the journal"; return; }
     ((plan_us < active_us)) || { fail "active (${active_us} µs) before the daemon's start-up line was received (${plan_us} µs)"; return; }
+    local st
+    st=$(prop StatusText)
+    [[ $st =~ ^idle\ \(cycle\ [0-9]+\)$ ]] || { fail "StatusText right after start is '$st', not 'idle (cycle N)'"; return; }
     us_to_s $((active_us - start_us)) >"$RESULTS/ready_s"
-    pass "activating until READY=1 from the main PID $pid (StatusText then '$(prop StatusText)'); exec to active $(us_to_s $((active_us - start_us))) s, $(us_to_s $((active_us - plan_us))) s after the daemon logged its plan (start called at ${t0} s of uptime)"
+    pass "activating until READY=1 from the main PID $pid, idle from the first STATUS= on (StatusText then '$st'); exec to active $(us_to_s $((active_us - start_us))) s, $(us_to_s $((active_us - plan_us))) s after the daemon logged its start-up (start called at ${t0} s of uptime)"
 }
 
 # STATUS=: "<state> (cycle N)", and the cycle count moves.
@@ -280,16 +352,121 @@ check_journal() {
         { fail "the mock warning is not logged at priority warning under SYSLOG_IDENTIFIER=dualvd"; return; }
     journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | has -E "gain set .* Hz" ||
         { fail "no gain-set line in the journal"; return; }
+    wait_until 10 _journal_has "" "^serving on $SOCKET .*Idle, torque off" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" SYSLOG_IDENTIFIER=dualvd ||
+        { fail "no 'serving on $SOCKET ... Idle, torque off' line of the daemon"; return; }
     n=$(journalctl -q -b -u "$UNIT" SYSLOG_IDENTIFIER=dualvd -o cat --no-pager | wc -l)
     journalctl -q -b -u "$UNIT" SYSLOG_IDENTIFIER=dualvd -o short-monotonic --no-pager | head -n 5 | sed 's/^/  /'
-    pass "$n daemon line(s) in journalctl -u $UNIT (the mock warning at priority warning)"
+    pass "$n daemon line(s) in journalctl -u $UNIT (the mock warning at priority warning, 'serving on $SOCKET ... Idle, torque off')"
 }
 
-# SIGSTOP of the main process: no WATCHDOG=1 for longer than WatchdogSec, so systemd
-# kills it with SIGABRT (WatchdogSignal) and Restart=on-failure starts it again.
-check_watchdog_restart() {
+# `dualvd ctl status` as a member of dualv: answered, and the service is Idle with no
+# torque, no fault, no experiment. The socket is 0660 dualv:dualv in /run/dualv (0750).
+check_ctl_member() {
     requires start_ready || return
+    local m
+    m=$(stat -c '%U:%G %a %F' /run/dualv) || { fail "no /run/dualv (RuntimeDirectory=dualv)"; return; }
+    [[ $m == "dualv:dualv 750 directory" ]] || { fail "/run/dualv is '$m', expected dualv:dualv 750"; return; }
+    m=$(stat -c '%U:%G %a %F' "$SOCKET") || { fail "no $SOCKET"; return; }
+    [[ $m == "dualv:dualv 660 socket" ]] || { fail "$SOCKET is '$m', expected a dualv:dualv 660 socket"; return; }
+    local out rc
+    out=$(as_user "$MEMBER" "$BIN" ctl status 2>&1)
+    rc=$?
+    say "$out" | sed 's/^/  /'
+    ((rc == 0)) || { fail "dualvd ctl status as $MEMBER exited $rc"; return; }
+    status_json || { fail "dualvd ctl --json status as $MEMBER exited $?: $CTL_ERR"; return; }
+    local st
+    st=$(jget state "$CTL")
+    [[ $st == idle ]] || { fail "state '$st' before any command, not idle: $CTL"; return; }
+    zero_torque "$CTL" || { fail "torque before any command is not zero: $(jget torque_nm "$CTL")"; return; }
+    [[ $(jget fault "$CTL") == null ]] || { fail "a fault before any command: $CTL"; return; }
+    [[ $(jget experiment "$CTL") == null ]] || { fail "an experiment before any command: $CTL"; return; }
+    [[ $(jget desired_pose "$CTL") == null ]] || { fail "a desired pose with torque off: $CTL"; return; }
+    [[ $(jget pose "$CTL") != null ]] || { fail "no measured pose while idle (the encoders are read): $CTL"; return; }
+    pass "$MEMBER (group dualv): ctl status exit 0; state idle, torque_nm $(jget torque_nm "$CTL"), no fault, no experiment; $SOCKET dualv:dualv 0660 in /run/dualv 0750"
+}
+
+# `dualvd ctl` as a user outside dualv: the kernel refuses the connect (EACCES), ctl says
+# "permission denied" and exits 1, and nothing reaches the daemon. Twice: as installed
+# (/run/dualv 0750 already stops the path lookup), and with /run/dualv opened to others
+# for a moment (o+x), so that the socket's own 0660 is what refuses.
+check_ctl_outsider() {
+    requires start_ready ctl_member || return
+    status_json || { fail "ctl status as $MEMBER failed: $CTL_ERR"; return; }
+    local seq0 out rc
+    seq0=$(grep -oE '"last_command":\{[^}]*\}' <<<"$CTL")
+    _outsider_refused() { # ARGS of ctl: as the outsider, it must fail with EACCES, exit 1
+        out=$(as_user "$OUTSIDER" "$BIN" ctl "$@" 2>&1)
+        rc=$?
+        say "  as $OUTSIDER: dualvd ctl $*: exit $rc: $out"
+        ((rc == 1)) || { fail "dualvd ctl $* as $OUTSIDER exited $rc, expected 1 (no daemon: permission denied)"; return 1; }
+        [[ $out == *"permission denied"* && $out == *"os error 13"* ]] || { fail "dualvd ctl $* as $OUTSIDER failed, but not with EACCES from the kernel: $out"; return 1; }
+    }
+    _outsider_refused status || return
+    _outsider_refused enable || return
+    chmod o+x /run/dualv || { fail "chmod o+x /run/dualv failed"; return; }
+    _outsider_refused enable
+    rc=$?
+    chmod o-x /run/dualv
+    ((rc == 0)) || return
+    [[ $(stat -c %a /run/dualv) == 750 ]] || { fail "/run/dualv not restored to 0750"; return; }
+    status_json || { fail "ctl status as $MEMBER failed afterwards: $CTL_ERR"; return; }
+    [[ $(jget state "$CTL") == idle ]] || { fail "the state changed to $(jget state "$CTL")"; return; }
+    [[ $(grep -oE '"last_command":\{[^}]*\}' <<<"$CTL") == "$seq0" ]] || { fail "a command reached the control thread: $seq0 -> $(grep -oE '"last_command":\{[^}]*\}' <<<"$CTL")"; return; }
+    pass "$OUTSIDER: ctl status/enable exit 1 with 'permission denied (os error 13)', through /run/dualv 0750 and through the socket's own 0660 alone; still idle, no command taken"
+}
+
+# One experiment on the mock, commanded by the member: enable (Holding), run --cycles 1,
+# wait with ctl status --json until it is over (Holding, no experiment), and its folder
+# under /var/lib/dualv/runs/ has telemetry.csv and metrics.json (outcome completed).
+check_experiment() {
+    requires start_ready ctl_member || return
+    local t0=$SECONDS st name path
+    ctl enable || { fail "ctl enable exited $?: $CTL $CTL_ERR"; return; }
+    st=$(jget state "$CTL")
+    [[ $st == holding ]] || { fail "after enable the state is '$st', not holding: $CTL"; return; }
+    ctl run --cycles 1 || { fail "ctl run --cycles 1 exited $?: $CTL $CTL_ERR"; return; }
+    say "  run: $CTL"
+    name=$(jget experiment "$CTL") path=$(jget path "$CTL")
+    [[ -n $name && $path == "$RUNS_DIR/$name" ]] || { fail "the run reply names no folder under $RUNS_DIR: $CTL"; return; }
+    status_json && say "  status: state $(jget state "$CTL"), phase $(jget phase "$CTL"), experiment $(jget name "$CTL")"
+    local seen=""
+    _ended() {
+        status_json || return 1
+        st=$(jget state "$CTL")
+        [[ $seen == *"$st"* ]] || seen+="${seen:+ -> }$st"
+        [[ $st == holding && $(jget experiment "$CTL") == null ]]
+    }
+    wait_until 180 _ended || { fail "the experiment did not end within 180 s (states seen: $seen; last: $CTL)"; return; }
+    say "  states seen by ctl status --json: $seen; ended after $((SECONDS - t0)) s"
+    [[ $seen == *running* ]] || { fail "ctl status never showed it running (states: $seen)"; return; }
+    wait_until 20 test -f "$path/metrics.json" || { ls -l "$path" | sed 's/^/  /'; fail "no $path/metrics.json"; return; }
+    ls -l "$path" | sed 's/^/  /'
+    [[ -f $path/telemetry.csv && ! -e $path/telemetry.csv.partial ]] || { fail "no complete $path/telemetry.csv"; return; }
+    local rows
+    rows=$(($(wc -l <"$path/telemetry.csv") - 1))
+    ((rows > 100)) || { fail "telemetry.csv has only $rows rows"; return; }
+    awk -F, 'NR == 1 { for (i = 1; i <= NF; i++) if ($i == "state") c = i; next } c && $c == 4 { n++ } END { exit !(n > 0) }' "$path/telemetry.csv" ||
+        { fail "telemetry.csv has no row in state Running (4)"; return; }
+    grep -qE '"outcome": *"completed"' "$path/metrics.json" || { fail "metrics.json: outcome is not completed: $(grep -E '"outcome"' "$path/metrics.json")"; return; }
+    grep -qE '"rms_exy_mm": *[0-9]' "$path/metrics.json" || { fail "metrics.json has no rms_exy_mm"; return; }
+    ctl runs || { fail "ctl runs exited $?"; return; }
+    grep -oE "\{[^{}]*\"name\":\"$name\"[^{}]*\}" <<<"$CTL" | has '"complete":true' || { fail "ctl runs does not list $name as complete: $CTL"; return; }
+    wait_until 10 _journal_has "" "^experiment $name finished \(completed\)" -u "$UNIT" SYSLOG_IDENTIFIER=dualvd ||
+        { fail "the journal has no 'experiment $name finished (completed)'"; return; }
+    pass "enable -> holding, run --cycles 1 -> running -> holding in $((SECONDS - t0)) s; $path: telemetry.csv ($rows rows), metrics.json (outcome completed, $(grep -oE '"(rms_exy_mm|realtime_factor)": *[0-9.e+-]+' "$path/metrics.json" | paste -sd' ')); listed complete by ctl runs"
+}
+
+# SIGSTOP of the main process in the middle of an experiment: no WATCHDOG=1 for longer
+# than WatchdogSec, so systemd kills it with SIGABRT (WatchdogSignal) and
+# Restart=on-failure starts it again (restart_idle checks what the new process does).
+check_watchdog_restart() {
+    requires start_ready ctl_member || return
     is_active || { fail "the unit is not active before the test ($(prop ActiveState))"; return; }
+    # The robot in motion when the process stalls: an experiment that runs for a while.
+    start_run "$LONG_RUN_CYCLES" || { fail "could not start an experiment to interrupt"; return; }
+    say "  experiment $RUN_NAME running ($(jget phase "$CTL"), $(jget elapsed_s "$CTL") s)"
+    printf '%s\n' "$RUN_NAME" >"$RESULTS/interrupted_run"
+    find "$RUNS_DIR" -mindepth 1 -maxdepth 1 -type d | wc -l >"$RESULTS/runs_before_kill"
     local pid n0 wd c t0 pid2 n1 restart_s
     load_props MainPID NRestarts WatchdogUSec WatchdogSignal RestartUSec Restart
     pid=${P[MainPID]} n0=${P[NRestarts]} wd=${P[WatchdogUSec]} restart_s="Restart=${P[Restart]}, RestartSec=${P[RestartUSec]}"
@@ -324,21 +501,60 @@ check_watchdog_restart() {
     ((n1 == n0 + 1)) || { fail "NRestarts went from $n0 to $n1, expected $((n0 + 1))"; return; }
     # The new process is up through READY=1 again, with its own STATUS=.
     [[ $(prop StatusText) =~ ^$STATE_RE\ \(cycle ]] || { fail "the restarted daemon's StatusText is '$(prop StatusText)'"; return; }
-    pass "SIGSTOP of $pid: watchdog timeout after $(awk -v a="$t0" -v b="$t_wd" 'BEGIN{printf "%.1f", b-a}') s (seen by the poll), SIGABRT, restart scheduled ${gap:-?} s after the kill ($restart_s), PID $pid2 active again $(awk -v a="$t0" -v b="$t_up" 'BEGIN{printf "%.1f", b-a}') s after the SIGSTOP; NRestarts $n0 -> $n1"
+    pass "SIGSTOP of $pid during experiment $RUN_NAME: watchdog timeout after $(awk -v a="$t0" -v b="$t_wd" 'BEGIN{printf "%.1f", b-a}') s (seen by the poll), SIGABRT, restart scheduled ${gap:-?} s after the kill ($restart_s), PID $pid2 active again $(awk -v a="$t0" -v b="$t_up" 'BEGIN{printf "%.1f", b-a}') s after the SIGSTOP; NRestarts $n0 -> $n1"
 }
 
-# systemctl stop = SIGTERM = controlled stop: exit 0, rt-stats.json, the ramp.
+# After the watchdog restart the service is Idle and stays so: torque off, no desired
+# pose, no experiment, the pose does not change; the interrupted experiment is not
+# resumed or re-run (it stays on disk, listed incomplete).
+check_restart_idle() {
+    requires watchdog_restart || return
+    local st n
+    st=$(prop StatusText) n=$(prop NRestarts)
+    [[ $st =~ ^idle\ \(cycle\ [0-9]+\)$ ]] || { fail "StatusText after the restart is '$st', not 'idle (cycle N)'"; return; }
+    ((n >= 1)) || { fail "NRestarts=$n"; return; }
+    local i pose0="" pose
+    # About 3 s of status: always idle, no torque, the same measured pose.
+    for i in $(seq 1 12); do
+        status_json || { fail "ctl status after the restart exited $?: $CTL_ERR"; return; }
+        st=$(jget state "$CTL")
+        [[ $st == idle ]] || { fail "state '$st' after the restart (sample $i): $CTL"; return; }
+        zero_torque "$CTL" || { fail "torque after the restart (sample $i): $(jget torque_nm "$CTL")"; return; }
+        [[ $(jget desired_pose "$CTL") == null && $(jget experiment "$CTL") == null && $(jget fault "$CTL") == null ]] ||
+            { fail "after the restart (sample $i): a desired pose, an experiment or a fault: $CTL"; return; }
+        pose=$(grep -oE '"pose":\{[^}]*\}' <<<"$CTL")
+        [[ -n $pose ]] || { fail "no measured pose after the restart: $CTL"; return; }
+        [[ -z $pose0 || $pose == "$pose0" ]] || { fail "the robot moved while idle: $pose0 -> $pose"; return; }
+        pose0=$pose
+        sleep 0.25
+    done
+    local name before now
+    name=$(cat "$RESULTS/interrupted_run") before=$(cat "$RESULTS/runs_before_kill")
+    now=$(find "$RUNS_DIR" -mindepth 1 -maxdepth 1 -type d | wc -l)
+    ((now == before)) || { fail "$((now - before)) new experiment folder(s) after the restart: something ran on its own"; return; }
+    [[ -d $RUNS_DIR/$name && ! -e $RUNS_DIR/$name/metrics.json ]] || { fail "the interrupted experiment $name is not on disk without metrics.json"; return; }
+    ctl runs || { fail "ctl runs exited $?"; return; }
+    grep -oE "\{[^{}]*\"name\":\"$name\"[^{}]*\}" <<<"$CTL" | has '"complete":false' || { fail "ctl runs does not list $name as incomplete: $CTL"; return; }
+    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 12 status samples over 3 s all idle, torque 0, no desired pose, pose unchanged $pose0; interrupted $name left incomplete, not re-run"
+}
+
+# systemctl stop = SIGTERM = controlled stop, in the middle of an experiment: the motion
+# brakes to rest, the torque ramps to zero, the drives are disabled, the experiment is
+# closed (outcome shutdown, telemetry ending Idle with zero torque), exit 0.
 # Needs `enable`: an inactive unit that nothing references is unloaded at once, and
 # `systemctl show` then reports a fresh unit (ExecMainCode=0). systemd's debug message
 # "Main process exited, code=exited, status=0/SUCCESS" (debug is on only for the stop)
 # is the direct evidence; the properties must agree with it.
 check_controlled_stop() {
-    requires start_ready enable || return
+    requires start_ready enable ctl_member || return
     is_active || { fail "the unit is not active before the stop ($(prop ActiveState))"; return; }
+    start_run "$LONG_RUN_CYCLES" || { fail "could not start an experiment to stop"; return; }
+    local name=$RUN_NAME path=$RUN_PATH
+    say "  experiment $name running ($(jget phase "$CTL"), $(jget elapsed_s "$CTL") s)"
     local inv pid c t0 t1 j
     load_props InvocationID MainPID
     inv=${P[InvocationID]} pid=${P[MainPID]}
-    rm -f -- "$OUT_DIR/rt-stats.json"
+    rm -f -- "$STATE_DIR/rt-stats.json"
     c=$(journal_cursor -u "$UNIT")
     t0=$(now_s)
     systemctl log-level debug
@@ -355,19 +571,26 @@ check_controlled_stop() {
     [[ ${P[Result]} == success ]] || { fail "Result=${P[Result]}"; return; }
     j=$(journal_after "$c" -u "$UNIT")
     if grep -qE "timed out|SIGKILL" <<<"$j"; then fail "systemd had to escalate: $(grep -E 'timed out|SIGKILL' <<<"$j" | head -n1)"; return; fi
-    wait_until 10 _journal_has "" "^ended disabled after [0-9]+ running cycles" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" ||
-        { journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | tail -n 10 | sed 's/^/  /'; fail "the log has no 'ended disabled after N running cycles' (the ramp to Disabled)"; return; }
-    journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | grep -E "^(rt: |ended )" | sed 's/^/  /'
-    [[ -f $OUT_DIR/rt-stats.json ]] || { fail "no $OUT_DIR/rt-stats.json after the stop"; return; }
-    grep -qE '"exit": *"completed"' "$OUT_DIR/rt-stats.json" || { fail "rt-stats.json: exit is not \"completed\""; return; }
-    grep -qE '"stop_requests": *1\b' "$OUT_DIR/rt-stats.json" || { fail "rt-stats.json: stop_requests is not 1"; return; }
-    # The ramp itself, in the telemetry: rows in state Stopping (5), then Disabled (6).
-    local csv=$OUT_DIR/telemetry.csv ramp
-    [[ -f $csv ]] || { fail "no $csv"; return; }
-    ramp=$(awk -F, 'NR==1{for(i=1;i<=NF;i++) if($i=="state") c=i; next}
-        c && $c==5 {n++} c {last=$c} END{printf "%d %s", n, last}' "$csv")
-    [[ ${ramp% *} -gt 0 && ${ramp#* } == 6 ]] || { fail "telemetry.csv has no stop ramp (rows in Stopping: ${ramp% *}, last state ${ramp#* })"; return; }
-    pass "PID $pid: stopped in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}') s, exit status 0 (systemd: code=exited, status=0/SUCCESS), result success; rt-stats.json written (exit completed, 1 stop request); ${ramp% *} telemetry rows of stop ramp, then disabled"
+    wait_until 10 _journal_has "" "^dualvd serve ended idle " -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" ||
+        { journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | tail -n 10 | sed 's/^/  /'; fail "the log has no 'dualvd serve ended idle' (the ramp to torque off)"; return; }
+    journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | grep -E "^(rt: |dualvd serve ended |experiment )" | sed 's/^/  /'
+    journal_after "" -u "$UNIT" _SYSTEMD_INVOCATION_ID="$inv" | has -E "^experiment $name finished \(shutdown\)" ||
+        { fail "the log has no 'experiment $name finished (shutdown)'"; return; }
+    [[ -f $STATE_DIR/rt-stats.json ]] || { fail "no $STATE_DIR/rt-stats.json after the stop"; return; }
+    grep -qE '"exit": *"completed"' "$STATE_DIR/rt-stats.json" || { fail "rt-stats.json: exit is $(grep -oE '"exit": *"[^"]*"' "$STATE_DIR/rt-stats.json"), not \"completed\""; return; }
+    grep -qE '"stop_requests": *1\b' "$STATE_DIR/rt-stats.json" || { fail "rt-stats.json: stop_requests is not 1"; return; }
+    # The experiment's folder is complete, and its telemetry shows the stop: rows in
+    # state Stopping (5), the last row Idle (8) with zero torque.
+    [[ -f $path/metrics.json && -f $path/telemetry.csv && ! -e $path/telemetry.csv.partial ]] ||
+        { ls -l "$path" | sed 's/^/  /'; fail "$path is not complete (metrics.json, telemetry.csv)"; return; }
+    grep -qE '"outcome": *"shutdown"' "$path/metrics.json" || { fail "metrics.json: outcome is $(grep -oE '"outcome": *"[^"]*"' "$path/metrics.json"), not shutdown"; return; }
+    local sum n_stop last_state last_tau
+    sum=$(csv_summary "$path/telemetry.csv")
+    read -r n_stop last_state last_tau <<<"$sum"
+    ((n_stop > 10)) || { fail "telemetry.csv has $n_stop rows in Stopping (5): no brake and ramp"; return; }
+    [[ $last_state == 8 ]] || { fail "the last telemetry row is in state $last_state, not Idle (8)"; return; }
+    awk -v t="$last_tau" 'BEGIN { exit !(t + 0 == 0) }' || { fail "the last telemetry row has torque $last_tau N·m"; return; }
+    pass "PID $pid stopped during $name in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}') s: exit status 0 (systemd: code=exited, status=0/SUCCESS), result success, no escalation; rt-stats.json exit completed, 1 stop request; the experiment closed as shutdown with $n_stop telemetry rows of brake and ramp, ending Idle with zero torque"
 }
 
 # systemd-analyze security of the loaded unit, by the running manager.
@@ -383,21 +606,36 @@ check_security() {
     pass "$line (<= $MAX_EXPOSURE)"
 }
 
-# The state directory: dualv:dualv 0750; a member of dualv reads it, anyone else not.
+# The state directory: dualv:dualv 0750 (StateDirectory=), runs/ and the experiment
+# folders not open to others either; a member of dualv reads the files, anyone else not.
 check_state_dir_access() {
-    requires install controlled_stop || return
+    requires install experiment controlled_stop || return
     local d m
     for d in "$STATE_DIR" "$OUT_DIR"; do
         m=$(stat -c '%U:%G %a' "$d") || { fail "no $d"; return; }
         [[ $m == "dualv:dualv 750" ]] || { fail "$d is $m, expected dualv:dualv 750"; return; }
     done
-    local f=$OUT_DIR/rt-stats.json out
-    as_user "$MEMBER" cat "$f" >/dev/null || { fail "$MEMBER (in group dualv) cannot read $f: the negative test below would prove nothing"; return; }
-    if out=$(as_user "$OUTSIDER" ls "$STATE_DIR" 2>&1); then fail "$OUTSIDER can list $STATE_DIR: $out"; return; fi
-    [[ $out == *"Permission denied"* ]] || { fail "listing $STATE_DIR as $OUTSIDER failed, but not with EACCES: $out"; return; }
-    if out=$(as_user "$OUTSIDER" cat "$f" 2>&1); then fail "$OUTSIDER can read $f"; return; fi
-    [[ $out == *"Permission denied"* ]] || { fail "reading $f as $OUTSIDER failed, but not with EACCES: $out"; return; }
-    pass "$STATE_DIR and $OUT_DIR dualv:dualv 0750; $MEMBER reads rt-stats.json, $OUTSIDER gets 'Permission denied'"
+    local exp
+    exp=$(find "$RUNS_DIR" -mindepth 2 -maxdepth 2 -name metrics.json | head -n1)
+    [[ -n $exp ]] || { fail "no experiment with a metrics.json under $RUNS_DIR"; return; }
+    for d in "$RUNS_DIR" "${exp%/*}"; do
+        m=$(stat -c '%U:%G %a' "$d") || { fail "no $d"; return; }
+        [[ $m == dualv:dualv\ 7[0-5]0 ]] || { fail "$d is $m, expected dualv:dualv and no access for others"; return; }
+    done
+    local f out
+    for f in "$STATE_DIR/rt-stats.json" "$exp"; do
+        as_user "$MEMBER" cat "$f" >/dev/null || { fail "$MEMBER (in group dualv) cannot read $f: the negative test below would prove nothing"; return; }
+    done
+    as_user "$MEMBER" ls "$RUNS_DIR" >/dev/null || { fail "$MEMBER cannot list $RUNS_DIR"; return; }
+    for d in "$STATE_DIR" "$RUNS_DIR"; do
+        if out=$(as_user "$OUTSIDER" ls "$d" 2>&1); then fail "$OUTSIDER can list $d: $out"; return; fi
+        [[ $out == *"Permission denied"* ]] || { fail "listing $d as $OUTSIDER failed, but not with EACCES: $out"; return; }
+    done
+    for f in "$STATE_DIR/rt-stats.json" "$exp"; do
+        if out=$(as_user "$OUTSIDER" cat "$f" 2>&1); then fail "$OUTSIDER can read $f"; return; fi
+        [[ $out == *"Permission denied"* ]] || { fail "reading $f as $OUTSIDER failed, but not with EACCES: $out"; return; }
+    done
+    pass "$STATE_DIR and $OUT_DIR dualv:dualv 0750, runs/ and ${exp%/*} closed to others; $MEMBER reads rt-stats.json and metrics.json, $OUTSIDER gets 'Permission denied' listing and reading"
 }
 
 # Under TCG the 1 s watchdog must still not fire on its own: only the provoked one.
