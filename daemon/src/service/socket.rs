@@ -590,6 +590,16 @@ fn group_id(name: &str) -> Option<libc::gid_t> {
 /// Binds the socket at `path`: mode 0660, group `dualv` if it exists; refuses when another
 /// daemon answers there; replaces a stale socket.
 pub fn bind(path: &Path) -> Result<UnixListener, String> {
+    bind_with_group(path, group_id(GROUP))
+}
+
+/// [`bind`] with the group to give the socket (`None`: the group does not exist).
+///
+/// No `chown` when the socket already has that group. Under the unit (`User=dualv`,
+/// `Group=dualv`) the new socket gets the process's group, dualv, already, and the
+/// unit's `SystemCallFilter=~@privileged` forbids the chown family: calling it anyway
+/// failed the start with EPERM (found by the systemd VM test).
+fn bind_with_group(path: &Path, group: Option<libc::gid_t>) -> Result<UnixListener, String> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)
             .map_err(|e| format!("cannot create the socket's folder {}: {e}", dir.display()))?;
@@ -617,7 +627,12 @@ pub fn bind(path: &Path) -> Result<UnixListener, String> {
     };
     std::fs::set_permissions(&tmp, std::fs::Permissions::from_mode(0o660))
         .map_err(|e| fail(format!("cannot set mode 0660 on {}: {e}", tmp.display())))?;
-    match group_id(GROUP) {
+    let has_group = |gid: libc::gid_t| {
+        std::fs::symlink_metadata(&tmp)
+            .is_ok_and(|m| std::os::unix::fs::MetadataExt::gid(&m) == gid)
+    };
+    match group {
+        Some(gid) if has_group(gid) => {}
         Some(gid) => {
             let c = CString::new(tmp.as_os_str().as_bytes())
                 .map_err(|_| fail("socket path contains a NUL byte".into()))?;
@@ -712,4 +727,86 @@ pub fn spawn_listener(
     })
     .map_err(|e| e.to_string())?;
     Ok(CommandThread { stop, join, path })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Runs `f` on a new thread whose chown, fchown, lchown and fchownat fail with EPERM,
+    /// as under the unit's `SystemCallFilter=~@privileged` + `SystemCallErrorNumber=EPERM`
+    /// (a seccomp filter binds only the thread that installs it and its children).
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+    fn without_chown<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+        std::thread::spawn(move || {
+            const LD_W_ABS: u16 = 0x20;
+            const JEQ_K: u16 = 0x15;
+            const RET_K: u16 = 0x06;
+            const RET_ALLOW: u32 = 0x7fff_0000;
+            const RET_ERRNO: u32 = 0x0005_0000;
+            let op = |code, jt, jf, k| libc::sock_filter { code, jt, jf, k };
+            // x86_64 numbers: chown 92, fchown 93, lchown 94, fchownat 260.
+            let prog = [
+                op(LD_W_ABS, 0, 0, 0), // seccomp_data.nr
+                op(JEQ_K, 4, 0, 92),
+                op(JEQ_K, 3, 0, 93),
+                op(JEQ_K, 2, 0, 94),
+                op(JEQ_K, 1, 0, 260),
+                op(RET_K, 0, 0, RET_ALLOW),
+                op(RET_K, 0, 0, RET_ERRNO | libc::EPERM as u32),
+            ];
+            let fprog = libc::sock_fprog {
+                len: prog.len() as u16,
+                filter: prog.as_ptr().cast_mut(),
+            };
+            // SAFETY: prctl with valid arguments; the program outlives the call.
+            unsafe {
+                assert_eq!(libc::prctl(libc::PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0), 0);
+                assert_eq!(
+                    libc::prctl(
+                        libc::PR_SET_SECCOMP,
+                        libc::SECCOMP_MODE_FILTER,
+                        &fprog as *const libc::sock_fprog
+                    ),
+                    0,
+                    "seccomp: {}",
+                    io::Error::last_os_error()
+                );
+            }
+            let c = CString::new("/").expect("path");
+            // SAFETY: a valid C string; the filter answers before the kernel looks.
+            let rc = unsafe { libc::chown(c.as_ptr(), libc::uid_t::MAX, libc::gid_t::MAX) };
+            assert_eq!(rc, -1, "the filter blocks chown");
+            f()
+        })
+        .join()
+        .expect("the filtered thread")
+    }
+
+    #[test]
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+    fn bind_needs_no_chown_when_the_socket_has_the_group_already() {
+        let dir = std::env::temp_dir().join(format!("dualv-bind-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("control.sock");
+        // SAFETY: no arguments, cannot fail.
+        let own = unsafe { libc::getegid() };
+        let p = path.clone();
+        let listener = without_chown(move || bind_with_group(&p, Some(own)));
+        let listener = listener.expect("bind under a filter that forbids chown");
+        let m = std::fs::symlink_metadata(&path).expect("the socket");
+        assert_eq!(m.permissions().mode() & 0o777, 0o660);
+        assert_eq!(std::os::unix::fs::MetadataExt::gid(&m), own);
+        drop(listener);
+        // Another group still needs the chown, and its failure is reported.
+        let p = path.clone();
+        let other = own.wrapping_add(1);
+        let e = without_chown(move || bind_with_group(&p, Some(other))).expect_err("EPERM");
+        assert!(
+            e.contains("cannot give") && e.contains("Operation not permitted"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
