@@ -38,9 +38,13 @@ MAX_EXPOSURE=${MAX_EXPOSURE:-2.0}
 # experiment would take about a minute instead of 8 s, a stop about 7 s of systemd's
 # TimeoutStopSec=20s, and the control thread would keep one of the two vCPUs busy. The
 # drop-in therefore points --config at a copy of the shipped configuration with only
-# control.rate_hz changed to this rate, for speed: at 500 Hz the guest has time for every
-# period. The selected gain set, soft, is stable at 500 Hz (dualvd checks it at start,
-# and `run` checks it again). "shipped" keeps the shipped configuration.
+# control.rate_hz changed to this rate, for speed. At 500 Hz a period's work fits with a
+# wide margin (compute p50 108 µs, p99 343 µs in the VM); what the guest still loses is
+# the host's: on the 2-core dev host at load 5 its vCPUs were descheduled for up to
+# 166 ms (wake-up p99) and it executed 237 of the 500 cycles/s, so a one-cycle
+# experiment took 15-20 s. The selected gain set, soft, is stable at 500 Hz (dualvd
+# checks it at start, and `run` checks it again). "shipped" keeps the shipped
+# configuration.
 VM_RATE_HZ=${DUALV_VM_RATE_HZ:-500}
 VM_CONFIG=/etc/dualv/vm-test.toml
 # STATUS= of the supervisor: "<state> (cycle N)" (rt/supervisor.rs), the states of
@@ -68,6 +72,7 @@ CHECKS=(
     watchdog_restart
     restart_idle
     controlled_stop
+    idle_log
     security
     state_dir_access
     no_spurious_watchdog
@@ -170,12 +175,15 @@ zero_torque() {
 # status_json: `ctl status` as the member, into CTL (fails if ctl does).
 status_json() { ctl status; }
 # start_run CYCLES: from Idle or Holding, `ctl enable` then `ctl run --cycles CYCLES`;
-# RUN_NAME, RUN_PATH of the experiment; waits until it has run 1 s.
-RUN_NAME='' RUN_PATH=''
+# RUN_NAME, RUN_PATH of the experiment, ENABLE_CYCLE the period that took the enable
+# (empty if it was holding already); waits until it has run 1 s.
+RUN_NAME='' RUN_PATH='' ENABLE_CYCLE=''
 start_run() {
     status_json || { say "  ctl status failed: $CTL_ERR"; return 1; }
+    ENABLE_CYCLE=''
     if [[ $(jget state "$CTL") == idle ]]; then
         ctl enable || { say "  ctl enable failed (exit $?): $CTL $CTL_ERR"; return 1; }
+        ENABLE_CYCLE=$(jget taken_at_cycle "$CTL")
     fi
     ctl run --cycles "$1" || { say "  ctl run failed (exit $?): $CTL $CTL_ERR"; return 1; }
     RUN_NAME=$(jget experiment "$CTL") RUN_PATH=$(jget path "$CTL")
@@ -513,8 +521,8 @@ check_restart_idle() {
     st=$(prop StatusText) n=$(prop NRestarts)
     [[ $st =~ ^idle\ \(cycle\ [0-9]+\)$ ]] || { fail "StatusText after the restart is '$st', not 'idle (cycle N)'"; return; }
     ((n >= 1)) || { fail "NRestarts=$n"; return; }
-    local i pose0="" pose
-    # About 3 s of status: always idle, no torque, the same measured pose.
+    local i pose0="" pose t0=$SECONDS
+    # 12 status samples, 0.25 s apart: always idle, no torque, no desired pose.
     for i in $(seq 1 12); do
         status_json || { fail "ctl status after the restart exited $?: $CTL_ERR"; return; }
         st=$(jget state "$CTL")
@@ -524,10 +532,14 @@ check_restart_idle() {
             { fail "after the restart (sample $i): a desired pose, an experiment or a fault: $CTL"; return; }
         pose=$(grep -oE '"pose":\{[^}]*\}' <<<"$CTL")
         [[ -n $pose ]] || { fail "no measured pose after the restart: $CTL"; return; }
-        [[ -z $pose0 || $pose == "$pose0" ]] || { fail "the robot moved while idle: $pose0 -> $pose"; return; }
-        pose0=$pose
+        [[ -n $pose0 ]] || pose0=$pose
         sleep 0.25
     done
+    # The measured pose is shown, not compared: the mock's plant has cogging (0.05 N·m,
+    # 32 per turn) and a Coulomb friction smoothed to zero at rest, so with the torque
+    # off it slides into the nearest detent after every (re)start, from its fixed start
+    # pose, by up to a few mm and degrees. That is the simulated robot, not a command: the torque
+    # is what the daemon controls, and idle_log checks it in every logged period.
     local name before now
     name=$(cat "$RESULTS/interrupted_run") before=$(cat "$RESULTS/runs_before_kill")
     now=$(find "$RUNS_DIR" -mindepth 1 -maxdepth 1 -type d | wc -l)
@@ -535,7 +547,7 @@ check_restart_idle() {
     [[ -d $RUNS_DIR/$name && ! -e $RUNS_DIR/$name/metrics.json ]] || { fail "the interrupted experiment $name is not on disk without metrics.json"; return; }
     ctl runs || { fail "ctl runs exited $?"; return; }
     grep -oE "\{[^{}]*\"name\":\"$name\"[^{}]*\}" <<<"$CTL" | has '"complete":false' || { fail "ctl runs does not list $name as incomplete: $CTL"; return; }
-    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 12 status samples over 3 s all idle, torque 0, no desired pose, pose unchanged $pose0; interrupted $name left incomplete, not re-run"
+    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 12 status samples over $((SECONDS - t0)) s all idle, torque 0, no desired pose (measured ${pose0#\"pose\":} then ${pose#\"pose\":}); interrupted $name left incomplete, not re-run"
 }
 
 # systemctl stop = SIGTERM = controlled stop, in the middle of an experiment: the motion
@@ -550,6 +562,7 @@ check_controlled_stop() {
     is_active || { fail "the unit is not active before the stop ($(prop ActiveState))"; return; }
     start_run "$LONG_RUN_CYCLES" || { fail "could not start an experiment to stop"; return; }
     local name=$RUN_NAME path=$RUN_PATH
+    [[ -n $ENABLE_CYCLE ]] && printf '%s\n' "$ENABLE_CYCLE" >"$RESULTS/stop_enable_cycle"
     say "  experiment $name running ($(jget phase "$CTL"), $(jget elapsed_s "$CTL") s)"
     local inv pid c t0 t1 j
     load_props InvocationID MainPID
@@ -591,6 +604,40 @@ check_controlled_stop() {
     [[ $last_state == 8 ]] || { fail "the last telemetry row is in state $last_state, not Idle (8)"; return; }
     awk -v t="$last_tau" 'BEGIN { exit !(t + 0 == 0) }' || { fail "the last telemetry row has torque $last_tau N·m"; return; }
     pass "PID $pid stopped during $name in $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b-a}') s: exit status 0 (systemd: code=exited, status=0/SUCCESS), result success, no escalation; rt-stats.json exit completed, 1 stop request; the experiment closed as shutdown with $n_stop telemetry rows of brake and ramp, ending Idle with zero torque"
+}
+
+# The restarted process's own record of its idle time, complete once its controlled
+# stop has flushed it: in the rolling log (telemetry/rolling.csv, one row every
+# telemetry_every periods and every switch between experiments), every row from its
+# first period until the period that took controlled_stop's `enable` is Idle (8) with
+# zero torque on all four motors.
+check_idle_log() {
+    requires restart_idle controlled_stop || return
+    local csv=$STATE_DIR/telemetry/rolling.csv enable_cycle
+    [[ -f $csv ]] || { fail "no $csv"; return; }
+    enable_cycle=$(cat "$RESULTS/stop_enable_cycle" 2>/dev/null)
+    [[ $enable_cycle =~ ^[0-9]+$ ]] || { fail "controlled_stop did not record the cycle of its enable"; return; }
+    # The restarted process's rows start where the cycle number drops (a new process
+    # counts from 0). A row cut by the SIGABRT has the wrong number of fields.
+    local out
+    out=$(awk -F, -v until="$enable_cycle" '
+        NR == 1 { nf = NF; for (i = 1; i <= NF; i++) { if ($i == "cycle") cy = i; if ($i == "state") st = i; if ($i ~ /^tau[1-4]_nm$/) t[$i] = i }; next }
+        NF != nf { bad++; next }
+        $cy + 0 < prev { start = NR; n = 0; idle = 0; moved = ""; first = $cy }
+        { prev = $cy + 0 }
+        start && $cy + 0 < until {
+            n++
+            torque = 0; for (k in t) if ($t[k] + 0 != 0) torque = 1
+            if ($st == 8 && !torque) idle++; else if (moved == "") moved = $0
+        }
+        END { printf "%d %d %d %s %s\n", n, idle, bad, first == "" ? "-" : first, moved == "" ? "-" : moved }' "$csv")
+    local n idle bad first moved
+    read -r n idle bad first moved <<<"$out"
+    say "  $csv: the restarted process logged $n row(s) from cycle $first until its enable at cycle $enable_cycle; $bad malformed row(s) in the file"
+    ((n > 0)) || { fail "no rows of the restarted process before its enable in $csv"; return; }
+    ((bad <= 1)) || { fail "$bad malformed rows in $csv (at most one, cut by the SIGABRT, is expected)"; return; }
+    ((idle == n)) || { fail "$((n - idle)) of $n rows before the enable are not Idle with zero torque; the first: $moved"; return; }
+    pass "rolling log: all $n rows of the restarted process before the operator's enable (cycles $first..$((enable_cycle - 1))) Idle (8) with torque 0"
 }
 
 # systemd-analyze security of the loaded unit, by the running manager.
