@@ -143,13 +143,12 @@ is_active() { [[ $(prop ActiveState) == active ]]; }
 # ctl ARGS...: `dualvd ctl --json ARGS` as the member of dualv; the reply line in CTL,
 # the exit status returned (0 done, 2 refused, 1 no daemon), stderr in CTL_ERR.
 CTL='' CTL_ERR=''
+# (Every fork and exec costs tens of ms under TCG: no mktemp, cat or rm here.)
 ctl() {
-    local rc e
-    e=$(mktemp)
-    CTL=$(as_user "$MEMBER" "$BIN" ctl --json "$@" 2>"$e")
+    local rc
+    CTL=$(as_user "$MEMBER" "$BIN" ctl --json "$@" 2>"$RESULTS/ctl.err")
     rc=$?
-    CTL_ERR=$(cat "$e")
-    rm -f -- "$e"
+    CTL_ERR=$(<"$RESULTS/ctl.err")
     return "$rc"
 }
 # jget KEY JSON: the value of "KEY" in one line of serde_json's compact output: a string
@@ -522,8 +521,9 @@ check_restart_idle() {
     [[ $st =~ ^idle\ \(cycle\ [0-9]+\)$ ]] || { fail "StatusText after the restart is '$st', not 'idle (cycle N)'"; return; }
     ((n >= 1)) || { fail "NRestarts=$n"; return; }
     local i pose0="" pose t0=$SECONDS
-    # 12 status samples, 0.25 s apart: always idle, no torque, no desired pose.
-    for i in $(seq 1 12); do
+    # 6 status samples, 0.25 s apart (each costs 1-2 s of forks under TCG): always idle,
+    # no torque, no desired pose. idle_log covers every logged period of the process.
+    for i in $(seq 1 6); do
         status_json || { fail "ctl status after the restart exited $?: $CTL_ERR"; return; }
         st=$(jget state "$CTL")
         [[ $st == idle ]] || { fail "state '$st' after the restart (sample $i): $CTL"; return; }
@@ -547,7 +547,7 @@ check_restart_idle() {
     [[ -d $RUNS_DIR/$name && ! -e $RUNS_DIR/$name/metrics.json ]] || { fail "the interrupted experiment $name is not on disk without metrics.json"; return; }
     ctl runs || { fail "ctl runs exited $?"; return; }
     grep -oE "\{[^{}]*\"name\":\"$name\"[^{}]*\}" <<<"$CTL" | has '"complete":false' || { fail "ctl runs does not list $name as incomplete: $CTL"; return; }
-    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 12 status samples over $((SECONDS - t0)) s all idle, torque 0, no desired pose (measured ${pose0#\"pose\":} then ${pose#\"pose\":}); interrupted $name left incomplete, not re-run"
+    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 6 status samples over $((SECONDS - t0)) s all idle, torque 0, no desired pose (measured ${pose0#\"pose\":} then ${pose#\"pose\":}); interrupted $name left incomplete, not re-run"
 }
 
 # systemctl stop = SIGTERM = controlled stop, in the middle of an experiment: the motion
