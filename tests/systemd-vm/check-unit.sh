@@ -154,22 +154,26 @@ ctl() {
 # jget KEY JSON: the value of "KEY" in one line of serde_json's compact output: a string
 # (without its quotes), a number, true/false/null or a flat array; an object gives its
 # first member, so test objects only against null. The image has no jq: KEY must occur
-# once in the line. In a status reply these do: state, phase, fault, pose, desired_pose,
-# torque_nm, experiment, name, elapsed_s, shutting_down; in a run reply: experiment,
-# path, state.
+# once in the line (bash's own regex: no fork of grep in every poll). In a status reply
+# these do: state, phase, fault, pose, desired_pose, torque_nm, experiment, name,
+# elapsed_s, shutting_down; in a run reply: experiment, path, state, taken_at_cycle.
 jget() {
-    local v
-    v=$(grep -oE "\"$1\":(\"[^\"]*\"|\\[[^]]*\\]|[^,}]*)" <<<"$2" | head -n1)
-    [[ -n $v ]] || return 1
-    v=${v#\""$1"\":}
+    local re="\"$1\":(\"[^\"]*\"|\\[[^]]*\\]|[^,}]*)" v
+    [[ $2 =~ $re ]] || return 1
+    v=${BASH_REMATCH[1]}
     v=${v#\"}
     printf '%s\n' "${v%\"}"
 }
-# zero_torque JSON: every component of the status's torque_nm is 0.
+# zero_torque JSON: every component of the status's torque_nm is 0. (Bash only, no
+# awk: this runs in every status sample.)
 zero_torque() {
-    local t
+    local t x
+    local -a a
     t=$(jget torque_nm "$1") || return 1
-    awk -v t="$t" 'BEGIN { gsub(/[][]/, "", t); n = split(t, a, ","); if (n != 4) exit 1; for (i = 1; i <= n; i++) if (a[i] + 0 != 0) exit 1; exit 0 }'
+    t=${t#[}
+    IFS=, read -r -a a <<<"${t%]}"
+    ((${#a[@]} == 4)) || return 1
+    for x in "${a[@]}"; do [[ $x =~ ^-?0(\.0*)?([eE][-+]?[0-9]+)?$ ]] || return 1; done
 }
 # status_json: `ctl status` as the member, into CTL (fails if ctl does).
 status_json() { ctl status; }
