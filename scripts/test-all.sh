@@ -8,8 +8,9 @@
 #      if neither way works this script fails and says why;
 #   4. systemd/dualvd.service under a real systemd as PID 1, inside a throw-away qemu VM
 #      (scripts/systemd-vm.sh builds and caches a minimal Debian image; needs root):
-#      install, READY, status, journal, watchdog restart, controlled stop, security
-#      score, state directory permissions (tests/systemd-vm/check-unit.sh). Never
+#      install, READY while idle, ctl for group dualv only, an experiment on the mock,
+#      watchdog restart back to idle, controlled stop, journal, security score, state
+#      directory permissions (tests/systemd-vm/check-unit.sh). Never
 #      skipped either: if the VM cannot be built or booted, this script fails.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
