@@ -42,9 +42,9 @@ pub use ranges::{
     MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS, PDO_MAX_BYTES, PDO_MAX_COUNT,
 };
 pub use schema::{
-    CanSection, Config, ControlSection, GainSet, GeometrySection, LimitsSection, ModelSection,
-    OverrunPolicy, PdoObject, PlantSection, RealtimeSection, RobotSection, TelemetryErrorPolicy,
-    TrajectorySection,
+    CanSection, Config, ControlSection, DEFAULT_LIVE_ADDRESS, GainSet, GeometrySection,
+    LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject, PlantSection,
+    RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection, TrajectorySection,
 };
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,

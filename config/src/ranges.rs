@@ -7,7 +7,7 @@ use std::collections::BTreeSet;
 use dualv_controller::LawKind;
 
 use crate::error::{ConfigError, ErrorKind, closest, echo};
-use crate::schema::{CanSection, Config, PdoObject};
+use crate::schema::{CanSection, Config, LiveSection, PdoObject};
 use crate::source::{SourceMap, join_key};
 
 /// One end of an allowed range.
@@ -19,7 +19,7 @@ pub(crate) enum Bound {
 
 use Bound::{Excl, Incl};
 
-/// The largest telemetry ring, records (~200 B each: 52 MiB locked at the maximum).
+/// The largest telemetry ring, records (256 B each: 64 MiB locked at the maximum).
 pub const MAX_TELEMETRY_RING_CAPACITY: u32 = 1 << 18;
 /// Most waypoints a file may define (`[trajectory.waypoints]`).
 pub const MAX_WAYPOINTS: usize = 1000;
@@ -819,8 +819,57 @@ impl Config {
         if let Some(can) = &self.can {
             check_can(&mut c, can);
         }
+        check_live(&mut c, &self.telemetry.live, ctl.rate_hz);
         c.errors
     }
+}
+
+fn check_live(c: &mut Checker<'_>, live: &LiveSection, control_rate_hz: f64) {
+    if live.address.parse::<std::net::SocketAddr>().is_err() {
+        c.invalid(
+            "telemetry.live.address",
+            format!(
+                "`telemetry.live.address` = \"{}\" is not an IP address and port (e.g. \"127.0.0.1:8765\"; \"[::1]:8765\" for IPv6)",
+                echo(&live.address)
+            ),
+        );
+    }
+    c.real(
+        "telemetry.live.rate_hz",
+        live.rate_hz,
+        Excl(0.0),
+        Incl(1000.0),
+        "Hz",
+    );
+    // Only against a valid control rate (its own error says enough otherwise).
+    if (100.0..=20_000.0).contains(&control_rate_hz)
+        && live.rate_hz.is_finite()
+        && live.rate_hz <= 1000.0
+        && live.rate_hz > control_rate_hz
+    {
+        c.invalid(
+            "telemetry.live.rate_hz",
+            format!(
+                "`telemetry.live.rate_hz` = {} is above `control.rate_hz` = {}: the stream cannot be faster than the control loop",
+                number(live.rate_hz),
+                number(control_rate_hz)
+            ),
+        );
+    }
+    c.int(
+        "telemetry.live.max_clients",
+        live.max_clients.into(),
+        1,
+        64,
+        "clients",
+    );
+    c.int(
+        "telemetry.live.client_backlog",
+        live.client_backlog.into(),
+        16,
+        65_536,
+        "messages per client",
+    );
 }
 
 fn check_can(c: &mut Checker<'_>, can: &CanSection) {

@@ -117,6 +117,9 @@ pub struct Config {
     /// The CiA 402 CAN backend; absent for the loopback (simulated) drive.
     #[serde(default)]
     pub can: Option<CanSection>,
+    /// Live telemetry (`[telemetry.live]`); absent: everything off.
+    #[serde(default)]
+    pub telemetry: TelemetrySection,
     /// Where the file came from and where each key sits in it (not a TOML key).
     #[serde(skip)]
     pub(crate) source: SourceMap,
@@ -285,6 +288,46 @@ pub struct RealtimeSection {
     #[serde(default)]
     pub on_telemetry_error: TelemetryErrorPolicy,
 }
+
+/// `[telemetry]`.
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetrySection {
+    #[serde(default)]
+    pub live: LiveSection,
+}
+
+/// `[telemetry.live]`: the read-only Foxglove WebSocket stream (docs/telemetry.md).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LiveSection {
+    /// Off unless asked for.
+    pub enabled: bool,
+    /// `host:port` to listen on; loopback by default (anything else exposes the robot's
+    /// telemetry to the network: docs/telemetry.md, "Security").
+    pub address: String,
+    /// Messages per channel and second sent to each client (the records are decimated).
+    pub rate_hz: f64,
+    /// Most clients connected at once; more are refused.
+    pub max_clients: u32,
+    /// Messages queued per client before the oldest are dropped (counted).
+    pub client_backlog: u32,
+}
+
+impl Default for LiveSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            address: DEFAULT_LIVE_ADDRESS.into(),
+            rate_hz: 200.0,
+            max_clients: 4,
+            client_backlog: 1024,
+        }
+    }
+}
+
+/// The live stream's default address: loopback only.
+pub const DEFAULT_LIVE_ADDRESS: &str = "127.0.0.1:8765";
 
 /// What a run does when its telemetry cannot be written any more.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]

@@ -620,3 +620,27 @@ fn can_section_errors_are_all_reported() {
         "{shown}"
     );
 }
+
+#[test]
+fn live_telemetry_keys_are_checked_with_their_ranges() {
+    let text = edited(&[
+        ("address = \"127.0.0.1:8765\"", "address = \"localhost:80\""),
+        ("max_clients = 4", "max_clients = 0"),
+        ("rate_hz = 200", "rate_hz = 20000"),
+    ]);
+    let errors = errors_of(&text);
+    let shown = messages(&errors);
+    assert!(
+        shown.contains("`telemetry.live.address` = \"localhost:80\" is not an IP address and port"),
+        "{shown}"
+    );
+    assert!(
+        shown.contains("`telemetry.live.max_clients` = 0 is out of range"),
+        "{shown}"
+    );
+    assert!(
+        shown.contains("`telemetry.live.rate_hz` = 20000 is out of range"),
+        "{shown}"
+    );
+    assert_eq!(errors.len(), 3, "{errors}");
+}

@@ -13,3 +13,4 @@ pub mod rt;
 pub mod run_cmd;
 pub mod service;
 pub mod setup;
+pub mod telemetry;

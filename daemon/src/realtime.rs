@@ -62,6 +62,10 @@ pub struct ControlWork<D: Drive> {
     pub fault: Option<FaultEvent>,
     /// Cycles spent in each phase, for the report.
     pub running_cycles: u64,
+    /// Telemetry `law` and `gain_set` codes, and the running overrun count.
+    law_code: u8,
+    gain_set: u8,
+    overruns: u32,
 }
 
 impl<D: Drive> ControlWork<D> {
@@ -74,6 +78,7 @@ impl<D: Drive> ControlWork<D> {
         telemetry_every: u32,
         sabotage: Arc<LawSabotage>,
     ) -> Self {
+        let law_code = crate::service::plan::law_code(step.controller.kind());
         Self {
             simulated_time: drive.steps_simulated_time(),
             drive,
@@ -89,7 +94,15 @@ impl<D: Drive> ControlWork<D> {
             last_record: TelemetryRecord::default(),
             fault: None,
             running_cycles: 0,
+            law_code,
+            gain_set: 0,
+            overruns: 0,
         }
+    }
+
+    /// The gain set's index in the configuration's sorted `[gains.*]` names (telemetry).
+    pub fn set_gain_set_index(&mut self, index: u8) {
+        self.gain_set = index;
     }
 
     /// The sequencer (its plan is final once `on_start` has run).
@@ -178,6 +191,7 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
         let started_ns = monotonic_ns();
         let first = *self.first_deadline_ns.get_or_insert(ctx.deadline_ns);
+        self.overruns = self.overruns.saturating_add(u32::from(ctx.overrun));
         let t_s = if self.simulated_time {
             // The mock plant moved one period per executed cycle, stalls or not.
             ctx.cycle as f64 * ctx.period_ns as f64 * 1e-9
@@ -188,6 +202,9 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
             cycle: ctx.cycle,
             t_s,
             wake_latency_us: ctx.wake_latency_ns as f32 * 1e-3,
+            law: self.law_code,
+            gain_set: self.gain_set,
+            overruns: self.overruns,
             ..TelemetryRecord::default()
         };
         let log_this = ctx.cycle.is_multiple_of(self.telemetry_every);
@@ -267,6 +284,8 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         }
         record.pose = output.pose.into();
         record.tau_nm = torque.into();
+        record.tau_rise_nm = output.law.rise_torque_nm.into();
+        record.tau_ff_nm = output.law.feedforward_nm.into();
         record.theta_hat = output.law.theta_hat.into();
         let stopping = sample.state == RunState::Stopping;
         record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;

@@ -223,6 +223,7 @@ pub fn prepare<D: Drive + 'static>(
         rt_cfg.telemetry_every,
         Arc::clone(&sabotage),
     );
+    work.set_gain_set_index(setup::gain_set_index(cfg, &gains));
     let cycle_time = opts.cycle_time || work.drive.steps_simulated_time();
     if opts.cycle_time {
         tracing::warn!(

@@ -164,3 +164,9 @@ mod tests {
         }
     }
 }
+
+/// The index of gain set `name` in the configuration's sorted `[gains.*]` names (the
+/// telemetry `gain_set` code; 0 when absent, which validation has refused already).
+pub fn gain_set_index(cfg: &Config, name: &str) -> u8 {
+    cfg.gains.keys().position(|k| k == name).unwrap_or(0) as u8
+}

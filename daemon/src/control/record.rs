@@ -1,5 +1,7 @@
 //! The fixed-size telemetry record (one per logged cycle) and its CSV form, formatted
 //! off the control thread (as copper-rs does: binary records in the loop, text offline).
+//! The CSV keeps its historical columns; the fields it lacks (the law's parts, the law and
+//! gain set, overruns) reach the MCAP recordings and the live stream (`crate::telemetry`).
 
 use std::io::{self, Write};
 
@@ -13,13 +15,24 @@ pub struct TelemetryRecord {
     pub pose_desired: [f64; 3],
     pub q_rad: [f64; 4],
     pub q_desired_rad: [f64; 4],
+    /// Commanded torque (after the clamp and the start/stop ramp), N·m.
     pub tau_nm: [f64; 4],
+    /// The law's RISE feedback part, N·m (before the clamp and the ramp; live/MCAP only).
+    pub tau_rise_nm: [f64; 4],
+    /// The law's model-based feedforward part, N·m (as `tau_rise_nm`).
+    pub tau_ff_nm: [f64; 4],
     /// [m̂_tp (kg), Î_tp (kg·m²)].
     pub theta_hat: [f64; 2],
     /// `RunState` as u8 (see the daemon's state machine; 0 in offline runs).
     pub state: u8,
     /// `FaultReason::code()`, 0 = none.
     pub fault: u8,
+    /// The law, as its index in `LawKind::ALL`.
+    pub law: u8,
+    /// The gain set, as its index in the configuration's sorted `[gains.*]` names.
+    pub gain_set: u8,
+    /// Cycles that overran their deadline since the start (0 offline).
+    pub overruns: u32,
     pub wake_latency_us: f32,
     pub compute_us: f32,
 }

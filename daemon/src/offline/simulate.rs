@@ -103,6 +103,10 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
     let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
     drive.enable().map_err(|e| e.to_string())?;
 
+    let codes = (
+        crate::service::plan::law_code(opts.law),
+        setup::gain_set_index(cfg, &opts.gains),
+    );
     let total = (opts.duration_s * rate_hz).round() as u64;
     // Windows for "does the error grow": the first and the last five trajectory cycles
     // (one cycle alone fluctuates by ~10 % with the soft gains), at most half the run each.
@@ -157,7 +161,7 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
             last_cycle.add(&desired.pose, &out.pose, &out.torque_nm);
         }
         if k % u64::from(opts.telemetry_every) == 0 {
-            let record = make_record(k, t_s, &out, &reference);
+            let record = make_record(k, t_s, &out, &reference, codes);
             if let Some(f) = telemetry.as_mut() {
                 record
                     .write_csv(f.writer(), false)
@@ -223,9 +227,12 @@ fn make_record(
     t_s: f64,
     out: &crate::control::CycleOutput,
     reference: &ReferenceState,
+    (law, gain_set): (u8, u8),
 ) -> TelemetryRecord {
     let desired = reference.cartesian.pose;
     TelemetryRecord {
+        law,
+        gain_set,
         cycle,
         t_s,
         pose: out.pose.into(),
@@ -233,6 +240,8 @@ fn make_record(
         q_rad: out.q_rad.into(),
         q_desired_rad: reference.q.into(),
         tau_nm: out.torque_nm.into(),
+        tau_rise_nm: out.law.rise_torque_nm.into(),
+        tau_ff_nm: out.law.feedforward_nm.into(),
         theta_hat: out.law.theta_hat.into(),
         ..TelemetryRecord::default()
     }

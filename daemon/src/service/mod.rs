@@ -100,7 +100,7 @@ pub fn prepare<D: Drive + 'static>(
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let limits = setup::safety_limits(cfg);
     let step = ControlStep::new(controller, kin, limits);
-    let gains_index = cfg.gains.keys().position(|k| *k == gains).unwrap_or(0) as u8;
+    let gains_index = crate::setup::gain_set_index(cfg, &gains);
 
     let (producer, consumer) = rtrb::RingBuffer::new(COMMAND_QUEUE_CAPACITY);
     let initial = Snapshot {

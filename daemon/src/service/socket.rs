@@ -353,7 +353,7 @@ impl CommandSide {
             None => self.gains_name(snap.gains_index),
         };
         self.validator.check_gains(&gains, law).map_err(refused)?;
-        let gains_index = cfg.gains.keys().position(|k| *k == gains).unwrap_or(0) as u8;
+        let gains_index = crate::setup::gain_set_index(cfg, &gains);
         let (trajectory_path, (traj, file_cycles, file_text)) = match trajectory {
             Some(p) => {
                 let path = PathBuf::from(p);

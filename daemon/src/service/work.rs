@@ -701,6 +701,9 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
             cycle: ctx.cycle,
             t_s: t,
             wake_latency_us: wake_us,
+            law: self.snap.law,
+            gain_set: self.snap.gains_index,
+            overruns: u32::try_from(self.snap.overruns).unwrap_or(u32::MAX),
             ..TelemetryRecord::default()
         };
 
@@ -870,6 +873,8 @@ impl<D: Drive> ServiceWork<D> {
         self.snap.pose_valid = true;
         record.pose = output.pose.into();
         record.tau_nm = torque.into();
+        record.tau_rise_nm = output.law.rise_torque_nm.into();
+        record.tau_ff_nm = output.law.feedforward_nm.into();
         record.theta_hat = output.law.theta_hat.into();
         if trajectory && let Some(e) = self.experiment.as_mut() {
             e.all.add(&sample.pose, &output.pose, &torque);
