@@ -1,7 +1,56 @@
 //! Telemetry beyond the CSV: the channel definitions shared by the MCAP recordings and the
-//! live Foxglove WebSocket stream. Everything here runs on writer threads (the logger, the
-//! service recorder, the offline loop), never on the control thread.
+//! live Foxglove WebSocket stream, and the [`RecordTap`] through which the writer threads
+//! (the real-time logger, the service recorder, the offline loop) hand them each logged
+//! record. Everything here runs on those writer threads, never on the control thread.
 
 pub mod channels;
 
 pub use channels::{CHANNELS, Channel, ChannelDef, RunContext};
+
+use crate::control::TelemetryRecord;
+use crate::rt::logger::LogEnd;
+
+/// A consumer of the logged records besides the CSV (an MCAP recording, the live stream).
+/// Called on the writer thread, in record order, with every record the CSV gets.
+pub trait RecordTap: Send {
+    /// One record. `telemetry_dropped`: records the ring has dropped so far (slow writer).
+    fn record(&mut self, record: &TelemetryRecord, telemetry_dropped: u64);
+    /// The writer is finishing (`end` says how: complete, incomplete, abandoned). Returns
+    /// the problems to report (e.g. "cannot finish telemetry.mcap: …"); empty when fine.
+    fn finish(&mut self, end: LogEnd) -> Vec<String>;
+}
+
+/// The taps of one writer.
+#[derive(Default)]
+pub struct Taps(Vec<Box<dyn RecordTap>>);
+
+impl std::fmt::Debug for Taps {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Taps({})", self.0.len())
+    }
+}
+
+impl Taps {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn push(&mut self, tap: Box<dyn RecordTap>) {
+        self.0.push(tap);
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    pub fn record(&mut self, record: &TelemetryRecord, telemetry_dropped: u64) {
+        for t in &mut self.0 {
+            t.record(record, telemetry_dropped);
+        }
+    }
+
+    /// Finishes every tap; their problems, in order.
+    pub fn finish(&mut self, end: LogEnd) -> Vec<String> {
+        self.0.iter_mut().flat_map(|t| t.finish(end)).collect()
+    }
+}
