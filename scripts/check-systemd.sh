@@ -2,7 +2,8 @@
 # Checks systemd/dualvd.service:
 #   1. `systemd-analyze verify` passes with no diagnostics at all (it exits 0 on unknown
 #      keys and only prints a warning, so any output counts as a failure here);
-#   2. `systemd-analyze security --offline=yes` scores <= MAX_EXPOSURE (default 2.0).
+#   2. `systemd-analyze security --offline=yes` scores <= MAX_EXPOSURE (default 2.0), for
+#      the unit alone and with systemd/dualvd.service.d/live-telemetry.conf merged in.
 # Also checks that systemd/dualv.sysusers.conf creates the user (systemd-sysusers --root).
 #
 # verify refuses a unit whose ExecStart binary does not exist, and /usr/local/bin/dualvd
@@ -82,6 +83,36 @@ else
     exit 1
 fi
 
+# --- 2b. the live-telemetry drop-in: the unit with it must verify and score <= max too.
+# Later assignments of these list settings add to the earlier ones, so the unit followed
+# by the drop-in's [Service] lines is the merged unit systemd would run.
+dropin="$here/systemd/dualvd.service.d/live-telemetry.conf"
+mkdir -p "$tmp/live"
+grep -v -e '^\[Service\]' -e '^#' -e '^$' "$dropin" >"$tmp/live/dropin.lines"
+# The drop-in's lines go at the end of [Service], i.e. just before [Install].
+awk -v f="$tmp/live/dropin.lines" '/^\[Install\]/ { while ((getline l < f) > 0) print l } { print }' \
+    "$tmp/dualvd.service" >"$tmp/live/dualvd.service"
+grep -q "^IPAddressAllow=localhost" "$tmp/live/dualvd.service" || { echo "FAIL: drop-in not merged" >&2; exit 1; }
+if ! out="$(cd "$tmp/live" && systemd-analyze verify --man=no "$tmp/live/dualvd.service" 2>&1)" || [[ -n "$out" ]]; then
+    echo "FAIL: systemd-analyze verify of the unit with $dropin:" >&2
+    echo "$out" >&2
+    exit 1
+fi
+sec_live="$(cd "$tmp/live" && systemd-analyze security --offline=yes --no-pager "$tmp/live/dualvd.service" 2>&1)" || true
+score_live="$(grep -E 'Overall exposure level for' <<<"$sec_live" | sed -E 's/.*: *([0-9]+(\.[0-9]+)?).*/\1/')"
+if [[ -z "$score_live" ]]; then
+    echo "FAIL: no exposure level for the unit with $dropin" >&2
+    echo "$sec_live" >&2
+    exit 1
+fi
+if awk -v s="$score_live" -v m="$max" 'BEGIN { exit !(s + 0 <= m + 0) }'; then
+    echo "security with live-telemetry.conf: exposure $score_live <= $max: OK"
+else
+    echo "FAIL: exposure with live-telemetry.conf $score_live > $max" >&2
+    grep -E '^✗' <<<"$sec_live" >&2 || true
+    exit 1
+fi
+
 # --- 3. sysusers -----------------------------------------------------------------------
 if command -v systemd-sysusers >/dev/null 2>&1; then
     mkdir -p "$tmp/root/etc/sysusers.d"
@@ -95,4 +126,4 @@ if command -v systemd-sysusers >/dev/null 2>&1; then
     fi
 fi
 
-echo "check-systemd: all OK (exposure $score)"
+echo "check-systemd: all OK (exposure $score; with the live-telemetry drop-in $score_live)"
