@@ -367,4 +367,44 @@ mod tests {
             assert_ne!(fault_name(c), "unknown");
         }
     }
+
+    /// Every field the shipped layouts plot exists in its channel's schema.
+    #[test]
+    fn the_shipped_layouts_plot_fields_that_exist() {
+        let fields = |topic: &str| -> Vec<String> {
+            let def = CHANNELS
+                .iter()
+                .find(|d| d.topic == topic)
+                .unwrap_or_else(|| panic!("the layout names an unknown topic {topic}"));
+            let schema: serde_json::Value = serde_json::from_str(def.schema).expect("schema");
+            schema["properties"]
+                .as_object()
+                .expect("properties")
+                .keys()
+                .cloned()
+                .collect()
+        };
+        let mut checked = 0;
+        let foxglove = include_str!("../../../tools/foxglove-layout.json");
+        let plotjuggler = include_str!("../../../tools/plotjuggler-layout.xml");
+        for (text, sep) in [(foxglove, '.'), (plotjuggler, '/')] {
+            for (start, _) in text.match_indices("\"/dualv/") {
+                let path: String = text[start + 1..]
+                    .chars()
+                    .take_while(|c| *c != '"')
+                    .collect();
+                let rest = &path["/dualv/".len()..];
+                let Some((channel, field)) = rest.split_once(sep) else {
+                    panic!("{path}: no field");
+                };
+                let topic = format!("/dualv/{channel}");
+                assert!(
+                    fields(&topic).iter().any(|f| f == field),
+                    "{path}: {field} is not a field of {topic}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 20, "only {checked} paths found in the layouts");
+    }
 }
