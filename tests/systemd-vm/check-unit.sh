@@ -76,6 +76,7 @@ CHECKS=(
     security
     state_dir_access
     no_spurious_watchdog
+    live_telemetry
 )
 
 # ------------------------------------------------------------------ helpers
@@ -698,6 +699,52 @@ check_no_spurious_watchdog() {
     ((n == provoked)) || { journalctl -q -b -u "$UNIT" -o short-monotonic --no-pager | grep -B2 -A2 "Watchdog timeout" | sed 's/^/  /'; fail "$n watchdog timeout(s) in this boot, $provoked provoked"; return; }
     pass "$n watchdog timeout(s), all provoked by the test"
 }
+
+# ws_handshake HOST PORT: a WebSocket opening handshake offering the Foxglove subprotocol,
+# and the first bytes the server sends (the HTTP answer, then serverInfo and advertise),
+# non-printable bytes as dots. Plain bash (/dev/tcp): the VM has no WebSocket client.
+ws_handshake() {
+    local host=$1 port=$2
+    exec 3<>"/dev/tcp/$host/$port" || return 1
+    printf 'GET / HTTP/1.1\r\nHost: %s:%s\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n' "$host" "$port" >&3
+    timeout 5 head -c 700 <&3 | tr -c '[:print:]\n' '.'
+    exec 3<&-
+}
+
+# The live Foxglove stream under the unit's sandbox. The shipped unit allows no IP socket
+# (RestrictAddressFamilies without AF_INET): with [telemetry.live] enabled the service
+# must still come up idle and say in the journal that the stream could not listen; with
+# systemd/dualvd.service.d/live-telemetry.conf installed, a WebSocket client on loopback
+# gets the Foxglove handshake and serverInfo. Runs last: it restarts the service twice.
+check_live_telemetry() {
+    requires start_ready || return
+    [[ -f $VM_CONFIG ]] || { fail "no $VM_CONFIG (DUALV_VM_RATE_HZ=shipped): this check edits the test's copy of the configuration"; return; }
+    local c resp dropin=$SRC/systemd/dualvd.service.d/live-telemetry.conf
+    [[ -f $dropin ]] || { fail "no $dropin"; return; }
+    sed -i '/^\[telemetry.live\]/,/^\[/ s/^enabled *= *false/enabled = true/' "$VM_CONFIG"
+    sed -n '/^\[telemetry.live\]/,/^\[/p' "$VM_CONFIG" | has -x 'enabled = true' || { fail "could not enable [telemetry.live] in $VM_CONFIG"; return; }
+    c=$(journal_cursor -u "$UNIT")
+    systemctl restart "$UNIT" || { fail "systemctl restart failed"; return; }
+    wait_journal 60 "$c" 'live telemetry.*(cannot|could not) listen' -u "$UNIT" ||
+        { journal_after "$c" -u "$UNIT" | tail -n 15 | sed 's/^/  /'; fail "with the shipped unit, no 'live telemetry ... cannot listen' line in the journal"; return; }
+    wait_until 30 _is_idle_active || { fail "the service did not stay up idle without the stream (ActiveState $(prop ActiveState), StatusText '$(prop StatusText)')"; return; }
+    local refused
+    refused=$(journal_after "$c" -u "$UNIT" | grep -E -m1 'live telemetry.*listen')
+    install -D -m 0644 "$dropin" /etc/systemd/system/$UNIT.d/live-telemetry.conf || { fail "cannot install the drop-in"; return; }
+    systemctl daemon-reload || { fail "daemon-reload failed"; return; }
+    c=$(journal_cursor -u "$UNIT")
+    systemctl restart "$UNIT" || { fail "systemctl restart with the drop-in failed"; return; }
+    wait_journal 60 "$c" 'live telemetry on ws://127\.0\.0\.1:8765' -u "$UNIT" ||
+        { journal_after "$c" -u "$UNIT" | tail -n 15 | sed 's/^/  /'; fail "with live-telemetry.conf, no 'live telemetry on ws://127.0.0.1:8765' line"; return; }
+    resp=$(ws_handshake 127.0.0.1 8765) || { fail "cannot connect to 127.0.0.1:8765"; return; }
+    say "$resp" | head -n 8 | sed 's/^/  /'
+    [[ $resp == *"HTTP/1.1 101"* ]] || { fail "no 101 Switching Protocols"; return; }
+    [[ $resp =~ [Ss]ec-[Ww]eb[Ss]ocket-[Pp]rotocol:\ foxglove\.websocket\.v1 ]] || { fail "the server did not select foxglove.websocket.v1"; return; }
+    [[ $resp == *'"op":"serverInfo"'* ]] || { fail "no serverInfo message after the handshake"; return; }
+    wait_until 30 _is_idle_active || { fail "not idle after the restart with the stream"; return; }
+    pass "shipped sandbox: stream refused, service idle ('${refused:0:90}'); with live-telemetry.conf: 101, foxglove.websocket.v1, serverInfo on ws://127.0.0.1:8765"
+}
+_is_idle_active() { [[ $(prop ActiveState) == active && $(prop StatusText) =~ ^idle ]]; }
 
 # -------------------------------------------------------------------- main
 # Sourced (e.g. by a debugging script in the VM): the functions only.
