@@ -51,6 +51,57 @@ pub fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     PathBuf::from(s)
 }
 
+/// The temporary name a streamed output is written under: `dir/.NAME.partial` for
+/// `dir/NAME` (hidden, so that a folder listing shows only finished files).
+pub fn partial_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "telemetry".into());
+    path.with_file_name(format!(".{name}.partial"))
+}
+
+/// `dir/stem.TAG.ext` for `dir/stem.ext`.
+pub fn tagged_path(path: &Path, tag: &str) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "telemetry".into());
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.{tag}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{tag}"),
+    };
+    path.with_file_name(name)
+}
+
+/// The path an incomplete streamed output is kept under: `dir/stem.incomplete.ext`.
+pub fn incomplete_path(path: &Path) -> PathBuf {
+    tagged_path(path, "incomplete")
+}
+
+/// A `.partial` (see [`partial_path`]) left by an earlier run that crashed is evidence:
+/// it is moved aside to `dir/stem.interrupted-<unix time>.ext` before `path` is written
+/// again, never truncated. Returns where it went, if there was one.
+pub fn keep_earlier_partial(path: &Path) -> io::Result<Option<PathBuf>> {
+    let tmp = partial_path(path);
+    match fs::symlink_metadata(&tmp) {
+        Ok(m) if m.is_file() => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            let aside = tagged_path(path, &format!("interrupted-{secs}"));
+            fs::rename(&tmp, &aside)?;
+            tracing::warn!(
+                "an earlier run left {} (it was interrupted): kept as {}",
+                tmp.display(),
+                aside.display()
+            );
+            Ok(Some(aside))
+        }
+        _ => Ok(None),
+    }
+}
+
 /// A file being written; [`AtomicFile::commit`] makes it appear under its final name.
 #[derive(Debug)]
 pub struct AtomicFile {

@@ -18,6 +18,7 @@ use crate::rt::{
     StopTimeout, Telemetry,
 };
 use crate::setup::{self, Scenario};
+use crate::telemetry::{McapRecording, RunContext, Tapped, Taps, mcap_file};
 
 /// Exit status of a command refused before anything moved (bad configuration or
 /// command line, drives that cannot be enabled, real-time set-up refused).
@@ -168,6 +169,9 @@ pub struct PreparedRun<D: Drive> {
     pub sabotage: Arc<LawSabotage>,
     /// The output folder, claimed for this run (released when dropped).
     pub lock: OutputLock,
+    /// The law and the gain set the run uses (after the defaults and the checks).
+    pub law: LawKind,
+    pub gains: String,
 }
 
 /// The phases' timing from the configuration, for a trajectory of `run_s` seconds.
@@ -243,6 +247,8 @@ pub fn prepare<D: Drive + 'static>(
         rt,
         sabotage,
         lock,
+        law,
+        gains,
     })
 }
 
@@ -306,7 +312,29 @@ pub fn run_on_drive<D: Drive + 'static>(
         dualv_config::TelemetryErrorPolicy::Stop => rt::TelemetryErrorPolicy::Stop,
         dualv_config::TelemetryErrorPolicy::Continue => rt::TelemetryErrorPolicy::Continue,
     };
-    let telemetry = Telemetry::to_file(logger, CsvTelemetry);
+    // Every record of telemetry.csv also goes to telemetry.mcap (and to the other taps).
+    let simulated = prepared.work.drive.steps_simulated_time();
+    let mut taps = Taps::new();
+    let ctx = RunContext {
+        source: "run",
+        simulated,
+        gain_sets: cfg.gains.keys().cloned().collect(),
+        start_unix_ns: mcap_file::unix_now_ns(),
+    };
+    let metadata = mcap_file::run_metadata(
+        cfg,
+        prepared.law.name(),
+        &prepared.gains,
+        cfg.realtime.telemetry_every,
+        if simulated {
+            "the drives and the robot: the loopback (mock) drive on the rigid-body plant, advanced in real time"
+        } else {
+            "nothing that dualvd knows of: real (or externally emulated) CiA 402 drives"
+        },
+    );
+    McapRecording::create(&opts.out_dir.join("telemetry.mcap"), ctx, metadata)
+        .map(|m| taps.push(Box::new(m)))?;
+    let telemetry = Telemetry::to_file(logger, Tapped::new(CsvTelemetry, taps));
     let _lock = prepared.lock;
     let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
         .map_err(|e| e.to_string())?;

@@ -38,7 +38,7 @@ use super::RtError;
 use super::ring::TelemetryConsumer;
 use super::signals::StopRequests;
 use super::thread::{SMALL_STACK, spawn_helper};
-use crate::fsutil::{create_exclusive, sync_dir};
+use crate::fsutil::{create_exclusive, keep_earlier_partial, partial_path, sync_dir};
 
 /// Turns records into bytes.
 pub trait RecordFormatter<R>: Send {
@@ -48,6 +48,16 @@ pub trait RecordFormatter<R>: Send {
     }
     /// One record (e.g. one CSV line, newline included).
     fn record(&mut self, record: &R, out: &mut dyn Write) -> io::Result<()>;
+    /// Called right after [`record`](Self::record) with the same record (also after a
+    /// write error of the file: the other consumers must not suffer from it) and the
+    /// ring's running count of dropped records: where a formatter hands the records to
+    /// its [`Taps`](crate::telemetry::Taps) (MCAP, live stream). Default: nothing.
+    fn tap(&mut self, _record: &R, _telemetry_dropped: u64) {}
+    /// The file is being finished as `end` says (the same end as the file's): finish the
+    /// taps. Returns their problems, reported with the file's. Default: none.
+    fn finish(&mut self, _end: LogEnd) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// A closure as a [`RecordFormatter`] (no header).
@@ -146,12 +156,15 @@ pub struct LoggerReport {
     pub error: Option<String>,
     /// The thread did not finish within [`LoggerConfig::finish_timeout`].
     pub timed_out: bool,
+    /// Problems of the formatter's taps (e.g. the MCAP recording), from
+    /// [`RecordFormatter::finish`].
+    pub tap_problems: Vec<String>,
 }
 
 impl LoggerReport {
     /// One line per problem, for the run's report.
     pub fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
+        let mut p = self.tap_problems.clone();
         if self.timed_out {
             p.push(format!(
                 "the telemetry logger did not finish writing {} in time (disk hung?)",
@@ -210,6 +223,7 @@ impl LoggerHandle {
             dropped: 0,
             error: None,
             timed_out: true,
+            tap_problems: Vec::new(),
         };
         if !self.join.is_finished() {
             tracing::error!(
@@ -226,51 +240,8 @@ impl LoggerHandle {
     }
 }
 
-fn partial_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "telemetry".into());
-    path.with_file_name(format!(".{name}.partial"))
-}
-
-/// `dir/stem.TAG.ext` for `dir/stem.ext`.
-fn tagged_path(path: &Path, tag: &str) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "telemetry".into());
-    let name = match path.extension() {
-        Some(ext) => format!("{stem}.{tag}.{}", ext.to_string_lossy()),
-        None => format!("{stem}.{tag}"),
-    };
-    path.with_file_name(name)
-}
-
 /// The path an incomplete telemetry file is kept under.
-pub fn incomplete_path(path: &Path) -> PathBuf {
-    tagged_path(path, "incomplete")
-}
-
-/// A `.partial` left by an earlier run that crashed is evidence: move it aside.
-fn keep_earlier_partial(tmp: &Path, path: &Path) -> io::Result<()> {
-    match std::fs::symlink_metadata(tmp) {
-        Ok(m) if m.is_file() => {
-            let secs = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            let aside = tagged_path(path, &format!("interrupted-{secs}"));
-            std::fs::rename(tmp, &aside)?;
-            tracing::warn!(
-                "an earlier run left {} (it was interrupted): kept as {}",
-                tmp.display(),
-                aside.display()
-            );
-            Ok(())
-        }
-        _ => Ok(()),
-    }
-}
+pub use crate::fsutil::incomplete_path;
 
 /// Starts the logger thread. The temporary file is created here, so that a bad path fails
 /// before the control loop starts.
@@ -288,7 +259,7 @@ where
         path: path.to_path_buf(),
         source,
     };
-    keep_earlier_partial(&tmp, &cfg.path).map_err(|e| io_err(&tmp, e))?;
+    keep_earlier_partial(&cfg.path).map_err(|e| io_err(&tmp, e))?;
     let file = create_exclusive(&tmp).map_err(|e| io_err(&tmp, e))?;
     let stop = Arc::new(AtomicBool::new(false));
     let end = Arc::new(AtomicU8::new(LogEnd::Complete as u8));
@@ -337,6 +308,7 @@ where
                 n += 1;
                 line.clear();
                 let formatted = fmt.record(&r, &mut line);
+                fmt.tap(&r, rx.dropped());
                 if error.is_some() {
                     discarded += 1;
                     continue;
@@ -381,7 +353,13 @@ where
             dropped: rx.dropped(),
             error: None,
             timed_out: false,
+            tap_problems: Vec::new(),
         };
+        // The taps end as the file does, whatever becomes of the file.
+        report.tap_problems = fmt.finish(end);
+        for p in &report.tap_problems {
+            tracing::error!("telemetry: {p}");
+        }
         if end == LogEnd::Abandon {
             drop(w);
             let _ = std::fs::remove_file(&tmp);

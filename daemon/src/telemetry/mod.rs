@@ -4,11 +4,14 @@
 //! record. Everything here runs on those writer threads, never on the control thread.
 
 pub mod channels;
+pub mod export;
+pub mod mcap_file;
 
 pub use channels::{CHANNELS, Channel, ChannelDef, RunContext};
+pub use mcap_file::McapRecording;
 
 use crate::control::TelemetryRecord;
-use crate::rt::logger::LogEnd;
+use crate::rt::logger::{LogEnd, RecordFormatter};
 
 /// A consumer of the logged records besides the CSV (an MCAP recording, the live stream).
 /// Called on the writer thread, in record order, with every record the CSV gets.
@@ -52,5 +55,42 @@ impl Taps {
     /// Finishes every tap; their problems, in order.
     pub fn finish(&mut self, end: LogEnd) -> Vec<String> {
         self.0.iter_mut().flat_map(|t| t.finish(end)).collect()
+    }
+}
+
+/// A formatter of the real-time logger with taps: `inner` writes the file, every record it
+/// gets goes to `taps` too (with the ring's running drop count), and the taps finish with
+/// the file (`LogEnd` the same), their problems reported with the file's.
+#[derive(Debug)]
+pub struct Tapped<F> {
+    pub inner: F,
+    pub taps: Taps,
+}
+
+impl<F> Tapped<F> {
+    pub fn new(inner: F, taps: Taps) -> Self {
+        Self { inner, taps }
+    }
+}
+
+impl<F: RecordFormatter<TelemetryRecord>> RecordFormatter<TelemetryRecord> for Tapped<F> {
+    fn header(&mut self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+        self.inner.header(out)
+    }
+    fn record(
+        &mut self,
+        record: &TelemetryRecord,
+        out: &mut dyn std::io::Write,
+    ) -> std::io::Result<()> {
+        self.inner.record(record, out)
+    }
+    fn tap(&mut self, record: &TelemetryRecord, telemetry_dropped: u64) {
+        self.inner.tap(record, telemetry_dropped);
+        self.taps.record(record, telemetry_dropped);
+    }
+    fn finish(&mut self, end: LogEnd) -> Vec<String> {
+        let mut p = self.inner.finish(end);
+        p.extend(self.taps.finish(end));
+        p
     }
 }
