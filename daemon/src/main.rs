@@ -87,6 +87,9 @@ enum Command {
         /// One telemetry row every N control samples (default: 10).
         #[arg(long, default_value_t = 10)]
         telemetry_every: u32,
+        /// Also write OUT/telemetry.mcap (the same rows as telemetry.csv, docs/telemetry-mcap.md).
+        #[arg(long)]
+        mcap: bool,
         #[arg(long)]
         out: PathBuf,
     },
@@ -209,6 +212,22 @@ enum Command {
         /// Folders holding a metrics.json.
         #[arg(required = true)]
         folders: Vec<PathBuf>,
+    },
+    /// Convert a recording: `FILE.mcap --csv` gives the columns of telemetry.csv back,
+    /// `FILE.csv --mcap` an MCAP file (what the CSV lacks is 0 or unknown:
+    /// docs/telemetry-mcap.md).
+    Export {
+        /// A telemetry.mcap, or a telemetry.csv of run, serve or simulate.
+        file: PathBuf,
+        /// MCAP → CSV.
+        #[arg(long, conflicts_with = "mcap", required_unless_present = "mcap")]
+        csv: bool,
+        /// CSV → MCAP.
+        #[arg(long)]
+        mcap: bool,
+        /// Output file (default: FILE with the other extension; never overwritten then).
+        #[arg(short, long)]
+        out: Option<PathBuf>,
     },
     /// Every law in both scenarios under every gain set: the paper's Tables I–II, all
     /// laws, the estimates and the figures, in OUT/report.md (simulated plant).
@@ -382,8 +401,18 @@ fn main() -> ExitCode {
             duration,
             config,
             telemetry_every,
+            mcap,
             out,
-        } => simulate(law, scenario, gains, duration, config, telemetry_every, out),
+        } => simulate(
+            law,
+            scenario,
+            gains,
+            duration,
+            config,
+            telemetry_every,
+            mcap,
+            out,
+        ),
         Command::Compare {
             duration,
             config,
@@ -391,6 +420,20 @@ fn main() -> ExitCode {
             keep_telemetry,
             out,
         } => compare(duration, config, jobs, keep_telemetry, out),
+        Command::Export {
+            file,
+            csv,
+            mcap: _,
+            out,
+        } => {
+            let to = if csv {
+                dualvd::telemetry::export::ExportTo::Csv
+            } else {
+                dualvd::telemetry::export::ExportTo::Mcap
+            };
+            dualvd::telemetry::export::export(&file, to, out.as_deref())
+                .map(|p| println!("wrote {}", p.display()))
+        }
         Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
             .map(|p| println!("wrote {}", p.display())),
         Command::Run { .. }
@@ -415,6 +458,7 @@ fn simulate(
     duration: Option<f64>,
     config: Option<PathBuf>,
     telemetry_every: u32,
+    mcap: bool,
     out: PathBuf,
 ) -> Result<(), String> {
     let cfg = load_config(config.as_ref())?;
@@ -437,6 +481,7 @@ fn simulate(
         out_dir: Some(out.clone()),
         keep_records: false,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        mcap,
     };
     eprintln!(
         "dualvd: SIMULATION (simulated plant, no hardware): {} / {} / gains {} for {:.1} s at {} Hz",
@@ -463,8 +508,13 @@ fn simulate(
         m.realtime_factor
     );
     println!(
-        "wrote {}/telemetry.csv and {}/metrics.json",
+        "wrote {}/telemetry.csv{} and {}/metrics.json",
         out.display(),
+        if mcap {
+            format!(", {}/telemetry.mcap", out.display())
+        } else {
+            String::new()
+        },
         out.display()
     );
     Ok(())

@@ -17,6 +17,7 @@ fn run(law: LawKind, scenario: Scenario, gains: &str, duration_s: f64) -> Simula
         telemetry_every: 100,
         out_dir: None,
         keep_records: false,
+        mcap: false,
         progress: false,
     };
     run_simulation(&cfg, &opts).expect("simulation runs")
@@ -128,6 +129,7 @@ fn ten_minutes_keep_every_integrator_bounded_and_the_error_from_growing() {
             telemetry_every: 1000,
             out_dir: None,
             keep_records: false,
+            mcap: false,
             progress: false,
         };
         let m = run_simulation(&config, &opts)

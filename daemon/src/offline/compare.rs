@@ -127,6 +127,7 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
                         telemetry_every: opts.telemetry_every,
                         out_dir: run_dir,
                         keep_records: true,
+                        mcap: false,
                         progress: false,
                     };
                     let result = run_simulation(cfg, &sim);

@@ -15,7 +15,9 @@ use serde::Serialize;
 
 use super::files::{AtomicFile, prepare_output_dir, write_atomic};
 use crate::control::{ControlStep, TelemetryRecord};
+use crate::rt::LogEnd;
 use crate::setup::{self, Scenario};
+use crate::telemetry::{McapRecording, RunContext, Taps, mcap_file};
 
 /// What to simulate.
 #[derive(Debug, Clone)]
@@ -30,6 +32,9 @@ pub struct SimulationOptions {
     pub out_dir: Option<PathBuf>,
     /// Keep every logged record in memory (for plots).
     pub keep_records: bool,
+    /// Also write `telemetry.mcap` (the same rows; `out_dir` only). Off by default:
+    /// `compare` runs many simulations.
+    pub mcap: bool,
     pub progress: bool,
 }
 
@@ -123,6 +128,27 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         }
         None => None,
     };
+    let mut taps = Taps::new();
+    if let (Some(dir), true) = (&opts.out_dir, opts.mcap) {
+        let ctx = RunContext {
+            source: "simulate",
+            simulated: true,
+            gain_sets: cfg.gains.keys().cloned().collect(),
+            // Offline: the message times are the simulated time from 0.
+            start_unix_ns: 0,
+        };
+        let mut metadata = mcap_file::run_metadata(
+            cfg,
+            opts.law.name(),
+            &opts.gains,
+            opts.telemetry_every,
+            "everything: an offline simulation (loopback drive on the rigid-body plant, simulated time)",
+        );
+        metadata.insert("scenario".into(), opts.scenario.name().to_owned());
+        metadata.insert("duration_s".into(), opts.duration_s.to_string());
+        let m = McapRecording::create(&dir.join("telemetry.mcap"), ctx, metadata)?.remove_on_drop();
+        taps.push(Box::new(m));
+    }
     let progress = opts.progress.then(|| {
         crate::progress::bar(
             total,
@@ -167,6 +193,7 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
                     .write_csv(f.writer(), false)
                     .map_err(|e| e.to_string())?;
             }
+            taps.record(&record, 0);
             if opts.keep_records {
                 records.push(record);
             }
@@ -211,6 +238,10 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
     if let (Some(dir), Some(f)) = (&opts.out_dir, telemetry) {
         f.commit()
             .map_err(|e| format!("cannot finish {}: {e}", dir.join("telemetry.csv").display()))?;
+        let problems = taps.finish(LogEnd::Complete);
+        if !problems.is_empty() {
+            return Err(problems.join("; "));
+        }
         let json = serde_json::to_vec_pretty(&metrics).map_err(|e| e.to_string())?;
         write_atomic(&dir.join("metrics.json"), &json)
             .map_err(|e| format!("cannot write {}: {e}", dir.join("metrics.json").display()))?;
@@ -266,6 +297,7 @@ mod tests {
             out_dir: Some(out.clone()),
             keep_records: false,
             progress: false,
+            mcap: false,
         };
         let e = run_simulation(&cfg, &opts).expect_err("refused");
         assert!(

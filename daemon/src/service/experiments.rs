@@ -25,7 +25,8 @@ use crate::control::TelemetryRecord;
 use crate::offline::files::{AtomicFile, write_atomic};
 use crate::rt::histogram::LatencyHistogram;
 use crate::rt::thread::{SMALL_STACK, spawn_helper};
-use crate::rt::{RtError, TelemetryConsumer};
+use crate::rt::{LogEnd, RtError, TelemetryConsumer};
+use crate::telemetry::{McapRecording, RunContext, Taps};
 
 /// What the recorder needs to know about an experiment (registered before it starts).
 #[derive(Debug, Clone)]
@@ -42,6 +43,10 @@ pub struct ExperimentInfo {
     pub m_tp_true: f64,
     pub i_tp_true: f64,
     pub plant: &'static str,
+    /// The configuration's gain-set names, sorted (a record's `gain_set` indexes them).
+    pub gain_sets: Vec<String>,
+    /// The `dualv` metadata of the experiment's telemetry.mcap (law, gains, rate, config…).
+    pub mcap_metadata: std::collections::BTreeMap<String, String>,
 }
 
 /// Experiment number → its folder and description.
@@ -240,6 +245,8 @@ struct Open {
     id: u32,
     info: ExperimentInfo,
     telemetry: AtomicFile,
+    /// telemetry.mcap and any other tap: every row of telemetry.csv goes to them too.
+    taps: Taps,
     rows: u64,
     wake: LatencyHistogram,
     compute: LatencyHistogram,
@@ -371,7 +378,7 @@ impl Recorder {
                 }
                 if self.open.as_ref().is_none_or(|o| o.id != *experiment) {
                     self.finish_interrupted();
-                    self.open_experiment(*experiment, dropped);
+                    self.open_experiment(*experiment, dropped, record.t_s);
                 }
                 if let Some(o) = self.open.as_mut() {
                     o.wake
@@ -379,6 +386,7 @@ impl Recorder {
                     o.compute
                         .record((f64::from(record.compute_us) * 1e3) as i64);
                     if *csv {
+                        o.taps.record(record, dropped);
                         if let Err(e) = record.write_csv(o.telemetry.writer(), true) {
                             let msg = format!("{}: telemetry.csv: {e}", o.info.dir.display());
                             self.error(msg);
@@ -392,7 +400,7 @@ impl Recorder {
                 if self.open.as_ref().is_none_or(|o| o.id != end.experiment) {
                     // An experiment that ended before any record reached us.
                     self.finish_interrupted();
-                    self.open_experiment(end.experiment, dropped);
+                    self.open_experiment(end.experiment, dropped, 0.0);
                 }
                 if let Some(o) = self.open.take() {
                     self.finish(o, Some(end), dropped);
@@ -401,7 +409,8 @@ impl Recorder {
         }
     }
 
-    fn open_experiment(&mut self, id: u32, dropped: u64) {
+    /// `t_s`: the time of the experiment's first record (anchors the MCAP log times).
+    fn open_experiment(&mut self, id: u32, dropped: u64, t_s: f64) {
         let info = match self.registry.lock() {
             Ok(m) => m.get(&id).cloned(),
             Err(_) => None,
@@ -418,10 +427,32 @@ impl Recorder {
                 if let Err(e) = TelemetryRecord::write_header(telemetry.writer(), true) {
                     self.error(format!("{}: {e}", path.display()));
                 }
+                let mut taps = Taps::new();
+                let offset_ns = if t_s.is_finite() && t_s > 0.0 {
+                    (t_s * 1e9) as u64
+                } else {
+                    0
+                };
+                let ctx = RunContext {
+                    source: "serve",
+                    simulated: info.plant.starts_with("simulated"),
+                    gain_sets: info.gain_sets.clone(),
+                    start_unix_ns: crate::telemetry::mcap_file::unix_now_ns()
+                        .saturating_sub(offset_ns),
+                };
+                if let Some(e) = McapRecording::create_into(
+                    &mut taps,
+                    &info.dir.join("telemetry.mcap"),
+                    ctx,
+                    info.mcap_metadata.clone(),
+                ) {
+                    self.error(format!("{}: {e}", info.dir.display()));
+                }
                 self.open = Some(Open {
                     id,
                     info,
                     telemetry,
+                    taps,
                     rows: 0,
                     wake: LatencyHistogram::new(),
                     compute: LatencyHistogram::new(),
@@ -441,8 +472,14 @@ impl Recorder {
         }
     }
 
-    fn finish(&mut self, o: Open, end: Option<&ExperimentEnd>, dropped: u64) {
+    fn finish(&mut self, mut o: Open, end: Option<&ExperimentEnd>, dropped: u64) {
         let dir = o.info.dir.clone();
+        // As telemetry.csv: finished under its name also when the experiment's end never
+        // came (the process is stopping; metrics.json says `interrupted`): it holds every
+        // record that was drained.
+        for p in o.taps.finish(LogEnd::Complete) {
+            self.error(format!("{}: {p}", dir.display()));
+        }
         let wall_s = o.started.elapsed().as_secs_f64();
         let rows = o.rows;
         if let Err(e) = o.telemetry.commit() {

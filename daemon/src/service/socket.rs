@@ -452,6 +452,19 @@ impl CommandSide {
                     m_tp_true: self.plant_truth.0,
                     i_tp_true: self.plant_truth.1,
                     plant: self.plant,
+                    gain_sets: cfg.gains.keys().cloned().collect(),
+                    mcap_metadata: {
+                        let mut m = crate::telemetry::mcap_file::run_metadata(
+                            cfg,
+                            law.name(),
+                            &gains,
+                            cfg.realtime.telemetry_every,
+                            self.plant,
+                        );
+                        m.insert("experiment".into(), name.clone());
+                        m.insert("scenario".into(), self.scenario.clone());
+                        m
+                    },
                 },
             );
         }

@@ -111,7 +111,7 @@ impl RunContext {
     fn gain_set(&self, index: u8) -> &str {
         self.gain_sets
             .get(usize::from(index))
-            .map_or("?", String::as_str)
+            .map_or("unknown", String::as_str)
     }
 }
 

@@ -182,6 +182,7 @@ pub struct McapRecording {
     ctx: RunContext,
     error: Option<String>,
     records: u64,
+    remove_on_drop: bool,
 }
 
 impl std::fmt::Debug for McapRecording {
@@ -223,6 +224,7 @@ impl McapRecording {
             ctx,
             error: None,
             records: 0,
+            remove_on_drop: false,
         })
     }
 
@@ -244,6 +246,13 @@ impl McapRecording {
                 Some(e)
             }
         }
+    }
+
+    /// For offline writers (as [`AtomicFile`](crate::fsutil::AtomicFile)): a recording
+    /// dropped unfinished (the simulation failed) is removed, never left as a partial file.
+    pub fn remove_on_drop(mut self) -> Self {
+        self.remove_on_drop = true;
+        self
     }
 
     /// Records written so far.
@@ -354,7 +363,7 @@ impl Drop for McapRecording {
             let mut inner = w.into_inner();
             let _ = io::Write::flush(&mut inner);
             drop(inner);
-            if self.records == 0 {
+            if self.records == 0 || self.remove_on_drop {
                 let _ = std::fs::remove_file(&self.partial);
             }
         }
