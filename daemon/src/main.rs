@@ -394,25 +394,7 @@ fn main() -> ExitCode {
         return dualvd::check_config::run(file.as_deref());
     }
     let result = match cli.command {
-        Command::Simulate {
-            law,
-            scenario,
-            gains,
-            duration,
-            config,
-            telemetry_every,
-            mcap,
-            out,
-        } => simulate(
-            law,
-            scenario,
-            gains,
-            duration,
-            config,
-            telemetry_every,
-            mcap,
-            out,
-        ),
+        command @ Command::Simulate { .. } => simulate(command),
         Command::Compare {
             duration,
             config,
@@ -451,16 +433,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn simulate(
-    law: Law,
-    scenario: Scenario,
-    gains: Option<String>,
-    duration: Option<f64>,
-    config: Option<PathBuf>,
-    telemetry_every: u32,
-    mcap: bool,
-    out: PathBuf,
-) -> Result<(), String> {
+fn simulate(command: Command) -> Result<(), String> {
+    let Command::Simulate {
+        law,
+        scenario,
+        gains,
+        duration,
+        config,
+        telemetry_every,
+        mcap,
+        out,
+    } = command
+    else {
+        return Err("not a simulate command".into());
+    };
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = match duration {
