@@ -166,6 +166,29 @@ fn csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     (header, rows)
 }
 
+/// The experiment's telemetry.mcap: finished, one message per CSV row on each channel,
+/// from `serve`.
+fn assert_mcap_matches(folder: &Path, rows: usize) {
+    assert!(!folder.join(".telemetry.mcap.partial").exists());
+    let bytes = std::fs::read(folder.join("telemetry.mcap")).expect("telemetry.mcap");
+    let summary = mcap::Summary::read(&bytes)
+        .expect("readable")
+        .expect("a summary");
+    let stats = summary.stats.expect("statistics");
+    assert_eq!(stats.channel_count, 5);
+    assert!(
+        stats
+            .channel_message_counts
+            .values()
+            .all(|n| *n == rows as u64),
+        "{:?} vs {rows} CSV rows",
+        stats.channel_message_counts
+    );
+    let md = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).expect("metadata");
+    assert_eq!(md.metadata["source"], "serve");
+    assert_eq!(md.metadata["simulated"], "true");
+}
+
 fn col(header: &[String], name: &str) -> usize {
     header
         .iter()
@@ -374,6 +397,7 @@ fn a_session_from_idle_to_experiments_and_back() {
     assert_eq!(header.join(","), run_header, "the columns of `dualvd run`");
     let state = col(&header, "state");
     assert!(rows.iter().any(|r| r[state] as u8 == 4), "trajectory rows");
+    assert_mcap_matches(&folder, rows.len());
     let (code, reply, _) = d.ctl(&["runs"]);
     assert_eq!(code, 0);
     let runs = reply["runs"].as_array().expect("runs");
@@ -528,6 +552,7 @@ fn sigterm_during_an_experiment_is_a_controlled_stop_with_a_complete_folder() {
     assert_eq!(metrics["outcome"], "shutdown", "{metrics}");
     assert!(!folder.join("telemetry.csv.partial").exists());
     let (header, rows) = csv(&folder.join("telemetry.csv"));
+    assert_mcap_matches(&folder, rows.len());
     let state = col(&header, "state");
     let stopping = rows.iter().filter(|r| r[state] as u8 == 5).count();
     assert!(
