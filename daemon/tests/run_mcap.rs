@@ -64,7 +64,7 @@ fn a_mock_run_records_telemetry_mcap_with_one_message_per_csv_row_and_channel() 
     // The counts in the summary are the messages in the file.
     let streamed = mcap::MessageStream::new(&bytes)
         .expect("stream")
-        .map(|m| m.expect("message"))
+        .inspect(|m| assert!(m.is_ok(), "{m:?}"))
         .count() as u64;
     assert_eq!(streamed, 5 * rows);
     let md = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).expect("metadata");
