@@ -87,6 +87,9 @@ enum Command {
         /// One telemetry row every N control samples (default: 10).
         #[arg(long, default_value_t = 10)]
         telemetry_every: u32,
+        /// Also write OUT/telemetry.mcap (the same rows as telemetry.csv, docs/telemetry-mcap.md).
+        #[arg(long)]
+        mcap: bool,
         #[arg(long)]
         out: PathBuf,
     },
@@ -209,6 +212,22 @@ enum Command {
         /// Folders holding a metrics.json.
         #[arg(required = true)]
         folders: Vec<PathBuf>,
+    },
+    /// Convert a recording: `FILE.mcap --csv` gives the columns of telemetry.csv back,
+    /// `FILE.csv --mcap` an MCAP file (what the CSV lacks is 0 or unknown:
+    /// docs/telemetry-mcap.md).
+    Export {
+        /// A telemetry.mcap, or a telemetry.csv of run, serve or simulate.
+        file: PathBuf,
+        /// MCAP → CSV.
+        #[arg(long, conflicts_with = "mcap", required_unless_present = "mcap")]
+        csv: bool,
+        /// CSV → MCAP.
+        #[arg(long)]
+        mcap: bool,
+        /// Output file (default: FILE with the other extension; never overwritten then).
+        #[arg(short, long)]
+        out: Option<PathBuf>,
     },
     /// Every law in both scenarios under every gain set: the paper's Tables I–II, all
     /// laws, the estimates and the figures, in OUT/report.md (simulated plant).
@@ -375,15 +394,7 @@ fn main() -> ExitCode {
         return dualvd::check_config::run(file.as_deref());
     }
     let result = match cli.command {
-        Command::Simulate {
-            law,
-            scenario,
-            gains,
-            duration,
-            config,
-            telemetry_every,
-            out,
-        } => simulate(law, scenario, gains, duration, config, telemetry_every, out),
+        command @ Command::Simulate { .. } => simulate(command),
         Command::Compare {
             duration,
             config,
@@ -391,6 +402,20 @@ fn main() -> ExitCode {
             keep_telemetry,
             out,
         } => compare(duration, config, jobs, keep_telemetry, out),
+        Command::Export {
+            file,
+            csv,
+            mcap: _,
+            out,
+        } => {
+            let to = if csv {
+                dualvd::telemetry::export::ExportTo::Csv
+            } else {
+                dualvd::telemetry::export::ExportTo::Mcap
+            };
+            dualvd::telemetry::export::export(&file, to, out.as_deref())
+                .map(|p| println!("wrote {}", p.display()))
+        }
         Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
             .map(|p| println!("wrote {}", p.display())),
         Command::Run { .. }
@@ -408,15 +433,20 @@ fn main() -> ExitCode {
     }
 }
 
-fn simulate(
-    law: Law,
-    scenario: Scenario,
-    gains: Option<String>,
-    duration: Option<f64>,
-    config: Option<PathBuf>,
-    telemetry_every: u32,
-    out: PathBuf,
-) -> Result<(), String> {
+fn simulate(command: Command) -> Result<(), String> {
+    let Command::Simulate {
+        law,
+        scenario,
+        gains,
+        duration,
+        config,
+        telemetry_every,
+        mcap,
+        out,
+    } = command
+    else {
+        return Err("not a simulate command".into());
+    };
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = match duration {
@@ -437,6 +467,7 @@ fn simulate(
         out_dir: Some(out.clone()),
         keep_records: false,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        mcap,
     };
     eprintln!(
         "dualvd: SIMULATION (simulated plant, no hardware): {} / {} / gains {} for {:.1} s at {} Hz",
@@ -463,8 +494,13 @@ fn simulate(
         m.realtime_factor
     );
     println!(
-        "wrote {}/telemetry.csv and {}/metrics.json",
+        "wrote {}/telemetry.csv{} and {}/metrics.json",
         out.display(),
+        if mcap {
+            format!(", {}/telemetry.mcap", out.display())
+        } else {
+            String::new()
+        },
         out.display()
     );
     Ok(())
