@@ -4,8 +4,10 @@
 //! record. Everything here runs on those writer threads, never on the control thread.
 
 pub mod channels;
+pub mod live;
 
 pub use channels::{CHANNELS, Channel, ChannelDef, RunContext};
+pub use live::{LiveFeed, LiveServer, LiveStats, LiveStatsSource};
 
 use crate::control::TelemetryRecord;
 use crate::rt::logger::LogEnd;

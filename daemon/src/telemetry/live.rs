@@ -1,0 +1,1307 @@
+//! The live telemetry stream: a read-only subset of the Foxglove WebSocket protocol v1
+//! (subprotocol `foxglove.websocket.v1`), so that Foxglove or Lichtblick ("Open
+//! connection" → "Foxglove WebSocket" → `ws://127.0.0.1:8765`) plots a run as it happens.
+//!
+//! Built on `tungstenite` with plain threads (no async runtime: docs/telemetry-live.md says
+//! why not the foxglove SDK). The threads, none of them real-time:
+//!
+//! - the **writer thread** (rt logger, serve recorder, offline loop) calls
+//!   [`LiveFeed::record`]: decimation to `rate_hz` by record time, then a `try_send` of the
+//!   `Copy` record into a bounded channel. It never blocks, never encodes, never touches a
+//!   socket; a full channel drops the record (counted: `feed_dropped`);
+//! - the **broadcaster** encodes each record once per subscribed channel (JSON,
+//!   [`channels::encode`]) and pushes the payload (shared, `Arc`) into the queue of every
+//!   client subscribed to it. A queue holds at most `client_backlog` messages; when full the
+//!   oldest is dropped and counted for that client only;
+//! - the **accept thread** does the WebSocket handshakes (bounded by timeouts): the client
+//!   must ask for `foxglove.websocket.v1` (else HTTP 400); beyond `max_clients` it gets HTTP
+//!   503 with the reason;
+//! - one **thread per client** on a non-blocking socket: reads `subscribe`/`unsubscribe`
+//!   (anything else gets a `status` warning, "dualvd's live stream is read-only", and is
+//!   ignored: nothing a client sends reaches the control loop), and writes its queue into
+//!   the socket only while the socket takes it, so a client that stops reading fills its
+//!   own queue (drops counted) and nobody else's.
+//!
+//! [`LiveFeed::finish`] stops the threads and closes the clients with a close frame.
+
+use std::collections::VecDeque;
+use std::io;
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use dualv_config::LiveSection;
+use serde::Serialize;
+use serde_json::{Value, json};
+use tungstenite::handshake::server::{ErrorResponse, Request, Response};
+use tungstenite::protocol::frame::coding::CloseCode;
+use tungstenite::protocol::{CloseFrame, WebSocket, WebSocketConfig};
+use tungstenite::{Error as WsError, Message};
+
+use super::RecordTap;
+use super::channels::{self, CHANNELS, Channel, RunContext};
+use crate::control::TelemetryRecord;
+use crate::rt::logger::LogEnd;
+use crate::rt::thread::{SMALL_STACK, spawn_helper};
+
+/// The WebSocket subprotocol a client must ask for.
+pub const SUBPROTOCOL: &str = "foxglove.websocket.v1";
+/// The warning every unsupported client request gets.
+pub const READ_ONLY: &str = "dualvd's live stream is read-only";
+/// Opcode of a binary Message Data frame.
+pub const OP_MESSAGE_DATA: u8 = 0x01;
+/// Records between the writer thread and the broadcaster.
+const FEED_CAPACITY: usize = 1024;
+/// Messages a client thread hands the socket at a time (only when the previous batch left).
+const WRITE_BATCH: usize = 64;
+/// Handshake read/write timeout: a silent TCP client cannot hold the accept thread longer.
+const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long finishing waits for queued messages and the close handshake, per client.
+const CLOSE_GRACE: Duration = Duration::from_millis(500);
+/// How long [`LiveFeed::finish`] waits for all threads.
+const JOIN_TIMEOUT: Duration = Duration::from_secs(3);
+/// Ended clients kept in the statistics (a long `serve` sees many).
+const KEPT_CLIENT_REPORTS: usize = 64;
+
+/// The binary Message Data frame: opcode 0x01, subscription id (u32 LE), log time (u64 LE,
+/// ns), payload. Into `out` (cleared first).
+pub fn message_data_frame(subscription: u32, log_time_ns: u64, payload: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    out.reserve(13 + payload.len());
+    out.push(OP_MESSAGE_DATA);
+    out.extend_from_slice(&subscription.to_le_bytes());
+    out.extend_from_slice(&log_time_ns.to_le_bytes());
+    out.extend_from_slice(payload);
+}
+
+/// Channel id of the protocol for a channel: its index + 1.
+pub fn channel_id(ch: Channel) -> u32 {
+    ch as u32 + 1
+}
+
+/// The `advertise` message of the five channels.
+pub fn advertise_json() -> Value {
+    let channels: Vec<Value> = Channel::ALL
+        .iter()
+        .map(|&ch| {
+            let d = ch.def();
+            json!({
+                "id": channel_id(ch),
+                "topic": d.topic,
+                "encoding": channels::MESSAGE_ENCODING,
+                "schemaName": d.schema_name,
+                "schema": d.schema,
+                "schemaEncoding": channels::SCHEMA_ENCODING,
+            })
+        })
+        .collect();
+    json!({"op": "advertise", "channels": channels})
+}
+
+fn status_json(level: u8, message: &str) -> Value {
+    json!({"op": "status", "level": level, "message": message})
+}
+
+/// Keeps the records to stream: the first, every change of `state` or `fault`, and
+/// otherwise one every `1/rate_hz` of record time `t_s` (a record time that goes back, as
+/// a new run in `serve` may, restarts the schedule).
+#[derive(Debug, Clone)]
+pub struct Decimator {
+    period_s: f64,
+    next_t: f64,
+    last_t: f64,
+    last: Option<(u8, u8)>,
+}
+
+impl Decimator {
+    pub fn new(rate_hz: f64) -> Self {
+        Self {
+            period_s: if rate_hz > 0.0 { 1.0 / rate_hz } else { 0.0 },
+            next_t: f64::NEG_INFINITY,
+            last_t: f64::NEG_INFINITY,
+            last: None,
+        }
+    }
+
+    /// Whether `r` is streamed.
+    pub fn take(&mut self, r: &TelemetryRecord) -> bool {
+        let changed = self.last != Some((r.state, r.fault));
+        self.last = Some((r.state, r.fault));
+        let t = r.t_s;
+        if !t.is_finite() {
+            return changed;
+        }
+        if t < self.last_t {
+            self.next_t = f64::NEG_INFINITY;
+        }
+        self.last_t = t;
+        // Record times are sums of periods: allow for their rounding.
+        let due = t + self.period_s * 1e-6 >= self.next_t;
+        if due {
+            self.next_t = if self.next_t.is_finite() {
+                self.next_t + self.period_s
+            } else {
+                t + self.period_s
+            };
+            if self.next_t <= t {
+                // A gap in the records: restart the schedule from here.
+                self.next_t = t + self.period_s;
+            }
+        }
+        due || changed
+    }
+}
+
+/// One client, as the statistics show it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ClientStats {
+    pub address: String,
+    /// Seconds after the stream started.
+    pub connected_at_s: f64,
+    /// `None` while connected.
+    pub disconnected_at_s: Option<f64>,
+    pub connected: bool,
+    /// How it ended (`closed by the client`, `lost: …`, `closed by dualvd`).
+    pub end: Option<String>,
+    /// Messages handed to its socket.
+    pub sent: u64,
+    /// Messages dropped from its full queue (it did not read fast enough).
+    pub dropped: u64,
+}
+
+/// The stream's statistics (`rt-stats.json` field `live`, the serve status).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct LiveStats {
+    pub address: String,
+    pub rate_hz: f64,
+    pub max_clients: u32,
+    pub client_backlog: u32,
+    /// Clients that completed the handshake.
+    pub clients_served: u64,
+    pub clients_connected: u64,
+    pub max_concurrent: u64,
+    /// Refused at the handshake because `max_clients` were connected (HTTP 503).
+    pub refused: u64,
+    /// Handshakes that failed otherwise (no `foxglove.websocket.v1`, not WebSocket, timeout).
+    pub rejected: u64,
+    /// Records the decimation kept and the broadcaster received.
+    pub records_streamed: u64,
+    /// Records the broadcaster could not take (its channel full): lost for every client.
+    pub feed_dropped: u64,
+    /// Message Data frames handed to client sockets, all clients.
+    pub messages_sent: u64,
+    /// Messages dropped from full client queues, all clients.
+    pub client_dropped: u64,
+    /// The connected clients and the last ended ones.
+    pub clients: Vec<ClientStats>,
+}
+
+/// A queued message of one client.
+#[derive(Debug, Clone)]
+struct Item {
+    subscription: u32,
+    log_time_ns: u64,
+    payload: Arc<[u8]>,
+}
+
+#[derive(Debug, Default)]
+struct Queue {
+    items: VecDeque<Item>,
+    /// Subscription id per channel.
+    subs: [Option<u32>; 5],
+    sent: u64,
+    dropped: u64,
+}
+
+#[derive(Debug)]
+struct Client {
+    addr: SocketAddr,
+    connected_at_s: f64,
+    queue: Mutex<Queue>,
+    thread: Mutex<Option<std::thread::Thread>>,
+}
+
+impl Client {
+    fn queue(&self) -> MutexGuard<'_, Queue> {
+        self.queue.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn wake(&self) {
+        if let Some(t) = self
+            .thread
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+        {
+            t.unpark();
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Counters {
+    served: AtomicU64,
+    max_concurrent: AtomicU64,
+    refused: AtomicU64,
+    rejected: AtomicU64,
+    streamed: AtomicU64,
+    feed_dropped: AtomicU64,
+    sent: AtomicU64,
+    client_dropped: AtomicU64,
+}
+
+#[derive(Debug)]
+struct Shared {
+    cfg: LiveSection,
+    address: String,
+    ctx: RunContext,
+    session_id: String,
+    started: Instant,
+    stop: AtomicBool,
+    /// Law code of the last record streamed (255: none yet), for `serverInfo`.
+    law: AtomicU8,
+    clients: Mutex<Vec<Arc<Client>>>,
+    ended: Mutex<VecDeque<ClientStats>>,
+    threads: Mutex<Vec<JoinHandle<()>>>,
+    n: Counters,
+}
+
+impl Shared {
+    fn clients(&self) -> MutexGuard<'_, Vec<Arc<Client>>> {
+        self.clients.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn server_info(&self) -> Value {
+        let law = match self.law.load(Ordering::Relaxed) {
+            255 => "unknown",
+            code => channels::law_name(code),
+        };
+        json!({
+            "op": "serverInfo",
+            "name": format!("dualvd {} ({})", env!("CARGO_PKG_VERSION"), self.ctx.source),
+            "capabilities": [],
+            "metadata": {
+                "source": self.ctx.source,
+                "law": law,
+                "simulated": self.ctx.simulated.to_string(),
+                "rate_hz": self.cfg.rate_hz.to_string(),
+            },
+            "sessionId": self.session_id,
+        })
+    }
+
+    fn snapshot(&self) -> LiveStats {
+        let c = &self.n;
+        let mut clients: Vec<ClientStats> = self
+            .ended
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .cloned()
+            .collect();
+        let connected = self.clients();
+        for cl in connected.iter() {
+            let q = cl.queue();
+            clients.push(ClientStats {
+                address: cl.addr.to_string(),
+                connected_at_s: cl.connected_at_s,
+                disconnected_at_s: None,
+                connected: true,
+                end: None,
+                sent: q.sent,
+                dropped: q.dropped,
+            });
+        }
+        LiveStats {
+            address: self.address.clone(),
+            rate_hz: self.cfg.rate_hz,
+            max_clients: self.cfg.max_clients,
+            client_backlog: self.cfg.client_backlog,
+            clients_served: c.served.load(Ordering::Relaxed),
+            clients_connected: connected.len() as u64,
+            max_concurrent: c.max_concurrent.load(Ordering::Relaxed),
+            refused: c.refused.load(Ordering::Relaxed),
+            rejected: c.rejected.load(Ordering::Relaxed),
+            records_streamed: c.streamed.load(Ordering::Relaxed),
+            feed_dropped: c.feed_dropped.load(Ordering::Relaxed),
+            messages_sent: c.sent.load(Ordering::Relaxed),
+            client_dropped: c.client_dropped.load(Ordering::Relaxed),
+            clients,
+        }
+    }
+}
+
+/// Reads the statistics of a running (or finished) stream, from any thread.
+#[derive(Debug, Clone)]
+pub struct LiveStatsSource(Arc<Shared>);
+
+impl LiveStatsSource {
+    pub fn snapshot(&self) -> LiveStats {
+        self.0.snapshot()
+    }
+}
+
+/// A record and the ring's running drop count, to the broadcaster.
+type Fed = (TelemetryRecord, u64);
+
+/// The running server (listening, accepting, broadcasting). Turn it into the writer's
+/// [`RecordTap`] with [`LiveServer::feed`].
+#[derive(Debug)]
+pub struct LiveServer {
+    shared: Arc<Shared>,
+    local_addr: SocketAddr,
+    tx: Option<SyncSender<Fed>>,
+    accept: Option<JoinHandle<()>>,
+    broadcaster: Option<JoinHandle<()>>,
+}
+
+impl LiveServer {
+    /// Binds `cfg.address` and starts the accept and broadcaster threads.
+    pub fn start(cfg: &LiveSection, ctx: RunContext) -> Result<LiveServer, String> {
+        let listener = TcpListener::bind(&cfg.address).map_err(|e| {
+            format!(
+                "telemetry.live.address = \"{}\": cannot listen there: {e}",
+                cfg.address
+            )
+        })?;
+        let local_addr = listener
+            .local_addr()
+            .map_err(|e| format!("telemetry.live.address = \"{}\": {e}", cfg.address))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(|e| format!("telemetry.live.address = \"{}\": {e}", cfg.address))?;
+        let now = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .unwrap_or_default();
+        let shared = Arc::new(Shared {
+            cfg: cfg.clone(),
+            address: local_addr.to_string(),
+            ctx,
+            session_id: format!("{}-{}", now.as_millis(), std::process::id()),
+            started: Instant::now(),
+            stop: AtomicBool::new(false),
+            law: AtomicU8::new(255),
+            clients: Mutex::new(Vec::new()),
+            ended: Mutex::new(VecDeque::new()),
+            threads: Mutex::new(Vec::new()),
+            n: Counters::default(),
+        });
+        let (tx, rx) = sync_channel::<Fed>(FEED_CAPACITY);
+        let s = Arc::clone(&shared);
+        let broadcaster = spawn_helper("dualv-live-bcast", SMALL_STACK, move || {
+            broadcast_loop(&s, &rx);
+        })
+        .map_err(|e| e.to_string())?;
+        let s = Arc::clone(&shared);
+        let accept = match spawn_helper("dualv-live-accept", SMALL_STACK, move || {
+            accept_loop(&s, &listener);
+        }) {
+            Ok(a) => a,
+            Err(e) => {
+                drop(tx);
+                let _ = broadcaster.join();
+                return Err(e.to_string());
+            }
+        };
+        let server = LiveServer {
+            shared,
+            local_addr,
+            tx: Some(tx),
+            accept: Some(accept),
+            broadcaster: Some(broadcaster),
+        };
+        tracing::info!(
+            "live telemetry: {} (Foxglove or Lichtblick: Open connection → Foxglove WebSocket → {}); read-only, at most {} clients, {} messages/s per channel",
+            server.url(),
+            server.url(),
+            cfg.max_clients,
+            cfg.rate_hz
+        );
+        Ok(server)
+    }
+
+    /// The bound address (the port resolved when the configuration said 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// `ws://HOST:PORT` to connect to.
+    pub fn url(&self) -> String {
+        format!("ws://{}", self.local_addr)
+    }
+
+    pub fn stats(&self) -> LiveStatsSource {
+        LiveStatsSource(Arc::clone(&self.shared))
+    }
+
+    /// The writer thread's tap. Finishing it stops the server.
+    pub fn feed(self) -> LiveFeed {
+        LiveFeed {
+            decimator: Decimator::new(self.shared.cfg.rate_hz),
+            server: Some(self),
+        }
+    }
+
+    /// Stops the threads: the broadcaster drains what was fed, the clients get what is
+    /// queued (for a moment) and a close frame. Returns the problems (threads that did not
+    /// stop in time).
+    pub fn shutdown(&mut self) -> Vec<String> {
+        let deadline = Instant::now() + JOIN_TIMEOUT;
+        let mut problems = Vec::new();
+        // Disconnecting the channel ends the broadcaster once it has drained it.
+        drop(self.tx.take());
+        if let Some(b) = self.broadcaster.take() {
+            join_until(b, deadline, "broadcaster", &mut problems);
+        }
+        self.shared.stop.store(true, Ordering::Release);
+        for c in self.shared.clients().iter() {
+            c.wake();
+        }
+        if let Some(a) = self.accept.take() {
+            join_until(a, deadline, "accept", &mut problems);
+        }
+        let threads: Vec<JoinHandle<()>> = std::mem::take(
+            &mut *self
+                .shared
+                .threads
+                .lock()
+                .unwrap_or_else(|p| p.into_inner()),
+        );
+        for t in threads {
+            join_until(t, deadline, "client", &mut problems);
+        }
+        let s = self.shared.snapshot();
+        tracing::info!(
+            "live telemetry ended: {} clients served (at most {} at once, {} refused at max_clients, {} handshakes rejected), {} records streamed, {} messages sent, {} dropped for slow clients, {} records dropped by the feed",
+            s.clients_served,
+            s.max_concurrent,
+            s.refused,
+            s.rejected,
+            s.records_streamed,
+            s.messages_sent,
+            s.client_dropped,
+            s.feed_dropped
+        );
+        problems
+    }
+}
+
+impl Drop for LiveServer {
+    fn drop(&mut self) {
+        if self.tx.is_some() || self.accept.is_some() {
+            let _ = self.shutdown();
+        }
+    }
+}
+
+fn join_until(h: JoinHandle<()>, deadline: Instant, what: &str, problems: &mut Vec<String>) {
+    while !h.is_finished() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    if h.is_finished() {
+        if h.join().is_err() {
+            let m = format!("live telemetry: the {what} thread panicked");
+            tracing::error!("{m}");
+            problems.push(m);
+        }
+    } else {
+        let m = format!("live telemetry: the {what} thread did not stop in time: left behind");
+        tracing::error!("{m}");
+        problems.push(m);
+    }
+}
+
+/// The writer thread's side of the stream (a [`RecordTap`]).
+#[derive(Debug)]
+pub struct LiveFeed {
+    decimator: Decimator,
+    server: Option<LiveServer>,
+}
+
+impl LiveFeed {
+    pub fn stats(&self) -> Option<LiveStatsSource> {
+        self.server.as_ref().map(LiveServer::stats)
+    }
+}
+
+impl RecordTap for LiveFeed {
+    fn record(&mut self, record: &TelemetryRecord, telemetry_dropped: u64) {
+        let Some(server) = &self.server else {
+            return;
+        };
+        if !self.decimator.take(record) {
+            return;
+        }
+        let Some(tx) = &server.tx else {
+            return;
+        };
+        match tx.try_send((*record, telemetry_dropped)) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) => {
+                server.shared.n.feed_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(TrySendError::Disconnected(_)) => {}
+        }
+    }
+
+    fn finish(&mut self, _end: LogEnd) -> Vec<String> {
+        match self.server.take() {
+            Some(mut s) => s.shutdown(),
+            None => Vec::new(),
+        }
+    }
+}
+
+fn broadcast_loop(shared: &Shared, rx: &Receiver<Fed>) {
+    let mut payloads: [Option<Arc<[u8]>>; 5] = Default::default();
+    let mut buf = Vec::with_capacity(1024);
+    loop {
+        let (record, dropped) = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(f) => f,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => return,
+        };
+        shared.n.streamed.fetch_add(1, Ordering::Relaxed);
+        shared.law.store(record.law, Ordering::Relaxed);
+        let clients: Vec<Arc<Client>> = shared.clients().clone();
+        if clients.is_empty() {
+            continue;
+        }
+        let log_time_ns = shared.ctx.log_time_ns(&record);
+        for p in &mut payloads {
+            *p = None;
+        }
+        for c in &clients {
+            let mut pushed = false;
+            let mut q = c.queue();
+            for ch in Channel::ALL {
+                let Some(subscription) = q.subs[ch as usize] else {
+                    continue;
+                };
+                let payload = payloads[ch as usize]
+                    .get_or_insert_with(|| {
+                        channels::encode(ch, &record, &shared.ctx, dropped, &mut buf);
+                        Arc::from(buf.as_slice())
+                    })
+                    .clone();
+                if q.items.len() >= shared.cfg.client_backlog as usize {
+                    q.items.pop_front();
+                    q.dropped += 1;
+                    shared.n.client_dropped.fetch_add(1, Ordering::Relaxed);
+                }
+                q.items.push_back(Item {
+                    subscription,
+                    log_time_ns,
+                    payload,
+                });
+                pushed = true;
+            }
+            drop(q);
+            if pushed {
+                c.wake();
+            }
+        }
+    }
+}
+
+fn accept_loop(shared: &Arc<Shared>, listener: &TcpListener) {
+    let mut n = 0u64;
+    while !shared.stop.load(Ordering::Acquire) {
+        match listener.accept() {
+            Ok((stream, addr)) => {
+                n += 1;
+                handshake(shared, stream, addr, n);
+            }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            Err(e) => {
+                tracing::warn!("live telemetry: accept: {e}");
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    }
+}
+
+fn error_response(status: u16, reason: String) -> ErrorResponse {
+    let mut r = ErrorResponse::new(Some(reason));
+    *r.status_mut() = tungstenite::http::StatusCode::from_u16(status)
+        .unwrap_or(tungstenite::http::StatusCode::BAD_REQUEST);
+    r
+}
+
+fn ws_config() -> WebSocketConfig {
+    WebSocketConfig::default()
+        .read_buffer_size(16 * 1024)
+        .write_buffer_size(64 * 1024)
+        .max_write_buffer_size(8 << 20)
+        .max_message_size(Some(1 << 20))
+        .max_frame_size(Some(1 << 20))
+}
+
+fn handshake(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr, n: u64) {
+    let setup = stream
+        .set_nonblocking(false)
+        .and_then(|()| stream.set_read_timeout(Some(HANDSHAKE_TIMEOUT)))
+        .and_then(|()| stream.set_write_timeout(Some(HANDSHAKE_TIMEOUT)));
+    if let Err(e) = setup {
+        tracing::warn!("live telemetry: {addr}: {e}");
+        return;
+    }
+    let _ = stream.set_nodelay(true);
+    let max = shared.cfg.max_clients as usize;
+    let refused_full = std::cell::Cell::new(false);
+    let callback = |req: &Request, mut resp: Response| -> Result<Response, ErrorResponse> {
+        let offered = req
+            .headers()
+            .get_all("Sec-WebSocket-Protocol")
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(','))
+            .any(|p| p.trim() == SUBPROTOCOL);
+        if !offered {
+            return Err(error_response(
+                400,
+                format!(
+                    "dualvd's live stream speaks the WebSocket subprotocol {SUBPROTOCOL} only: ask for it (Sec-WebSocket-Protocol)\n"
+                ),
+            ));
+        }
+        if shared.clients().len() >= max {
+            refused_full.set(true);
+            return Err(error_response(
+                503,
+                format!(
+                    "dualvd's live stream already has its {max} clients (telemetry.live.max_clients): try again later\n"
+                ),
+            ));
+        }
+        resp.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            tungstenite::http::HeaderValue::from_static(SUBPROTOCOL),
+        );
+        Ok(resp)
+    };
+    let ws = match tungstenite::accept_hdr_with_config(stream, callback, Some(ws_config())) {
+        Ok(ws) => ws,
+        Err(e) => {
+            if refused_full.get() {
+                shared.n.refused.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!(
+                    "live telemetry: {addr} refused: {max} clients already connected (telemetry.live.max_clients)"
+                );
+            } else {
+                shared.n.rejected.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("live telemetry: {addr}: handshake failed: {e}");
+            }
+            return;
+        }
+    };
+    if let Err(e) = ws.get_ref().set_nonblocking(true) {
+        tracing::warn!("live telemetry: {addr}: {e}");
+        return;
+    }
+    let client = Arc::new(Client {
+        addr,
+        connected_at_s: shared.started.elapsed().as_secs_f64(),
+        queue: Mutex::new(Queue::default()),
+        thread: Mutex::new(None),
+    });
+    let concurrent = {
+        let mut cl = shared.clients();
+        cl.push(Arc::clone(&client));
+        cl.len() as u64
+    };
+    shared.n.served.fetch_add(1, Ordering::Relaxed);
+    shared
+        .n
+        .max_concurrent
+        .fetch_max(concurrent, Ordering::Relaxed);
+    tracing::info!("live telemetry: client {addr} connected ({concurrent} now)");
+    let s = Arc::clone(shared);
+    let c = Arc::clone(&client);
+    match spawn_helper(&format!("dualv-live-{n}"), SMALL_STACK, move || {
+        *c.thread.lock().unwrap_or_else(|p| p.into_inner()) = Some(std::thread::current());
+        let end = serve_client(&s, &c, ws);
+        client_ended(&s, &c, end);
+    }) {
+        Ok(h) => s_threads(shared).push(h),
+        Err(e) => {
+            tracing::error!("live telemetry: {e}");
+            client_ended(shared, &client, format!("not served: {e}"));
+        }
+    }
+}
+
+fn s_threads(shared: &Shared) -> MutexGuard<'_, Vec<JoinHandle<()>>> {
+    let mut t = shared.threads.lock().unwrap_or_else(|p| p.into_inner());
+    t.retain(|h| !h.is_finished());
+    t
+}
+
+fn client_ended(shared: &Shared, client: &Arc<Client>, end: String) {
+    shared.clients().retain(|c| !Arc::ptr_eq(c, client));
+    let q = client.queue();
+    let now = shared.started.elapsed().as_secs_f64();
+    tracing::info!(
+        "live telemetry: client {} disconnected ({end}) after {:.1} s: {} messages sent, {} dropped (slow client)",
+        client.addr,
+        now - client.connected_at_s,
+        q.sent,
+        q.dropped
+    );
+    let report = ClientStats {
+        address: client.addr.to_string(),
+        connected_at_s: client.connected_at_s,
+        disconnected_at_s: Some(now),
+        connected: false,
+        end: Some(end),
+        sent: q.sent,
+        dropped: q.dropped,
+    };
+    let mut ended = shared.ended.lock().unwrap_or_else(|p| p.into_inner());
+    if ended.len() >= KEPT_CLIENT_REPORTS {
+        ended.pop_front();
+    }
+    ended.push_back(report);
+}
+
+fn would_block(e: &WsError) -> bool {
+    matches!(e, WsError::Io(io) if io.kind() == io::ErrorKind::WouldBlock)
+}
+
+/// The client's connection, until it ends; returns how it ended.
+fn serve_client(shared: &Shared, client: &Client, mut ws: WebSocket<TcpStream>) -> String {
+    for m in [shared.server_info(), advertise_json()] {
+        if let Err(e) = ws.write(Message::text(m.to_string()))
+            && !would_block(&e)
+        {
+            return format!("lost: {e}");
+        }
+    }
+    let mut pending = true;
+    let mut frame = Vec::with_capacity(1024);
+    let mut batch: Vec<Item> = Vec::with_capacity(WRITE_BATCH);
+    let mut closing: Option<Instant> = None;
+    loop {
+        let mut busy = false;
+        // What the client says.
+        loop {
+            match ws.read() {
+                Ok(Message::Text(t)) => {
+                    busy = true;
+                    let replies = handle_text(client, t.as_str());
+                    if !pending {
+                        for r in replies {
+                            let _ = ws.write(Message::text(r.to_string()));
+                        }
+                    }
+                }
+                Ok(Message::Binary(_)) => {
+                    busy = true;
+                    if !pending {
+                        let m = status_json(
+                            1,
+                            &format!(
+                                "{READ_ONLY}: binary client messages (publish, service calls) are not supported"
+                            ),
+                        );
+                        let _ = ws.write(Message::text(m.to_string()));
+                    }
+                }
+                Ok(_) => busy = true,
+                Err(e) if would_block(&e) => break,
+                Err(WsError::ConnectionClosed | WsError::AlreadyClosed) => {
+                    return if closing.is_some() {
+                        "closed by dualvd".into()
+                    } else {
+                        "closed by the client".into()
+                    };
+                }
+                Err(e) => return format!("lost: {e}"),
+            }
+        }
+        // What it is sent: only when the socket took the previous batch.
+        if !pending && ws.can_write() {
+            {
+                let mut q = client.queue();
+                let n = q.items.len().min(WRITE_BATCH);
+                batch.extend(q.items.drain(..n));
+            }
+            let mut sent = 0u64;
+            let mut lost = 0u64;
+            for it in batch.drain(..) {
+                message_data_frame(it.subscription, it.log_time_ns, &it.payload, &mut frame);
+                match ws.write(Message::binary(frame.clone())) {
+                    Ok(()) => sent += 1,
+                    Err(e) if would_block(&e) => sent += 1,
+                    Err(WsError::WriteBufferFull(_)) => lost += 1,
+                    Err(WsError::ConnectionClosed | WsError::AlreadyClosed) => {
+                        return "closed by the client".into();
+                    }
+                    Err(e) => return format!("lost: {e}"),
+                }
+            }
+            if sent + lost > 0 {
+                busy = true;
+                let mut q = client.queue();
+                q.sent += sent;
+                q.dropped += lost;
+                drop(q);
+                shared.n.sent.fetch_add(sent, Ordering::Relaxed);
+                shared.n.client_dropped.fetch_add(lost, Ordering::Relaxed);
+            }
+        }
+        match ws.flush() {
+            Ok(()) => pending = false,
+            Err(e) if would_block(&e) => pending = true,
+            Err(WsError::ConnectionClosed | WsError::AlreadyClosed) => {
+                return if closing.is_some() {
+                    "closed by dualvd".into()
+                } else {
+                    "closed by the client".into()
+                };
+            }
+            Err(e) => return format!("lost: {e}"),
+        }
+        if shared.stop.load(Ordering::Acquire) {
+            let since = *closing.get_or_insert_with(Instant::now);
+            let drained = !pending && client.queue().items.is_empty();
+            if ws.can_write() && (drained || since.elapsed() > CLOSE_GRACE) {
+                let _ = ws.close(Some(CloseFrame {
+                    code: CloseCode::Away,
+                    reason: "dualvd: the stream ended".into(),
+                }));
+            }
+            if since.elapsed() > 2 * CLOSE_GRACE {
+                return "closed by dualvd (no close reply)".into();
+            }
+        }
+        if !busy {
+            std::thread::park_timeout(if pending || closing.is_some() {
+                Duration::from_millis(2)
+            } else {
+                Duration::from_millis(20)
+            });
+        }
+    }
+}
+
+/// A text message from the client: the replies (status messages) to send.
+fn handle_text(client: &Client, text: &str) -> Vec<Value> {
+    let msg: Value = match serde_json::from_str(text) {
+        Ok(v) => v,
+        Err(e) => return vec![status_json(2, &format!("invalid JSON message: {e}"))],
+    };
+    let op = msg.get("op").and_then(Value::as_str).unwrap_or("");
+    let mut replies = Vec::new();
+    match op {
+        "subscribe" => {
+            let subs = msg
+                .get("subscriptions")
+                .and_then(Value::as_array)
+                .cloned()
+                .unwrap_or_default();
+            let mut q = client.queue();
+            for s in subs {
+                let id = s
+                    .get("id")
+                    .and_then(Value::as_u64)
+                    .and_then(|v| u32::try_from(v).ok());
+                let ch = s.get("channelId").and_then(Value::as_u64);
+                let (Some(id), Some(ch)) = (id, ch) else {
+                    replies.push(status_json(2, &format!("invalid subscription: {s}")));
+                    continue;
+                };
+                let Some(index) = (1..=CHANNELS.len() as u64)
+                    .contains(&ch)
+                    .then(|| (ch - 1) as usize)
+                else {
+                    replies.push(status_json(1, &format!("subscribe: no channel {ch}")));
+                    continue;
+                };
+                if q.subs.contains(&Some(id)) {
+                    replies.push(status_json(
+                        1,
+                        &format!("subscribe: subscription id {id} is already in use: ignored"),
+                    ));
+                    continue;
+                }
+                if q.subs[index].is_some() {
+                    replies.push(status_json(
+                        1,
+                        &format!("subscribe: channel {ch} is already subscribed: ignored"),
+                    ));
+                    continue;
+                }
+                q.subs[index] = Some(id);
+            }
+        }
+        "unsubscribe" => {
+            let ids: Vec<u64> = msg
+                .get("subscriptionIds")
+                .and_then(Value::as_array)
+                .map(|a| a.iter().filter_map(Value::as_u64).collect())
+                .unwrap_or_default();
+            let mut q = client.queue();
+            for id in ids {
+                let Ok(id) = u32::try_from(id) else { continue };
+                for s in &mut q.subs {
+                    if *s == Some(id) {
+                        *s = None;
+                    }
+                }
+                // An id may be reused after unsubscribing: nothing queued under it stays.
+                q.items.retain(|it| it.subscription != id);
+            }
+        }
+        "" => replies.push(status_json(2, "invalid message: no `op`")),
+        other => replies.push(status_json(
+            1,
+            &format!("{READ_ONLY}: `{other}` is not supported"),
+        )),
+    }
+    replies
+}
+
+/// The run's [`RunContext`]: gain-set names from the configuration, `t_s = 0` now (or 0 for
+/// simulated time).
+pub fn run_context(
+    cfg: &dualv_config::Config,
+    source: &'static str,
+    simulated: bool,
+    wall_clock: bool,
+) -> RunContext {
+    RunContext {
+        source,
+        simulated,
+        gain_sets: cfg.gains.keys().cloned().collect(),
+        start_unix_ns: if wall_clock {
+            SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        } else {
+            0
+        },
+    }
+}
+
+/// Starts the stream when `[telemetry.live].enabled` (or `force`), and says on stdout
+/// where to connect. `None` when off.
+pub fn start_if_enabled(
+    cfg: &dualv_config::Config,
+    force: bool,
+    ctx: RunContext,
+) -> Result<Option<LiveServer>, String> {
+    let live = &cfg.telemetry.live;
+    if !(live.enabled || force) {
+        return Ok(None);
+    }
+    let server = LiveServer::start(live, ctx)?;
+    println!(
+        "live telemetry on {url}: in Foxglove or Lichtblick, Open connection → Foxglove WebSocket → {url}",
+        url = server.url()
+    );
+    Ok(Some(server))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::sequencer::RunState;
+    use std::net::TcpStream;
+    use tungstenite::client::IntoClientRequest;
+
+    fn cfg(max_clients: u32, backlog: u32) -> LiveSection {
+        LiveSection {
+            enabled: true,
+            address: "127.0.0.1:0".into(),
+            rate_hz: 200.0,
+            max_clients,
+            client_backlog: backlog,
+        }
+    }
+
+    fn ctx() -> RunContext {
+        RunContext {
+            source: "run",
+            simulated: true,
+            gain_sets: vec!["soft".into()],
+            start_unix_ns: 1_000_000_000,
+        }
+    }
+
+    fn rec(cycle: u64, t_s: f64) -> TelemetryRecord {
+        TelemetryRecord {
+            cycle,
+            t_s,
+            state: RunState::Running as u8,
+            ..TelemetryRecord::default()
+        }
+    }
+
+    type Ws = WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>>;
+
+    fn connect(addr: SocketAddr) -> Result<Ws, tungstenite::Error> {
+        let mut req = format!("ws://{addr}").into_client_request()?;
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            tungstenite::http::HeaderValue::from_static(SUBPROTOCOL),
+        );
+        let (ws, resp) = tungstenite::connect(req)?;
+        assert_eq!(
+            resp.headers()
+                .get("Sec-WebSocket-Protocol")
+                .and_then(|v| v.to_str().ok()),
+            Some(SUBPROTOCOL)
+        );
+        Ok(ws)
+    }
+
+    fn read_json(ws: &mut Ws) -> Value {
+        match ws.read().expect("read") {
+            Message::Text(t) => serde_json::from_str(t.as_str()).expect("json"),
+            other => panic!("expected text, got {other:?}"),
+        }
+    }
+
+    fn subscribe_all(ws: &mut Ws) {
+        let subs: Vec<Value> = (1..=5)
+            .map(|c| json!({"id": 100 + c, "channelId": c}))
+            .collect();
+        ws.send(Message::text(
+            json!({"op": "subscribe", "subscriptions": subs}).to_string(),
+        ))
+        .expect("subscribe");
+    }
+
+    fn wait_for(mut f: impl FnMut() -> bool) {
+        let t0 = Instant::now();
+        while !f() {
+            assert!(t0.elapsed() < Duration::from_secs(5), "timed out");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn message_data_frames_are_laid_out_as_the_spec_says() {
+        let mut out = vec![9, 9];
+        message_data_frame(0x0403_0201, 0x0c0b_0a09_0807_0605, b"{}", &mut out);
+        assert_eq!(out, [1, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, b'{', b'}']);
+        let adv = advertise_json();
+        let chans = adv["channels"].as_array().expect("channels");
+        assert_eq!(chans.len(), 5);
+        assert_eq!(chans[0]["id"], 1);
+        assert_eq!(chans[0]["topic"], "/dualv/state");
+        assert_eq!(chans[4]["encoding"], "json");
+        assert_eq!(chans[4]["schemaEncoding"], "jsonschema");
+    }
+
+    #[test]
+    fn decimation_keeps_the_first_record_the_rate_and_every_state_change() {
+        let mut d = Decimator::new(200.0);
+        let mut kept = Vec::new();
+        // 1 kHz records (10 kHz, telemetry_every 10) for 1 s.
+        for k in 0..1000u64 {
+            let mut r = rec(k * 10, k as f64 * 1e-3);
+            if k >= 503 {
+                r.state = RunState::Stopping as u8;
+            }
+            if k == 777 {
+                r.fault = 4;
+            }
+            if d.take(&r) {
+                kept.push(k);
+            }
+        }
+        assert_eq!(kept[0], 0);
+        assert!(kept.contains(&503), "a state change is kept");
+        assert!(
+            kept.contains(&777) && kept.contains(&778),
+            "a fault and its end"
+        );
+        let regular = kept.iter().filter(|k| *k % 5 == 0).count();
+        assert_eq!(regular, 200, "every 5th record: 200 Hz");
+        assert_eq!(kept.len(), 203);
+        // Time going back (a new experiment) restarts the schedule.
+        assert!(d.take(&rec(0, 0.0001)));
+    }
+
+    #[test]
+    fn a_client_that_never_reads_does_not_hold_up_the_others() {
+        let server = LiveServer::start(&cfg(4, 8), ctx()).expect("start");
+        let addr = server.local_addr();
+        let stats = server.stats();
+        let mut feed = server.feed();
+        let mut fast = connect(addr).expect("fast");
+        let mut slow = connect(addr).expect("slow");
+        for ws in [&mut fast, &mut slow] {
+            let info = read_json(ws);
+            assert_eq!(info["op"], "serverInfo");
+            assert_eq!(info["capabilities"], json!([]));
+            assert_eq!(info["metadata"]["source"], "run");
+            assert!(info["sessionId"].is_string());
+            assert_eq!(read_json(ws)["op"], "advertise");
+            subscribe_all(ws);
+        }
+        // Both connected and subscribed to the five channels.
+        wait_for(|| {
+            let cl = stats.0.clients();
+            cl.len() == 2
+                && cl
+                    .iter()
+                    .all(|c| c.queue().subs.iter().all(Option::is_some))
+        });
+        // The slow client never reads; the fast one gets everything, in order.
+        let mut got = 0;
+        if let tungstenite::stream::MaybeTlsStream::Plain(t) = fast.get_mut() {
+            t.set_read_timeout(Some(Duration::from_secs(5))).ok();
+        }
+        let total = 50u64;
+        let reader = std::thread::spawn(move || {
+            let mut frames = Vec::new();
+            while frames.len() < (total * 5) as usize {
+                match fast.read() {
+                    Ok(Message::Binary(b)) => frames.push(b.to_vec()),
+                    Ok(_) => {}
+                    Err(e) => panic!("fast client: {e} after {} frames", frames.len()),
+                }
+            }
+            frames
+        });
+        for k in 0..total {
+            feed.record(&rec(k, k as f64 * 0.01), 0);
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let frames = reader.join().expect("reader");
+        for f in &frames {
+            assert_eq!(f[0], OP_MESSAGE_DATA);
+            let sub = u32::from_le_bytes(f[1..5].try_into().expect("4"));
+            assert!((101..=105).contains(&sub));
+            let v: Value = serde_json::from_slice(&f[13..]).expect("payload");
+            assert!(v["t_s"].is_number());
+            got += 1;
+        }
+        assert_eq!(got, 250);
+        let problems = feed.finish(LogEnd::Complete);
+        assert!(problems.is_empty(), "{problems:?}");
+        let s = stats.snapshot();
+        assert_eq!(s.clients_served, 2);
+        assert_eq!(s.records_streamed, total);
+        assert_eq!(s.feed_dropped, 0);
+        assert!(s.clients.iter().all(|c| !c.connected));
+        drop(slow);
+    }
+
+    #[test]
+    fn drop_oldest_counts_per_client() {
+        let client = Client {
+            addr: "127.0.0.1:1".parse().expect("addr"),
+            connected_at_s: 0.0,
+            queue: Mutex::new(Queue::default()),
+            thread: Mutex::new(None),
+        };
+        client.queue().subs = [Some(1), None, None, None, Some(5)];
+        let shared = Shared {
+            cfg: cfg(4, 3),
+            address: String::new(),
+            ctx: ctx(),
+            session_id: String::new(),
+            started: Instant::now(),
+            stop: AtomicBool::new(false),
+            law: AtomicU8::new(255),
+            clients: Mutex::new(vec![Arc::new(client)]),
+            ended: Mutex::new(VecDeque::new()),
+            threads: Mutex::new(Vec::new()),
+            n: Counters::default(),
+        };
+        let (tx, rx) = sync_channel::<Fed>(16);
+        for k in 0..4u64 {
+            tx.send((rec(k, k as f64), 0)).expect("send");
+        }
+        drop(tx);
+        broadcast_loop(&shared, &rx);
+        let c = Arc::clone(&shared.clients()[0]);
+        let q = c.queue();
+        // 4 records x 2 channels = 8 messages into a queue of 3: the 5 oldest dropped.
+        assert_eq!(q.items.len(), 3);
+        assert_eq!(q.dropped, 5);
+        assert_eq!(shared.n.client_dropped.load(Ordering::Relaxed), 5);
+        // The newest kept: record 3's two messages, after record 2's last.
+        let times: Vec<u64> = q.items.iter().map(|i| i.log_time_ns).collect();
+        assert_eq!(times, [3_000_000_000, 4_000_000_000, 4_000_000_000]);
+        assert_eq!(q.items[2].subscription, 5);
+    }
+
+    #[test]
+    fn more_than_max_clients_are_refused_with_503_and_others_without_the_subprotocol() {
+        let server = LiveServer::start(&cfg(1, 16), ctx()).expect("start");
+        let addr = server.local_addr();
+        let stats = server.stats();
+        let mut feed = server.feed();
+        let mut first = connect(addr).expect("first");
+        assert_eq!(read_json(&mut first)["op"], "serverInfo");
+        match connect(addr) {
+            Err(tungstenite::Error::Http(resp)) => {
+                assert_eq!(resp.status().as_u16(), 503);
+                let body = String::from_utf8_lossy(resp.body().as_deref().unwrap_or_default())
+                    .into_owned();
+                assert!(body.contains("max_clients"), "{body}");
+            }
+            other => panic!("expected 503, got {:?}", other.map(|_| ())),
+        }
+        // No subprotocol: refused too.
+        match tungstenite::connect(format!("ws://{addr}")) {
+            Err(tungstenite::Error::Http(resp)) => assert_eq!(resp.status().as_u16(), 400),
+            other => panic!("expected 400, got {:?}", other.map(|_| ())),
+        }
+        // Read-only: a parameter request gets the warning.
+        first
+            .send(Message::text(r#"{"op":"setParameters","parameters":[]}"#))
+            .expect("send");
+        loop {
+            let m = read_json(&mut first);
+            if m["op"] == "status" {
+                assert_eq!(m["level"], 1);
+                assert!(m["message"].as_str().expect("msg").contains(READ_ONLY));
+                break;
+            }
+        }
+        let s = stats.snapshot();
+        assert_eq!(s.refused, 1);
+        assert_eq!(s.rejected, 1);
+        // Once the first is gone, a new client gets in.
+        drop(first);
+        wait_for(|| stats.snapshot().clients_connected == 0);
+        let mut again = connect(addr).expect("again");
+        assert_eq!(read_json(&mut again)["op"], "serverInfo");
+        assert!(feed.finish(LogEnd::Complete).is_empty());
+        // The close frame of the shutdown.
+        loop {
+            match again.read() {
+                Ok(Message::Close(Some(f))) => {
+                    assert_eq!(f.code, CloseCode::Away);
+                    break;
+                }
+                Ok(_) => {}
+                Err(e) => panic!("no close frame: {e}"),
+            }
+        }
+        assert_eq!(stats.snapshot().clients_served, 2);
+    }
+
+    #[test]
+    fn a_bind_error_names_the_key_and_the_address() {
+        let first = LiveServer::start(&cfg(1, 16), ctx()).expect("start");
+        let taken = LiveSection {
+            address: first.local_addr().to_string(),
+            ..cfg(1, 16)
+        };
+        let e = LiveServer::start(&taken, ctx()).expect_err("in use");
+        assert!(e.contains("telemetry.live.address"), "{e}");
+        assert!(e.contains(&first.local_addr().to_string()), "{e}");
+    }
+}
