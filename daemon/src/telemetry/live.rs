@@ -652,6 +652,7 @@ fn handshake(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr, n: u64) 
         return;
     }
     let _ = stream.set_nodelay(true);
+    bound_send_buffer(&stream);
     let max = shared.cfg.max_clients as usize;
     let refused_full = std::cell::Cell::new(false);
     let callback = |req: &Request, mut resp: Response| -> Result<Response, ErrorResponse> {
@@ -733,6 +734,30 @@ fn handshake(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr, n: u64) 
             tracing::error!("live telemetry: {e}");
             client_ended(shared, &client, format!("not served: {e}"));
         }
+    }
+}
+
+/// Kernel send buffer per client (Linux doubles it): without a bound, autotuning lets a
+/// client that stops reading park megabytes in the kernel, uncounted; with it, the backlog
+/// is in the client's queue, bounded by `client_backlog` and counted when dropped. 128 KiB
+/// is ~0.4 s of the full stream at 200 Hz.
+const SEND_BUFFER_BYTES: libc::c_int = 128 * 1024;
+
+fn bound_send_buffer(stream: &TcpStream) {
+    use std::os::fd::AsRawFd;
+    let size = SEND_BUFFER_BYTES;
+    // SAFETY: a valid socket descriptor and a c_int option of the right size.
+    let rc = unsafe {
+        libc::setsockopt(
+            stream.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&raw const size).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc != 0 {
+        tracing::debug!("live telemetry: SO_SNDBUF: {}", io::Error::last_os_error());
     }
 }
 
