@@ -125,6 +125,33 @@ impl RecordFormatter<TelemetryRecord> for CsvTelemetry {
     }
 }
 
+/// The CSV formatter plus the telemetry taps (the live stream), on the logger thread.
+/// The smallest hook until the writers' `Taps` wiring lands (branch mcap): the logger
+/// calls `tap` after each record and `finish_taps` at its end.
+#[derive(Debug)]
+pub struct TappedCsv {
+    pub taps: crate::telemetry::Taps,
+}
+
+impl RecordFormatter<TelemetryRecord> for TappedCsv {
+    fn header(&mut self, out: &mut dyn std::io::Write) -> std::io::Result<()> {
+        CsvTelemetry.header(out)
+    }
+    fn record(
+        &mut self,
+        record: &TelemetryRecord,
+        out: &mut dyn std::io::Write,
+    ) -> std::io::Result<()> {
+        CsvTelemetry.record(record, out)
+    }
+    fn tap(&mut self, record: &TelemetryRecord, ring_dropped: u64) {
+        self.taps.record(record, ring_dropped);
+    }
+    fn finish_taps(&mut self, end: rt::logger::LogEnd) -> Vec<String> {
+        self.taps.finish(end)
+    }
+}
+
 /// Run on the mock (loopback) drive. Returns the process exit status.
 pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Result<u8, String> {
     let rate_hz = cfg.control.rate_hz;
@@ -300,16 +327,32 @@ pub fn run_on_drive<D: Drive + 'static>(
     stop: Arc<StopRequests>,
     injector: Option<Arc<FaultInjector>>,
 ) -> Result<u8, String> {
+    let simulated = drive.steps_simulated_time();
     let prepared = prepare(cfg, opts, drive)?;
+    let live = crate::telemetry::live::start_if_enabled(
+        cfg,
+        false,
+        crate::telemetry::live::run_context(cfg, "run", simulated, true),
+    )?;
+    let live_stats = live.as_ref().map(crate::telemetry::LiveServer::stats);
+    let mut taps = crate::telemetry::Taps::new();
+    if let Some(l) = live {
+        taps.push(Box::new(l.feed()));
+    }
     let mut logger = LoggerConfig::new(opts.out_dir.join("telemetry.csv"));
     logger.on_error = match cfg.realtime.on_telemetry_error {
         dualv_config::TelemetryErrorPolicy::Stop => rt::TelemetryErrorPolicy::Stop,
         dualv_config::TelemetryErrorPolicy::Continue => rt::TelemetryErrorPolicy::Continue,
     };
-    let telemetry = Telemetry::to_file(logger, CsvTelemetry);
+    let telemetry = Telemetry::to_file(logger, TappedCsv { taps });
     let _lock = prepared.lock;
-    let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
+    let mut run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
         .map_err(|e| e.to_string())?;
+    if let Some(src) = live_stats {
+        run.add_stats_hook(Box::new(move |s| {
+            s.live = serde_json::to_value(src.snapshot()).ok();
+        }));
+    }
     if let Some((fault, at)) = opts.inject {
         spawn_injection(
             fault,

@@ -48,6 +48,13 @@ pub trait RecordFormatter<R>: Send {
     }
     /// One record (e.g. one CSV line, newline included).
     fn record(&mut self, record: &R, out: &mut dyn Write) -> io::Result<()>;
+    /// After [`record`](Self::record), with the ring's running drop count, whether or not
+    /// the file took the record: the telemetry taps (the live stream). Default: nothing.
+    fn tap(&mut self, _record: &R, _ring_dropped: u64) {}
+    /// The logger is finishing the file as `end` says; the taps' problems. Default: none.
+    fn finish_taps(&mut self, _end: LogEnd) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// A closure as a [`RecordFormatter`] (no header).
@@ -146,12 +153,14 @@ pub struct LoggerReport {
     pub error: Option<String>,
     /// The thread did not finish within [`LoggerConfig::finish_timeout`].
     pub timed_out: bool,
+    /// Problems of the telemetry taps ([`RecordFormatter::finish_taps`]).
+    pub tap_problems: Vec<String>,
 }
 
 impl LoggerReport {
     /// One line per problem, for the run's report.
     pub fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
+        let mut p = self.tap_problems.clone();
         if self.timed_out {
             p.push(format!(
                 "the telemetry logger did not finish writing {} in time (disk hung?)",
@@ -210,6 +219,7 @@ impl LoggerHandle {
             dropped: 0,
             error: None,
             timed_out: true,
+            tap_problems: Vec::new(),
         };
         if !self.join.is_finished() {
             tracing::error!(
@@ -337,6 +347,7 @@ where
                 n += 1;
                 line.clear();
                 let formatted = fmt.record(&r, &mut line);
+                fmt.tap(&r, rx.dropped());
                 if error.is_some() {
                     discarded += 1;
                     continue;
@@ -381,6 +392,7 @@ where
             dropped: rx.dropped(),
             error: None,
             timed_out: false,
+            tap_problems: fmt.finish_taps(end),
         };
         if end == LogEnd::Abandon {
             drop(w);

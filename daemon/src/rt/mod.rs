@@ -366,6 +366,19 @@ pub struct PeriodicRun<W: CycleWork> {
     counters: Option<TelemetryCounters>,
     cfg: RtConfig,
     memory_locked: bool,
+    stats_hooks: StatsHooks,
+}
+
+/// Adds to the statistics once the helpers have stopped (e.g. the live stream's totals).
+pub type StatsHook = Box<dyn FnOnce(&mut RtStats) + Send>;
+
+#[derive(Default)]
+struct StatsHooks(Vec<StatsHook>);
+
+impl std::fmt::Debug for StatsHooks {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "StatsHooks({})", self.0.len())
+    }
 }
 
 /// The ring's shared drop counters.
@@ -393,6 +406,12 @@ impl<W: CycleWork> PeriodicRun<W> {
     /// Telemetry records dropped so far.
     pub fn telemetry_dropped(&self) -> u64 {
         TelemetryCounters::read(self.counters.as_ref()).0
+    }
+
+    /// `hook` completes the statistics before `rt-stats.json` is written (after the logger,
+    /// and so its taps, have finished).
+    pub fn add_stats_hook(&mut self, hook: StatsHook) {
+        self.stats_hooks.0.push(hook);
     }
 
     /// Whether the control thread has ended.
@@ -510,6 +529,9 @@ impl<W: CycleWork> PeriodicRun<W> {
         }
         stats.start_error.clone_from(&start_error);
         stats.problems.clone_from(&problems);
+        for hook in self.stats_hooks.0 {
+            hook(&mut stats);
+        }
         let stats_path = match &self.cfg.out_dir {
             Some(dir) => match stats.write_with_fallback(dir) {
                 Ok(p) => Some(p),
@@ -635,6 +657,7 @@ where
         counters,
         cfg: cfg.clone(),
         memory_locked,
+        stats_hooks: StatsHooks::default(),
     })
 }
 

@@ -67,6 +67,9 @@ pub struct RtStats {
     pub start_error: Option<String>,
     /// Everything else that went wrong (telemetry I/O, helper threads), as logged.
     pub problems: Vec<String>,
+    /// The live telemetry stream's statistics (`telemetry::LiveStats`), when it ran.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<serde_json::Value>,
 }
 
 /// Inputs of [`RtStats::new`] that are not histograms.
@@ -114,6 +117,7 @@ impl RtStats {
             telemetry_file: None,
             start_error: None,
             problems: Vec::new(),
+            live: None,
         }
     }
 
