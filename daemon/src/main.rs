@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use dualv_config::Config;
 use dualv_controller::LawKind;
-use dualvd::offline::{SimulationOptions, run_simulation};
+use dualvd::offline::SimulationOptions;
 use dualvd::setup::Scenario;
 
 /// Real-time control of the Dual-V redundantly actuated parallel manipulator
@@ -87,6 +87,14 @@ enum Command {
         /// One telemetry row every N control samples (default: 10).
         #[arg(long, default_value_t = 10)]
         telemetry_every: u32,
+        /// Stream the run live (Foxglove WebSocket on telemetry.live.address, whether or
+        /// not [telemetry.live] is enabled).
+        #[arg(long)]
+        live: bool,
+        /// With --live: keep the simulated time to the wall clock, so it can be watched
+        /// (without it the simulation runs as fast as it can; a slow client drops).
+        #[arg(long, requires = "live")]
+        paced: bool,
         #[arg(long)]
         out: PathBuf,
     },
@@ -382,8 +390,19 @@ fn main() -> ExitCode {
             duration,
             config,
             telemetry_every,
+            live,
+            paced,
             out,
-        } => simulate(law, scenario, gains, duration, config, telemetry_every, out),
+        } => simulate(
+            law,
+            scenario,
+            gains,
+            duration,
+            config,
+            telemetry_every,
+            (live, paced),
+            out,
+        ),
         Command::Compare {
             duration,
             config,
@@ -408,6 +427,7 @@ fn main() -> ExitCode {
     }
 }
 
+#[allow(clippy::too_many_arguments)] // the command line's options, one by one
 fn simulate(
     law: Law,
     scenario: Scenario,
@@ -415,6 +435,7 @@ fn simulate(
     duration: Option<f64>,
     config: Option<PathBuf>,
     telemetry_every: u32,
+    (live, paced): (bool, bool),
     out: PathBuf,
 ) -> Result<(), String> {
     let cfg = load_config(config.as_ref())?;
@@ -446,7 +467,17 @@ fn simulate(
         opts.duration_s,
         cfg.control.rate_hz
     );
-    let result = run_simulation(&cfg, &opts)?;
+    let mut taps = dualvd::telemetry::Taps::new();
+    if live {
+        if let Some(server) = dualvd::telemetry::live::start_if_enabled(
+            &cfg,
+            true,
+            dualvd::telemetry::live::run_context(&cfg, "simulate", true, false),
+        )? {
+            taps.push(Box::new(server.feed()));
+        }
+    }
+    let result = dualvd::offline::simulate::run_simulation_with(&cfg, &opts, &mut taps, paced)?;
     let m = &result.metrics;
     println!(
         "{} {} {}: RMS_exy {:.4} mm, RMS_eθ {:.4} deg, E {:.4e} N·m (summed at {} Hz), mean |τ| {:.3} N·m, m̂ {:.3} kg, Î {:.5} kg·m², {:.0}× real time",

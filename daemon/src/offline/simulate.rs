@@ -15,7 +15,9 @@ use serde::Serialize;
 
 use super::files::{AtomicFile, prepare_output_dir, write_atomic};
 use crate::control::{ControlStep, TelemetryRecord};
+use crate::rt::logger::LogEnd;
 use crate::setup::{self, Scenario};
+use crate::telemetry::Taps;
 
 /// What to simulate.
 #[derive(Debug, Clone)]
@@ -74,6 +76,36 @@ pub struct SimulationResult {
 
 /// Run one simulation. Errors are messages for the user; nothing half-written is left.
 pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<SimulationResult, String> {
+    run_simulation_with(cfg, opts, &mut Taps::new(), false)
+}
+
+/// [`run_simulation`], handing every logged record to `taps` too (the live stream of
+/// `simulate --live`), and, when `paced`, sleeping so that the simulated time keeps to
+/// the wall clock (someone is watching). The taps are finished before returning.
+pub fn run_simulation_with(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    taps: &mut Taps,
+    paced: bool,
+) -> Result<SimulationResult, String> {
+    let result = simulate_into(cfg, opts, taps, paced);
+    let end = if result.is_ok() {
+        LogEnd::Complete
+    } else {
+        LogEnd::Incomplete
+    };
+    for p in taps.finish(end) {
+        tracing::warn!("{p}");
+    }
+    result
+}
+
+fn simulate_into(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    taps: &mut Taps,
+    paced: bool,
+) -> Result<SimulationResult, String> {
     if !(opts.duration_s > 0.0 && opts.duration_s.is_finite()) {
         return Err(format!(
             "--duration must be a positive number of seconds, got {}",
@@ -162,6 +194,15 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         }
         if k % u64::from(opts.telemetry_every) == 0 {
             let record = make_record(k, t_s, &out, &reference, codes);
+            if !taps.is_empty() {
+                if paced {
+                    let ahead = t_s - started.elapsed().as_secs_f64();
+                    if ahead > 0.0 {
+                        std::thread::sleep(std::time::Duration::from_secs_f64(ahead));
+                    }
+                }
+                taps.record(&record, 0);
+            }
             if let Some(f) = telemetry.as_mut() {
                 record
                     .write_csv(f.writer(), false)
