@@ -24,8 +24,10 @@ use super::status::{ExperimentEnd, ServiceRecord};
 use crate::control::TelemetryRecord;
 use crate::offline::files::{AtomicFile, write_atomic};
 use crate::rt::histogram::LatencyHistogram;
+use crate::rt::logger::LogEnd;
 use crate::rt::thread::{SMALL_STACK, spawn_helper};
 use crate::rt::{RtError, TelemetryConsumer};
+use crate::telemetry::Taps;
 
 /// What the recorder needs to know about an experiment (registered before it starts).
 #[derive(Debug, Clone)]
@@ -279,8 +281,20 @@ impl RecorderHandle {
 pub fn spawn_recorder(
     state_dir: &Path,
     registry: Registry,
+    rx: TelemetryConsumer<ServiceRecord>,
+    limits: RollingLimits,
+) -> Result<RecorderHandle, RtError> {
+    spawn_recorder_tapped(state_dir, registry, rx, limits, Taps::new())
+}
+
+/// [`spawn_recorder`] that also hands every CSV record (experiments and idle) to `taps`
+/// (the live stream), finished when the recorder stops.
+pub fn spawn_recorder_tapped(
+    state_dir: &Path,
+    registry: Registry,
     mut rx: TelemetryConsumer<ServiceRecord>,
     limits: RollingLimits,
+    mut taps: Taps,
 ) -> Result<RecorderHandle, RtError> {
     let dir = state_dir.join("telemetry");
     fs::create_dir_all(&dir).map_err(|source| RtError::Io {
@@ -309,6 +323,12 @@ pub fn spawn_recorder(
             while let Some(r) = rx.pop() {
                 n += 1;
                 rec.handle(&r, rx.dropped());
+                if let ServiceRecord::Cycle {
+                    record, csv: true, ..
+                } = &r
+                {
+                    taps.record(record, rx.dropped());
+                }
             }
             if last_flush.elapsed() > Duration::from_secs(1) {
                 rec.rolling.flush();
@@ -323,6 +343,7 @@ pub fn spawn_recorder(
         }
         rec.finish_interrupted();
         rec.rolling.flush();
+        rec.report.errors.extend(taps.finish(LogEnd::Complete));
         rec.report
     })?;
     Ok(RecorderHandle { stop, join })

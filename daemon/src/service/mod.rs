@@ -139,6 +139,7 @@ pub fn prepare<D: Drive + 'static>(
             seq: 0,
             next_experiment: 0,
         }),
+        live: std::sync::OnceLock::new(),
     });
     // A brake then a torque ramp, with a wide margin (a safety net: the work ends the
     // loop itself; on a timeout `on_exit` cuts the torque anyway). No telemetry ring: the
@@ -208,9 +209,26 @@ pub fn serve_prepared<D: Drive + 'static>(
         registry,
         lock: _lock,
     } = prepared;
-    let recorder =
-        experiments::spawn_recorder(&opts.state_dir, registry, recorder_rx, opts.rolling)
-            .map_err(|e| e.to_string())?;
+    // The live stream, fed by the recorder thread with every logged record, idle included.
+    let cfg = &side.validator.cfg;
+    let live = crate::telemetry::live::start_if_enabled(
+        cfg,
+        false,
+        crate::telemetry::live::run_context(cfg, "serve", side.scenario != "robot", true),
+    )?;
+    let mut taps = crate::telemetry::Taps::new();
+    if let Some(l) = live {
+        let _ = side.live.set(l.stats());
+        taps.push(Box::new(l.feed()));
+    }
+    let recorder = experiments::spawn_recorder_tapped(
+        &opts.state_dir,
+        registry,
+        recorder_rx,
+        opts.rolling,
+        taps,
+    )
+    .map_err(|e| e.to_string())?;
     let listener = match socket::bind(&opts.socket) {
         Ok(l) => l,
         Err(e) => {

@@ -65,6 +65,8 @@ pub struct CommandSide {
     pub registry: Registry,
     pub status: Mutex<Reader<Snapshot>>,
     pub queue: Mutex<Queue>,
+    /// The live telemetry stream's statistics, when it runs.
+    pub live: std::sync::OnceLock<crate::telemetry::LiveStatsSource>,
 }
 
 /// The producer end of the command queue, and its counters (one lock, command side only).
@@ -161,6 +163,7 @@ impl CommandSide {
             "plant": self.plant,
             "shutting_down": s.shutting_down,
             "drive": {"enable_periods": s.enable_periods, "resetting": s.resetting},
+            "live": self.live.get().and_then(|l| serde_json::to_value(l.snapshot()).ok()),
         })
     }
 

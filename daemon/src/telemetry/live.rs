@@ -772,7 +772,7 @@ fn client_ended(shared: &Shared, client: &Arc<Client>, end: String) {
     let q = client.queue();
     let now = shared.started.elapsed().as_secs_f64();
     tracing::info!(
-        "live telemetry: client {} disconnected ({end}) after {:.1} s: {} messages sent, {} dropped (slow client)",
+        "live telemetry: client {} disconnected ({end}) after {:.1} s: {} messages sent, {} dropped from its full queue",
         client.addr,
         now - client.connected_at_s,
         q.sent,
