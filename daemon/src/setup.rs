@@ -150,6 +150,12 @@ pub fn check_duration_s(duration_s: f64, rate_hz: f64) -> Result<f64, String> {
     }
 }
 
+/// The index of gain set `name` in the configuration's sorted `[gains.*]` names (the
+/// telemetry `gain_set` code; 0 when absent, which validation has refused already).
+pub fn gain_set_index(cfg: &Config, name: &str) -> u8 {
+    cfg.gains.keys().position(|k| k == name).unwrap_or(0) as u8
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -163,10 +169,4 @@ mod tests {
             assert!(e.contains("allowed 0.001 s"), "{e}");
         }
     }
-}
-
-/// The index of gain set `name` in the configuration's sorted `[gains.*]` names (the
-/// telemetry `gain_set` code; 0 when absent, which validation has refused already).
-pub fn gain_set_index(cfg: &Config, name: &str) -> u8 {
-    cfg.gains.keys().position(|k| k == name).unwrap_or(0) as u8
 }
