@@ -468,14 +468,14 @@ fn simulate(
         cfg.control.rate_hz
     );
     let mut taps = dualvd::telemetry::Taps::new();
-    if live {
-        if let Some(server) = dualvd::telemetry::live::start_if_enabled(
+    if live
+        && let Some(server) = dualvd::telemetry::live::start_if_enabled(
             &cfg,
             true,
             dualvd::telemetry::live::run_context(&cfg, "simulate", true, false),
-        )? {
-            taps.push(Box::new(server.feed()));
-        }
+        )?
+    {
+        taps.push(Box::new(server.feed()));
     }
     let result = dualvd::offline::simulate::run_simulation_with(&cfg, &opts, &mut taps, paced)?;
     let m = &result.metrics;

@@ -571,9 +571,7 @@ fn broadcast_loop(shared: &Shared, rx: &Receiver<Fed>) {
             continue;
         }
         let log_time_ns = shared.ctx.log_time_ns(&record);
-        for p in &mut payloads {
-            *p = None;
-        }
+        payloads.fill(None);
         for c in &clients {
             let mut pushed = false;
             let mut q = c.queue();
