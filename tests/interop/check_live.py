@@ -5,7 +5,7 @@
                   [--work DIR] [--no-rt]
 
 A copy of the configuration enables [telemetry.live] on a free loopback port with
-max_clients = 3 and a small client_backlog. During `dualvd run --drive mock`:
+max_clients = 3 and the default client_backlog (1024). During `dualvd run --drive mock`:
   1. client A (foxglove_ws_client.py, normal) subscribes to everything and records;
   2. client B subscribes and never reads (small receive window);
   3. client C reads for a second, then resets its TCP connection;
@@ -110,7 +110,7 @@ def main():
     url = f"ws://127.0.0.1:{port}"
     cfg_path = os.path.join(work, "live.toml")
     with open(cfg_path, "w", encoding="utf-8") as f:
-        f.write(live_config(a.config, port, 3, 64, a.rate_hz))
+        f.write(live_config(a.config, port, 3, 1024, a.rate_hz))
     out = os.path.join(work, "run")
     cmd = [a.bin, "run", "--drive", "mock", "--config", cfg_path,
            "--duration", str(a.duration), "--out", out]
