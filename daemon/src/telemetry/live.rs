@@ -1317,6 +1317,53 @@ mod tests {
     }
 
     #[test]
+    fn subscriptions_are_checked_and_unsubscribing_purges_the_queue() {
+        let client = Client {
+            addr: "127.0.0.1:1".parse().expect("addr"),
+            connected_at_s: 0.0,
+            queue: Mutex::new(Queue::default()),
+            thread: Mutex::new(None),
+        };
+        let r = handle_text(
+            &client,
+            r#"{"op":"subscribe","subscriptions":[{"id":7,"channelId":1},{"id":7,"channelId":2},{"id":8,"channelId":1},{"id":9,"channelId":6}]}"#,
+        );
+        // Reused id, channel already subscribed, no such channel: three warnings.
+        assert_eq!(r.len(), 3, "{r:?}");
+        assert!(r.iter().all(|m| m["op"] == "status" && m["level"] == 1));
+        assert_eq!(client.queue().subs, [Some(7), None, None, None, None]);
+        client.queue().items.push_back(Item {
+            subscription: 7,
+            log_time_ns: 1,
+            payload: Arc::from(&b"{}"[..]),
+        });
+        assert!(handle_text(&client, r#"{"op":"unsubscribe","subscriptionIds":[7]}"#).is_empty());
+        assert_eq!(client.queue().subs, [None; 5]);
+        assert!(
+            client.queue().items.is_empty(),
+            "nothing queued under a freed id"
+        );
+        for op in [
+            "advertise",
+            "publish",
+            "getParameters",
+            "subscribeConnectionGraph",
+            "fetchAsset",
+        ] {
+            let r = handle_text(&client, &format!(r#"{{"op":"{op}"}}"#));
+            assert_eq!(r.len(), 1);
+            assert_eq!(r[0]["level"], 1);
+            assert!(
+                r[0]["message"]
+                    .as_str()
+                    .expect("msg")
+                    .starts_with(READ_ONLY)
+            );
+        }
+        assert_eq!(handle_text(&client, "not json")[0]["level"], 2);
+    }
+
+    #[test]
     fn a_bind_error_names_the_key_and_the_address() {
         let first = LiveServer::start(&cfg(1, 16), ctx()).expect("start");
         let taken = LiveSection {
