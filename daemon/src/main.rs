@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use dualv_config::Config;
 use dualv_controller::LawKind;
-use dualvd::offline::{SimulationOptions, run_simulation};
+use dualvd::offline::SimulationOptions;
 use dualvd::setup::Scenario;
 
 /// Real-time control of the Dual-V redundantly actuated parallel manipulator
@@ -90,6 +90,14 @@ enum Command {
         /// Also write OUT/telemetry.mcap (the same rows as telemetry.csv, docs/telemetry-mcap.md).
         #[arg(long)]
         mcap: bool,
+        /// Stream the run live (Foxglove WebSocket on telemetry.live.address, whether or
+        /// not [telemetry.live] is enabled).
+        #[arg(long)]
+        live: bool,
+        /// With --live: keep the simulated time to the wall clock, so it can be watched
+        /// (without it the simulation runs as fast as it can; a slow client drops).
+        #[arg(long, requires = "live")]
+        paced: bool,
         #[arg(long)]
         out: PathBuf,
     },
@@ -442,6 +450,8 @@ fn simulate(command: Command) -> Result<(), String> {
         config,
         telemetry_every,
         mcap,
+        live,
+        paced,
         out,
     } = command
     else {
@@ -477,7 +487,17 @@ fn simulate(command: Command) -> Result<(), String> {
         opts.duration_s,
         cfg.control.rate_hz
     );
-    let result = run_simulation(&cfg, &opts)?;
+    let mut taps = dualvd::telemetry::Taps::new();
+    if live
+        && let Some(server) = dualvd::telemetry::live::start_if_enabled(
+            &cfg,
+            true,
+            dualvd::telemetry::live::run_context(&cfg, "simulate", true, false),
+        )?
+    {
+        taps.push(Box::new(server.feed()));
+    }
+    let result = dualvd::offline::simulate::run_simulation_with(&cfg, &opts, &mut taps, paced)?;
     let m = &result.metrics;
     println!(
         "{} {} {}: RMS_exy {:.4} mm, RMS_eθ {:.4} deg, E {:.4e} N·m (summed at {} Hz), mean |τ| {:.3} N·m, m̂ {:.3} kg, Î {:.5} kg·m², {:.0}× real time",

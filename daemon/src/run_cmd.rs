@@ -18,7 +18,7 @@ use crate::rt::{
     StopTimeout, Telemetry,
 };
 use crate::setup::{self, Scenario};
-use crate::telemetry::{McapRecording, RunContext, Tapped, Taps, mcap_file};
+use crate::telemetry::{McapRecording, RunContext, Tapped, mcap_file};
 
 /// Exit status of a command refused before anything moved (bad configuration or
 /// command line, drives that cannot be enabled, real-time set-up refused).
@@ -306,15 +306,24 @@ pub fn run_on_drive<D: Drive + 'static>(
     stop: Arc<StopRequests>,
     injector: Option<Arc<FaultInjector>>,
 ) -> Result<u8, String> {
+    let simulated = drive.steps_simulated_time();
     let prepared = prepare(cfg, opts, drive)?;
+    let live = crate::telemetry::live::start_if_enabled(
+        cfg,
+        false,
+        crate::telemetry::live::run_context(cfg, "run", simulated, true),
+    )?;
+    let live_stats = live.as_ref().map(crate::telemetry::LiveServer::stats);
+    let mut taps = crate::telemetry::Taps::new();
+    if let Some(l) = live {
+        taps.push(Box::new(l.feed()));
+    }
     let mut logger = LoggerConfig::new(opts.out_dir.join("telemetry.csv"));
     logger.on_error = match cfg.realtime.on_telemetry_error {
         dualv_config::TelemetryErrorPolicy::Stop => rt::TelemetryErrorPolicy::Stop,
         dualv_config::TelemetryErrorPolicy::Continue => rt::TelemetryErrorPolicy::Continue,
     };
-    // Every record of telemetry.csv also goes to telemetry.mcap (and to the other taps).
-    let simulated = prepared.work.drive.steps_simulated_time();
-    let mut taps = Taps::new();
+    // Every record of telemetry.csv also goes to telemetry.mcap (and to the live stream).
     let ctx = RunContext {
         source: "run",
         simulated,
@@ -336,8 +345,13 @@ pub fn run_on_drive<D: Drive + 'static>(
         .map(|m| taps.push(Box::new(m)))?;
     let telemetry = Telemetry::to_file(logger, Tapped::new(CsvTelemetry, taps));
     let _lock = prepared.lock;
-    let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
+    let mut run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, stop)
         .map_err(|e| e.to_string())?;
+    if let Some(src) = live_stats {
+        run.add_stats_hook(Box::new(move |s| {
+            s.live = serde_json::to_value(src.snapshot()).ok();
+        }));
+    }
     if let Some((fault, at)) = opts.inject {
         spawn_injection(
             fault,

@@ -79,6 +79,36 @@ pub struct SimulationResult {
 
 /// Run one simulation. Errors are messages for the user; nothing half-written is left.
 pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<SimulationResult, String> {
+    run_simulation_with(cfg, opts, &mut Taps::new(), false)
+}
+
+/// [`run_simulation`], handing every logged record to `taps` too (the live stream of
+/// `simulate --live`), and, when `paced`, sleeping so that the simulated time keeps to
+/// the wall clock (someone is watching). The taps are finished before returning.
+pub fn run_simulation_with(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    taps: &mut Taps,
+    paced: bool,
+) -> Result<SimulationResult, String> {
+    let result = simulate_into(cfg, opts, taps, paced);
+    let end = if result.is_ok() {
+        LogEnd::Complete
+    } else {
+        LogEnd::Incomplete
+    };
+    for p in taps.finish(end) {
+        tracing::warn!("{p}");
+    }
+    result
+}
+
+fn simulate_into(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    taps: &mut Taps,
+    paced: bool,
+) -> Result<SimulationResult, String> {
     if !(opts.duration_s > 0.0 && opts.duration_s.is_finite()) {
         return Err(format!(
             "--duration must be a positive number of seconds, got {}",
@@ -128,7 +158,9 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         }
         None => None,
     };
-    let mut taps = Taps::new();
+    // The files' taps (telemetry.mcap), finished with the CSV; `taps` (the live stream)
+    // belong to the caller.
+    let mut recording = Taps::new();
     if let (Some(dir), true) = (&opts.out_dir, opts.mcap) {
         let ctx = RunContext {
             source: "simulate",
@@ -147,7 +179,7 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         metadata.insert("scenario".into(), opts.scenario.name().to_owned());
         metadata.insert("duration_s".into(), opts.duration_s.to_string());
         let m = McapRecording::create(&dir.join("telemetry.mcap"), ctx, metadata)?.remove_on_drop();
-        taps.push(Box::new(m));
+        recording.push(Box::new(m));
     }
     let progress = opts.progress.then(|| {
         crate::progress::bar(
@@ -188,12 +220,21 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
         }
         if k % u64::from(opts.telemetry_every) == 0 {
             let record = make_record(k, t_s, &out, &reference, codes);
+            if !taps.is_empty() {
+                if paced {
+                    let ahead = t_s - started.elapsed().as_secs_f64();
+                    if ahead > 0.0 {
+                        std::thread::sleep(std::time::Duration::from_secs_f64(ahead));
+                    }
+                }
+                taps.record(&record, 0);
+            }
             if let Some(f) = telemetry.as_mut() {
                 record
                     .write_csv(f.writer(), false)
                     .map_err(|e| e.to_string())?;
             }
-            taps.record(&record, 0);
+            recording.record(&record, 0);
             if opts.keep_records {
                 records.push(record);
             }
@@ -238,7 +279,7 @@ pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<Simulati
     if let (Some(dir), Some(f)) = (&opts.out_dir, telemetry) {
         f.commit()
             .map_err(|e| format!("cannot finish {}: {e}", dir.join("telemetry.csv").display()))?;
-        let problems = taps.finish(LogEnd::Complete);
+        let problems = recording.finish(LogEnd::Complete);
         if !problems.is_empty() {
             return Err(problems.join("; "));
         }

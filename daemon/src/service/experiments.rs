@@ -286,8 +286,20 @@ impl RecorderHandle {
 pub fn spawn_recorder(
     state_dir: &Path,
     registry: Registry,
+    rx: TelemetryConsumer<ServiceRecord>,
+    limits: RollingLimits,
+) -> Result<RecorderHandle, RtError> {
+    spawn_recorder_tapped(state_dir, registry, rx, limits, Taps::new())
+}
+
+/// [`spawn_recorder`] that also hands every CSV record (experiments and idle) to `taps`
+/// (the live stream), finished when the recorder stops.
+pub fn spawn_recorder_tapped(
+    state_dir: &Path,
+    registry: Registry,
     mut rx: TelemetryConsumer<ServiceRecord>,
     limits: RollingLimits,
+    mut taps: Taps,
 ) -> Result<RecorderHandle, RtError> {
     let dir = state_dir.join("telemetry");
     fs::create_dir_all(&dir).map_err(|source| RtError::Io {
@@ -316,6 +328,12 @@ pub fn spawn_recorder(
             while let Some(r) = rx.pop() {
                 n += 1;
                 rec.handle(&r, rx.dropped());
+                if let ServiceRecord::Cycle {
+                    record, csv: true, ..
+                } = &r
+                {
+                    taps.record(record, rx.dropped());
+                }
             }
             if last_flush.elapsed() > Duration::from_secs(1) {
                 rec.rolling.flush();
@@ -330,6 +348,7 @@ pub fn spawn_recorder(
         }
         rec.finish_interrupted();
         rec.rolling.flush();
+        rec.report.errors.extend(taps.finish(LogEnd::Complete));
         rec.report
     })?;
     Ok(RecorderHandle { stop, join })

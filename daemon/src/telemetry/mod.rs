@@ -5,9 +5,11 @@
 
 pub mod channels;
 pub mod export;
+pub mod live;
 pub mod mcap_file;
 
 pub use channels::{CHANNELS, Channel, ChannelDef, RunContext};
+pub use live::{LiveFeed, LiveServer, LiveStats, LiveStatsSource};
 pub use mcap_file::McapRecording;
 
 use crate::control::TelemetryRecord;
