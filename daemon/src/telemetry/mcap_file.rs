@@ -34,11 +34,15 @@ pub const METADATA_NAME: &str = "dualv";
 /// Target uncompressed size of a chunk, bytes.
 pub const CHUNK_SIZE: u64 = 1 << 20;
 
-/// The MCAP writer options of every recording: zstd chunks of [`CHUNK_SIZE`], compressed
+/// The MCAP writer options of every recording: zstd (level 1) chunks of [`CHUNK_SIZE`], compressed
 /// on the writer thread itself (no compression thread pool), every index and statistic.
 pub fn write_options() -> WriteOptions {
     WriteOptions::new()
         .compression(Some(Compression::Zstd))
+        // Level 1, not zstd's default 3: on these messages (full-precision JSON numbers)
+        // it is both faster and smaller (measured on a 10 kHz mock run: 270 against
+        // 317 bytes and 9.7 against 11.1 µs per record; docs/telemetry-mcap.md).
+        .compression_level(1)
         .chunk_size(Some(CHUNK_SIZE))
         .compression_threads(0)
         .library(format!("dualvd {}", env!("CARGO_PKG_VERSION")))
