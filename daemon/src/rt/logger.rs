@@ -558,6 +558,48 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// Counts what reaches the tap hooks.
+    struct Tapping {
+        tapped: Arc<AtomicU64>,
+        ended: Arc<AtomicU8>,
+    }
+    impl RecordFormatter<(u64, f64)> for Tapping {
+        fn record(&mut self, r: &(u64, f64), out: &mut dyn Write) -> io::Result<()> {
+            writeln!(out, "{}", r.0)
+        }
+        fn tap(&mut self, _r: &(u64, f64), _dropped: u64) {
+            self.tapped.fetch_add(1, Ordering::Relaxed);
+        }
+        fn finish(&mut self, end: LogEnd) -> Vec<String> {
+            self.ended.store(end as u8 + 10, Ordering::Relaxed);
+            vec!["tap problem (test)".into()]
+        }
+    }
+
+    #[test]
+    fn every_record_reaches_the_taps_which_end_as_the_file_does() {
+        let dir = tmpdir("taps");
+        let path = dir.join("telemetry.csv");
+        let (tapped, ended) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU8::new(0)));
+        let fmt = Tapping {
+            tapped: Arc::clone(&tapped),
+            ended: Arc::clone(&ended),
+        };
+        let (mut tx, rx) = telemetry_ring::<(u64, f64)>(1024);
+        let h = spawn_logger(LoggerConfig::new(&path), rx, fmt).expect("spawn");
+        for i in 0..500u64 {
+            assert!(tx.push((i, 0.0)));
+        }
+        drop(tx);
+        let rep = h.stop(LogEnd::Incomplete);
+        assert_eq!(rep.written, 500);
+        assert_eq!(tapped.load(Ordering::Relaxed), 500);
+        assert_eq!(ended.load(Ordering::Relaxed), LogEnd::Incomplete as u8 + 10);
+        assert_eq!(rep.tap_problems, ["tap problem (test)"]);
+        assert!(rep.problems().iter().any(|p| p == "tap problem (test)"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn an_abandoned_log_leaves_no_file() {
         let dir = tmpdir("abandon");
