@@ -39,8 +39,14 @@ pub enum DriveStatus {
 pub enum DriveError {
     /// The drive reported a fault (CiA 402 fault state, EMCY, or the mock's injected flag).
     DriveFault { axis: usize, code: u16 },
-    /// No feedback from an axis for `missed_cycles` consecutive periods.
-    NoResponse { axis: usize, missed_cycles: u32 },
+    /// No feedback from an axis for `missed_cycles` consecutive periods. `also`: bit `a`
+    /// set when axis `a` (0-based) went silent in the same period too, so that every
+    /// silent axis is named, not only the first.
+    NoResponse {
+        axis: usize,
+        missed_cycles: u32,
+        also: u8,
+    },
     /// The bus itself failed (error frame, bus-off, socket error).
     Bus { code: u32 },
     /// A bring-up step failed (timeout, SDO abort, wrong mode, wrong rated torque).
@@ -57,6 +63,8 @@ pub enum DriveError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BringUpStep {
     BootUp,
+    /// Reading 0x1018 / 0x1008..0x100A, or the identity differs from the configured one.
+    Identity,
     SdoConfiguration,
     PdoMapping,
     ModeOfOperation,
@@ -78,11 +86,24 @@ impl fmt::Display for DriveError {
             DriveError::NoResponse {
                 axis,
                 missed_cycles,
-            } => write!(
-                f,
-                "axis {} did not answer for {missed_cycles} cycles",
-                axis + 1
-            ),
+                also,
+            } => {
+                write!(
+                    f,
+                    "axis {} did not answer for {missed_cycles} cycles",
+                    axis + 1
+                )?;
+                let mut first = true;
+                for a in (0..8).filter(|&a| a != axis && also & (1 << a) != 0) {
+                    f.write_str(if first { " (silent too: axis " } else { ", " })?;
+                    write!(f, "{}", a + 1)?;
+                    first = false;
+                }
+                if !first {
+                    f.write_str(")")?;
+                }
+                Ok(())
+            }
             DriveError::Bus { code } => write!(f, "bus error (code 0x{code:08X})"),
             DriveError::BringUp { axis, step, code } => write!(
                 f,

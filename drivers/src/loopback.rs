@@ -142,6 +142,7 @@ impl Drive for LoopbackDrive {
                 return Err(self.fault(DriveError::NoResponse {
                     axis,
                     missed_cycles: self.missed_cycles,
+                    also: 1 << axis,
                 }));
             }
         }

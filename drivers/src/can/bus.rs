@@ -178,6 +178,11 @@ pub trait CanBus {
     /// Receive one frame, waiting at most `timeout` (`Duration::ZERO` polls). `Ok(None)`
     /// when nothing arrived in time. Error frames come back as `Err`.
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError>;
+    /// Frames received and dropped by the transport because CiA 301 has no use for
+    /// them: (extended 29-bit id, remote/RTR). Default: none.
+    fn ignored_frames(&self) -> (u64, u64) {
+        (0, 0)
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for &mut B {
@@ -187,6 +192,9 @@ impl<B: CanBus + ?Sized> CanBus for &mut B {
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
         (**self).recv(timeout)
     }
+    fn ignored_frames(&self) -> (u64, u64) {
+        (**self).ignored_frames()
+    }
 }
 
 impl<B: CanBus + ?Sized> CanBus for Box<B> {
@@ -195,6 +203,9 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
     }
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
         (**self).recv(timeout)
+    }
+    fn ignored_frames(&self) -> (u64, u64) {
+        (**self).ignored_frames()
     }
 }
 

@@ -45,6 +45,10 @@ pub mod statusword {
     pub const TARGET_REACHED: u16 = 1 << 10;
     /// Bit 11 internal limit active.
     pub const INTERNAL_LIMIT: u16 = 1 << 11;
+    /// Bit 12, operation mode specific; in CST: "drive follows the command value"
+    /// (set in operation enabled while the target torque is applied). The master's
+    /// state decoding masks it out (0x6F / 0x4F).
+    pub const FOLLOWS_COMMAND: u16 = 1 << 12;
 }
 
 /// Mode of operation 0x6060 / 0x6061: cyclic synchronous torque.

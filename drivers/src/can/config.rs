@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use super::busload::{self, BusLoad, CycleBits};
 use super::frame::is_valid_node_id;
+use super::identity::ExpectedIdentity;
 use super::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
 use crate::AXES;
 
@@ -67,10 +68,13 @@ pub struct CanBusConfig {
     pub sync_timeout: Duration,
     /// How long bring-up waits for the boot-up or a heartbeat of every node.
     pub boot_timeout: Duration,
-    /// Timeout of one SDO transfer.
+    /// Timeout of one SDO transfer (each segment of a segmented upload too).
     pub sdo_timeout: Duration,
     /// Bound of the controlword sequence to operation enabled (and of fault reset).
     pub enable_timeout: Duration,
+    /// After NMT start, how long bring-up waits for every node's first TPDO answering a
+    /// SYNC (a node that never answers is named with `BringUpStep::NmtStart`).
+    pub first_sync_timeout: Duration,
     /// Period of the bring-up cycles (SYNC + controlword) during the enable sequence.
     pub bringup_period: Duration,
     /// Bound, in control periods, of the non-blocking controlword sequences run inside
@@ -91,6 +95,11 @@ pub struct CanBusConfig {
     /// Abort connection option code written to 0x6007 (0 none, 1 fault, 2 disable
     /// voltage, 3 quick stop).
     pub abort_connection_option: i16,
+    /// Write 0x6007 at bring-up (CiA 402 lists it as optional: a drive without it is
+    /// refused only when this is set).
+    pub write_abort_connection_option: bool,
+    /// Identity each axis's drive must report (empty: not checked).
+    pub expected_identity: [ExpectedIdentity; AXES],
 }
 
 /// A configuration value out of range.
@@ -228,8 +237,11 @@ impl CanBusConfig {
             torque_limit_nm: 60.0,
             sync_timeout: Duration::from_micros(800),
             boot_timeout: Duration::from_secs(5),
-            sdo_timeout: Duration::from_millis(100),
+            // 500 ms: 100 ms was too short on a loaded host (a slow answer is not a dead
+            // node); the timeout costs time only when a node really does not answer.
+            sdo_timeout: Duration::from_millis(500),
             enable_timeout: Duration::from_secs(2),
+            first_sync_timeout: Duration::from_secs(1),
             bringup_period: Duration::from_millis(5),
             enable_timeout_cycles: 1000,
             pdo_timeout_cycles: 3,
@@ -237,6 +249,8 @@ impl CanBusConfig {
             heartbeat_consumer_ms: 300,
             master_heartbeat_ms: 100,
             abort_connection_option: 1,
+            write_abort_connection_option: true,
+            expected_identity: Default::default(),
         }
     }
 
@@ -313,6 +327,7 @@ impl CanBusConfig {
             ("boot_timeout", self.boot_timeout),
             ("sdo_timeout", self.sdo_timeout),
             ("enable_timeout", self.enable_timeout),
+            ("first_sync_timeout", self.first_sync_timeout),
             ("bringup_period", self.bringup_period),
         ] {
             if d.is_zero() || d > Duration::from_secs(60) {

@@ -6,26 +6,37 @@
 //!
 //! Per node it emulates:
 //! - NMT (CiA 301 §7.2.8.3.1): initialisation → boot-up message → pre-operational;
-//!   start, stop, enter pre-operational, reset node, reset communication.
+//!   start, stop, enter pre-operational, reset node (the whole node back to its power-on
+//!   values, then a new boot-up), reset communication (the communication objects back to
+//!   their power-on values, the power stage off without a fault, a new boot-up). Neither
+//!   reset sends an EMCY: a reset is not a loss of the master's heartbeat.
 //! - Heartbeat producer (0x1017) and consumer (0x1016:01, the master's heartbeat): on a
 //!   consumer timeout it sends EMCY 0x8130, applies the abort connection option (0x6007)
 //!   and drops from operational to pre-operational (CiA 301 0x1029 default).
-//! - An SDO server (expedited only) for the objects in [`Emulator`]'s table: 0x1000,
-//!   0x1001, 0x1016, 0x1017, 0x1018, 0x1400–0x1403, 0x1600–0x1603, 0x1800–0x1803,
+//! - An SDO server (expedited, and segmented upload for the visible strings 0x1008
+//!   device name, 0x1009 hardware version, 0x100A software version, configurable in
+//!   [`EmulatorConfig`]) for the objects in [`Emulator`]'s table: 0x1000, 0x1001,
+//!   0x1008–0x100A, 0x1016, 0x1017, 0x1018, 0x1400–0x1403, 0x1600–0x1603, 0x1800–0x1803,
 //!   0x1A00–0x1A03, 0x6007, 0x603F, 0x6040, 0x6041, 0x6060, 0x6061, 0x6064, 0x606C,
 //!   0x6071, 0x6072, 0x6076, 0x6077, 0x6502. Other objects abort with 0x06020000,
 //!   unmappable mapping entries with 0x06040041, mapping changes on a valid PDO with
-//!   0x06010000, wrong lengths with 0x06070010, read-only writes with 0x06010002.
+//!   0x06010000, wrong lengths with 0x06070010, read-only writes with 0x06010002. Objects
+//!   listed in [`EmulatorConfig::missing_objects`] do not exist (0x06020000), to emulate
+//!   drives without the optional ones.
 //! - PDOs as mapped by SDO: RPDOs of transmission type 0..=240 are latched and actuated
 //!   at the next SYNC, 254/255 at once; TPDOs of type 1..=240 are sent every n-th SYNC
 //!   (other TPDO types are not transmitted by the emulator). A received PDO whose length
 //!   differs from the mapping is not processed and answered by EMCY 0x8210/0x8220.
 //! - The CiA 402 automaton ([`DriveAutomaton`]), mode 10 (CST) only: target torque
 //!   (per mille of 0x6076, clamped to 0x6072) is applied to an [`EmulatedPlant`] while the
-//!   drive is operation enabled in NMT operational, zero otherwise.
+//!   drive is operation enabled in NMT operational, zero otherwise. The target torque is
+//!   in whole per mille of the rated torque (the drive's resolution: 0.127 N·m with the
+//!   shipped rating). In CST operation enabled the statusword has bit 12 set ("drive
+//!   follows the command value"): 0x1237.
 //! - At each SYNC: the plant is stepped once with the torques applied during the period
 //!   that just ended, then the latched RPDOs are actuated, then positions (increments,
-//!   `encoder_increments_per_rev`) and statuswords are sampled into the TPDOs.
+//!   `encoder_increments_per_rev`, plus the axis's optional start offset) and statuswords
+//!   are sampled into the TPDOs.
 //!
 //! Faults are injected through [`FaultInjection`] (a cloneable handle, thread-safe):
 //! [`FaultInjection::inject_emcy`], [`FaultInjection::go_silent`],
@@ -79,7 +90,7 @@ impl<P: EmulatedPlant + ?Sized> EmulatedPlant for Box<P> {
 }
 
 /// What the emulated drives are (the drive-side numbers the master checks).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EmulatorConfig {
     /// Node ids, axis order.
     pub node_ids: [u8; AXES],
@@ -89,6 +100,35 @@ pub struct EmulatorConfig {
     pub rated_torque_mnm: u32,
     /// 0x6072 at power on (per mille of rated).
     pub max_torque_permille: u16,
+    /// 0x1018:01 vendor id.
+    pub vendor_id: u32,
+    /// 0x1018:02 product code.
+    pub product_code: u32,
+    /// 0x1018:03 revision number.
+    pub revision: u32,
+    /// 0x1018:04 serial number of each axis's drive.
+    pub serial_numbers: [u32; AXES],
+    /// 0x1008 device name, 0x1009 hardware version, 0x100A software version; `None`:
+    /// the object does not exist (they are optional in CiA 301).
+    pub device_name: Option<String>,
+    /// 0x1009.
+    pub hardware_version: Option<String>,
+    /// 0x100A.
+    pub software_version: Option<String>,
+    /// Segmented upload initiate responses indicate the size (`0x41`) or not (`0x40`).
+    pub segmented_size_indicated: bool,
+    /// Test hook: the server sends the second segment with the wrong toggle bit.
+    pub segment_toggle_error: bool,
+    /// 0x6502 supported drive modes (bit 9: CST).
+    pub supported_modes: u32,
+    /// Objects (indices) the emulated drives do not have: SDO access aborts with
+    /// 0x06020000 and mapping them is refused the same way.
+    pub missing_objects: Vec<u16>,
+    /// 0x1017 heartbeat producer time at power on and after a reset (ms; 0 = off).
+    pub heartbeat_producer_default_ms: u16,
+    /// Position actual offset of each axis (increments added to the plant's position),
+    /// to emulate encoders whose zero is not the model's.
+    pub start_offset_increments: [i32; AXES],
 }
 
 impl From<&CanBusConfig> for EmulatorConfig {
@@ -98,6 +138,38 @@ impl From<&CanBusConfig> for EmulatorConfig {
             encoder_increments_per_rev: c.encoder_increments_per_rev,
             rated_torque_mnm: c.rated_torque_mnm,
             max_torque_permille: 3000,
+            vendor_id: EMULATOR_VENDOR_ID,
+            product_code: 0x0000_0402,
+            revision: 0x0001_0000,
+            serial_numbers: c.node_ids.map(|n| 1000 + u32::from(n)),
+            device_name: Some("dualv emulated CiA 402 drive".to_owned()),
+            hardware_version: Some("emulator".to_owned()),
+            software_version: Some(env!("CARGO_PKG_VERSION").to_owned()),
+            segmented_size_indicated: true,
+            segment_toggle_error: false,
+            supported_modes: cia402::SUPPORTED_MODE_CST,
+            missing_objects: Vec::new(),
+            heartbeat_producer_default_ms: 0,
+            start_offset_increments: [0; AXES],
+        }
+    }
+}
+
+/// 0x1018:01 of the emulated drives: not a CiA-assigned vendor id (CiA assigns ids
+/// to members; this one is outside any use the project makes of real ones).
+pub const EMULATOR_VENDOR_ID: u32 = 0x00DE_A1E0;
+
+impl EmulatorConfig {
+    fn has(&self, index: u16) -> bool {
+        !self.missing_objects.contains(&index)
+    }
+
+    fn visible_string(&self, index: u16) -> Option<&str> {
+        match index {
+            0x1008 => self.device_name.as_deref(),
+            0x1009 => self.hardware_version.as_deref(),
+            0x100A => self.software_version.as_deref(),
+            _ => None,
         }
     }
 }
@@ -323,7 +395,10 @@ impl PdoParams {
 }
 
 /// Size in bytes of a mappable object, if `o` is mappable in `kind`.
-fn mappable(kind: PdoKind, o: MappedObject) -> Result<(), AbortCode> {
+fn mappable(kind: PdoKind, o: MappedObject, cfg: &EmulatorConfig) -> Result<(), AbortCode> {
+    if !cfg.has(o.index) {
+        return Err(AbortCode::NO_OBJECT);
+    }
     match o.signal() {
         Some(s) if s.kind() == kind && s.object().bits == o.bits => Ok(()),
         _ => Err(AbortCode::NOT_MAPPABLE),
@@ -355,10 +430,16 @@ struct Node {
     last_master_hb: Option<Duration>,
     consumer_tripped: bool,
     sync_count: u32,
+    /// Segmented upload in progress: (index, bytes already sent, next toggle).
+    upload: Option<(u16, usize, bool)>,
+    /// Position actual offset (increments).
+    offset: i32,
 }
 
 impl Node {
-    fn new(id: u8, max_torque_permille: u16) -> Self {
+    fn new(id: u8, cfg: &EmulatorConfig) -> Self {
+        let max_torque_permille = cfg.max_torque_permille;
+        let axis = cfg.node_ids.iter().position(|&n| n == id).unwrap_or(0);
         let r = |p| {
             PdoParams::new(
                 PdoKind::Rpdo,
@@ -391,7 +472,7 @@ impl Node {
             error_code: 0,
             error_register: 0,
             mode: 0,
-            hb_producer_ms: 0,
+            hb_producer_ms: cfg.heartbeat_producer_default_ms,
             hb_consumer: 0,
             abort_option: 1,
             max_torque_permille,
@@ -404,23 +485,37 @@ impl Node {
             last_master_hb: None,
             consumer_tripped: false,
             sync_count: 0,
+            upload: None,
+            offset: cfg.start_offset_increments[axis],
         }
     }
 
-    fn reset_communication(&mut self) {
-        let fresh = Node::new(self.id, self.max_torque_permille);
+    /// CiA 301 reset communication: the communication objects (0x1000–0x1FFF) back to
+    /// their power-on values; the application objects are kept, but the power stage is
+    /// switched off (the drive leaves NMT operational), without a fault or an EMCY.
+    fn reset_communication(&mut self, cfg: &EmulatorConfig) {
+        let fresh = Node::new(self.id, cfg);
+        self.automaton
+            .abort_connection(AbortConnectionAction::DisableVoltage);
         self.rpdo = fresh.rpdo;
         self.tpdo = fresh.tpdo;
-        self.hb_producer_ms = 0;
+        self.hb_producer_ms = fresh.hb_producer_ms;
         self.hb_consumer = 0;
+        self.upload = None;
         self.last_hb_sent = None;
         self.last_master_hb = None;
         self.consumer_tripped = false;
         self.latched_pending = false;
     }
 
+    /// Statusword: remote (bit 9) always; in CST operation enabled bit 12 "drive follows
+    /// the command value" (CiA 402-2 §8.4.2 for CST).
     fn statusword(&self) -> u16 {
-        self.automaton.statusword(cia402::statusword::REMOTE)
+        let mut extra = cia402::statusword::REMOTE;
+        if self.mode == cia402::MODE_CST && self.automaton.state() == State::OperationEnabled {
+            extra |= cia402::statusword::FOLLOWS_COMMAND;
+        }
+        self.automaton.statusword(extra)
     }
 
     fn torque_applied(&self) -> bool {
@@ -463,6 +558,9 @@ impl Node {
 
     fn od_read(&self, index: u16, sub: u8, cfg: &EmulatorConfig) -> Result<SdoData, AbortCode> {
         let no_sub = Err(AbortCode::NO_SUB_INDEX);
+        if !cfg.has(index) {
+            return Err(AbortCode::NO_OBJECT);
+        }
         Ok(match (index, sub) {
             (0x1000, 0) => SdoData::u32(0x0002_0192),
             (0x1000, _) | (0x1001, _) | (0x1017, _) | (0x6007, _) => {
@@ -478,8 +576,14 @@ impl Node {
             (0x1016, 0) => SdoData::u8(1),
             (0x1016, 1) => SdoData::u32(self.hb_consumer),
             (0x1018, 0) => SdoData::u8(4),
-            (0x1018, 1..=3) => SdoData::u32(0),
-            (0x1018, 4) => SdoData::u32(u32::from(self.id)),
+            (0x1018, 1) => SdoData::u32(cfg.vendor_id),
+            (0x1018, 2) => SdoData::u32(cfg.product_code),
+            (0x1018, 3) => SdoData::u32(cfg.revision),
+            (0x1018, 4) => {
+                let axis = cfg.node_ids.iter().position(|&n| n == self.id);
+                SdoData::u32(axis.map_or(0, |a| cfg.serial_numbers[a]))
+            }
+            (0x1018, _) => return no_sub,
             (0x1400..=0x1403 | 0x1800..=0x1803, _) => {
                 let p = if index < 0x1800 {
                     &self.rpdo[usize::from(index - 0x1400)]
@@ -525,7 +629,7 @@ impl Node {
                     0x6072 => SdoData::u16(self.max_torque_permille),
                     0x6076 => SdoData::u32(cfg.rated_torque_mnm),
                     0x6077 => SdoData::i16(self.values.torque_actual),
-                    _ => SdoData::u32(cia402::SUPPORTED_MODE_CST),
+                    _ => SdoData::u32(cfg.supported_modes),
                 }
             }
             _ => return Err(AbortCode::NO_OBJECT),
@@ -533,7 +637,10 @@ impl Node {
     }
 
     /// Size of a writable object, or the abort for a write attempt.
-    fn writable_size(&self, index: u16, sub: u8) -> Result<u8, AbortCode> {
+    fn writable_size(&self, index: u16, sub: u8, cfg: &EmulatorConfig) -> Result<u8, AbortCode> {
+        if !cfg.has(index) {
+            return Err(AbortCode::NO_OBJECT);
+        }
         Ok(match (index, sub) {
             (0x1016, 1) | (0x1400..=0x1403 | 0x1800..=0x1803, 1) => 4,
             (0x1400..=0x1403 | 0x1800..=0x1803, 2) => 1,
@@ -542,6 +649,9 @@ impl Node {
             (0x1017, 0) | (0x6007, 0) | (0x6040, 0) | (0x6071, 0) | (0x6072, 0) => 2,
             (0x6060, 0) => 1,
             (0x1016, 0) | (0x1400..=0x1403 | 0x1800..=0x1803, 0) => {
+                return Err(AbortCode::READ_ONLY);
+            }
+            (0x1008..=0x100A, 0) if cfg.visible_string(index).is_some() => {
                 return Err(AbortCode::READ_ONLY);
             }
             (
@@ -581,9 +691,10 @@ impl Node {
         index: u16,
         sub: u8,
         data: SdoData,
+        cfg: &EmulatorConfig,
         out: &mut Vec<CanFrame>,
     ) -> Result<(), AbortCode> {
-        let size = self.writable_size(index, sub)?;
+        let size = self.writable_size(index, sub, cfg)?;
         if data.size != size {
             return Err(AbortCode::LENGTH_MISMATCH);
         }
@@ -645,7 +756,7 @@ impl Node {
                     let mut bits = 0u32;
                     for &e in &p.entries[..usize::from(n)] {
                         let o = MappedObject::from_entry(e);
-                        mappable(kind, o)?;
+                        mappable(kind, o, cfg)?;
                         bits += u32::from(o.bits);
                     }
                     if bits > 64 {
@@ -657,7 +768,7 @@ impl Node {
                     if p.count != 0 {
                         return Err(AbortCode::UNSUPPORTED_ACCESS);
                     }
-                    mappable(kind, MappedObject::from_entry(v))?;
+                    mappable(kind, MappedObject::from_entry(v), cfg)?;
                     p.entries[usize::from(sub) - 1] = v;
                 }
             }
@@ -682,22 +793,96 @@ impl Node {
         cfg: &EmulatorConfig,
         out: &mut Vec<CanFrame>,
     ) -> Option<SdoResponse> {
+        if !matches!(req, SdoRequest::UploadSegment { .. }) {
+            // Any new request ends a segmented upload in progress (CiA 301: one transfer
+            // per SDO channel at a time).
+            self.upload = None;
+        }
         Some(match req {
+            SdoRequest::Upload { index, sub } if (0x1008..=0x100A).contains(&index) => {
+                match (
+                    cfg.has(index).then(|| cfg.visible_string(index)).flatten(),
+                    sub,
+                ) {
+                    (None, _) => SdoResponse::Abort {
+                        index,
+                        sub,
+                        code: AbortCode::NO_OBJECT,
+                    },
+                    (Some(_), 1..) => SdoResponse::Abort {
+                        index,
+                        sub,
+                        code: AbortCode::NO_SUB_INDEX,
+                    },
+                    (Some(v), 0) if (1..=4).contains(&v.len()) => {
+                        let mut bytes = [0u8; 4];
+                        bytes[..v.len()].copy_from_slice(v.as_bytes());
+                        SdoResponse::Upload {
+                            index,
+                            sub,
+                            data: SdoData {
+                                bytes,
+                                size: v.len() as u8,
+                            },
+                        }
+                    }
+                    (Some(v), 0) => {
+                        self.upload = Some((index, 0, false));
+                        SdoResponse::UploadSegmented {
+                            index,
+                            sub,
+                            size: cfg.segmented_size_indicated.then_some(v.len() as u32),
+                        }
+                    }
+                }
+            }
+            SdoRequest::UploadSegment { toggle } => {
+                let Some((index, sent, expected)) = self.upload else {
+                    return Some(SdoResponse::Abort {
+                        index: 0,
+                        sub: 0,
+                        code: AbortCode::INVALID_COMMAND,
+                    });
+                };
+                if toggle != expected {
+                    self.upload = None;
+                    return Some(SdoResponse::Abort {
+                        index,
+                        sub: 0,
+                        code: AbortCode::TOGGLE_BIT,
+                    });
+                }
+                let v = cfg.visible_string(index).unwrap_or("").as_bytes();
+                let end = (sent + 7).min(v.len());
+                let last = end == v.len();
+                self.upload = (!last).then_some((index, end, !toggle));
+                // The test hook: the second segment carries the first one's toggle.
+                let t = if cfg.segment_toggle_error && sent > 0 {
+                    !toggle
+                } else {
+                    toggle
+                };
+                SdoResponse::segment(t, last, &v[sent..end])
+            }
             SdoRequest::Upload { index, sub } => match self.od_read(index, sub, cfg) {
                 Ok(data) => SdoResponse::Upload { index, sub, data },
                 Err(code) => SdoResponse::Abort { index, sub, code },
             },
-            SdoRequest::Download { index, sub, data } => match self.od_write(index, sub, data, out)
-            {
-                Ok(()) => SdoResponse::DownloadAck { index, sub },
-                Err(code) => SdoResponse::Abort { index, sub, code },
-            },
+            SdoRequest::Download { index, sub, data } => {
+                match self.od_write(index, sub, data, cfg, out) {
+                    Ok(()) => SdoResponse::DownloadAck { index, sub },
+                    Err(code) => SdoResponse::Abort { index, sub, code },
+                }
+            }
             SdoRequest::DownloadSegmented { index, sub } => SdoResponse::Abort {
                 index,
                 sub,
                 code: AbortCode::INVALID_COMMAND,
             },
-            SdoRequest::Abort { .. } => return None,
+            SdoRequest::Abort { .. } => {
+                self.upload = None;
+                return None;
+            }
         })
     }
 }
@@ -721,9 +906,7 @@ impl<P: EmulatedPlant> Emulator<P> {
     /// [`Emulator::power_on`] (which [`Emulator::run`] calls).
     pub fn new(cfg: EmulatorConfig, plant: P) -> Self {
         Self {
-            nodes: cfg
-                .node_ids
-                .map(|id| Node::new(id, cfg.max_torque_permille)),
+            nodes: cfg.node_ids.map(|id| Node::new(id, &cfg)),
             cfg,
             plant,
             faults: FaultInjection::default(),
@@ -882,7 +1065,7 @@ impl<P: EmulatedPlant> Emulator<P> {
                 }
             }
             CobKind::SdoRequest { node } => {
-                let cfg = self.cfg;
+                let cfg = &self.cfg;
                 if let Some(n) = self.nodes.iter_mut().find(|n| n.id == node && !n.silent) {
                     if !matches!(
                         n.nmt,
@@ -891,7 +1074,7 @@ impl<P: EmulatedPlant> Emulator<P> {
                         return;
                     }
                     let resp = match sdo::decode_request(f.id, data) {
-                        Ok((_, req)) => n.sdo(req, &cfg, &mut self.outbox),
+                        Ok((_, req)) => n.sdo(req, cfg, &mut self.outbox),
                         // Undecodable request with a readable header: abort it.
                         Err(_) if data.len() >= 4 => Some(SdoResponse::Abort {
                             index: u16::from_le_bytes([data[1], data[2]]),
@@ -938,15 +1121,16 @@ impl<P: EmulatedPlant> Emulator<P> {
                     n.abort_connection(&mut Vec::new(), emcy::HEARTBEAT_ERROR);
                     n.nmt = Some(NmtState::Stopped);
                 }
+                // CiA 301 §7.3.2.2.1: both resets end in initialisation, then a new
+                // boot-up and pre-operational. No EMCY: the master asked for it.
                 NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
-                    n.abort_connection(&mut self.outbox, emcy::HEARTBEAT_ERROR);
                     if cmd == NmtCommand::ResetNode {
                         let silent = n.silent;
-                        *n = Node::new(n.id, self.cfg.max_torque_permille);
+                        *n = Node::new(n.id, &self.cfg);
                         n.silent = silent;
                         n.automaton.initialised();
                     } else {
-                        n.reset_communication();
+                        n.reset_communication(&self.cfg);
                     }
                     n.nmt = Some(NmtState::PreOperational);
                     n.last_hb_sent = Some(now);
@@ -988,7 +1172,7 @@ impl<P: EmulatedPlant> Emulator<P> {
                 actuate(n, &l, &mut self.outbox);
             }
             // 3. Sample.
-            n.values.position_actual = to_i32(q[axis]);
+            n.values.position_actual = to_i32(q[axis]).wrapping_add(n.offset);
             n.values.velocity_actual = to_i32(qd[axis]);
             n.values.statusword = n.statusword();
             n.values.modes_of_operation_display = n.mode;
@@ -1295,6 +1479,128 @@ mod tests {
         let out: Vec<CanFrame> = e.take_output().collect();
         assert_eq!(out.len(), 4, "four boot-up messages");
         assert_eq!(e.nmt_state(3), Some(NmtState::PreOperational));
+    }
+
+    /// Node 1 to operation enabled in CST by SDO, with the master's heartbeat watched.
+    fn enable_node1(e: &mut Emulator<DoubleIntegrator>) {
+        e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::Start, 0));
+        assert_eq!(abort_code(write(e, 0x6060, 0, SdoData::i8(10))), None);
+        assert_eq!(
+            abort_code(write(e, 0x1016, 1, SdoData::u32(0x007F_0064))),
+            None
+        );
+        e.handle_frame(
+            Duration::ZERO,
+            &heartbeat::encode(0x7F, NmtState::Operational),
+        );
+        for cw in [0x06, 0x07, 0x0F] {
+            assert_eq!(abort_code(write(e, 0x6040, 0, SdoData::u16(cw))), None);
+        }
+        assert_eq!(e.drive_state(0), Some(State::OperationEnabled));
+    }
+
+    #[test]
+    fn cst_operation_enabled_sets_bit_12() {
+        let mut e = emu();
+        enable_node1(&mut e);
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::Upload {
+                index: 0x6041,
+                sub: 0,
+            },
+        );
+        assert!(
+            matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == 0x1237),
+            "{r:?}"
+        );
+        // Not in operation enabled: no bit 12.
+        write(&mut e, 0x6040, 0, SdoData::u16(0x06));
+        let r = request(
+            &mut e,
+            1,
+            SdoRequest::Upload {
+                index: 0x6041,
+                sub: 0,
+            },
+        );
+        assert!(
+            matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() & 0x1000 == 0 && data.as_u32() & 0x6F == 0x21),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn nmt_resets_boot_up_again_without_emcy() {
+        for cmd in [NmtCommand::ResetNode, NmtCommand::ResetCommunication] {
+            let mut e = emu();
+            enable_node1(&mut e);
+            e.take_output().for_each(drop);
+            e.handle_frame(Duration::from_millis(1), &nmt::encode(cmd, 1));
+            let out: Vec<CanFrame> = e.take_output().collect();
+            assert_eq!(
+                out,
+                vec![heartbeat::encode(1, NmtState::BootUp)],
+                "{cmd:?}: only the boot-up"
+            );
+            assert_eq!(e.nmt_state(0), Some(NmtState::PreOperational));
+            assert_eq!(e.drive_state(0), Some(State::SwitchOnDisabled), "{cmd:?}");
+            // The consumer was reset too: long silence of the master, no EMCY 0x8130.
+            e.tick(Duration::from_secs(5));
+            assert!(
+                e.take_output().all(|f| f.id != 0x081),
+                "{cmd:?}: no heartbeat-loss EMCY"
+            );
+        }
+    }
+
+    #[test]
+    fn heartbeat_producer_default_is_configurable() {
+        let cfg = CanBusConfig::dual_v_default();
+        let mut ecfg = EmulatorConfig::from(&cfg);
+        ecfg.heartbeat_producer_default_ms = 50;
+        let mut e = Emulator::new(ecfg, DoubleIntegrator::new(0.001));
+        e.power_on(Duration::ZERO);
+        e.take_output().for_each(drop);
+        let r = request(
+            &mut e,
+            2,
+            SdoRequest::Upload {
+                index: 0x1017,
+                sub: 0,
+            },
+        );
+        assert!(matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == 50));
+        e.tick(Duration::from_millis(60));
+        let out: Vec<CanFrame> = e.take_output().collect();
+        assert!(out.contains(&heartbeat::encode(3, NmtState::PreOperational)));
+    }
+
+    #[test]
+    fn start_offsets_shift_position_actual() {
+        let cfg = CanBusConfig::dual_v_default();
+        let mut ecfg = EmulatorConfig::from(&cfg);
+        ecfg.start_offset_increments = [1000, 0, 0, -7];
+        let mut e = Emulator::new(ecfg, DoubleIntegrator::new(0.001));
+        e.power_on(Duration::ZERO);
+        e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::Start, 0));
+        e.handle_frame(Duration::ZERO, &crate::can::frame::sync_frame());
+        e.take_output().for_each(drop);
+        let pos = |e: &mut Emulator<DoubleIntegrator>, node| match request(
+            e,
+            node,
+            SdoRequest::Upload {
+                index: 0x6064,
+                sub: 0,
+            },
+        ) {
+            SdoResponse::Upload { data, .. } => data.as_i32(),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(pos(&mut e, 1), 1000);
+        assert_eq!(pos(&mut e, 2), 0);
+        assert_eq!(pos(&mut e, 4), -7);
     }
 
     #[test]

@@ -21,8 +21,9 @@
 //! (published to a lock-free [`SharedBusCounters`] for the supervisor). `enable`,
 //! `disable` and `fault_reset` block (SDO round trips, bring-up cycles) and may allocate.
 
-use std::sync::Arc;
+use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use super::bus::{BusError, CanBus};
@@ -31,6 +32,7 @@ use super::config::{CanBusConfig, ConfigError, PdoLayout};
 use super::emcy::{self, Emcy};
 use super::frame::{CanFrame, CobKind, rpdo_cob_id, sync_frame};
 use super::heartbeat::{self, NmtState};
+use super::identity::{self, DriveIdentity};
 use super::nmt::{self, NmtCommand};
 use super::pdo::{self, PdoKind, PdoValues, SdoWrite, Signal};
 use super::sdo::{self, AbortCode, SdoData, SdoRequest, SdoResponse};
@@ -138,7 +140,85 @@ counters! {
     torque_non_finite,
     /// Heartbeats the master sent.
     master_heartbeats,
+    /// Frames with a 29-bit (extended) id the bus received and dropped (CiA 301 uses
+    /// 11-bit ids only).
+    extended_frames,
+    /// Remote (RTR) frames the bus received and dropped.
+    remote_frames,
 }
+
+/// Why a bring-up was refused, in words: the node, the object `index:sub`, the SDO abort
+/// code with its CiA 301 meaning, and every axis concerned. Bring-up errors stay small
+/// `Copy` [`DriveError`]s; this is their explanation, kept by the master
+/// ([`CanMaster::bring_up_failure`], [`SharedCanInfo`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BringUpFailure {
+    /// First axis concerned (0-based), as in the `DriveError`.
+    pub axis: usize,
+    /// Its node id.
+    pub node_id: u8,
+    /// The step.
+    pub step: BringUpStep,
+    /// The object, when an SDO transfer failed or a value was refused.
+    pub object: Option<(u16, u8)>,
+    /// The SDO abort code, when there was one.
+    pub abort: Option<AbortCode>,
+    /// Every axis concerned (0-based), the first included.
+    pub axes: Vec<usize>,
+    /// The whole explanation.
+    pub message: String,
+}
+
+impl fmt::Display for BringUpFailure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+/// What bring-up learnt, shared with the daemon (written only by bring-up, never in the
+/// cycle).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CanInfo {
+    /// The identity of each axis's drive, axis order (empty before a bring-up reached
+    /// the identity step).
+    pub identities: Vec<DriveIdentity>,
+    /// The last bring-up refusal, cleared by a successful bring-up.
+    pub failure: Option<BringUpFailure>,
+}
+
+/// A handle on the master's [`CanInfo`] for another thread (clone it before the master
+/// moves into the control loop).
+#[derive(Debug, Clone, Default)]
+pub struct SharedCanInfo(Arc<Mutex<CanInfo>>);
+
+impl SharedCanInfo {
+    /// A copy of what is known now.
+    pub fn snapshot(&self) -> CanInfo {
+        self.0
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone()
+    }
+
+    fn set(&self, info: CanInfo) {
+        *self.0.lock().unwrap_or_else(PoisonError::into_inner) = info;
+    }
+}
+
+fn axis_list(nodes: &[NodeRt], axes: &[usize]) -> String {
+    axes.iter()
+        .map(|&a| format!("node {} (axis {})", nodes[a].node_id, a + 1))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Abort codes that say "this object is not there" (as opposed to a failed transfer).
+fn is_absent(code: AbortCode) -> bool {
+    code == AbortCode::NO_OBJECT || code == AbortCode::NO_SUB_INDEX
+}
+
+/// Longest visible string the master uploads (0x1008..0x100A).
+const MAX_STRING: usize = 255;
 
 /// What the master last knew about one node, for the supervisor and reports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -240,6 +320,9 @@ pub struct CanMaster<B: CanBus> {
     phase: Phase,
     configured: bool,
     last_master_heartbeat: Option<Instant>,
+    identities: Vec<DriveIdentity>,
+    failure: Option<BringUpFailure>,
+    info: SharedCanInfo,
 }
 
 impl<B: CanBus> CanMaster<B> {
@@ -275,7 +358,33 @@ impl<B: CanBus> CanMaster<B> {
             phase: Phase::Down,
             configured: false,
             last_master_heartbeat: None,
+            identities: Vec::new(),
+            failure: None,
+            info: SharedCanInfo::default(),
         })
+    }
+
+    /// The identities the drives reported at the last bring-up, axis order (empty before
+    /// one).
+    pub fn identities(&self) -> &[DriveIdentity] {
+        &self.identities
+    }
+
+    /// Why the last bring-up was refused, in words (`None` after a successful one).
+    pub fn bring_up_failure(&self) -> Option<&BringUpFailure> {
+        self.failure.as_ref()
+    }
+
+    /// A handle through which another thread reads the identities and the last refusal.
+    pub fn shared_info(&self) -> SharedCanInfo {
+        self.info.clone()
+    }
+
+    fn publish_info(&self) {
+        self.info.set(CanInfo {
+            identities: self.identities.clone(),
+            failure: self.failure.clone(),
+        });
     }
 
     /// The configuration in use.
@@ -344,7 +453,10 @@ impl<B: CanBus> CanMaster<B> {
         self.nodes.iter().position(|n| n.node_id == node)
     }
 
-    fn publish(&self) {
+    fn publish(&mut self) {
+        let (extended, remote) = self.bus.ignored_frames();
+        self.counters.extended_frames = extended;
+        self.counters.remote_frames = remote;
         self.shared.publish(&self.counters);
     }
 
@@ -366,7 +478,10 @@ impl<B: CanBus> CanMaster<B> {
                 let bit = 1u8 << (pdo - 1);
                 let n = &mut self.nodes[axis];
                 n.heard = true;
-                if !accept_tpdo {
+                // A wrong length is malformed whenever it arrives (not "late" before SYNC).
+                if data.len() != m.byte_len() {
+                    self.counters.tpdo_malformed += 1;
+                } else if !accept_tpdo {
                     self.counters.tpdo_late += 1;
                 } else if n.received & bit != 0 {
                     self.counters.tpdo_duplicate += 1;
@@ -514,6 +629,7 @@ impl<B: CanBus> CanMaster<B> {
         let mask = self.tpdo_mask;
         let mut fault = None;
         let mut silent = None;
+        let mut silent_axes = 0u8;
         for (axis, n) in self.nodes.iter_mut().enumerate() {
             if n.received & mask == mask {
                 n.missed = 0;
@@ -547,13 +663,15 @@ impl<B: CanBus> CanMaster<B> {
                 }
             }
             if n.missed >= self.cfg.pdo_timeout_cycles {
-                silent.get_or_insert(DriveError::NoResponse {
-                    axis,
-                    missed_cycles: n.missed,
-                });
+                silent_axes |= 1 << axis;
+                silent.get_or_insert((axis, n.missed));
             }
         }
-        fault.or(silent)
+        fault.or(silent.map(|(axis, missed_cycles)| DriveError::NoResponse {
+            axis,
+            missed_cycles,
+            also: silent_axes,
+        }))
     }
 
     fn send_rpdos(&mut self, axis: usize, controlword: u16, torque: i16) -> Result<(), BusError> {
@@ -596,6 +714,43 @@ impl<B: CanBus> CanMaster<B> {
 
     // ------------------------------------------------------------------ SDO client
 
+    /// The next SDO response from the node of `axis` that `want` accepts, waiting at
+    /// most `sdo_timeout`; `None` on timeout. Other responses are counted unexpected.
+    fn sdo_response(
+        &mut self,
+        axis: usize,
+        want: impl Fn(&SdoResponse) -> bool,
+    ) -> Result<Option<SdoResponse>, BusError> {
+        let deadline = Instant::now() + self.cfg.sdo_timeout;
+        loop {
+            let now = Instant::now();
+            let wait = deadline.saturating_duration_since(now);
+            let Some(f) = self.recv_one(wait)? else {
+                if now >= deadline {
+                    return Ok(None);
+                }
+                continue;
+            };
+            let Some((from, r)) = self.dispatch(&f, false) else {
+                continue;
+            };
+            if from == axis && want(&r) {
+                return Ok(Some(r));
+            }
+            self.counters.sdo_unexpected += 1;
+        }
+    }
+
+    /// Abort the transfer of `index:sub` with `code` (best effort) and report it.
+    fn sdo_abort(&mut self, axis: usize, index: u16, sub: u8, code: AbortCode) -> SdoFailure {
+        let node = self.nodes[axis].node_id;
+        let _ = self.bus.send(&sdo::encode_request(
+            node,
+            &SdoRequest::Abort { index, sub, code },
+        ));
+        SdoFailure::Abort(code)
+    }
+
     /// One expedited SDO transfer to the node of `axis`, bounded by `sdo_timeout`.
     fn sdo(&mut self, axis: usize, req: SdoRequest) -> Result<Option<SdoData>, SdoFailure> {
         let node = self.nodes[axis].node_id;
@@ -604,53 +759,206 @@ impl<B: CanBus> CanMaster<B> {
             | SdoRequest::DownloadSegmented { index, sub }
             | SdoRequest::Upload { index, sub }
             | SdoRequest::Abort { index, sub, .. } => (index, sub),
+            SdoRequest::UploadSegment { .. } => (0, 0),
         };
         self.bus
             .send(&sdo::encode_request(node, &req))
             .map_err(SdoFailure::Bus)?;
-        let deadline = Instant::now() + self.cfg.sdo_timeout;
-        loop {
-            let now = Instant::now();
-            let wait = deadline.saturating_duration_since(now);
-            let Some(f) = self.recv_one(wait).map_err(SdoFailure::Bus)? else {
-                if now >= deadline {
-                    break;
-                }
-                continue;
-            };
-            let Some((from, r)) = self.dispatch(&f, false) else {
-                continue;
-            };
-            if from != axis || r.object() != (index, sub) {
-                self.counters.sdo_unexpected += 1;
-                continue;
+        let obj = Some((index, sub));
+        let r = self
+            .sdo_response(axis, |r| {
+                r.object() == obj
+                    && matches!(
+                        (req, r),
+                        (_, SdoResponse::Abort { .. })
+                            | (SdoRequest::Download { .. }, SdoResponse::DownloadAck { .. })
+                            | (
+                                SdoRequest::Upload { .. },
+                                SdoResponse::Upload { .. } | SdoResponse::UploadSegmented { .. }
+                            )
+                    )
+            })
+            .map_err(SdoFailure::Bus)?;
+        match r {
+            None => Err(self.sdo_abort(axis, index, sub, AbortCode::TIMEOUT)),
+            Some(SdoResponse::Abort { code, .. }) => Err(SdoFailure::Abort(code)),
+            Some(SdoResponse::Upload { data, .. }) => Ok(Some(data)),
+            // A number was expected: a value longer than 4 bytes is not one.
+            Some(SdoResponse::UploadSegmented { .. }) => {
+                Err(self.sdo_abort(axis, index, sub, AbortCode::LENGTH_TOO_HIGH))
             }
-            match (req, r) {
-                (_, SdoResponse::Abort { code, .. }) => return Err(SdoFailure::Abort(code)),
-                (SdoRequest::Download { .. }, SdoResponse::DownloadAck { .. }) => return Ok(None),
-                (SdoRequest::Upload { .. }, SdoResponse::Upload { data, .. }) => {
-                    return Ok(Some(data));
+            Some(_) => Ok(None),
+        }
+    }
+
+    /// Upload `index:sub` whatever its length (CiA 301 §7.2.4.3.5–7): expedited, or
+    /// segmented (initiate with or without size, then segments with alternating toggle
+    /// bit until the last-segment flag). Aborts with 0x05030000 on a toggle error,
+    /// 0x05040000 on a missing answer, 0x06070010 when the bytes differ from the size
+    /// announced, 0x05040005 past [`MAX_STRING`] bytes.
+    fn sdo_upload_bytes(
+        &mut self,
+        axis: usize,
+        index: u16,
+        sub: u8,
+    ) -> Result<Vec<u8>, SdoFailure> {
+        let node = self.nodes[axis].node_id;
+        self.bus
+            .send(&sdo::encode_request(
+                node,
+                &SdoRequest::Upload { index, sub },
+            ))
+            .map_err(SdoFailure::Bus)?;
+        let obj = Some((index, sub));
+        let r = self
+            .sdo_response(axis, |r| {
+                r.object() == obj
+                    && matches!(
+                        r,
+                        SdoResponse::Upload { .. }
+                            | SdoResponse::UploadSegmented { .. }
+                            | SdoResponse::Abort { .. }
+                    )
+            })
+            .map_err(SdoFailure::Bus)?;
+        let size = match r {
+            None => return Err(self.sdo_abort(axis, index, sub, AbortCode::TIMEOUT)),
+            Some(SdoResponse::Upload { data, .. }) => {
+                return Ok(data.bytes[..usize::from(data.size.min(4))].to_vec());
+            }
+            Some(SdoResponse::UploadSegmented { size, .. }) => size,
+            Some(SdoResponse::Abort { code, .. }) => return Err(SdoFailure::Abort(code)),
+            Some(_) => return Err(self.sdo_abort(axis, index, sub, AbortCode::INVALID_COMMAND)),
+        };
+        if size.is_some_and(|n| n as usize > MAX_STRING) {
+            return Err(self.sdo_abort(axis, index, sub, AbortCode::OUT_OF_MEMORY));
+        }
+        let mut out = Vec::with_capacity(size.map_or(32, |n| n as usize));
+        let mut toggle = false;
+        loop {
+            self.bus
+                .send(&sdo::encode_request(
+                    node,
+                    &SdoRequest::UploadSegment { toggle },
+                ))
+                .map_err(SdoFailure::Bus)?;
+            let r = self
+                .sdo_response(axis, |r| {
+                    matches!(
+                        r,
+                        SdoResponse::UploadSegment { .. } | SdoResponse::Abort { .. }
+                    )
+                })
+                .map_err(SdoFailure::Bus)?;
+            match r {
+                Some(SdoResponse::UploadSegment {
+                    toggle: t,
+                    last,
+                    data,
+                    len,
+                }) => {
+                    if t != toggle {
+                        return Err(self.sdo_abort(axis, index, sub, AbortCode::TOGGLE_BIT));
+                    }
+                    out.extend_from_slice(&data[..usize::from(len.min(7))]);
+                    if out.len() > MAX_STRING {
+                        return Err(self.sdo_abort(axis, index, sub, AbortCode::OUT_OF_MEMORY));
+                    }
+                    if last {
+                        if size.is_some_and(|n| n as usize != out.len()) {
+                            return Err(self.sdo_abort(
+                                axis,
+                                index,
+                                sub,
+                                AbortCode::LENGTH_MISMATCH,
+                            ));
+                        }
+                        return Ok(out);
+                    }
+                    toggle = !toggle;
                 }
-                (SdoRequest::Upload { .. }, SdoResponse::UploadSegmented { .. }) => {
-                    let code = AbortCode::LENGTH_TOO_HIGH;
-                    let _ = self.bus.send(&sdo::encode_request(
-                        node,
-                        &SdoRequest::Abort { index, sub, code },
-                    ));
-                    return Err(SdoFailure::Abort(code));
-                }
-                _ => self.counters.sdo_unexpected += 1,
+                Some(SdoResponse::Abort { code, .. }) => return Err(SdoFailure::Abort(code)),
+                _ => return Err(self.sdo_abort(axis, index, sub, AbortCode::TIMEOUT)),
             }
         }
-        let code = AbortCode::TIMEOUT;
-        let _ = self.bus.send(&sdo::encode_request(
-            node,
-            &SdoRequest::Abort { index, sub, code },
-        ));
-        Err(SdoFailure::Abort(code))
+    }
+
+    /// Record why the bring-up of `axes` (the first is reported) is refused.
+    fn refuse(
+        &mut self,
+        axes: &[usize],
+        step: BringUpStep,
+        object: Option<(u16, u8)>,
+        abort: Option<AbortCode>,
+        code: u32,
+        message: String,
+    ) -> DriveError {
+        let axis = axes.first().copied().unwrap_or(0);
+        self.failure = Some(BringUpFailure {
+            axis,
+            node_id: self.nodes[axis].node_id,
+            step,
+            object,
+            abort,
+            axes: axes.to_vec(),
+            message,
+        });
+        DriveError::BringUp { axis, step, code }
+    }
+
+    /// The refusal for a failed SDO transfer of `index:sub` (`what` says what it is).
+    fn sdo_refusal(
+        &mut self,
+        axis: usize,
+        step: BringUpStep,
+        (index, sub): (u16, u8),
+        what: &str,
+        e: SdoFailure,
+    ) -> DriveError {
+        let who = axis_list(&self.nodes, &[axis]);
+        match e {
+            SdoFailure::Abort(code) => {
+                let message = format!(
+                    "bring-up refused at {step:?}: {who}: {what} 0x{index:04X}:{sub:02X}: SDO abort {code}"
+                );
+                self.refuse(
+                    &[axis],
+                    step,
+                    Some((index, sub)),
+                    Some(code),
+                    code.0,
+                    message,
+                )
+            }
+            SdoFailure::Bus(b) => {
+                let err = bus_error(b);
+                self.failure = Some(BringUpFailure {
+                    axis,
+                    node_id: self.nodes[axis].node_id,
+                    step,
+                    object: Some((index, sub)),
+                    abort: None,
+                    axes: vec![axis],
+                    message: format!(
+                        "bring-up refused at {step:?}: {who}: {what} 0x{index:04X}:{sub:02X}: {err}"
+                    ),
+                });
+                err
+            }
+        }
     }
 
     fn sdo_write(&mut self, axis: usize, w: SdoWrite, step: BringUpStep) -> Result<(), DriveError> {
+        self.sdo_write_as(axis, w, step, "writing required object")
+    }
+
+    fn sdo_write_as(
+        &mut self,
+        axis: usize,
+        w: SdoWrite,
+        step: BringUpStep,
+        what: &str,
+    ) -> Result<(), DriveError> {
         self.sdo(
             axis,
             SdoRequest::Download {
@@ -660,7 +968,7 @@ impl<B: CanBus> CanMaster<B> {
             },
         )
         .map(|_| ())
-        .map_err(|e| bring_up_error(axis, step, e))
+        .map_err(|e| self.sdo_refusal(axis, step, (w.index, w.sub), what, e))
     }
 
     fn sdo_read(
@@ -672,13 +980,73 @@ impl<B: CanBus> CanMaster<B> {
     ) -> Result<SdoData, DriveError> {
         match self.sdo(axis, SdoRequest::Upload { index, sub }) {
             Ok(Some(d)) => Ok(d),
-            Ok(None) => Err(DriveError::BringUp {
+            Ok(None) => Err(self.sdo_refusal(
                 axis,
                 step,
-                code: AbortCode::GENERAL.0,
-            }),
-            Err(e) => Err(bring_up_error(axis, step, e)),
+                (index, sub),
+                "reading required object",
+                SdoFailure::Abort(AbortCode::GENERAL),
+            )),
+            Err(e) => Err(self.sdo_refusal(axis, step, (index, sub), "reading required object", e)),
         }
+    }
+
+    /// An optional number: `None` when the drive lacks the object or sub-index.
+    fn sdo_read_optional(
+        &mut self,
+        axis: usize,
+        index: u16,
+        sub: u8,
+        step: BringUpStep,
+    ) -> Result<Option<SdoData>, DriveError> {
+        match self.sdo(axis, SdoRequest::Upload { index, sub }) {
+            Ok(d) => Ok(d),
+            Err(SdoFailure::Abort(c)) if is_absent(c) => Ok(None),
+            Err(e) => Err(self.sdo_refusal(axis, step, (index, sub), "reading object", e)),
+        }
+    }
+
+    /// An optional visible string: [`identity::UNKNOWN`] when the drive lacks it.
+    fn read_string(&mut self, axis: usize, index: u16, what: &str) -> Result<String, DriveError> {
+        match self.sdo_upload_bytes(axis, index, 0) {
+            Ok(b) => Ok(String::from_utf8_lossy(&b)
+                .trim_end_matches('\0')
+                .to_owned()),
+            Err(SdoFailure::Abort(c)) if is_absent(c) => Ok(identity::UNKNOWN.to_owned()),
+            Err(e) => Err(self.sdo_refusal(axis, BringUpStep::Identity, (index, 0), what, e)),
+        }
+    }
+
+    /// 0x1018 (vendor id required; product, revision, serial optional) and 0x1008..0x100A
+    /// (optional strings), then the expected identity of the configuration.
+    fn read_identity(&mut self, axis: usize) -> Result<DriveIdentity, DriveError> {
+        use BringUpStep as S;
+        let vendor_id = self.sdo_read(axis, 0x1018, 1, S::Identity)?.as_u32();
+        let mut opt = [None; 3];
+        for (sub, v) in (2u8..=4).zip(opt.iter_mut()) {
+            *v = self
+                .sdo_read_optional(axis, 0x1018, sub, S::Identity)?
+                .map(|d| d.as_u32());
+        }
+        let id = DriveIdentity {
+            node_id: self.nodes[axis].node_id,
+            vendor_id,
+            product_code: opt[0],
+            revision: opt[1],
+            serial_number: opt[2],
+            device_name: self.read_string(axis, 0x1008, "reading device name")?,
+            hardware_version: self.read_string(axis, 0x1009, "reading hardware version")?,
+            software_version: self.read_string(axis, 0x100A, "reading software version")?,
+        };
+        if let Some(m) = self.cfg.expected_identity[axis].mismatch(&id) {
+            let who = axis_list(&self.nodes, &[axis]);
+            let message = format!(
+                "bring-up refused at Identity: {who} is not the configured drive: {m} (can.expected_identity of axis {}; the drive says {id})",
+                axis + 1
+            );
+            return Err(self.refuse(&[axis], S::Identity, Some(m.object), None, 0, message));
+        }
+        Ok(id)
     }
 
     // ------------------------------------------------------------------ bring-up
@@ -718,7 +1086,7 @@ impl<B: CanBus> CanMaster<B> {
                         if let Some(f) = self.recv_one(wait).map_err(bus_error)?
                             && let Some((axis, r)) = self.dispatch(&f, false)
                         {
-                            if r.object() == (0x1000, 0) && probed[axis].is_some() {
+                            if r.object() == Some((0x1000, 0)) && probed[axis].is_some() {
                                 probed[axis] = None;
                             } else {
                                 self.counters.sdo_unexpected += 1;
@@ -729,12 +1097,20 @@ impl<B: CanBus> CanMaster<B> {
                 return Ok(());
             }
             if now >= deadline {
-                let axis = self.nodes.iter().position(|n| !n.heard).unwrap_or(0);
-                return Err(DriveError::BringUp {
-                    axis,
-                    step: BringUpStep::BootUp,
-                    code: AbortCode::TIMEOUT.0,
-                });
+                let silent: Vec<usize> = (0..AXES).filter(|&a| !self.nodes[a].heard).collect();
+                let message = format!(
+                    "bring-up refused at BootUp: no boot-up, heartbeat or SDO answer (probe of 0x1000:00) within {} ms (can.boot_timeout_ms) from {}",
+                    self.cfg.boot_timeout.as_millis(),
+                    axis_list(&self.nodes, &silent)
+                );
+                return Err(self.refuse(
+                    &silent,
+                    BringUpStep::BootUp,
+                    None,
+                    Some(AbortCode::TIMEOUT),
+                    AbortCode::TIMEOUT.0,
+                    message,
+                ));
             }
             for (n, probe) in self.nodes.iter().zip(probed.iter_mut()) {
                 if now < probe_from {
@@ -758,7 +1134,7 @@ impl<B: CanBus> CanMaster<B> {
             if let Some(f) = self.recv_one(wait).map_err(bus_error)?
                 && let Some((axis, r)) = self.dispatch(&f, false)
             {
-                if r.object() == (0x1000, 0) && probed[axis].is_some() {
+                if r.object() == Some((0x1000, 0)) && probed[axis].is_some() {
                     probed[axis] = None;
                 } else {
                     self.counters.sdo_unexpected += 1;
@@ -767,8 +1143,13 @@ impl<B: CanBus> CanMaster<B> {
         }
     }
 
-    /// The SDO configuration of one node, in the order of the CiA 301 notes.
+    /// The SDO configuration of one node, in the order of the CiA 301 notes. Required:
+    /// the PDO communication and mapping objects of the enabled PDOs and the objects
+    /// they map, 0x6060 (with 0x6502 bit 9 when the drive has 0x6502), 0x1017, 0x6076,
+    /// 0x6061. Written only when the configuration asks: 0x1016:01 (heartbeat consumer,
+    /// `heartbeat_consumer_ms` > 0), 0x6007 (`write_abort_connection_option`).
     fn configure_node(&mut self, axis: usize) -> Result<(), DriveError> {
+        use BringUpStep as S;
         let node = self.nodes[axis].node_id;
         let mut writes = Vec::with_capacity(16);
         for kind in [PdoKind::Rpdo, PdoKind::Tpdo] {
@@ -781,25 +1162,64 @@ impl<B: CanBus> CanMaster<B> {
                 writes.clear();
                 pdo::configuration_writes(kind, pdo, node, m.as_ref(), &mut writes);
                 for &w in &writes {
-                    match self.sdo_write(axis, w, BringUpStep::PdoMapping) {
+                    let mapping = matches!(w.index, 0x1600..=0x17FF | 0x1A00..=0x1BFF);
+                    let what = if mapping && (1..=8).contains(&w.sub) {
+                        let e = w.data.as_u32();
+                        format!(
+                            "required object 0x{:04X}:{:02X} (a PDO mapping entry) could not be mapped into",
+                            e >> 16,
+                            (e >> 8) & 0xFF
+                        )
+                    } else {
+                        "writing required PDO object".to_owned()
+                    };
+                    match self.sdo(
+                        axis,
+                        SdoRequest::Download {
+                            index: w.index,
+                            sub: w.sub,
+                            data: w.data,
+                        },
+                    ) {
+                        Ok(_) => {}
                         // A drive with fewer PDOs has nothing to switch off.
-                        Err(DriveError::BringUp { code, .. })
-                            if m.is_none() && code == AbortCode::NO_OBJECT.0 => {}
-                        other => other?,
+                        Err(SdoFailure::Abort(c)) if m.is_none() && c == AbortCode::NO_OBJECT => {}
+                        Err(e) => {
+                            let err =
+                                self.sdo_refusal(axis, S::PdoMapping, (w.index, w.sub), &what, e);
+                            // Name the missing object itself, not only where it was mapped.
+                            if mapping
+                                && (1..=8).contains(&w.sub)
+                                && let Some(f) = &mut self.failure
+                            {
+                                let e = w.data.as_u32();
+                                f.object = Some(((e >> 16) as u16, ((e >> 8) & 0xFF) as u8));
+                            }
+                            return Err(err);
+                        }
                     }
                 }
             }
         }
-        use BringUpStep as S;
-        let hb_consumer = heartbeat::consumer_entry(
-            if self.cfg.heartbeat_consumer_ms == 0 {
-                0
-            } else {
-                self.cfg.master_node_id
-            },
-            self.cfg.heartbeat_consumer_ms,
-        );
         let w = |index, sub, data| SdoWrite { index, sub, data };
+        // 0x6502 bit 9 before mode 10; a drive without 0x6502 is judged by 0x6061.
+        if let Some(modes) = self.sdo_read_optional(axis, 0x6502, 0, S::ModeOfOperation)? {
+            let modes = modes.as_u32();
+            if modes & cia402::SUPPORTED_MODE_CST == 0 {
+                let who = axis_list(&self.nodes, &[axis]);
+                let message = format!(
+                    "bring-up refused at ModeOfOperation: {who} does not support cyclic synchronous torque: 0x6502:00 supported drive modes = 0x{modes:08X}, bit 9 (CST) clear; mode 10 not written"
+                );
+                return Err(self.refuse(
+                    &[axis],
+                    S::ModeOfOperation,
+                    Some((0x6502, 0)),
+                    None,
+                    modes,
+                    message,
+                ));
+            }
+        }
         self.sdo_write(
             axis,
             w(0x6060, 0, SdoData::i8(cia402::MODE_CST)),
@@ -810,31 +1230,54 @@ impl<B: CanBus> CanMaster<B> {
             w(0x1017, 0, SdoData::u16(self.cfg.heartbeat_producer_ms)),
             S::SdoConfiguration,
         )?;
-        self.sdo_write(
-            axis,
-            w(0x1016, 1, SdoData::u32(hb_consumer)),
-            S::SdoConfiguration,
-        )?;
-        self.sdo_write(
-            axis,
-            w(0x6007, 0, SdoData::i16(self.cfg.abort_connection_option)),
-            S::SdoConfiguration,
-        )?;
+        if self.cfg.heartbeat_consumer_ms != 0 {
+            let hb_consumer =
+                heartbeat::consumer_entry(self.cfg.master_node_id, self.cfg.heartbeat_consumer_ms);
+            self.sdo_write_as(
+                axis,
+                w(0x1016, 1, SdoData::u32(hb_consumer)),
+                S::SdoConfiguration,
+                "heartbeat consumer (asked by can.heartbeat_consumer_ms > 0): writing",
+            )?;
+        }
+        if self.cfg.write_abort_connection_option {
+            self.sdo_write_as(
+                axis,
+                w(0x6007, 0, SdoData::i16(self.cfg.abort_connection_option)),
+                S::SdoConfiguration,
+                "abort connection option (asked by can.write_abort_connection_option): writing",
+            )?;
+        }
         let rated = self.sdo_read(axis, 0x6076, 0, S::RatedTorque)?.as_u32();
         if rated != self.cfg.rated_torque_mnm {
-            return Err(DriveError::BringUp {
-                axis,
-                step: S::RatedTorque,
-                code: rated,
-            });
+            let who = axis_list(&self.nodes, &[axis]);
+            let message = format!(
+                "bring-up refused at RatedTorque: {who} reports 0x6076:00 rated torque = {rated} mN·m, can.rated_torque_mnm = {}",
+                self.cfg.rated_torque_mnm
+            );
+            return Err(self.refuse(
+                &[axis],
+                S::RatedTorque,
+                Some((0x6076, 0)),
+                None,
+                rated,
+                message,
+            ));
         }
         let mode = self.sdo_read(axis, 0x6061, 0, S::ModeOfOperation)?.as_i32();
         if mode != i32::from(cia402::MODE_CST) {
-            return Err(DriveError::BringUp {
-                axis,
-                step: S::ModeOfOperation,
-                code: mode as u32,
-            });
+            let who = axis_list(&self.nodes, &[axis]);
+            let message = format!(
+                "bring-up refused at ModeOfOperation: {who} shows 0x6061:00 mode {mode} after mode 10 (CST) was written"
+            );
+            return Err(self.refuse(
+                &[axis],
+                S::ModeOfOperation,
+                Some((0x6061, 0)),
+                None,
+                mode as u32,
+                message,
+            ));
         }
         Ok(())
     }
@@ -856,7 +1299,9 @@ impl<B: CanBus> CanMaster<B> {
     }
 
     /// Controlword sequence to `target` over the PDOs, one bring-up cycle per
-    /// `bringup_period`, bounded by `enable_timeout` (blocking: before the loop only).
+    /// `bringup_period`, bounded by `enable_timeout`; every node must have answered a
+    /// SYNC with its TPDOs within `first_sync_timeout` (blocking: before the loop only).
+    /// Every faulted, silent or stuck axis is named in the refusal.
     fn run_enable_sequence(&mut self, target: Target) -> Result<(), DriveError> {
         let per_state =
             self.cfg.enable_timeout.as_nanos() / self.cfg.bringup_period.as_nanos().max(1);
@@ -867,10 +1312,14 @@ impl<B: CanBus> CanMaster<B> {
         };
         let mut seqs = [Sequencer::new(target, limits); AXES];
         let mut cws = [cia402::controlword::DISABLE_VOLTAGE; AXES];
-        let deadline = Instant::now() + self.cfg.enable_timeout;
+        let start = Instant::now();
+        let deadline = start + self.cfg.enable_timeout;
+        let first_sync_deadline = start + self.cfg.first_sync_timeout;
         loop {
             self.cycle_io().map_err(bus_error)?;
             let mut all_done = true;
+            let mut faulted = Vec::new();
+            let mut stuck = Vec::new();
             for axis in 0..AXES {
                 if self.nodes[axis].received & self.statusword_bit == 0 {
                     all_done = false;
@@ -882,28 +1331,45 @@ impl<B: CanBus> CanMaster<B> {
                         all_done = false;
                     }
                     Step::Done(cw) => cws[axis] = cw,
-                    Step::Failed(EnableFailure::Fault { .. }) => {
-                        let code = self.fault_code_of(axis);
-                        return Err(DriveError::DriveFault { axis, code });
-                    }
-                    Step::Failed(EnableFailure::Timeout { statusword, .. }) => {
-                        return Err(DriveError::BringUp {
-                            axis,
-                            step: BringUpStep::StateMachine,
-                            code: u32::from(statusword),
-                        });
-                    }
+                    Step::Failed(EnableFailure::Fault { .. }) => faulted.push(axis),
+                    Step::Failed(EnableFailure::Timeout { .. }) => stuck.push(axis),
                 }
             }
-            for (axis, &cw) in cws.iter().enumerate() {
-                self.send_rpdos(axis, cw, 0).map_err(bus_error)?;
+            if !faulted.is_empty() {
+                let codes: Vec<u16> = faulted.iter().map(|&a| self.fault_code_of(a)).collect();
+                let list = faulted
+                    .iter()
+                    .zip(&codes)
+                    .map(|(&a, c)| format!("{} error code 0x{c:04X}", axis_list(&self.nodes, &[a])))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                let (axis, code) = (faulted[0], codes[0]);
+                self.failure = Some(BringUpFailure {
+                    axis,
+                    node_id: self.nodes[axis].node_id,
+                    step: BringUpStep::StateMachine,
+                    object: Some((0x603F, 0)),
+                    abort: None,
+                    axes: faulted,
+                    message: format!("bring-up refused at StateMachine: drive fault on {list}"),
+                });
+                return Err(DriveError::DriveFault { axis, code });
             }
-            if all_done {
-                return Ok(());
+            let now = Instant::now();
+            let never: Vec<usize> = (0..AXES)
+                .filter(|&a| !self.nodes[a].ever_received)
+                .collect();
+            if !never.is_empty() && now >= first_sync_deadline {
+                let message = format!(
+                    "bring-up refused at NmtStart: no TPDO after NMT start and SYNC within {} ms (can.first_sync_timeout_ms) from {}",
+                    self.cfg.first_sync_timeout.as_millis(),
+                    axis_list(&self.nodes, &never)
+                );
+                return Err(self.refuse(&never, BringUpStep::NmtStart, None, None, 0, message));
             }
-            if Instant::now() >= deadline {
-                let axis = (0..AXES)
-                    .find(|&a| {
+            let late = if now >= deadline && !all_done {
+                (0..AXES)
+                    .filter(|&a| {
                         self.nodes[a].received & self.statusword_bit == 0
                             || !matches!(
                                 (
@@ -914,21 +1380,42 @@ impl<B: CanBus> CanMaster<B> {
                                     | (Target::ReadyToSwitchOn, Some(State::ReadyToSwitchOn))
                             )
                     })
-                    .unwrap_or(0);
-                let n = &self.nodes[axis];
-                return Err(if n.ever_received {
-                    DriveError::BringUp {
-                        axis,
-                        step: BringUpStep::StateMachine,
-                        code: u32::from(n.values.statusword),
-                    }
-                } else {
-                    DriveError::BringUp {
-                        axis,
-                        step: BringUpStep::NmtStart,
-                        code: 0,
-                    }
-                });
+                    .collect()
+            } else {
+                stuck
+            };
+            if !late.is_empty() {
+                let list = late
+                    .iter()
+                    .map(|&a| {
+                        format!(
+                            "{} statusword 0x{:04X}",
+                            axis_list(&self.nodes, &[a]),
+                            self.nodes[a].values.statusword
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                let axis = late[0];
+                let code = u32::from(self.nodes[axis].values.statusword);
+                let message = format!(
+                    "bring-up refused at StateMachine: not {target:?} within {} ms (can.enable_timeout_ms): {list}",
+                    self.cfg.enable_timeout.as_millis()
+                );
+                return Err(self.refuse(
+                    &late,
+                    BringUpStep::StateMachine,
+                    Some((0x6041, 0)),
+                    None,
+                    code,
+                    message,
+                ));
+            }
+            for (axis, &cw) in cws.iter().enumerate() {
+                self.send_rpdos(axis, cw, 0).map_err(bus_error)?;
+            }
+            if all_done {
+                return Ok(());
             }
             std::thread::sleep(self.cfg.bringup_period);
         }
@@ -943,10 +1430,18 @@ impl<B: CanBus> CanMaster<B> {
         self.reset_runtime();
         self.drain(usize::MAX).map_err(bus_error)?;
         self.reset_runtime();
+        self.failure = None;
+        self.identities.clear();
         self.wait_for_nodes()?;
         for axis in 0..AXES {
             self.send_nmt(NmtCommand::EnterPreOperational, self.nodes[axis].node_id)?;
         }
+        // Know which drive is which before writing anything to it.
+        for axis in 0..AXES {
+            let id = self.read_identity(axis)?;
+            self.identities.push(id);
+        }
+        self.publish_info();
         for axis in 0..AXES {
             self.configure_node(axis)?;
         }
@@ -1035,6 +1530,11 @@ impl<B: CanBus> CanMaster<B> {
                 DriveError::NoResponse {
                     axis,
                     missed_cycles: periods,
+                    also: done
+                        .iter()
+                        .enumerate()
+                        .filter(|(a, d)| !**d && self.nodes[*a].ever_received == n.ever_received)
+                        .fold(0, |m, (a, _)| m | (1 << a)),
                 }
             });
         }
@@ -1045,6 +1545,36 @@ impl<B: CanBus> CanMaster<B> {
             periods,
         };
         Ok(())
+    }
+
+    /// Keep the explanation of a bring-up outcome: none after success; after a failure
+    /// without one (a bus error), the error's own words.
+    fn note_outcome(&mut self, r: Result<(), DriveError>) {
+        match r {
+            Ok(()) => self.failure = None,
+            Err(e) if self.failure.is_none() => {
+                let axis = match e {
+                    DriveError::DriveFault { axis, .. }
+                    | DriveError::NoResponse { axis, .. }
+                    | DriveError::BringUp { axis, .. } => axis.min(AXES - 1),
+                    _ => 0,
+                };
+                self.failure = Some(BringUpFailure {
+                    axis,
+                    node_id: self.nodes[axis].node_id,
+                    step: match e {
+                        DriveError::BringUp { step, .. } => step,
+                        _ => BringUpStep::StateMachine,
+                    },
+                    object: None,
+                    abort: None,
+                    axes: vec![axis],
+                    message: format!("bring-up refused: {e}"),
+                });
+            }
+            Err(_) => {}
+        }
+        self.publish_info();
     }
 
     fn enable_inner(&mut self) -> Result<(), DriveError> {
@@ -1121,17 +1651,6 @@ fn bus_error(e: BusError) -> DriveError {
     DriveError::Bus { code: e.code() }
 }
 
-fn bring_up_error(axis: usize, step: BringUpStep, e: SdoFailure) -> DriveError {
-    match e {
-        SdoFailure::Abort(code) => DriveError::BringUp {
-            axis,
-            step,
-            code: code.0,
-        },
-        SdoFailure::Bus(b) => bus_error(b),
-    }
-}
-
 impl<B: CanBus + Send> Drive for CanMaster<B> {
     /// Bring-up: wait for every node (boot-up, heartbeat or SDO answer); NMT
     /// pre-operational; SDO configuration (PDO mappings in CiA 301 order, transmission
@@ -1146,7 +1665,9 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         if matches!(self.phase, Phase::Enabled) {
             return Ok(());
         }
-        match self.enable_inner() {
+        let r = self.enable_inner();
+        self.note_outcome(r);
+        match r {
             Ok(()) => {
                 self.phase = Phase::Enabled;
                 self.status = DriveStatus::Enabled;
@@ -1278,6 +1799,7 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         let r = self
             .bring_up_inner()
             .and_then(|()| self.run_enable_sequence(Target::ReadyToSwitchOn));
+        self.note_outcome(r);
         match r {
             Ok(()) => {
                 self.settle_nodes();

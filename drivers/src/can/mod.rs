@@ -7,7 +7,8 @@
 //! | [`nmt`] | NMT module control (§7.2.8.3.1) |
 //! | [`heartbeat`] | heartbeat / boot-up (§7.2.8.3.2), 0x1016/0x1017 values |
 //! | [`emcy`] | emergency messages (§7.2.7) |
-//! | [`sdo`] | expedited SDO requests, responses and abort codes (§7.2.4.3) |
+//! | [`identity`] | 0x1018 identity, 0x1008–0x100A strings, the expected identity per axis |
+//! | [`sdo`] | expedited and segmented-upload SDO, the CiA 301 abort codes (§7.2.4.3) |
 //! | [`pdo`] | declarative PDO mappings, RPDO encoding, TPDO decoding, configuration order (§7.2.2) |
 //! | [`cia402`] | controlword, statusword, master sequencer, drive automaton (CiA 402-2 §7.3) |
 //! | [`busload`] | bus time per cycle and load at a rate |
@@ -28,6 +29,7 @@ pub mod emcy;
 pub mod emulator;
 pub mod frame;
 pub mod heartbeat;
+pub mod identity;
 pub mod master;
 pub mod nmt;
 pub mod pdo;
@@ -42,7 +44,11 @@ pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
 pub use config::{CanBusConfig, ConfigError, PdoConfig};
 pub use emulator::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, FaultInjection};
 pub use frame::CanFrame;
-pub use master::{BusCounters, CanMaster, NodeDiagnostics, SharedBusCounters};
+pub use identity::{DriveIdentity, ExpectedIdentity};
+pub use master::{
+    BringUpFailure, BusCounters, CanInfo, CanMaster, NodeDiagnostics, SharedBusCounters,
+    SharedCanInfo,
+};
 pub use pdo::MappedObject;
 #[cfg(target_os = "linux")]
 pub use socket::SocketCanBus;

@@ -5,10 +5,20 @@
 //!
 //! Command bytes: download `0x23/0x27/0x2B/0x2F` for 4/3/2/1 bytes (ccs = 1, e = 1,
 //! s = 1, n = 4 − size), answered by `0x60`; upload request `0x40`, answered by
-//! `0x43/0x47/0x4B/0x4F`; abort `0x80` with the u32 abort code in bytes 4..7. Only the
-//! expedited forms (≤ 4 bytes) are used by the drive backend; a server that answers an
-//! upload with a segmented initiate is reported as [`SdoResponse::UploadSegmented`] so
-//! that the client can abort cleanly instead of guessing.
+//! `0x43/0x47/0x4B/0x4F`; abort `0x80` with the u32 abort code in bytes 4..7.
+//!
+//! Segmented upload (CiA 301 §7.2.4.3.5–7, for values longer than 4 bytes such as
+//! 0x1008 device name): the initiate upload response has e = 0 (`0x41` with the size in
+//! bytes 4..7, or `0x40` without it), reported as [`SdoResponse::UploadSegmented`]; the
+//! client then asks for each segment with `0x60 | t << 4` ([`SdoRequest::UploadSegment`],
+//! t the toggle bit, 0 for the first segment and alternating), and the server answers
+//! `t << 4 | n << 1 | c` with 7 − n data bytes in bytes 1..7, c = 1 on the last segment
+//! ([`SdoResponse::UploadSegment`]). A toggle bit that did not alternate is aborted with
+//! 0x05030000, a missing segment with 0x05040000. Segmented download and block
+//! transfers are not implemented (the master never writes long values).
+//!
+//! [`AbortCode::name`] is the whole table of CiA 301 §7.2.4.3.17; every abort the
+//! master reports prints the code with its meaning through [`AbortCode`]'s `Display`.
 
 use std::fmt;
 
@@ -227,6 +237,11 @@ pub enum SdoRequest {
         /// Sub-index.
         sub: u8,
     },
+    /// Upload segment request (`0x60 | t << 4`): the next segment of a segmented upload.
+    UploadSegment {
+        /// Toggle bit: 0 for the first segment, alternating.
+        toggle: bool,
+    },
     /// Abort transfer.
     Abort {
         /// Object index.
@@ -257,7 +272,8 @@ pub enum SdoResponse {
         /// The data.
         data: SdoData,
     },
-    /// Segmented initiate upload response (value longer than 4 bytes): unsupported here.
+    /// Segmented initiate upload response (value longer than 4 bytes): the segments
+    /// follow, one per [`SdoRequest::UploadSegment`].
     UploadSegmented {
         /// Object index.
         index: u16,
@@ -265,6 +281,18 @@ pub enum SdoResponse {
         sub: u8,
         /// Announced size, when indicated.
         size: Option<u32>,
+    },
+    /// Upload segment response: up to 7 data bytes (no index: the segment belongs to the
+    /// transfer in progress with this server).
+    UploadSegment {
+        /// Toggle bit, equal to the request's.
+        toggle: bool,
+        /// Last segment (c bit).
+        last: bool,
+        /// The 7 bytes as received; `data[..len]` are the value's.
+        data: [u8; 7],
+        /// Number of data bytes, 0..=7 (7 − n).
+        len: u8,
     },
     /// Abort transfer.
     Abort {
@@ -278,13 +306,28 @@ pub enum SdoResponse {
 }
 
 impl SdoResponse {
-    /// Object index and sub-index the response refers to.
-    pub const fn object(&self) -> (u16, u8) {
+    /// Object index and sub-index the response refers to (`None` for an upload
+    /// segment, which carries none).
+    pub const fn object(&self) -> Option<(u16, u8)> {
         match *self {
             SdoResponse::DownloadAck { index, sub }
             | SdoResponse::Upload { index, sub, .. }
             | SdoResponse::UploadSegmented { index, sub, .. }
-            | SdoResponse::Abort { index, sub, .. } => (index, sub),
+            | SdoResponse::Abort { index, sub, .. } => Some((index, sub)),
+            SdoResponse::UploadSegment { .. } => None,
+        }
+    }
+
+    /// Upload segment response with the bytes of `chunk` (at most 7 are sent).
+    pub fn segment(toggle: bool, last: bool, chunk: &[u8]) -> Self {
+        let len = chunk.len().min(7);
+        let mut data = [0u8; 7];
+        data[..len].copy_from_slice(&chunk[..len]);
+        SdoResponse::UploadSegment {
+            toggle,
+            last,
+            data,
+            len: len as u8,
         }
     }
 }
@@ -292,6 +335,7 @@ impl SdoResponse {
 const CMD_DOWNLOAD_ACK: u8 = 0x60;
 const CMD_UPLOAD_REQUEST: u8 = 0x40;
 const CMD_ABORT: u8 = 0x80;
+const CMD_UPLOAD_SEGMENT: u8 = 0x60;
 
 fn header(cmd: u8, index: u16, sub: u8, d: [u8; 4]) -> [u8; 8] {
     let i = index.to_le_bytes();
@@ -317,6 +361,16 @@ pub fn encode_request(node: u8, req: &SdoRequest) -> CanFrame {
         }
         SdoRequest::DownloadSegmented { index, sub } => header(0x20, index, sub, [0; 4]),
         SdoRequest::Upload { index, sub } => header(CMD_UPLOAD_REQUEST, index, sub, [0; 4]),
+        SdoRequest::UploadSegment { toggle } => [
+            CMD_UPLOAD_SEGMENT | (u8::from(toggle) << 4),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ],
         SdoRequest::Abort { index, sub, code } => {
             header(CMD_ABORT, index, sub, code.0.to_le_bytes())
         }
@@ -339,6 +393,18 @@ pub fn encode_response(node: u8, resp: &SdoResponse) -> CanFrame {
             Some(n) => header(0x41, index, sub, n.to_le_bytes()),
             None => header(0x40, index, sub, [0; 4]),
         },
+        SdoResponse::UploadSegment {
+            toggle,
+            last,
+            data,
+            len,
+        } => {
+            let n = 7 - len.min(7);
+            let cmd = (u8::from(toggle) << 4) | (n << 1) | u8::from(last);
+            [
+                cmd, data[0], data[1], data[2], data[3], data[4], data[5], data[6],
+            ]
+        }
         SdoResponse::Abort { index, sub, code } => {
             header(CMD_ABORT, index, sub, code.0.to_le_bytes())
         }
@@ -384,7 +450,7 @@ fn data_of(cmd: u8, mut d: [u8; 4]) -> SdoData {
 }
 
 /// Decode a client request from any id and payload (server side). Returns the addressed
-/// node and the request; segment and block transfers are rejected as
+/// node and the request; download segments and block transfers are rejected as
 /// [`DecodeError::UnknownCommand`].
 pub fn decode_request(id: u16, data: &[u8]) -> Result<(u8, SdoRequest), DecodeError> {
     let CobKind::SdoRequest { node } = CobKind::classify(id) else {
@@ -405,6 +471,9 @@ pub fn decode_request(id: u16, data: &[u8]) -> Result<(u8, SdoRequest), DecodeEr
             index: p.index,
             sub: p.sub,
         },
+        3 => SdoRequest::UploadSegment {
+            toggle: p.cmd & 0x10 != 0,
+        },
         4 => SdoRequest::Abort {
             index: p.index,
             sub: p.sub,
@@ -416,14 +485,24 @@ pub fn decode_request(id: u16, data: &[u8]) -> Result<(u8, SdoRequest), DecodeEr
 }
 
 /// Decode a server response from any id and payload (client side). Returns the
-/// responding node and the response; segment and block responses are rejected as
-/// [`DecodeError::UnknownCommand`].
+/// responding node and the response; download segment and block responses are rejected
+/// as [`DecodeError::UnknownCommand`].
 pub fn decode_response(id: u16, data: &[u8]) -> Result<(u8, SdoResponse), DecodeError> {
     let CobKind::SdoResponse { node } = CobKind::classify(id) else {
         return Err(DecodeError::UnexpectedId(id));
     };
     let p = split(data)?;
     let resp = match p.cmd >> 5 {
+        0 => {
+            let mut d = [0u8; 7];
+            d.copy_from_slice(&data[1..8]);
+            SdoResponse::UploadSegment {
+                toggle: p.cmd & 0x10 != 0,
+                last: p.cmd & 0x01 != 0,
+                data: d,
+                len: 7 - ((p.cmd >> 1) & 0x07),
+            }
+        }
         3 => SdoResponse::DownloadAck {
             index: p.index,
             sub: p.sub,
@@ -595,8 +674,8 @@ mod tests {
             Err(DecodeError::Length(4))
         );
         assert_eq!(
-            decode_response(0x582, &[0x00, 0, 0, 0, 0, 0, 0, 0]),
-            Err(DecodeError::UnknownCommand(0))
+            decode_response(0x582, &[0xA0, 0, 0, 0, 0, 0, 0, 0]),
+            Err(DecodeError::UnknownCommand(0xA0))
         );
         assert_eq!(
             decode_response(0x602, &[0x60, 0, 0, 0, 0, 0, 0, 0]),
@@ -605,6 +684,83 @@ mod tests {
         assert_eq!(
             decode_request(0x582, &[0x40, 0, 0, 0, 0, 0, 0, 0]),
             Err(DecodeError::UnexpectedId(0x582))
+        );
+    }
+
+    #[test]
+    fn upload_segments_per_cia_301() {
+        // Segment request, toggle 0 then 1: 602#60 00.., 602#70 00..
+        let f = encode_request(2, &SdoRequest::UploadSegment { toggle: false });
+        assert_eq!(f.payload(), &[0x60, 0, 0, 0, 0, 0, 0, 0]);
+        let f = encode_request(2, &SdoRequest::UploadSegment { toggle: true });
+        assert_eq!(f.payload(), &[0x70, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(
+            decode_request(f.id, f.payload()),
+            Ok((2, SdoRequest::UploadSegment { toggle: true }))
+        );
+        // A full middle segment: t = 0, n = 0, c = 0 → 0x00 and 7 bytes.
+        let (_, r) = decode_response(0x582, b"\x00dualv-e").expect("segment");
+        assert_eq!(r, SdoResponse::segment(false, false, b"dualv-e"));
+        // Last segment with 3 bytes, toggle 1: 0x10 | (7 − 3) << 1 | 1 = 0x19.
+        let s = SdoResponse::segment(true, true, b"emu");
+        let f = encode_response(2, &s);
+        assert_eq!(f.payload(), &[0x19, b'e', b'm', b'u', 0, 0, 0, 0]);
+        assert_eq!(decode_response(f.id, f.payload()), Ok((2, s)));
+        assert_eq!(s.object(), None);
+        // Empty last segment: n = 7 → 0x0F.
+        let f = encode_response(2, &SdoResponse::segment(false, true, b""));
+        assert_eq!(f.data[0], 0x0F);
+        // Initiate without size indicated: 0x40.
+        let r = SdoResponse::UploadSegmented {
+            index: 0x1008,
+            sub: 0,
+            size: None,
+        };
+        assert_eq!(encode_response(2, &r).data[0], 0x40);
+    }
+
+    #[test]
+    fn abort_table_is_complete() {
+        // CiA 301 §7.2.4.3.17, every code of the list.
+        let codes = [
+            0x0503_0000u32,
+            0x0504_0000,
+            0x0504_0001,
+            0x0504_0002,
+            0x0504_0003,
+            0x0504_0004,
+            0x0504_0005,
+            0x0601_0000,
+            0x0601_0001,
+            0x0601_0002,
+            0x0602_0000,
+            0x0604_0041,
+            0x0604_0042,
+            0x0604_0043,
+            0x0604_0047,
+            0x0606_0000,
+            0x0607_0010,
+            0x0607_0012,
+            0x0607_0013,
+            0x0609_0011,
+            0x0609_0030,
+            0x0609_0031,
+            0x0609_0032,
+            0x0609_0036,
+            0x060A_0023,
+            0x0800_0000,
+            0x0800_0020,
+            0x0800_0021,
+            0x0800_0022,
+            0x0800_0023,
+            0x0800_0024,
+        ];
+        for c in codes {
+            assert!(AbortCode(c).name().is_some(), "0x{c:08X}");
+        }
+        assert_eq!(
+            AbortCode(0x0800_0024).to_string(),
+            "0x08000024 (no data available)"
         );
     }
 

@@ -35,7 +35,10 @@ pub const ERROR_MASK: u32 = CAN_ERR_TX_TIMEOUT
 #[derive(Debug)]
 pub struct SocketCanBus {
     sock: CanSocket,
-    ignored: u64,
+    /// Extended-id data frames received and dropped.
+    extended: u64,
+    /// Remote frames received and dropped.
+    remote: u64,
 }
 
 fn io_error(e: &io::Error) -> BusError {
@@ -69,13 +72,11 @@ impl SocketCanBus {
         sock.set_filters(filters).map_err(|e| io_error(&e))?;
         sock.set_error_filter(ERROR_MASK)
             .map_err(|e| io_error(&e))?;
-        Ok(Self { sock, ignored: 0 })
-    }
-
-    /// Frames received and dropped because they are not classic 11-bit data frames
-    /// (extended ids, remote frames).
-    pub fn ignored_frames(&self) -> u64 {
-        self.ignored
+        Ok(Self {
+            sock,
+            extended: 0,
+            remote: 0,
+        })
     }
 
     /// Wait until the socket is readable or `d` has passed. `Ok(false)` on timeout.
@@ -123,6 +124,10 @@ impl CanBus for SocketCanBus {
         self.sock.write_frame(&frame).map_err(|e| io_error(&e))
     }
 
+    fn ignored_frames(&self) -> (u64, u64) {
+        (self.extended, self.remote)
+    }
+
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
         let start = Instant::now();
         loop {
@@ -138,7 +143,8 @@ impl CanBus for SocketCanBus {
                     buf[..n].copy_from_slice(&data[..n]);
                     return Ok(Some(CanFrame::from_parts(id, n, buf)));
                 }
-                Ok(SockFrame::Data(_)) | Ok(SockFrame::Remote(_)) => self.ignored += 1,
+                Ok(SockFrame::Data(_)) => self.extended += 1,
+                Ok(SockFrame::Remote(_)) => self.remote += 1,
                 Ok(SockFrame::Error(e)) => {
                     let mut buf = [0u8; 8];
                     let data = e.data();

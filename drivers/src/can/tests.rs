@@ -6,12 +6,14 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::bus::{BusError, CanBus, MemoryBus};
 use super::cia402::State;
 use super::config::CanBusConfig;
-use super::emulator::{EmulatedPlant, Emulator, EmulatorConfig, EmulatorStats, FaultInjection};
+use super::emulator::{
+    EMULATOR_VENDOR_ID, EmulatedPlant, Emulator, EmulatorConfig, EmulatorStats, FaultInjection,
+};
 use super::frame::{CanFrame, CobKind};
 use super::heartbeat::NmtState;
 use super::master::CanMaster;
@@ -63,6 +65,8 @@ impl EmulatedPlant for DoubleIntegrator {
 pub(crate) struct RecordingBus {
     inner: MemoryBus,
     sent: Arc<Mutex<Vec<CanFrame>>>,
+    /// What `ignored_frames` reports (a socket's dropped extended / remote frames).
+    pub ignored: (u64, u64),
 }
 
 impl CanBus for RecordingBus {
@@ -71,6 +75,44 @@ impl CanBus for RecordingBus {
         self.inner.send(f)
     }
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
+        self.inner.recv(timeout)
+    }
+    fn ignored_frames(&self) -> (u64, u64) {
+        self.ignored
+    }
+}
+
+/// The emulator's side of the bus, holding back the frames `slow` selects for `delay`
+/// (a drive that answers slowly).
+struct SlowBus {
+    inner: MemoryBus,
+    held: Vec<(Instant, CanFrame)>,
+    delay: Duration,
+    slow: fn(&CanFrame) -> bool,
+}
+
+impl SlowBus {
+    fn flush(&mut self) -> Result<(), BusError> {
+        let now = Instant::now();
+        while let Some(i) = self.held.iter().position(|(t, _)| *t <= now) {
+            let (_, f) = self.held.remove(i);
+            self.inner.send(&f)?;
+        }
+        Ok(())
+    }
+}
+
+impl CanBus for SlowBus {
+    fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
+        if (self.slow)(f) {
+            self.held.push((Instant::now() + self.delay, *f));
+            return Ok(());
+        }
+        self.flush()?;
+        self.inner.send(f)
+    }
+    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
+        self.flush()?;
         self.inner.recv(timeout)
     }
 }
@@ -126,7 +168,16 @@ pub(crate) fn test_config() -> CanBusConfig {
 }
 
 pub(crate) fn rig_with(cfg: CanBusConfig, ecfg: EmulatorConfig) -> Rig {
-    let (a, mut b) = MemoryBus::pair();
+    rig_with_bus(cfg, ecfg, |b| Box::new(b))
+}
+
+fn rig_with_bus(
+    cfg: CanBusConfig,
+    ecfg: EmulatorConfig,
+    wrap: impl FnOnce(MemoryBus) -> Box<dyn CanBus + Send>,
+) -> Rig {
+    let (a, b) = MemoryBus::pair();
+    let mut b = wrap(b);
     let switch = a.bus_off_switch();
     let mut emu = Emulator::new(ecfg, DoubleIntegrator::new(0.002));
     emu.attach_bus_off_switch(switch);
@@ -143,6 +194,7 @@ pub(crate) fn rig_with(cfg: CanBusConfig, ecfg: EmulatorConfig) -> Rig {
     let bus = RecordingBus {
         inner: a,
         sent: sent.clone(),
+        ignored: (0, 0),
     };
     Rig {
         master: CanMaster::new(bus, cfg).unwrap(),
@@ -211,6 +263,14 @@ fn bring_up_frames_in_order() {
     let start = ev.iter().position(|e| *e == Ev::Nmt(0x80, 1)).unwrap();
     let expected = vec![
         Ev::Nmt(0x80, 1),
+        // Identity: 0x1018 vendor, product, revision, serial; the strings (segmented).
+        Ev::Read(0x1018, 1),
+        Ev::Read(0x1018, 2),
+        Ev::Read(0x1018, 3),
+        Ev::Read(0x1018, 4),
+        Ev::Read(0x1008, 0),
+        Ev::Read(0x1009, 0),
+        Ev::Read(0x100A, 0),
         // RPDO1: disable, count 0, entries, count, transmission type, enable.
         Ev::Write(0x1400, 1, 0x8000_0201),
         Ev::Write(0x1600, 0, 0),
@@ -235,6 +295,8 @@ fn bring_up_frames_in_order() {
         Ev::Write(0x1801, 1, 0xC000_0281),
         Ev::Write(0x1802, 1, 0xC000_0381),
         Ev::Write(0x1803, 1, 0xC000_0481),
+        // CST supported (0x6502 bit 9) before mode 10.
+        Ev::Read(0x6502, 0),
         Ev::Write(0x6060, 0, 10),
         Ev::Write(0x1017, 0, 100),
         Ev::Write(0x1016, 1, 0x007F_012C),
@@ -345,7 +407,8 @@ fn silent_node_gives_no_response() {
         err,
         DriveError::NoResponse {
             axis: 2,
-            missed_cycles: n
+            missed_cycles: n,
+            also: 0b0100,
         }
     );
     assert_eq!(r.master.status(), DriveStatus::Fault(err));
@@ -525,7 +588,8 @@ fn malformed_and_foreign_frames_are_counted_not_trusted() {
     assert!(c.foreign >= 1, "{c:?}");
     assert_eq!(c.sdo_unexpected, 1, "{c:?}");
     assert_eq!(c.sdo_malformed, 1, "{c:?}");
-    assert_eq!(c.tpdo_late + c.tpdo_malformed, 1, "{c:?}");
+    // The short TPDO is malformed whether it arrived before or after SYNC.
+    assert_eq!((c.tpdo_late, c.tpdo_malformed), (0, 1), "{c:?}");
     assert_eq!(r.master.status(), DriveStatus::Enabled);
 }
 
@@ -732,4 +796,349 @@ fn serve_split_enable_that_never_completes_faults_after_the_bounded_periods() {
         "{result:?}"
     );
     assert!(matches!(r.master.status(), DriveStatus::Fault(_)));
+}
+
+// ---------------------------------------------------------------- issue 12: bring-up
+
+fn sdo_objects_sent(frames: &[CanFrame]) -> Vec<(u16, u8)> {
+    frames
+        .iter()
+        .filter_map(|f| match f.kind() {
+            CobKind::SdoRequest { .. } => match sdo::decode_request(f.id, f.payload()) {
+                Ok((_, SdoRequest::Download { index, sub, .. })) => Some((index, sub)),
+                _ => None,
+            },
+            _ => None,
+        })
+        .collect()
+}
+
+fn failure(r: &Rig) -> String {
+    r.master
+        .bring_up_failure()
+        .map(|f| f.message.clone())
+        .unwrap_or_default()
+}
+
+#[test]
+fn optional_objects_are_written_only_when_asked() {
+    let mut cfg = test_config();
+    cfg.heartbeat_consumer_ms = 0;
+    cfg.write_abort_connection_option = false;
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.missing_objects = vec![0x1016, 0x6007];
+    let mut r = rig_with(cfg, ecfg);
+    r.master.enable().unwrap();
+    let written = sdo_objects_sent(&r.sent());
+    assert!(
+        !written.iter().any(|&(i, _)| i == 0x1016 || i == 0x6007),
+        "{written:04X?}"
+    );
+    assert!(written.contains(&(0x6060, 0)));
+    assert!(r.master.bring_up_failure().is_none());
+}
+
+#[test]
+fn optional_object_asked_for_but_missing_is_refused_naming_it() {
+    // heartbeat_consumer_ms = 300 (test_config) asks for 0x1016.
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.missing_objects = vec![0x1016];
+    let mut r = rig_with(cfg, ecfg);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 0,
+            step: BringUpStep::SdoConfiguration,
+            code: 0x0602_0000
+        })
+    );
+    let m = failure(&r);
+    for part in [
+        "node 1 (axis 1)",
+        "0x1016:01",
+        "0x06020000",
+        "object does not exist in the object dictionary",
+        "heartbeat_consumer_ms",
+    ] {
+        assert!(m.contains(part), "{part:?} not in {m}");
+    }
+    // Same for 0x6007 when asked.
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.missing_objects = vec![0x6007];
+    let mut r = rig_with(cfg, ecfg);
+    assert!(r.master.enable().is_err());
+    let m = failure(&r);
+    assert!(m.contains("0x6007:00") && m.contains("0x06020000"), "{m}");
+}
+
+#[test]
+fn missing_required_object_names_node_object_code_and_meaning() {
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.missing_objects = vec![0x6071];
+    let mut r = rig_with(cfg, ecfg);
+    let e = r.master.enable().unwrap_err();
+    assert_eq!(
+        e,
+        DriveError::BringUp {
+            axis: 0,
+            step: BringUpStep::PdoMapping,
+            code: 0x0602_0000
+        }
+    );
+    let f = r.master.bring_up_failure().unwrap().clone();
+    assert_eq!(f.object, Some((0x6071, 0)));
+    assert_eq!(f.node_id, 1);
+    for part in [
+        "node 1",
+        "0x6071:00",
+        "0x06020000",
+        "object does not exist in the object dictionary",
+    ] {
+        assert!(f.message.contains(part), "{part:?} not in {}", f.message);
+    }
+    assert_eq!(r.master.shared_info().snapshot().failure, Some(f));
+}
+
+#[test]
+fn two_silent_drives_are_both_named() {
+    let mut cfg = test_config();
+    cfg.boot_timeout = Duration::from_millis(300);
+    cfg.sdo_timeout = Duration::from_millis(50);
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.node_ids = [1, 2, 8, 9];
+    let mut r = rig_with(cfg, ecfg);
+    assert!(matches!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 2,
+            step: BringUpStep::BootUp,
+            ..
+        })
+    ));
+    let f = r.master.bring_up_failure().unwrap();
+    assert_eq!(f.axes, vec![2, 3]);
+    assert!(
+        f.message.contains("node 3 (axis 3)") && f.message.contains("node 4 (axis 4)"),
+        "{}",
+        f.message
+    );
+    assert!(f.message.contains("can.boot_timeout_ms"), "{}", f.message);
+}
+
+#[test]
+fn two_drives_silent_in_the_loop_are_both_named() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    for _ in 0..3 {
+        r.master.read().unwrap();
+        r.master.write(&[0.0; AXES]).unwrap();
+    }
+    r.faults.go_silent(2);
+    r.faults.go_silent(4);
+    std::thread::sleep(Duration::from_millis(5));
+    let err = (0..20)
+        .find_map(|_| match r.master.read() {
+            Ok(_) => {
+                r.master.write(&[0.0; AXES]).unwrap();
+                None
+            }
+            Err(e) => Some(e),
+        })
+        .unwrap();
+    assert!(
+        matches!(
+            err,
+            DriveError::NoResponse {
+                axis: 1,
+                also: 0b1010,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("silent too: axis 4"), "{err}");
+}
+
+#[test]
+fn identity_is_read_by_expedited_and_segmented_upload() {
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    let name = "ETEL-like emulated drive, 30 B";
+    assert_eq!(name.len(), 30);
+    ecfg.device_name = Some(name.to_owned());
+    ecfg.hardware_version = Some(String::new());
+    ecfg.software_version = None;
+    let mut r = rig_with(cfg, ecfg);
+    r.master.enable().unwrap();
+    let ids = r.master.identities().to_vec();
+    assert_eq!(ids.len(), AXES);
+    assert_eq!(ids[1].node_id, 2);
+    assert_eq!(ids[1].vendor_id, EMULATOR_VENDOR_ID);
+    assert_eq!(ids[1].product_code, Some(0x402));
+    assert_eq!(ids[1].serial_number, Some(1002));
+    assert_eq!(ids[1].device_name, name);
+    assert_eq!(ids[1].hardware_version, "", "empty string, segmented");
+    assert_eq!(ids[1].software_version, "unknown", "0x100A absent");
+    assert_eq!(r.master.shared_info().snapshot().identities, ids);
+    // 30 bytes: 5 segments (7, 7, 7, 7, 2) with toggles 0, 1, 0, 1, 0.
+    let segs: Vec<u8> = r
+        .sent()
+        .iter()
+        .filter(|f| f.id == 0x602 && f.data[0] & 0xE0 == 0x60)
+        .map(|f| f.data[0])
+        .collect();
+    // 0x1008 (5 segments) then 0x1009 (1 empty segment).
+    assert_eq!(segs, [0x60, 0x70, 0x60, 0x70, 0x60, 0x60]);
+}
+
+#[test]
+fn segmented_upload_without_size_indicated() {
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.segmented_size_indicated = false;
+    ecfg.device_name = Some("fourteen bytes".to_owned());
+    let mut r = rig_with(cfg, ecfg);
+    r.master.enable().unwrap();
+    assert_eq!(r.master.identities()[0].device_name, "fourteen bytes");
+}
+
+#[test]
+fn segment_toggle_error_aborts_the_transfer() {
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.segment_toggle_error = true;
+    let mut r = rig_with(cfg, ecfg);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 0,
+            step: BringUpStep::Identity,
+            code: 0x0503_0000
+        })
+    );
+    let m = failure(&r);
+    assert!(
+        m.contains("0x1008:00") && m.contains("toggle bit not alternated"),
+        "{m}"
+    );
+    // The master aborted the transfer on the bus: 601#80 08 10 00 00 00 03 05.
+    assert!(
+        r.sent()
+            .iter()
+            .any(|f| f.id == 0x601 && f.payload() == [0x80, 0x08, 0x10, 0, 0, 0, 0x03, 0x05]),
+        "no abort frame"
+    );
+}
+
+#[test]
+fn expected_identity_mismatch_is_refused() {
+    let mut cfg = test_config();
+    cfg.expected_identity[2].vendor_id = Some(EMULATOR_VENDOR_ID);
+    cfg.expected_identity[2].serial_number = Some(5);
+    let ecfg = EmulatorConfig::from(&cfg);
+    let mut r = rig_with(cfg, ecfg);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 2,
+            step: BringUpStep::Identity,
+            code: 0
+        })
+    );
+    let m = failure(&r);
+    assert!(
+        m.contains("node 3 (axis 3)") && m.contains("0x1018:04 serial number is 0x000003EB"),
+        "{m}"
+    );
+    // Nothing was configured on any drive.
+    assert!(sdo_objects_sent(&r.sent()).is_empty());
+    // A matching expectation passes.
+    let mut cfg = test_config();
+    cfg.expected_identity[2].serial_number = Some(1003);
+    cfg.expected_identity[0].device_name = Some("dualv emulated CiA 402 drive".into());
+    let ecfg = EmulatorConfig::from(&cfg);
+    let mut r = rig_with(cfg, ecfg);
+    r.master.enable().unwrap();
+}
+
+#[test]
+fn drive_without_cst_in_0x6502_is_refused_before_mode_10() {
+    let cfg = test_config();
+    let mut ecfg = EmulatorConfig::from(&cfg);
+    ecfg.supported_modes = 0b0000_0101; // profile position and velocity only
+    let mut r = rig_with(cfg, ecfg);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 0,
+            step: BringUpStep::ModeOfOperation,
+            code: 0b101
+        })
+    );
+    assert!(failure(&r).contains("0x6502:00"), "{}", failure(&r));
+    assert!(!sdo_objects_sent(&r.sent()).contains(&(0x6060, 0)));
+}
+
+#[test]
+fn cst_operation_enabled_statusword_is_0x1237() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    r.master.read().unwrap();
+    r.master.write(&[0.0; AXES]).unwrap();
+    r.master.read().unwrap();
+    let d = r.master.diagnostics(0).unwrap();
+    assert_eq!(d.statusword, 0x1237);
+    assert_eq!(d.state, Some(State::OperationEnabled));
+}
+
+#[test]
+fn extended_and_remote_frames_are_counted() {
+    let mut r = rig();
+    r.master.enable().unwrap();
+    r.master.bus_mut().ignored = (3, 2);
+    r.master.read().unwrap();
+    let c = r.master.counters();
+    assert_eq!((c.extended_frames, c.remote_frames), (3, 2));
+    assert_eq!(r.master.shared_counters().snapshot().remote_frames, 2);
+}
+
+#[test]
+fn sdo_timeout_is_honoured_with_a_slow_drive() {
+    // Node 1 answers 0x1018:01 after 80 ms.
+    fn slow(f: &CanFrame) -> bool {
+        f.id == 0x581 && f.data[1..4] == [0x18, 0x10, 0x01]
+    }
+    let wrap = |b| -> Box<dyn CanBus + Send> {
+        Box::new(SlowBus {
+            inner: b,
+            held: Vec::new(),
+            delay: Duration::from_millis(80),
+            slow,
+        })
+    };
+    let mut cfg = test_config();
+    cfg.sdo_timeout = Duration::from_millis(20);
+    let ecfg = EmulatorConfig::from(&cfg);
+    let mut r = rig_with_bus(cfg, ecfg, wrap);
+    assert_eq!(
+        r.master.enable(),
+        Err(DriveError::BringUp {
+            axis: 0,
+            step: BringUpStep::Identity,
+            code: 0x0504_0000
+        })
+    );
+    assert!(
+        failure(&r).contains("SDO protocol timed out"),
+        "{}",
+        failure(&r)
+    );
+    let mut cfg = test_config();
+    cfg.sdo_timeout = Duration::from_millis(400);
+    let ecfg = EmulatorConfig::from(&cfg);
+    let mut r = rig_with_bus(cfg, ecfg, wrap);
+    r.master.enable().unwrap();
 }
