@@ -42,9 +42,10 @@ pub use ranges::{
     MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS, PDO_MAX_BYTES, PDO_MAX_COUNT,
 };
 pub use schema::{
-    CanSection, Config, ControlSection, DEFAULT_LIVE_ADDRESS, GainSet, GeometrySection,
-    LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject, PlantSection,
-    RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection, TrajectorySection,
+    CanSection, Config, ControlSection, DEFAULT_LIVE_ADDRESS, ExpectedIdentitySection, GainSet,
+    GeometrySection, LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject,
+    PlantSection, RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection,
+    TrajectorySection,
 };
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,
@@ -68,7 +69,11 @@ node_ids = [1, 2, 3, 4]
 encoder_increments_per_rev = 1048576
 rated_torque_mnm = 127000
 boot_timeout_ms = 5000
-sdo_timeout_ms = 100
+sdo_timeout_ms = 500
+enable_timeout_ms = 2000
+first_sync_timeout_ms = 1000
+write_abort_connection_option = true
+abort_connection_option = 1
 pdo_timeout_cycles = 3
 heartbeat_producer_ms = 100
 heartbeat_consumer_ms = 300

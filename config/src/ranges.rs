@@ -958,6 +958,41 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
         "ms",
     );
     c.int(
+        "can.enable_timeout_ms",
+        can.enable_timeout_ms.into(),
+        1,
+        60_000,
+        "ms",
+    );
+    c.int(
+        "can.first_sync_timeout_ms",
+        can.first_sync_timeout_ms.into(),
+        1,
+        60_000,
+        "ms",
+    );
+    c.int(
+        "can.abort_connection_option",
+        can.abort_connection_option.into(),
+        i16::MIN.into(),
+        3,
+        "0 none, 1 fault, 2 disable voltage, 3 quick stop, negative: manufacturer specific",
+    );
+    let mut axes = BTreeSet::new();
+    for (i, e) in can.expected_identity.iter().enumerate() {
+        let key = format!("can.expected_identity[{i}].axis");
+        c.int(&key, e.axis.into(), 1, 4, "axis q1..q4");
+        if !axes.insert(e.axis) {
+            c.invalid(
+                &key,
+                format!(
+                    "`{key}` = {}: axis given twice in can.expected_identity",
+                    e.axis
+                ),
+            );
+        }
+    }
+    c.int(
         "can.pdo_timeout_cycles",
         can.pdo_timeout_cycles.into(),
         1,

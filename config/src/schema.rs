@@ -412,7 +412,21 @@ fn default_boot_timeout_ms() -> u32 {
     5000
 }
 fn default_sdo_timeout_ms() -> u32 {
-    100
+    // 100 ms was too short on a loaded host; a timeout only costs time when a node is
+    // really silent.
+    500
+}
+fn default_enable_timeout_ms() -> u32 {
+    2000
+}
+fn default_first_sync_timeout_ms() -> u32 {
+    1000
+}
+fn default_true() -> bool {
+    true
+}
+fn default_abort_connection_option() -> i16 {
+    1
 }
 fn default_pdo_timeout_cycles() -> u32 {
     3
@@ -434,6 +448,25 @@ fn default_tpdo() -> Vec<Vec<PdoObject>> {
         vec![PdoObject::Statusword, PdoObject::PositionActual],
         vec![PdoObject::VelocityActual],
     ]
+}
+
+/// One `[[can.expected_identity]]`: what the drive of `axis` (1..=4) must report; keys
+/// left out are not checked.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpectedIdentitySection {
+    /// Axis 1..=4 (q1..q4).
+    pub axis: u8,
+    /// 0x1018:01.
+    pub vendor_id: Option<u32>,
+    /// 0x1018:02.
+    pub product_code: Option<u32>,
+    /// 0x1018:03.
+    pub revision: Option<u32>,
+    /// 0x1018:04.
+    pub serial_number: Option<u32>,
+    /// 0x1008 manufacturer device name.
+    pub device_name: Option<String>,
 }
 
 /// The optional `[can]` section of the CiA 402 backend (parsed and range-checked here;
@@ -458,10 +491,28 @@ pub struct CanSection {
     pub encoder_increments_per_rev: u32,
     /// Rated torque 0x6076 (mN·m): target torque 0x6071 is in per mille of it.
     pub rated_torque_mnm: u32,
+    /// Bring-up: wait for the boot-up, a heartbeat or an SDO answer of every node (ms).
     #[serde(default = "default_boot_timeout_ms")]
     pub boot_timeout_ms: u32,
+    /// One SDO transfer (each segment of a segmented upload) (ms).
     #[serde(default = "default_sdo_timeout_ms")]
     pub sdo_timeout_ms: u32,
+    /// Bring-up: the controlword sequence to operation enabled / ready to switch on (ms).
+    #[serde(default = "default_enable_timeout_ms")]
+    pub enable_timeout_ms: u32,
+    /// Bring-up: after NMT start, every node's first TPDO answering a SYNC (ms).
+    #[serde(default = "default_first_sync_timeout_ms")]
+    pub first_sync_timeout_ms: u32,
+    /// Write 0x6007 (abort connection option, optional in CiA 402) at bring-up.
+    #[serde(default = "default_true")]
+    pub write_abort_connection_option: bool,
+    /// The value written to 0x6007 (0 none, 1 fault, 2 disable voltage, 3 quick stop;
+    /// negative: manufacturer specific).
+    #[serde(default = "default_abort_connection_option")]
+    pub abort_connection_option: i16,
+    /// Identity each axis's drive must report (`[[can.expected_identity]]`, optional).
+    #[serde(default)]
+    pub expected_identity: Vec<ExpectedIdentitySection>,
     /// Missing TPDOs for this many cycles → fault.
     #[serde(default = "default_pdo_timeout_cycles")]
     pub pdo_timeout_cycles: u32,

@@ -442,3 +442,75 @@ fn tpdos_after_the_first_are_reported_as_disabled_and_required_objects_must_be_i
         "{errors}"
     );
 }
+
+#[test]
+fn bring_up_timeouts_0x6007_and_expected_identities_are_keys_with_defaults() {
+    // Without the new keys: the documented defaults.
+    let mut bare = String::new();
+    for line in CAN_EXAMPLE_TOML.lines() {
+        if ![
+            "enable_timeout_ms",
+            "first_sync_timeout_ms",
+            "sdo_timeout_ms",
+            "abort_connection",
+            "write_abort",
+        ]
+        .iter()
+        .any(|k| line.starts_with(k))
+        {
+            bare.push_str(line);
+            bare.push('\n');
+        }
+    }
+    let cfg = Config::from_str(&with_can(&bare), ORIGIN).expect("valid");
+    let can = cfg.can.expect("present");
+    assert_eq!(
+        (
+            can.sdo_timeout_ms,
+            can.enable_timeout_ms,
+            can.first_sync_timeout_ms,
+            can.write_abort_connection_option,
+            can.abort_connection_option
+        ),
+        (500, 2000, 1000, true, 1)
+    );
+    assert!(can.expected_identity.is_empty());
+    // Expected identities per axis, partial.
+    let ids = format!(
+        "{CAN_EXAMPLE_TOML}[[can.expected_identity]]\naxis = 2\nvendor_id = 0x9A\n[[can.expected_identity]]\naxis = 4\ndevice_name = \"drive\"\n"
+    );
+    let cfg = Config::from_str(&with_can(&ids), ORIGIN).expect("valid");
+    let e = cfg.can.expect("present").expected_identity;
+    assert_eq!(e.len(), 2);
+    assert_eq!(
+        (e[0].axis, e[0].vendor_id, e[0].serial_number),
+        (2, Some(0x9A), None)
+    );
+    assert_eq!(e[1].device_name.as_deref(), Some("drive"));
+    // Axis out of range, or twice.
+    let bad = format!(
+        "{CAN_EXAMPLE_TOML}[[can.expected_identity]]\naxis = 5\n[[can.expected_identity]]\naxis = 1\n[[can.expected_identity]]\naxis = 1\n"
+    );
+    let errors = errors_of(&with_can(&bad));
+    assert!(
+        errors
+            .iter()
+            .any(|e| e.key.as_deref() == Some("can.expected_identity[0].axis")),
+        "{errors}"
+    );
+    assert!(
+        errors.iter().any(
+            |e| e.key.as_deref() == Some("can.expected_identity[2].axis")
+                && e.message.contains("twice")
+        ),
+        "{errors}"
+    );
+    let bad = CAN_EXAMPLE_TOML.replacen("enable_timeout_ms = 2000", "enable_timeout_ms = 0", 1);
+    let errors = errors_of(&with_can(&bad));
+    assert!(
+        errors
+            .iter()
+            .any(|e| e.key.as_deref() == Some("can.enable_timeout_ms")),
+        "{errors}"
+    );
+}
