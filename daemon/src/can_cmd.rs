@@ -11,8 +11,8 @@ use std::time::Duration;
 use dualv_config::{CanSection, Config, PdoObject};
 use dualv_controller::Pose;
 use dualv_drivers::can::{
-    CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, MappedObject,
-    PdoConfig, SocketCanBus,
+    CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, ExpectedIdentity,
+    FaultCommand, MappedObject, PdoConfig, SharedCanInfo, SocketCanBus,
 };
 use dualv_drivers::{AXES, Drive, Plant};
 
@@ -53,6 +53,24 @@ pub fn bus_config(cfg: &Config, interface: Option<&str>) -> Result<CanBusConfig,
     bus.torque_limit_nm = cfg.limits.torque_nm;
     bus.boot_timeout = Duration::from_millis(u64::from(section.boot_timeout_ms));
     bus.sdo_timeout = Duration::from_millis(u64::from(section.sdo_timeout_ms));
+    bus.enable_timeout = Duration::from_millis(u64::from(section.enable_timeout_ms));
+    bus.first_sync_timeout = Duration::from_millis(u64::from(section.first_sync_timeout_ms));
+    bus.write_abort_connection_option = section.write_abort_connection_option;
+    bus.abort_connection_option = section.abort_connection_option;
+    for e in &section.expected_identity {
+        if let Some(slot) = bus
+            .expected_identity
+            .get_mut(usize::from(e.axis).wrapping_sub(1))
+        {
+            *slot = ExpectedIdentity {
+                vendor_id: e.vendor_id,
+                product_code: e.product_code,
+                revision: e.revision,
+                serial_number: e.serial_number,
+                device_name: e.device_name.clone(),
+            };
+        }
+    }
     bus.pdo_timeout_cycles = section.pdo_timeout_cycles;
     bus.heartbeat_producer_ms = u16::try_from(section.heartbeat_producer_ms).unwrap_or(u16::MAX);
     bus.heartbeat_consumer_ms = u16::try_from(section.heartbeat_consumer_ms).unwrap_or(u16::MAX);
@@ -151,12 +169,95 @@ pub fn run_can(
     let interface = bus_cfg.interface.clone();
     let master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
     let counters = master.shared_counters();
+    let info = master.shared_info();
     tracing::info!("drive = can: CiA 402 master on {interface}");
+    let watcher = log_bring_up(info.clone());
     let status = run_on_drive(cfg, opts, master, stop, None);
+    watcher.finish();
     // Malformed, unexpected and missing frames are counted by the master, never trusted.
     let c = counters.snapshot();
     println!("CAN counters: tpdo_missed {:?}, {c:?}", c.tpdo_missed);
+    add_identities_to_rt_stats(&info, &opts.out_dir);
     status
+}
+
+/// The identities as JSON (for `rt-stats.json` and the experiments' `command.json`).
+fn identities_json(info: &SharedCanInfo) -> Option<serde_json::Value> {
+    let ids = info.snapshot().identities;
+    if ids.is_empty() {
+        return None;
+    }
+    let items: Vec<serde_json::Value> = ids
+        .iter()
+        .filter_map(|i| serde_json::from_str(&i.to_json()).ok())
+        .collect();
+    Some(serde_json::Value::Array(items))
+}
+
+/// `rt-stats.json` gets `can_drives`: the identity of each axis's drive.
+fn add_identities_to_rt_stats(info: &SharedCanInfo, out_dir: &std::path::Path) {
+    let Some(ids) = identities_json(info) else {
+        return;
+    };
+    let path = out_dir.join(crate::rt::stats::RT_STATS_FILE);
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return;
+    };
+    let Ok(serde_json::Value::Object(mut stats)) = serde_json::from_str(&text) else {
+        return;
+    };
+    stats.insert("can_drives".to_owned(), ids);
+    let bytes = serde_json::to_vec_pretty(&serde_json::Value::Object(stats)).unwrap_or_default();
+    if let Err(e) = crate::rt::stats::write_file_atomic(&path, &bytes) {
+        tracing::warn!("cannot add the drive identities to {}: {e}", path.display());
+    }
+}
+
+/// Logs the drives' identities as soon as bring-up has read them, and the reason in
+/// words when bring-up is refused (the `DriveError` alone says only the step and code).
+struct BringUpLog {
+    done: Arc<AtomicBool>,
+    join: Option<std::thread::JoinHandle<()>>,
+}
+
+impl BringUpLog {
+    fn finish(mut self) {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(j) = self.join.take() {
+            let _ = j.join();
+        }
+    }
+}
+
+fn log_bring_up(info: SharedCanInfo) -> BringUpLog {
+    let done = Arc::new(AtomicBool::new(false));
+    let done2 = Arc::clone(&done);
+    let join = std::thread::Builder::new()
+        .name("dualv-can-bring-up-log".into())
+        .spawn(move || {
+            let (mut ids_logged, mut failure_logged) = (false, false);
+            loop {
+                let last = done2.load(Ordering::Relaxed);
+                let now = info.snapshot();
+                if !ids_logged && !now.identities.is_empty() {
+                    for (axis, id) in now.identities.iter().enumerate() {
+                        tracing::info!("CAN drive of axis {}: {id}", axis + 1);
+                    }
+                    ids_logged = true;
+                }
+                if !failure_logged && let Some(f) = &now.failure {
+                    tracing::error!("CAN {f}");
+                    println!("CAN {f}");
+                    failure_logged = true;
+                }
+                if last || failure_logged {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        })
+        .ok();
+    BringUpLog { done, join }
 }
 
 /// `dualvd serve --drive can`: the bring-up runs here, before the loop (boot-up wait,
@@ -183,6 +284,7 @@ pub fn serve_can(
     let interface = bus_cfg.interface.clone();
     let master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
     let counters = master.shared_counters();
+    let info = master.shared_info();
     tracing::info!("drive = can: CiA 402 master on {interface}");
     // What `simulate` would take as the plate (the emulator's nominal plant); on real
     // drives only a reference for the Θ̂ columns of metrics.json.
@@ -198,11 +300,18 @@ pub fn serve_can(
         truth,
     )?;
     // Blocking, before the loop: the control thread never sees SDO traffic.
-    prepared
-        .work
-        .drive
-        .bring_up()
-        .map_err(|e| format!("CAN bring-up failed: {e}"))?;
+    if let Err(e) = prepared.work.drive.bring_up() {
+        return Err(match info.snapshot().failure {
+            Some(f) => format!("CAN bring-up failed: {e}: {f}"),
+            None => format!("CAN bring-up failed: {e}"),
+        });
+    }
+    for (axis, id) in info.snapshot().identities.iter().enumerate() {
+        tracing::info!("CAN drive of axis {}: {id}", axis + 1);
+    }
+    if let Ok(mut d) = prepared.side.drives.lock() {
+        *d = identities_json(&info);
+    }
     tracing::info!(
         "CAN drives up: NMT operational, ready to switch on, torque off (enable walks them to operation enabled)"
     );

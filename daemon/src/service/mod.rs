@@ -132,6 +132,7 @@ pub fn prepare<D: Drive + 'static>(
         scenario: scenario.to_owned(),
         plant,
         plant_truth,
+        drives: Mutex::new(None),
         registry: Arc::clone(&registry),
         status: Mutex::new(reader),
         queue: Mutex::new(Queue {

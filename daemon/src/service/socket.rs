@@ -62,6 +62,9 @@ pub struct CommandSide {
     pub scenario: String,
     pub plant: &'static str,
     pub plant_truth: (f64, f64),
+    /// What the drives said they are (CAN: the identities read at bring-up), put in
+    /// every experiment's `command.json` as `drives`; `None`: nothing known.
+    pub drives: Mutex<Option<Value>>,
     pub registry: Registry,
     pub status: Mutex<Reader<Snapshot>>,
     pub queue: Mutex<Queue>,
@@ -406,6 +409,7 @@ impl CommandSide {
             "rate_hz": rate_hz,
             "scenario": self.scenario,
             "plant": self.plant,
+            "drives": self.drives.lock().ok().and_then(|d| d.clone()),
             "approach": {
                 "from": pose_json(&from.into()),
                 "to": pose_json(&fixed.start().into()),
