@@ -335,6 +335,34 @@ fn closed_loop_over_vcan_brings_up_in_order_tracks_like_the_mock_and_misses_no_p
         output.contains("tpdo_missed [0, 0, 0, 0]"),
         "zero missed PDOs: {output}"
     );
+    // Issue 12: the identity read at bring-up (0x1018, and 0x1008 by segmented upload:
+    // segment requests 0x60 / 0x70 to node 1) is in rt-stats.json, and the emulator's
+    // CST operation enabled statusword has bit 12 (0x1237).
+    assert!(
+        frames
+            .iter()
+            .any(|(_, id, d)| *id == 0x601 && d.len() == 8 && d[0] == 0x70),
+        "segmented upload with toggled segment requests"
+    );
+    assert!(
+        frames.iter().any(|(_, id, d)| *id == 0x181
+            && d.len() >= 2
+            && u16::from_le_bytes([d[0], d[1]]) == 0x1237),
+        "statusword 0x1237 in TPDO1"
+    );
+    let stats: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("can").join("rt-stats.json")).expect("rt-stats.json"),
+    )
+    .expect("rt-stats.json is JSON");
+    let drives = stats["can_drives"]
+        .as_array()
+        .expect("can_drives in rt-stats.json");
+    assert_eq!(drives.len(), 4, "{stats}");
+    for (axis, d) in drives.iter().enumerate() {
+        assert_eq!(d["node_id"].as_u64(), Some(axis as u64 + 1), "{d}");
+        assert_eq!(d["vendor_id"].as_u64(), Some(0x00DE_A1E0), "{d}");
+        assert_eq!(d["device_name"], "dualv emulated CiA 402 drive", "{d}");
+    }
     // Tracking comparable to the mock drive with the same law, plant and rate.
     let mock_dir = dir.join("mock");
     let mock = spawn(&[
