@@ -255,7 +255,17 @@ fn node1_events(frames: &[CanFrame]) -> Vec<Ev> {
 #[test]
 fn bring_up_frames_in_order() {
     let mut r = rig();
+    let t0 = Instant::now();
     r.master.enable().unwrap();
+    let sdo_requests = r
+        .sent()
+        .iter()
+        .filter(|f| matches!(f.kind(), CobKind::SdoRequest { .. }))
+        .count();
+    eprintln!(
+        "bring-up (in memory): {:?}, {sdo_requests} SDO requests for 4 nodes",
+        t0.elapsed()
+    );
     assert_eq!(r.master.status(), DriveStatus::Enabled);
     let frames = r.sent();
     let ev = node1_events(&frames);
