@@ -7,6 +7,12 @@
 //! little endian in that order into at most 8 bytes. The drive backend maps only whole
 //! bytes (8/16/32-bit objects), which covers every CiA 402 process value it uses.
 //!
+//! Dummy entries (CiA 301 §7.4.7.1, "dummy mapping"): an RPDO entry may name one of the
+//! static data-type objects 0x0002 INTEGER8, 0x0003 INTEGER16, 0x0004 INTEGER32, 0x0005
+//! UNSIGNED8, 0x0006 UNSIGNED16, 0x0007 UNSIGNED32 (sub 0, the type's length): the
+//! receiving node skips that many bytes. With them one frame can carry values for several
+//! nodes, each mapping its own bytes and skipping the others' ([`broadcast_torque_mapping`]).
+//!
 //! Configuration order (CiA 301 §7.2.2.4, "PDO mapping procedure"):
 //! 1. disable the PDO: COB-ID (sub 1 of 0x14xx / 0x18xx) with bit 31 set;
 //! 2. mapping count (sub 0 of 0x16xx / 0x1Axx) = 0;
@@ -111,6 +117,27 @@ impl MappedObject {
         Self { index, sub, bits }
     }
 
+    /// The dummy entry of data-type object `index` (0x0002..=0x0007), with the type's
+    /// length; `None` for other indices.
+    pub const fn dummy(index: u16) -> Option<Self> {
+        match dummy_bits(index) {
+            Some(bits) => Some(Self::new(index, 0, bits)),
+            None => None,
+        }
+    }
+
+    /// An INTEGER16 dummy (0x0003): skips 2 bytes.
+    pub const DUMMY_I16: Self = Self::new(0x0003, 0, 16);
+
+    /// True for a CiA 301 dummy entry: a data-type object 0x0002..=0x0007, sub 0, with
+    /// exactly the type's length.
+    pub const fn is_dummy(self) -> bool {
+        match dummy_bits(self.index) {
+            Some(bits) => self.sub == 0 && self.bits == bits,
+            None => false,
+        }
+    }
+
     /// The 32-bit value written to the mapping parameter: `index << 16 | sub << 8 | bits`.
     pub const fn entry(self) -> u32 {
         ((self.index as u32) << 16) | ((self.sub as u32) << 8) | self.bits as u32
@@ -142,6 +169,41 @@ impl MappedObject {
             _ => return None,
         })
     }
+}
+
+/// Length in bits of the static data type `index` usable as a dummy entry (CiA 301
+/// table 44): 0x0002 INTEGER8, 0x0003 INTEGER16, 0x0004 INTEGER32, 0x0005 UNSIGNED8,
+/// 0x0006 UNSIGNED16, 0x0007 UNSIGNED32.
+pub const fn dummy_bits(index: u16) -> Option<u8> {
+    match index {
+        0x0002 | 0x0005 => Some(8),
+        0x0003 | 0x0006 => Some(16),
+        0x0004 | 0x0007 => Some(32),
+        _ => None,
+    }
+}
+
+/// The RPDO mapping of the drive of `axis` (0-based) in the broadcast-torque layout: one
+/// frame of `axes` INTEGER16 torques in axis order; this drive maps 0x6071 target torque
+/// on its own two bytes and INTEGER16 dummies (0x0003) on the others'. `None` when
+/// `axis >= axes` or the frame would exceed 8 bytes.
+pub fn broadcast_torque_mapping(axis: usize, axes: usize) -> Option<PdoMapping> {
+    if axis >= axes || axes > 4 {
+        return None;
+    }
+    let mut objs = [MappedObject::DUMMY_I16; 4];
+    objs[axis] = MappedObject::TARGET_TORQUE;
+    PdoMapping::new(PdoKind::Rpdo, &objs[..axes]).ok()
+}
+
+/// The payload of the broadcast-torque RPDO: `torques` (per mille) INTEGER16 little
+/// endian in axis order; returns the bytes and the length (2 per axis).
+pub fn pack_torques<const N: usize>(torques: &[i16; N]) -> ([u8; 8], usize) {
+    let mut out = [0u8; 8];
+    for (chunk, t) in out.chunks_exact_mut(2).zip(torques) {
+        chunk.copy_from_slice(&t.to_le_bytes());
+    }
+    (out, (2 * N).min(8))
 }
 
 /// The CiA 402 process values the backend maps.
@@ -377,11 +439,15 @@ impl fmt::Debug for PdoMapping {
 
 impl PdoMapping {
     /// A strict mapping for the master: only known CiA 402 signals, in the direction
-    /// `kind`, with their exact sizes, each at most once, ≤ 64 bits.
+    /// `kind`, with their exact sizes, each at most once, ≤ 64 bits; in an RPDO also
+    /// dummy entries ([`MappedObject::is_dummy`]), which carry nothing.
     pub fn new(kind: PdoKind, objects: &[MappedObject]) -> Result<Self, MappingError> {
         let m = Self::generic(objects)?;
         let mut seen = SignalSet::EMPTY;
         for &o in m.entries() {
+            if kind == PdoKind::Rpdo && o.is_dummy() {
+                continue;
+            }
             let s = o.signal().ok_or(MappingError::UnknownObject(o))?;
             if s.object().bits != o.bits {
                 return Err(MappingError::WrongSize(o));
@@ -510,13 +576,25 @@ pub fn configuration_writes(
     mapping: Option<&PdoMapping>,
     out: &mut Vec<SdoWrite>,
 ) {
+    configuration_writes_with_cob_id(kind, pdo, kind.default_cob_id(pdo, node), mapping, out);
+}
+
+/// As [`configuration_writes`], with the COB-ID `cob_id` instead of the predefined
+/// connection set's (e.g. an RPDO that several nodes receive: the broadcast torque).
+pub fn configuration_writes_with_cob_id(
+    kind: PdoKind,
+    pdo: u8,
+    cob_id: u16,
+    mapping: Option<&PdoMapping>,
+    out: &mut Vec<SdoWrite>,
+) {
     let comm = kind.comm_index(pdo);
     let map = kind.map_index(pdo);
     let flags = match kind {
         PdoKind::Rpdo => 0,
         PdoKind::Tpdo => COB_ID_NO_RTR,
     };
-    let cob = u32::from(kind.default_cob_id(pdo, node)) | flags;
+    let cob = u32::from(cob_id) | flags;
     out.push(SdoWrite::new(comm, 1, SdoData::u32(cob | COB_ID_INVALID)));
     let Some(m) = mapping else {
         return;
@@ -661,6 +739,95 @@ mod tests {
         assert_eq!(
             (w[0].index, w[0].sub, w[0].data.as_u32()),
             (0x1402, 1, 0x8000_0402)
+        );
+    }
+
+    #[test]
+    fn dummy_entries() {
+        for (index, bits) in [
+            (0x0002, 8),
+            (0x0003, 16),
+            (0x0004, 32),
+            (0x0005, 8),
+            (0x0006, 16),
+            (0x0007, 32),
+        ] {
+            let d = MappedObject::dummy(index).unwrap();
+            assert_eq!(d.entry(), (u32::from(index) << 16) | bits, "{d:?}");
+            assert!(d.is_dummy());
+            assert!(!MappedObject::new(index, 0, bits as u8 * 2).is_dummy());
+            assert!(!MappedObject::new(index, 1, bits as u8).is_dummy());
+        }
+        assert_eq!(MappedObject::dummy(0x0008), None);
+        assert_eq!(MappedObject::DUMMY_I16.entry(), 0x0003_0010);
+        assert!(!MappedObject::TARGET_TORQUE.is_dummy());
+        // Accepted in RPDOs only.
+        let m = PdoMapping::new(
+            PdoKind::Rpdo,
+            &[MappedObject::DUMMY_I16, MappedObject::TARGET_TORQUE],
+        )
+        .unwrap();
+        assert_eq!(m.byte_len(), 4);
+        assert_eq!(
+            PdoMapping::new(
+                PdoKind::Tpdo,
+                &[MappedObject::DUMMY_I16, MappedObject::STATUSWORD]
+            ),
+            Err(MappingError::UnknownObject(MappedObject::DUMMY_I16))
+        );
+    }
+
+    #[test]
+    fn broadcast_torque_each_axis_takes_its_own_bytes() {
+        let torques = [100i16, -200, 300, -32768];
+        let (d, n) = pack_torques(&torques);
+        assert_eq!(n, 8);
+        assert_eq!(d, [0x64, 0x00, 0x38, 0xFF, 0x2C, 0x01, 0x00, 0x80]);
+        for (axis, &torque) in torques.iter().enumerate() {
+            let m = broadcast_torque_mapping(axis, 4).unwrap();
+            assert_eq!(m.byte_len(), 8);
+            let entries: Vec<u32> = m.entries().iter().map(|o| o.entry()).collect();
+            for (i, e) in entries.iter().enumerate() {
+                let want = if i == axis { 0x6071_0010 } else { 0x0003_0010 };
+                assert_eq!(*e, want, "axis {axis} entry {i}");
+            }
+            let mut v = PdoValues {
+                controlword: 0x0F,
+                ..PdoValues::default()
+            };
+            let got = m.decode(&d[..n], &mut v).unwrap();
+            assert_eq!(got, SignalSet::EMPTY.with(Signal::TargetTorque));
+            assert_eq!(v.target_torque, torque);
+            assert_eq!(v.controlword, 0x0F, "untouched");
+        }
+        assert!(broadcast_torque_mapping(4, 4).is_none());
+        assert!(broadcast_torque_mapping(0, 5).is_none());
+        assert_eq!(pack_torques(&[1i16, 2]).1, 4);
+        let mut w = Vec::new();
+        configuration_writes_with_cob_id(
+            PdoKind::Rpdo,
+            1,
+            0x200,
+            broadcast_torque_mapping(2, 4).as_ref(),
+            &mut w,
+        );
+        let seq: Vec<(u16, u8, u32)> = w
+            .iter()
+            .map(|s| (s.index, s.sub, s.data.as_u32()))
+            .collect();
+        assert_eq!(
+            seq,
+            vec![
+                (0x1400, 1, 0x8000_0200),
+                (0x1600, 0, 0),
+                (0x1600, 1, 0x0003_0010),
+                (0x1600, 2, 0x0003_0010),
+                (0x1600, 3, 0x6071_0010),
+                (0x1600, 4, 0x0003_0010),
+                (0x1600, 0, 4),
+                (0x1400, 2, 1),
+                (0x1400, 1, 0x0000_0200),
+            ]
         );
     }
 
