@@ -5,7 +5,8 @@
 use std::fmt;
 use std::time::Duration;
 
-use super::busload::{self, BusLoad, CycleBits};
+use super::busload::{BusLoad, CycleBits, CycleProfile};
+use super::cycle::CycleLayout;
 use super::frame::is_valid_node_id;
 use super::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
 use crate::AXES;
@@ -91,6 +92,9 @@ pub struct CanBusConfig {
     /// Abort connection option code written to 0x6007 (0 none, 1 fault, 2 disable
     /// voltage, 3 quick stop).
     pub abort_connection_option: i16,
+    /// How the commands travel (`cycle_layout`): per-node RPDOs (`rpdos`) or one
+    /// broadcast torque RPDO + controlwords on change (then `rpdos` is not used).
+    pub cycle_layout: CycleLayout,
 }
 
 /// A configuration value out of range.
@@ -237,6 +241,7 @@ impl CanBusConfig {
             heartbeat_consumer_ms: 300,
             master_heartbeat_ms: 100,
             abort_connection_option: 1,
+            cycle_layout: CycleLayout::PerNode,
         }
     }
 
@@ -346,6 +351,9 @@ impl CanBusConfig {
                 ),
             ));
         }
+        if let CycleLayout::BroadcastTorque(b) = &self.cycle_layout {
+            b.validate(&self.node_ids)?;
+        }
         if self.abort_connection_option > 3 {
             return Err(err(
                 "abort_connection_option",
@@ -358,37 +366,63 @@ impl CanBusConfig {
         Ok(layout)
     }
 
-    /// Bus time and load of the cyclic traffic at `rate_hz` (SYNC + the enabled PDOs of
-    /// every node).
-    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
-        let layout = self.validate()?;
-        let bits = layout.cycle_bits(AXES as u32);
-        Ok(busload::bus_load(bits, rate_hz, self.bitrate_bps))
+    /// The bus time of a cycle in `layout` (the configured one or the other), with this
+    /// configuration's TPDOs (and, per-node, its RPDOs).
+    pub fn cycle_profile_of(&self, layout: &CycleLayout) -> Result<CycleProfile, ConfigError> {
+        let pdos = self.validate()?;
+        let nodes = AXES as u32;
+        let sizes = |list: &[Option<PdoMapping>; 4]| {
+            let mut b = [0u8; 4];
+            let mut n = 0;
+            for m in list.iter().flatten() {
+                b[n] = m.byte_len() as u8;
+                n += 1;
+            }
+            (b, n)
+        };
+        let (t, nt) = sizes(&pdos.tpdos);
+        Ok(match layout {
+            CycleLayout::PerNode => {
+                let (r, nr) = sizes(&pdos.rpdos);
+                CycleProfile::per_node(nodes, &r[..nr], &t[..nt])
+            }
+            CycleLayout::BroadcastTorque(p) => {
+                let cw = MappedObject::CONTROLWORD.bits / 8;
+                CycleProfile::broadcast_torque(nodes, &t[..nt], cw, p.controlword_refresh_cycles)
+            }
+        })
     }
 
-    /// The highest control rate whose worst-case cyclic load stays within
-    /// `max_bus_load`.
+    /// The bus time of a cycle in the configured layout.
+    pub fn cycle_profile(&self) -> Result<CycleProfile, ConfigError> {
+        self.cycle_profile_of(&self.cycle_layout)
+    }
+
+    /// Bus time and load of the cyclic traffic at `rate_hz` in the configured layout
+    /// (times: the steady-state cycle; loads: the mean over cycles).
+    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+        Ok(self.cycle_profile()?.bus_load(rate_hz, self.bitrate_bps))
+    }
+
+    /// The highest control rate whose mean worst-case cyclic load stays within
+    /// `max_bus_load` and whose busiest cycle fits in one period.
     pub fn max_rate_hz(&self) -> Result<f64, ConfigError> {
-        let layout = self.validate()?;
-        let bits = layout.cycle_bits(AXES as u32);
-        Ok(busload::max_rate_hz(
-            bits.worst,
-            self.bitrate_bps,
-            self.max_bus_load,
-        ))
+        Ok(self
+            .cycle_profile()?
+            .max_rate_hz(self.bitrate_bps, self.max_bus_load))
     }
 
     /// Refuse a control rate whose worst-case load exceeds `max_bus_load`.
     pub fn check_rate(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
         let l = self.bus_load_at(rate_hz)?;
-        if l.worst_load > self.max_bus_load {
+        if l.worst_load > self.max_bus_load || rate_hz > self.max_rate_hz()? {
             return Err(err(
                 "max_bus_load",
                 format!(
                     "{rate_hz} Hz needs {:.1} % of the bus (worst case), more than the {:.1} % allowed; at most {:.0} Hz fits",
                     100.0 * l.worst_load,
                     100.0 * self.max_bus_load,
-                    self.max_rate_hz()?
+                    self.max_rate_hz()?.floor()
                 ),
             ));
         }
@@ -432,6 +466,30 @@ mod tests {
         v.tpdos[1].enabled = true;
         let bits = v.validate().unwrap().cycle_bits(4);
         assert_eq!((bits.nominal, bits.worst), (743 + 4 * 79, 895 + 4 * 95));
+    }
+
+    #[test]
+    fn broadcast_bus_load() {
+        use crate::can::cycle::BroadcastTorque;
+        let mut c = CanBusConfig::dual_v_default();
+        c.cycle_layout = CycleLayout::BroadcastTorque(BroadcastTorque::default());
+        let p = c.cycle_profile().unwrap();
+        assert_eq!(p.steady.frames, 6);
+        assert_eq!((p.steady.nominal, p.steady.worst), (538, 650));
+        // 650 + 4 × 75 / 100 = 653 bits on average: 65.3 % at 1 kHz, 918 Hz fits 60 %.
+        assert!((c.bus_load_at(1000.0).unwrap().worst_load - 0.653).abs() < 1e-9);
+        let e = c.check_rate(1000.0).unwrap_err();
+        assert!(e.to_string().contains("at most 918 Hz"), "{e}");
+        assert!(c.check_rate(900.0).is_ok());
+        assert!((c.max_rate_hz().unwrap() - 600_000.0 / 653.0).abs() < 1e-9);
+        // The other layout of the same file: today's 9 frames.
+        let other = c.cycle_profile_of(&c.cycle_layout.other()).unwrap();
+        assert_eq!((other.steady.frames, other.steady.worst), (9, 895));
+        c.cycle_layout = CycleLayout::BroadcastTorque(BroadcastTorque {
+            cob_id: 0x202,
+            ..BroadcastTorque::default()
+        });
+        assert_eq!(c.validate().unwrap_err().field, "broadcast_cob_id");
     }
 
     #[test]

@@ -10,7 +10,8 @@
 //! | [`sdo`] | expedited SDO requests, responses and abort codes (§7.2.4.3) |
 //! | [`pdo`] | declarative PDO mappings, RPDO encoding, TPDO decoding, configuration order (§7.2.2) |
 //! | [`cia402`] | controlword, statusword, master sequencer, drive automaton (CiA 402-2 §7.3) |
-//! | [`busload`] | bus time per cycle and load at a rate |
+//! | [`busload`] | bus time per cycle and load at a rate, for both cycle layouts |
+//! | [`cycle`] | cycle layouts (per-node, broadcast-torque) and the controlword schedule |
 //! | [`config`] | `CanBusConfig` and its validation |
 //! | [`bus`] | the `CanBus` trait, error frames, the in-memory `MemoryBus` |
 //! | `socket` | SocketCAN (`socketcan` 4.x), Linux only |
@@ -24,6 +25,7 @@ pub mod bus;
 pub mod busload;
 pub mod cia402;
 pub mod config;
+pub mod cycle;
 pub mod emcy;
 pub mod emulator;
 pub mod frame;
@@ -40,6 +42,7 @@ mod tests;
 
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
 pub use config::{CanBusConfig, ConfigError, PdoConfig};
+pub use cycle::{BroadcastTorque, CycleLayout};
 pub use emulator::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, FaultInjection};
 pub use frame::CanFrame;
 pub use master::{BusCounters, CanMaster, NodeDiagnostics, SharedBusCounters};
