@@ -16,6 +16,10 @@
 //!   0x6071, 0x6072, 0x6076, 0x6077, 0x6502. Other objects abort with 0x06020000,
 //!   unmappable mapping entries with 0x06040041, mapping changes on a valid PDO with
 //!   0x06010000, wrong lengths with 0x06070010, read-only writes with 0x06010002.
+//! - Dummy mapping (CiA 301 §7.4.7.1): the data-type objects 0x0002..=0x0007 answer
+//!   reads (their length in bits, u32) and may be mapped into RPDOs, whose receiver then
+//!   skips those bytes. An RPDO is taken by every node that has a valid RPDO with the
+//!   frame's COB-ID, so one frame can command several drives (the broadcast torque).
 //! - PDOs as mapped by SDO: RPDOs of transmission type 0..=240 are latched and actuated
 //!   at the next SYNC, 254/255 at once; TPDOs of type 1..=240 are sent every n-th SYNC
 //!   (other TPDO types are not transmitted by the emulator). A received PDO whose length
@@ -324,6 +328,9 @@ impl PdoParams {
 
 /// Size in bytes of a mappable object, if `o` is mappable in `kind`.
 fn mappable(kind: PdoKind, o: MappedObject) -> Result<(), AbortCode> {
+    if kind == PdoKind::Rpdo && o.is_dummy() {
+        return Ok(());
+    }
     match o.signal() {
         Some(s) if s.kind() == kind && s.object().bits == o.bits => Ok(()),
         _ => Err(AbortCode::NOT_MAPPABLE),
@@ -465,6 +472,9 @@ impl Node {
         let no_sub = Err(AbortCode::NO_SUB_INDEX);
         Ok(match (index, sub) {
             (0x1000, 0) => SdoData::u32(0x0002_0192),
+            // Data types usable as dummy entries: their length in bits.
+            (0x0002..=0x0007, 0) => SdoData::u32(u32::from(pdo::dummy_bits(index).unwrap_or(0))),
+            (0x0002..=0x0007, _) => return no_sub,
             (0x1000, _) | (0x1001, _) | (0x1017, _) | (0x6007, _) => {
                 if sub != 0 {
                     return no_sub;
@@ -545,8 +555,18 @@ impl Node {
                 return Err(AbortCode::READ_ONLY);
             }
             (
-                0x1000 | 0x1001 | 0x1018 | 0x603F | 0x6041 | 0x6061 | 0x6064 | 0x606C | 0x6076
-                | 0x6077 | 0x6502,
+                0x0002..=0x0007
+                | 0x1000
+                | 0x1001
+                | 0x1018
+                | 0x603F
+                | 0x6041
+                | 0x6061
+                | 0x6064
+                | 0x606C
+                | 0x6076
+                | 0x6077
+                | 0x6502,
                 _,
             ) => {
                 // Exists (or its sub does not): read-only either way.
@@ -876,8 +896,10 @@ impl<P: EmulatedPlant> Emulator<P> {
                 }
             }
             CobKind::Sync => self.sync(),
-            CobKind::Rpdo { node, .. } => {
-                if let Some(n) = self.nodes.iter_mut().find(|n| n.id == node && !n.silent) {
+            // Any node whose valid RPDO has this COB-ID takes the frame: its own RPDOs of
+            // the predefined set, or an id several nodes share (the broadcast torque).
+            CobKind::Rpdo { .. } | CobKind::Tpdo { .. } | CobKind::Unknown(_) => {
+                for n in self.nodes.iter_mut().filter(|n| !n.silent) {
                     rpdo(n, f, &mut self.outbox);
                 }
             }
@@ -1318,6 +1340,72 @@ mod tests {
         assert_eq!(e.drive_state(0), Some(State::ReadyToSwitchOn));
         assert_eq!(e.stats().syncs, 1);
         assert_eq!(e.plant().steps, 1);
+    }
+
+    #[test]
+    fn dummy_mapping_and_broadcast_rpdo() {
+        let mut e = emu();
+        // 0x0002..0x0007 answer their length in bits.
+        for (index, bits) in [(0x0002u16, 8u32), (0x0003, 16), (0x0004, 32), (0x0007, 32)] {
+            let r = request(&mut e, 1, SdoRequest::Upload { index, sub: 0 });
+            assert!(
+                matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == bits),
+                "{index:04X}: {r:?}"
+            );
+        }
+        assert_eq!(
+            abort_code(write(&mut e, 0x0003, 0, SdoData::u32(16))),
+            Some(0x0601_0002)
+        );
+        // Map RPDO1 of every node on the shared id 0x200: own torque, dummies elsewhere.
+        for node in 1..=4u8 {
+            let axis = usize::from(node) - 1;
+            let mut w = Vec::new();
+            pdo::configuration_writes_with_cob_id(
+                PdoKind::Rpdo,
+                1,
+                0x200,
+                pdo::broadcast_torque_mapping(axis, AXES).as_ref(),
+                &mut w,
+            );
+            for s in w {
+                let r = request(
+                    &mut e,
+                    node,
+                    SdoRequest::Download {
+                        index: s.index,
+                        sub: s.sub,
+                        data: s.data,
+                    },
+                );
+                assert_eq!(abort_code(r), None, "node {node}: {s:?}");
+            }
+        }
+        // Dummies are refused in TPDOs.
+        assert_eq!(
+            abort_code(write(&mut e, 0x1800, 1, SdoData::u32(0xC000_0181))),
+            None
+        );
+        assert_eq!(abort_code(write(&mut e, 0x1A00, 0, SdoData::u8(0))), None);
+        assert_eq!(
+            abort_code(write(&mut e, 0x1A00, 1, SdoData::u32(0x0003_0010))),
+            Some(0x0604_0041)
+        );
+        e.handle_frame(Duration::ZERO, &nmt::encode(NmtCommand::Start, 0));
+        e.take_output().for_each(drop);
+        let (d, n) = pdo::pack_torques(&[11i16, -22, 33, -44]);
+        e.handle_frame(Duration::ZERO, &CanFrame::from_parts(0x200, n, d));
+        e.handle_frame(Duration::ZERO, &crate::can::frame::sync_frame());
+        assert_eq!(
+            e.nodes.map(|n| n.values.target_torque),
+            [11, -22, 33, -44],
+            "each drive its own torque"
+        );
+        assert_eq!(
+            e.take_output().filter(|f| f.id >> 7 == 1).count(),
+            0,
+            "no EMCY"
+        );
     }
 
     #[test]
