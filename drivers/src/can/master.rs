@@ -8,6 +8,9 @@
 //!    `sync_timeout` elapses; statusword and position are decoded.
 //! 2. [`Drive::write`]: one RPDO per node with controlword *enable operation* and the
 //!    target torque (0x6071, per mille of 0x6076). The drives actuate it at the next SYNC.
+//!    In the broadcast-torque layout ([`super::cycle`]) instead one RPDO with the four
+//!    torques that every drive receives, and a node's controlword RPDO only when it
+//!    changes or is due for its refresh.
 //!
 //! Faults are latched: a statusword with the fault bit, a non-zero EMCY, a node whose
 //! heartbeat reports a state other than operational, a statusword that left *operation
@@ -28,6 +31,7 @@ use std::time::{Duration, Instant};
 use super::bus::{BusError, CanBus};
 use super::cia402::{self, EnableFailure, Sequencer, SequencerLimits, State, Step, Target};
 use super::config::{CanBusConfig, ConfigError, PdoLayout};
+use super::cycle::{BroadcastLayout, CONTROLWORD_RPDO, ControlwordSchedule, CycleLayout};
 use super::emcy::{self, Emcy};
 use super::frame::{CanFrame, CobKind, rpdo_cob_id, sync_frame};
 use super::heartbeat::{self, NmtState};
@@ -240,6 +244,10 @@ pub struct CanMaster<B: CanBus> {
     phase: Phase,
     configured: bool,
     last_master_heartbeat: Option<Instant>,
+    /// The broadcast-torque layout, `None` for per-node.
+    broadcast: Option<BroadcastLayout>,
+    /// When each node's controlword goes out (broadcast-torque only).
+    cw_schedule: ControlwordSchedule,
 }
 
 impl<B: CanBus> CanMaster<B> {
@@ -258,7 +266,19 @@ impl<B: CanBus> CanMaster<B> {
         for (n, &id) in nodes.iter_mut().zip(&cfg.node_ids) {
             n.node_id = id;
         }
+        let (broadcast, refresh) = match cfg.cycle_layout {
+            CycleLayout::PerNode => (None, 1),
+            CycleLayout::BroadcastTorque(p) => (
+                Some(BroadcastLayout::new(p).ok_or(ConfigError {
+                    field: "cycle_layout",
+                    message: "the broadcast torque does not fit one frame".to_owned(),
+                })?),
+                p.controlword_refresh_cycles,
+            ),
+        };
         Ok(Self {
+            broadcast,
+            cw_schedule: ControlwordSchedule::new(refresh),
             bus,
             rad_per_increment: std::f64::consts::TAU / f64::from(cfg.encoder_increments_per_rev),
             // per mille = τ / (rated_mNm / 1000) · 1000 = τ · 10⁶ / rated_mNm.
@@ -556,6 +576,63 @@ impl<B: CanBus> CanMaster<B> {
         fault.or(silent)
     }
 
+    /// The commands of one cycle to every node: per-node, each node's RPDOs; broadcast-
+    /// torque, the torque frame and the controlwords the schedule says (all when
+    /// `force`). Every frame is tried; the first error is returned.
+    fn send_commands(
+        &mut self,
+        cws: &[u16; AXES],
+        torques: &[i16; AXES],
+        force: bool,
+    ) -> Result<(), BusError> {
+        let mut first = Ok(());
+        let Some(b) = self.broadcast else {
+            for axis in 0..AXES {
+                if let Err(e) = self.send_rpdos(axis, cws[axis], torques[axis]) {
+                    first = first.and(Err(e));
+                }
+            }
+            return first;
+        };
+        for (n, (&cw, &t)) in self.nodes.iter_mut().zip(cws.iter().zip(torques)) {
+            n.values.controlword = cw;
+            n.values.target_torque = t;
+        }
+        let (d, len) = pdo::pack_torques(torques);
+        if let Err(e) = self
+            .bus
+            .send(&CanFrame::from_parts(b.params.cob_id, len, d))
+        {
+            first = first.and(Err(e));
+        }
+        let plan = self.cw_schedule.plan(cws, force);
+        for (n, _) in self.nodes.iter().zip(plan).filter(|(_, send)| *send) {
+            let Some(id) = rpdo_cob_id(CONTROLWORD_RPDO, n.node_id) else {
+                continue;
+            };
+            let (d, len) = b.controlword_map.encode(&n.values);
+            if let Err(e) = self.bus.send(&CanFrame::from_parts(id, len, d)) {
+                first = first.and(Err(e));
+            }
+        }
+        if first.is_err() {
+            // What reached the drives is unknown: send every controlword next cycle.
+            self.cw_schedule.forget();
+        }
+        first
+    }
+
+    /// The COB-ID and mapping of PDO `pdo` of the drive of `axis` in the layout.
+    fn pdo_setup(&self, kind: PdoKind, pdo: u8, axis: usize) -> (u16, Option<pdo::PdoMapping>) {
+        let node = self.nodes[axis].node_id;
+        let i = usize::from(pdo.clamp(1, 4)) - 1;
+        match (kind, self.broadcast) {
+            (PdoKind::Rpdo, Some(b)) => b.rpdo(pdo, axis, node),
+            (PdoKind::Rpdo, None) => (kind.default_cob_id(pdo, node), self.layout.rpdos[i]),
+            (PdoKind::Tpdo, _) => (kind.default_cob_id(pdo, node), self.layout.tpdos[i]),
+        }
+    }
+
     fn send_rpdos(&mut self, axis: usize, controlword: u16, torque: i16) -> Result<(), BusError> {
         let n = &mut self.nodes[axis];
         n.values.controlword = controlword;
@@ -574,12 +651,11 @@ impl<B: CanBus> CanMaster<B> {
 
     /// Zero torque, disable voltage, SYNC so that the drives actuate it. Best effort.
     fn zero_torque_all(&mut self) -> Result<(), BusError> {
-        let mut first = Ok(());
-        for axis in 0..AXES {
-            if let Err(e) = self.send_rpdos(axis, cia402::controlword::DISABLE_VOLTAGE, 0) {
-                first = first.and(Err(e));
-            }
-        }
+        let mut first = self.send_commands(
+            &[cia402::controlword::DISABLE_VOLTAGE; AXES],
+            &[0; AXES],
+            true,
+        );
         if let Err(e) = self.bus.send(&sync_frame()) {
             first = first.and(Err(e));
         }
@@ -692,6 +768,7 @@ impl<B: CanBus> CanMaster<B> {
             };
         }
         self.last_master_heartbeat = None;
+        self.cw_schedule.forget();
     }
 
     /// Wait until every node has been heard (boot-up, heartbeat or an answer to an SDO
@@ -769,17 +846,12 @@ impl<B: CanBus> CanMaster<B> {
 
     /// The SDO configuration of one node, in the order of the CiA 301 notes.
     fn configure_node(&mut self, axis: usize) -> Result<(), DriveError> {
-        let node = self.nodes[axis].node_id;
         let mut writes = Vec::with_capacity(16);
         for kind in [PdoKind::Rpdo, PdoKind::Tpdo] {
             for pdo in 1..=4u8 {
-                let list = match kind {
-                    PdoKind::Rpdo => &self.layout.rpdos,
-                    PdoKind::Tpdo => &self.layout.tpdos,
-                };
-                let m = list[usize::from(pdo) - 1];
+                let (cob_id, m) = self.pdo_setup(kind, pdo, axis);
                 writes.clear();
-                pdo::configuration_writes(kind, pdo, node, m.as_ref(), &mut writes);
+                pdo::configuration_writes_with_cob_id(kind, pdo, cob_id, m.as_ref(), &mut writes);
                 for &w in &writes {
                     match self.sdo_write(axis, w, BringUpStep::PdoMapping) {
                         // A drive with fewer PDOs has nothing to switch off.
@@ -895,9 +967,8 @@ impl<B: CanBus> CanMaster<B> {
                     }
                 }
             }
-            for (axis, &cw) in cws.iter().enumerate() {
-                self.send_rpdos(axis, cw, 0).map_err(bus_error)?;
-            }
+            self.send_commands(&cws, &[0; AXES], false)
+                .map_err(bus_error)?;
             if all_done {
                 return Ok(());
             }
@@ -1239,24 +1310,25 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
             Phase::Enabled => None,
         };
         if let Some(cws) = cws {
-            for (axis, &cw) in cws.iter().enumerate() {
-                if let Err(e) = self.send_rpdos(axis, cw, 0) {
-                    return Err(self.latch(bus_error(e)));
-                }
+            if let Err(e) = self.send_commands(&cws, &[0; AXES], false) {
+                return Err(self.latch(bus_error(e)));
             }
             return Ok(());
         }
-        for (axis, &t) in torque_nm.iter().enumerate() {
+        let mut permille = [0i16; AXES];
+        for (p, &t) in permille.iter_mut().zip(torque_nm) {
             if !t.is_finite() {
                 self.counters.torque_non_finite += 1;
             }
-            let (p, clamped) = self.torque_to_permille(t);
+            let (q, clamped) = self.torque_to_permille(t);
             if clamped {
                 self.counters.torque_saturated += 1;
             }
-            if let Err(e) = self.send_rpdos(axis, cia402::controlword::ENABLE_OPERATION, p) {
-                return Err(self.latch(bus_error(e)));
-            }
+            *p = q;
+        }
+        let cws = [cia402::controlword::ENABLE_OPERATION; AXES];
+        if let Err(e) = self.send_commands(&cws, &permille, false) {
+            return Err(self.latch(bus_error(e)));
         }
         Ok(())
     }
@@ -1341,12 +1413,9 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         }
         self.phase = Phase::Ready;
         self.status = DriveStatus::Disabled;
-        let mut first = Ok(());
-        for axis in 0..AXES {
-            if let Err(e) = self.send_rpdos(axis, cia402::controlword::SHUTDOWN, 0) {
-                first = first.and(Err(bus_error(e)));
-            }
-        }
+        let first = self
+            .send_commands(&[cia402::controlword::SHUTDOWN; AXES], &[0; AXES], true)
+            .map_err(bus_error);
         self.publish();
         first
     }
@@ -1380,6 +1449,8 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
             cws: [cia402::controlword::DISABLE_VOLTAGE; AXES],
             periods: 0,
         };
+        // The nodes restart: send them every controlword again.
+        self.cw_schedule.forget();
         let r = self.send_nmt(NmtCommand::Start, 0);
         if let Err(e) = r {
             self.latch(e);
@@ -1393,6 +1464,8 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
     /// Clears the latched fault; the drives end disabled and `enable` must follow.
     fn fault_reset(&mut self) -> Result<(), DriveError> {
         self.phase = Phase::Down;
+        // The controlword is written by SDO here: the PDO schedule's record is stale.
+        self.cw_schedule.forget();
         let r = self.fault_reset_inner();
         match r {
             Ok(()) => {
