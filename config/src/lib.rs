@@ -38,13 +38,15 @@ pub use convert::{SafetyLimits, waypoint_pose};
 pub use error::{ConfigError, ConfigErrors, ErrorKind, MAX_ECHO_CHARS, compact_number};
 pub use parse::{MAX_FILE_BYTES, MAX_REPORTED_ERRORS};
 pub use ranges::{
-    DEFAULT_MASTER_NODE_ID, MAX_CYCLE_S, MAX_GAIN_SETS, MAX_SEQUENCE_ENTRIES,
-    MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS, PDO_MAX_BYTES, PDO_MAX_COUNT,
+    DEFAULT_BROADCAST_COB_ID, DEFAULT_CONTROLWORD_REFRESH_CYCLES, DEFAULT_MASTER_NODE_ID,
+    MAX_CYCLE_S, MAX_GAIN_SETS, MAX_SEQUENCE_ENTRIES, MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS,
+    PDO_MAX_BYTES, PDO_MAX_COUNT,
 };
 pub use schema::{
-    CanSection, Config, ControlSection, DEFAULT_LIVE_ADDRESS, GainSet, GeometrySection,
-    LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject, PlantSection,
-    RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection, TrajectorySection,
+    CanSection, Config, ControlSection, CycleLayoutName, DEFAULT_LIVE_ADDRESS, GainSet,
+    GeometrySection, LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject,
+    PlantSection, RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection,
+    TrajectorySection,
 };
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,

@@ -7,7 +7,7 @@ use std::collections::BTreeSet;
 use dualv_controller::LawKind;
 
 use crate::error::{ConfigError, ErrorKind, closest, echo};
-use crate::schema::{CanSection, Config, LiveSection, PdoObject};
+use crate::schema::{CanSection, Config, CycleLayoutName, LiveSection, PdoObject};
 use crate::source::{SourceMap, join_key};
 
 /// One end of an allowed range.
@@ -31,6 +31,10 @@ pub const MAX_CYCLE_S: f64 = 600.0;
 pub const MAX_GAIN_SETS: usize = 32;
 /// The CAN master's own node id unless `can.master_node_id` says otherwise.
 pub const DEFAULT_MASTER_NODE_ID: u8 = 127;
+/// Default `can.broadcast_cob_id`: 0x200, the RPDO1 id of node 0, which no node has.
+pub const DEFAULT_BROADCAST_COB_ID: u32 = 0x200;
+/// Default `can.controlword_refresh_cycles`.
+pub const DEFAULT_CONTROLWORD_REFRESH_CYCLES: u32 = 100;
 
 /// Largest classic-CAN PDO payload (bytes).
 pub const PDO_MAX_BYTES: usize = 8;
@@ -1026,6 +1030,62 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
                 );
             }
         }
+    }
+    check_cycle_layout(c, can);
+}
+
+/// `can.cycle_layout` and its keys. The layout name itself is checked by the schema (an
+/// unknown name lists the allowed ones).
+fn check_cycle_layout(c: &mut Checker<'_>, can: &CanSection) {
+    if can.cycle_layout != CycleLayoutName::BroadcastTorque {
+        return;
+    }
+    let id = can.broadcast_cob_id;
+    if !(0x181..=0x57F).contains(&id) {
+        c.invalid(
+            "can.broadcast_cob_id",
+            format!(
+                "`can.broadcast_cob_id` = 0x{id:X} is outside 0x181..=0x57F, the PDO range of the predefined connection set (default 0x{DEFAULT_BROADCAST_COB_ID:03X})"
+            ),
+        );
+    } else if let Some((node, what)) = can.node_ids.iter().find_map(|&n| {
+        let n32 = u32::from(n);
+        [
+            (0x180, "TPDO1"),
+            (0x280, "TPDO2"),
+            (0x380, "TPDO3"),
+            (0x480, "TPDO4"),
+        ]
+        .into_iter()
+        .chain([
+            (0x200, "RPDO1"),
+            (0x300, "RPDO2"),
+            (0x400, "RPDO3"),
+            (0x500, "RPDO4"),
+        ])
+        .find(|&(base, _)| base + n32 == id)
+        .map(|(_, what)| (n, what))
+    }) {
+        c.invalid(
+            "can.broadcast_cob_id",
+            format!(
+                "`can.broadcast_cob_id` = 0x{id:03X} is the {what} COB-ID of node {node}: choose an id no drive uses (default 0x{DEFAULT_BROADCAST_COB_ID:03X}, the RPDO1 id of the non-existent node 0)"
+            ),
+        );
+    }
+    c.int(
+        "can.controlword_refresh_cycles",
+        can.controlword_refresh_cycles.into(),
+        4,
+        100_000,
+        "cycles (at most one controlword is refreshed per cycle: each of the 4 nodes needs a turn)",
+    );
+    let default_rpdo = [vec![PdoObject::Controlword, PdoObject::TargetTorque]];
+    if can.rpdo[..] != default_rpdo[..] {
+        c.invalid(
+            "can.rpdo",
+            "`can.rpdo` does not apply with `can.cycle_layout` = \"broadcast-torque\": that layout maps RPDO1 = the four target torques (dummy entries for the other axes) and RPDO2 = the controlword; remove `can.rpdo` or use `can.cycle_layout` = \"per-node\"".to_owned(),
+        );
     }
 }
 

@@ -436,6 +436,38 @@ fn default_tpdo() -> Vec<Vec<PdoObject>> {
     ]
 }
 
+/// How the commands of one control period travel to the drives (`can.cycle_layout`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+pub enum CycleLayoutName {
+    /// One RPDO per node with controlword and target torque, every cycle.
+    #[default]
+    #[serde(rename = "per-node")]
+    PerNode,
+    /// One RPDO with the four torques that every drive receives (dummy mapping for the
+    /// others' bytes) + a per-node controlword RPDO only when it changes or is refreshed.
+    #[serde(rename = "broadcast-torque")]
+    BroadcastTorque,
+}
+
+impl CycleLayoutName {
+    pub const ALL: [CycleLayoutName; 2] =
+        [CycleLayoutName::PerNode, CycleLayoutName::BroadcastTorque];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            CycleLayoutName::PerNode => "per-node",
+            CycleLayoutName::BroadcastTorque => "broadcast-torque",
+        }
+    }
+}
+
+fn default_broadcast_cob_id() -> u32 {
+    crate::ranges::DEFAULT_BROADCAST_COB_ID
+}
+fn default_controlword_refresh_cycles() -> u32 {
+    crate::ranges::DEFAULT_CONTROLWORD_REFRESH_CYCLES
+}
+
 /// The optional `[can]` section of the CiA 402 backend (parsed and range-checked here;
 /// the backend itself lives in `dualv-drivers`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -481,4 +513,13 @@ pub struct CanSection {
     /// later ones are written to the drives' mapping but left disabled.
     #[serde(default = "default_tpdo")]
     pub tpdo: Vec<Vec<PdoObject>>,
+    /// "per-node" (default) or "broadcast-torque".
+    #[serde(default)]
+    pub cycle_layout: CycleLayoutName,
+    /// broadcast-torque: the COB-ID every drive's RPDO1 is set to.
+    #[serde(default = "default_broadcast_cob_id")]
+    pub broadcast_cob_id: u32,
+    /// broadcast-torque: an unchanged controlword is resent after this many cycles.
+    #[serde(default = "default_controlword_refresh_cycles")]
+    pub controlword_refresh_cycles: u32,
 }

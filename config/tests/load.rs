@@ -622,6 +622,64 @@ fn can_section_errors_are_all_reported() {
 }
 
 #[test]
+fn can_cycle_layout_keys() {
+    use dualv_config::CycleLayoutName;
+    let cfg =
+        Config::from_str(&with_can(CAN_EXAMPLE_TOML, "rate_hz = 500.0"), ORIGIN).expect("valid");
+    let can = cfg.can.expect("valid");
+    assert_eq!(can.cycle_layout, CycleLayoutName::PerNode, "default");
+    assert_eq!(
+        (can.broadcast_cob_id, can.controlword_refresh_cycles),
+        (0x200, 100)
+    );
+    let minimal = "[can]\ninterface = \"vcan0\"\nbitrate_bps = 1000000\nnode_ids = [1, 2, 3, 4]\nencoder_increments_per_rev = 1048576\nrated_torque_mnm = 127000\n";
+    let broadcast = format!(
+        "{minimal}cycle_layout = \"broadcast-torque\"\nbroadcast_cob_id = 0x205\ncontrolword_refresh_cycles = 50\n"
+    );
+    let can = Config::from_str(&with_can(&broadcast, "rate_hz = 900.0"), ORIGIN)
+        .expect("valid")
+        .can
+        .expect("valid");
+    assert_eq!(can.cycle_layout, CycleLayoutName::BroadcastTorque);
+    assert_eq!(
+        (can.broadcast_cob_id, can.controlword_refresh_cycles),
+        (0x205, 50)
+    );
+    // An unknown layout names the key and the allowed values.
+    let typo = format!("{minimal}cycle_layout = \"broadcast\"\n");
+    let shown = messages(&errors_of(&with_can(&typo, "rate_hz = 500.0")));
+    assert!(shown.contains("can.cycle_layout"), "{shown}");
+    assert!(
+        shown.contains("per-node") && shown.contains("broadcast-torque"),
+        "{shown}"
+    );
+    // Bad keys of the broadcast layout, each named.
+    let bad = format!(
+        "{minimal}cycle_layout = \"broadcast-torque\"\nbroadcast_cob_id = 0x202\ncontrolword_refresh_cycles = 2\nrpdo = [[\"target_torque\", \"controlword\"]]\n"
+    );
+    let shown = messages(&errors_of(&with_can(&bad, "rate_hz = 500.0")));
+    for expected in [
+        "`can.broadcast_cob_id` = 0x202 is the RPDO1 COB-ID of node 2",
+        "`can.controlword_refresh_cycles` = 2 is out of range",
+        "`can.rpdo` does not apply with `can.cycle_layout` = \"broadcast-torque\"",
+    ] {
+        assert!(
+            shown.contains(expected),
+            "missing «{expected}» in:\n{shown}"
+        );
+    }
+    let far = format!("{minimal}cycle_layout = \"broadcast-torque\"\nbroadcast_cob_id = 0x700\n");
+    let shown = messages(&errors_of(&with_can(&far, "rate_hz = 500.0")));
+    assert!(
+        shown.contains("`can.broadcast_cob_id` = 0x700 is outside 0x181..=0x57F"),
+        "{shown}"
+    );
+    // The same keys are ignored by the per-node layout.
+    let ignored = format!("{minimal}broadcast_cob_id = 0x202\n");
+    assert!(Config::from_str(&with_can(&ignored, "rate_hz = 500.0"), ORIGIN).is_ok());
+}
+
+#[test]
 fn live_telemetry_keys_are_checked_with_their_ranges() {
     let text = edited(&[
         ("address = \"127.0.0.1:8765\"", "address = \"localhost:80\""),
