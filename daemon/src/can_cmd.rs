@@ -8,11 +8,11 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use dualv_config::{CanSection, Config, PdoObject};
+use dualv_config::{CanSection, Config, CycleLayoutName, PdoObject};
 use dualv_controller::Pose;
 use dualv_drivers::can::{
-    CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, MappedObject,
-    PdoConfig, SocketCanBus,
+    BroadcastTorque, CanBusConfig, CanMaster, CycleLayout, EmulatedPlant, Emulator, EmulatorConfig,
+    FaultCommand, MappedObject, PdoConfig, SocketCanBus,
 };
 use dualv_drivers::{AXES, Drive, Plant};
 
@@ -79,9 +79,47 @@ pub fn bus_config(cfg: &Config, interface: Option<&str>) -> Result<CanBusConfig,
             }
         })
         .collect();
+    bus.cycle_layout = match section.cycle_layout {
+        CycleLayoutName::PerNode => CycleLayout::PerNode,
+        CycleLayoutName::BroadcastTorque => CycleLayout::BroadcastTorque(BroadcastTorque {
+            cob_id: u16::try_from(section.broadcast_cob_id).unwrap_or(u16::MAX),
+            controlword_refresh_cycles: section.controlword_refresh_cycles,
+        }),
+    };
     bus.validate()
         .map_err(|e| format!("{}: [can] {e}", cfg.origin()))?;
     Ok(bus)
+}
+
+/// One layout's numbers for `check-config`.
+fn layout_summary(bus: &CanBusConfig, layout: &CycleLayout, rate: f64) -> Result<String, String> {
+    let p = bus.cycle_profile_of(layout).map_err(|e| e.to_string())?;
+    let load = p.bus_load(rate, bus.bitrate_bps);
+    let max_rate = p.max_rate_hz(bus.bitrate_bps, bus.max_bus_load).floor();
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    Ok(match layout {
+        CycleLayout::PerNode => format!(
+            "{} frames per cycle at {} bit/s, worst case {:.0} µs per cycle, load {:.1} % at {rate} Hz (limit {:.0} %, highest rate that fits {max_rate:.0} Hz)",
+            p.steady.frames,
+            bus.bitrate_bps,
+            us(load.worst_time),
+            load.worst_load * 100.0,
+            bus.max_bus_load * 100.0,
+        ),
+        CycleLayout::BroadcastTorque(b) => format!(
+            "{} frames per cycle in steady state ({} with a controlword refresh, {} when every controlword changes; torques on 0x{:03X}, each unchanged controlword resent every {} cycles) at {} bit/s, worst case {:.0} µs per cycle ({:.0} µs busiest), load {:.1} % at {rate} Hz averaged over cycles (limit {:.0} %, highest rate that fits {max_rate:.0} Hz)",
+            p.steady.frames,
+            p.refresh.frames,
+            p.busiest.frames,
+            b.cob_id,
+            b.controlword_refresh_cycles,
+            bus.bitrate_bps,
+            us(load.worst_time),
+            us(p.busiest_time(bus.bitrate_bps)),
+            load.worst_load * 100.0,
+            bus.max_bus_load * 100.0,
+        ),
+    })
 }
 
 /// Bus-load line for `check-config`, and the refusal with the highest rate that fits.
@@ -92,23 +130,35 @@ pub fn bus_load_summary(cfg: &Config) -> Result<Option<String>, String> {
     let bus = bus_config(cfg, None)?;
     let rate = cfg.control.rate_hz;
     let load = bus.bus_load_at(rate).map_err(|e| e.to_string())?;
-    let max_rate = bus.max_rate_hz().map_err(|e| e.to_string())?;
+    let max_rate_exact = bus.max_rate_hz().map_err(|e| e.to_string())?;
+    let max_rate = max_rate_exact.floor();
+    let other = bus.cycle_layout.other();
     let line = format!(
-        "CAN bus: {} frames per cycle at {} bit/s, worst case {:.0} µs per cycle, load {:.1} % at {rate} Hz (limit {:.0} %, highest rate that fits {:.0} Hz)",
-        1 + 2 * AXES,
-        bus.bitrate_bps,
-        load.worst_time.as_secs_f64() * 1e6,
-        load.worst_load * 100.0,
-        bus.max_bus_load * 100.0,
-        max_rate
+        "CAN bus: cycle layout {}: {}\n  (cycle layout {} would give: {})",
+        bus.cycle_layout.name(),
+        layout_summary(&bus, &bus.cycle_layout, rate)?,
+        other.name(),
+        layout_summary(&bus, &other, rate)?,
     );
     if load.worst_load > bus.max_bus_load {
         return Err(format!(
-            "{}: control.rate_hz = {rate} needs {:.1} % of the CAN bus (worst-case bit stuffing), above can.max_bus_load_percent = {:.0}; the highest rate that fits is {:.0} Hz",
+            "{}: control.rate_hz = {rate} needs {:.1} % of the CAN bus (worst-case bit stuffing, cycle layout {}), above can.max_bus_load_percent = {:.0}; the highest rate that fits is {max_rate:.0} Hz",
             cfg.origin(),
             load.worst_load * 100.0,
+            bus.cycle_layout.name(),
             bus.max_bus_load * 100.0,
-            max_rate
+        ));
+    }
+    if rate > max_rate_exact {
+        return Err(format!(
+            "{}: control.rate_hz = {rate}: the busiest CAN cycle (every controlword changing, cycle layout {}) takes {:.0} µs, more than the period; the highest rate that fits is {max_rate:.0} Hz",
+            cfg.origin(),
+            bus.cycle_layout.name(),
+            bus.cycle_profile()
+                .map_err(|e| e.to_string())?
+                .busiest_time(bus.bitrate_bps)
+                .as_secs_f64()
+                * 1e6,
         ));
     }
     Ok(Some(line))

@@ -642,13 +642,19 @@ pub fn summary_with_screen(
     match &cfg.can {
         Some(can) => {
             line(format!(
-                "can: interface {}, {} bit/s, nodes {:?} (master {}), {} RPDO / {} TPDO per axis (only TPDO1 is enabled)",
+                "can: interface {}, {} bit/s, nodes {:?} (master {}), {} / {} TPDO per axis (only TPDO1 is enabled), cycle layout {}",
                 can.interface,
                 can.bitrate_bps,
                 can.node_ids,
                 can.master_node_id,
-                can.rpdo.len(),
-                can.tpdo.len()
+                match can.cycle_layout {
+                    dualv_config::CycleLayoutName::PerNode => format!("{} RPDO", can.rpdo.len()),
+                    dualv_config::CycleLayoutName::BroadcastTorque => {
+                        "RPDO1 shared torque + RPDO2 controlword".to_owned()
+                    }
+                },
+                can.tpdo.len(),
+                can.cycle_layout.name()
             ));
             #[cfg(target_os = "linux")]
             match crate::can_cmd::bus_load_summary(cfg) {
@@ -756,7 +762,11 @@ mod tests {
             assert!(e.contains("`realtime.cpu` = 1 is not a CPU"), "{e}");
             return;
         }
-        for file in ["dual-v.toml", "dual-v-can.toml"] {
+        for file in [
+            "dual-v.toml",
+            "dual-v-can.toml",
+            "dual-v-can-broadcast.toml",
+        ] {
             let text = check(Some(&shipped(file))).unwrap_or_else(|e| panic!("{file}: {e}"));
             assert!(
                 text.contains("closed-loop screen: law rise-adaptive-torque, gains \"soft\"")
