@@ -70,33 +70,38 @@ fn config(dir: &std::path::Path) -> PathBuf {
     );
     let text = include_str!("../../config/dual-v-can.toml")
         .replace("rate_hz = 500.0 ", &format!("rate_hz = {:.1} ", rate_hz()))
-        .replace("max_bus_load_percent = 60.0", "max_bus_load_percent = 95.0")
-        .replace(
-            "interface = \"can0\"",
-            &format!("interface = \"{}\"", iface()),
-        )
-        .replace("substeps = 8 ", "substeps = 4 ")
-        .replace(
-            "pdo_timeout_cycles = 3 ",
-            if emulated_cpu() {
-                "pdo_timeout_cycles = 3\nsync_timeout_us = 250000 "
-            } else {
-                "pdo_timeout_cycles = 3 "
-            },
-        )
-        // The drives watch the master's heartbeat (0x1016): a guest stall longer than
-        // 300 ms (seen under TCG: 552 ms) would trip it (EMCY 0x8130), so 5 s there.
-        .replace(
-            "heartbeat_consumer_ms = 300 ",
-            if emulated_cpu() {
-                "heartbeat_consumer_ms = 5000 "
-            } else {
-                "heartbeat_consumer_ms = 300 "
-            },
-        );
+        .replace("max_bus_load_percent = 60.0", "max_bus_load_percent = 95.0");
     let path = dir.join("dual-v-vcan.toml");
-    std::fs::write(&path, text).expect("config");
+    std::fs::write(&path, for_vcan(&text)).expect("config");
     path
+}
+
+/// A shipped CAN file on the test interface, with the VM's allowances when the CPU is
+/// emulated.
+fn for_vcan(text: &str) -> String {
+    text.replace(
+        "interface = \"can0\"",
+        &format!("interface = \"{}\"", iface()),
+    )
+    .replace("substeps = 8 ", "substeps = 4 ")
+    .replace(
+        "pdo_timeout_cycles = 3 ",
+        if emulated_cpu() {
+            "pdo_timeout_cycles = 3\nsync_timeout_us = 250000 "
+        } else {
+            "pdo_timeout_cycles = 3 "
+        },
+    )
+    // The drives watch the master's heartbeat (0x1016): a guest stall longer than
+    // 300 ms (seen under TCG: 552 ms) would trip it (EMCY 0x8130), so 5 s there.
+    .replace(
+        "heartbeat_consumer_ms = 300 ",
+        if emulated_cpu() {
+            "heartbeat_consumer_ms = 5000 "
+        } else {
+            "heartbeat_consumer_ms = 300 "
+        },
+    )
 }
 
 /// One recorded frame: arrival time, CAN id, payload.
@@ -832,4 +837,169 @@ fn serve_over_vcan_idles_enables_on_command_estops_resets_and_stops_on_sigterm()
         output.contains("tpdo_missed"),
         "the CAN counters are printed: {output}"
     );
+}
+
+/// The rate of the broadcast-torque run: the shipped `dual-v-can-broadcast.toml`'s 900 Hz
+/// (the highest round rate that fits 60 % of 1 Mbit/s in that layout), or
+/// `DUALV_VCAN_BROADCAST_RATE_HZ`.
+fn broadcast_rate_hz() -> f64 {
+    std::env::var("DUALV_VCAN_BROADCAST_RATE_HZ")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(900.0)
+}
+
+/// The shipped broadcast-torque file on the test interface at its rate. The bus-load
+/// limit stays at 60 %: this layout fits it at 900 Hz.
+fn broadcast_config(dir: &std::path::Path) -> PathBuf {
+    let rate = broadcast_rate_hz();
+    eprintln!(
+        "vcan broadcast-torque run at {rate} Hz (emulated CPU: {})",
+        emulated_cpu()
+    );
+    let text = include_str!("../../config/dual-v-can-broadcast.toml")
+        .replace("rate_hz = 900.0 ", &format!("rate_hz = {rate:.1} "));
+    let path = dir.join("dual-v-vcan-broadcast.toml");
+    std::fs::write(&path, for_vcan(&text)).expect("config");
+    path
+}
+
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn broadcast_torque_layout_over_vcan_six_frames_per_cycle_tracks_like_the_mock() {
+    let dir = temp_dir("broadcast");
+    let cfg = broadcast_config(&dir);
+    let check = spawn(&["check-config", cfg.to_str().expect("utf8")])
+        .wait_with_output()
+        .expect("check-config");
+    let checked = text(&check);
+    assert!(check.status.success(), "{checked}");
+    assert!(
+        checked.contains("cycle layout broadcast-torque: 6 frames per cycle in steady state"),
+        "{checked}"
+    );
+    let rec = Recorder::start();
+    let emu = emulator(&cfg, None);
+    let out = daemon(&cfg, &dir.join("can"), "10")
+        .wait_with_output()
+        .expect("daemon output");
+    let emu_out = stop_child(emu);
+    let frames = rec.finish();
+    assert!(
+        out.status.success(),
+        "daemon: {}\nemulator: {}",
+        text(&out),
+        text(&emu_out)
+    );
+    // Every drive's RPDO1 on the shared id 0x200: 0x1400:01 written 0x80000200 then
+    // 0x00000200, and its 0x1600 maps 0x6071 on its own slot, INTEGER16 dummies elsewhere.
+    for node in 1..=4u32 {
+        let writes: Vec<(u16, u8, u32)> = frames
+            .iter()
+            .filter(|(_, id, d)| *id == 0x600 + node && d.len() == 8 && d[0] & 0xE0 == 0x20)
+            .map(|(_, _, d)| {
+                (
+                    u16::from_le_bytes([d[1], d[2]]),
+                    d[3],
+                    u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+                )
+            })
+            .collect();
+        assert!(writes.contains(&(0x1400, 1, 0x8000_0200)), "node {node}");
+        assert!(writes.contains(&(0x1400, 1, 0x0000_0200)), "node {node}");
+        for slot in 1..=4u8 {
+            let want = if u32::from(slot) == node {
+                0x6071_0010
+            } else {
+                0x0003_0010
+            };
+            assert!(
+                writes.contains(&(0x1600, slot, want)),
+                "node {node} slot {slot}: {writes:08X?}"
+            );
+        }
+        assert!(writes.contains(&(0x1601, 1, 0x6040_0010)), "node {node}");
+    }
+    assert!(
+        frames
+            .iter()
+            .all(|(_, id, _)| !(0x201..=0x204).contains(id)),
+        "no per-node RPDO1"
+    );
+    // The enable sequence on RPDO2 (0x301..), each change once.
+    let cws: Vec<u16> = frames
+        .iter()
+        .filter(|(_, id, d)| *id == 0x301 && d.len() == 2)
+        .map(|(_, _, d)| u16::from_le_bytes([d[0], d[1]]))
+        .collect();
+    let at = |w: u16| cws.iter().position(|&c| c == w);
+    assert!(
+        at(0x06).is_some() && at(0x06) < at(0x07) && at(0x07) < at(0x0F),
+        "{cws:04X?}"
+    );
+    assert_eq!(cws.iter().filter(|&&c| c == 0x07).count(), 1, "{cws:04X?}");
+    // Steady state: frames between consecutive SYNCs (heartbeats aside), in the middle
+    // of the run.
+    let syncs: Vec<usize> = frames
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, id, d))| *id == 0x080 && d.is_empty())
+        .map(|(i, _)| i)
+        .collect();
+    let enabled = frames
+        .iter()
+        .position(|(_, id, d)| *id == 0x301 && d.as_slice() == [0x0F, 0x00])
+        .expect("enable operation");
+    let windows: Vec<usize> = syncs
+        .windows(2)
+        .filter(|w| w[0] > enabled)
+        .map(|w| {
+            frames[w[0]..w[1]]
+                .iter()
+                .filter(|(_, id, _)| !(0x701..=0x77F).contains(id))
+                .count()
+        })
+        .collect();
+    assert!(windows.len() > 1000, "{} cycles", windows.len());
+    let mid = &windows[200..windows.len() - 200];
+    let six = mid.iter().filter(|&&n| n == 6).count();
+    let mean = mid.iter().sum::<usize>() as f64 / mid.len() as f64;
+    eprintln!(
+        "broadcast-torque over vcan: {} cycles, {six} with exactly 6 frames, mean {mean:.3} frames per cycle",
+        mid.len()
+    );
+    // Under the VM's stalls a few TPDOs land after the next SYNC: the mean still holds.
+    let share = if emulated_cpu() { 5 } else { 9 };
+    assert!(
+        (5.9..=6.2).contains(&mean) && six * 10 >= mid.len() * share,
+        "frames per cycle: mean {mean}, {six} of {} cycles with 6",
+        mid.len()
+    );
+    let output = text(&out);
+    assert!(
+        output.contains("tpdo_missed [0, 0, 0, 0]"),
+        "zero missed PDOs: {output}"
+    );
+    // Tracking comparable to the mock drive at the same rate.
+    let mock_dir = dir.join("mock");
+    let mock = spawn(&[
+        "run",
+        "--drive",
+        "mock",
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--duration",
+        "10",
+        "--out",
+        mock_dir.to_str().expect("utf8"),
+    ])
+    .wait_with_output()
+    .expect("mock");
+    assert!(mock.status.success(), "{}", text(&mock));
+    let (can, mock) = (
+        rms_exy_running_mm(&dir.join("can")),
+        rms_exy_running_mm(&mock_dir),
+    );
+    eprintln!("RMS_exy while running (broadcast-torque): CAN {can:.4} mm, mock {mock:.4} mm");
+    assert!(can < 3.0 * mock + 0.05, "CAN {can} mm vs mock {mock} mm");
 }
