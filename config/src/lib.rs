@@ -42,11 +42,11 @@ pub use ranges::{
     MAX_CYCLE_S, MAX_GAIN_SETS, MAX_SEQUENCE_ENTRIES, MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS,
     PDO_MAX_BYTES, PDO_MAX_COUNT,
 };
+pub use schema::CycleLayoutName;
 pub use schema::{
-    CanSection, Config, ControlSection, CycleLayoutName, DEFAULT_LIVE_ADDRESS, GainSet,
-    GeometrySection, LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject,
-    PlantSection, RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection,
-    TrajectorySection,
+    CanSection, Config, ControlSection, DEFAULT_LIVE_ADDRESS, GainSet, GeometrySection,
+    LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject, PlantSection,
+    RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection, TrajectorySection,
 };
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,

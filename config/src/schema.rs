@@ -405,37 +405,6 @@ impl PdoObject {
     }
 }
 
-fn default_bus_load() -> f64 {
-    60.0
-}
-fn default_boot_timeout_ms() -> u32 {
-    5000
-}
-fn default_sdo_timeout_ms() -> u32 {
-    100
-}
-fn default_pdo_timeout_cycles() -> u32 {
-    3
-}
-fn default_heartbeat_producer_ms() -> u32 {
-    100
-}
-fn default_heartbeat_consumer_ms() -> u32 {
-    300
-}
-fn default_master_node_id() -> u8 {
-    crate::ranges::DEFAULT_MASTER_NODE_ID
-}
-fn default_rpdo() -> Vec<Vec<PdoObject>> {
-    vec![vec![PdoObject::Controlword, PdoObject::TargetTorque]]
-}
-fn default_tpdo() -> Vec<Vec<PdoObject>> {
-    vec![
-        vec![PdoObject::Statusword, PdoObject::PositionActual],
-        vec![PdoObject::VelocityActual],
-    ]
-}
-
 /// How the commands of one control period travel to the drives (`can.cycle_layout`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
 pub enum CycleLayoutName {
@@ -466,6 +435,37 @@ fn default_broadcast_cob_id() -> u32 {
 }
 fn default_controlword_refresh_cycles() -> u32 {
     crate::ranges::DEFAULT_CONTROLWORD_REFRESH_CYCLES
+}
+
+fn default_bus_load() -> f64 {
+    60.0
+}
+fn default_boot_timeout_ms() -> u32 {
+    5000
+}
+fn default_sdo_timeout_ms() -> u32 {
+    100
+}
+fn default_pdo_timeout_cycles() -> u32 {
+    3
+}
+fn default_heartbeat_producer_ms() -> u32 {
+    100
+}
+fn default_heartbeat_consumer_ms() -> u32 {
+    300
+}
+fn default_master_node_id() -> u8 {
+    crate::ranges::DEFAULT_MASTER_NODE_ID
+}
+fn default_rpdo() -> Vec<Vec<PdoObject>> {
+    vec![vec![PdoObject::Controlword, PdoObject::TargetTorque]]
+}
+fn default_tpdo() -> Vec<Vec<PdoObject>> {
+    vec![
+        vec![PdoObject::Statusword, PdoObject::PositionActual],
+        vec![PdoObject::VelocityActual],
+    ]
 }
 
 /// The optional `[can]` section of the CiA 402 backend (parsed and range-checked here;

@@ -8,11 +8,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use dualv_config::{CanSection, Config, CycleLayoutName, PdoObject};
+use dualv_config::CycleLayoutName;
+use dualv_config::{CanSection, Config, PdoObject};
 use dualv_controller::Pose;
+use dualv_drivers::can::{BroadcastTorque, CycleLayout};
 use dualv_drivers::can::{
-    BroadcastTorque, CanBusConfig, CanMaster, CycleLayout, EmulatedPlant, Emulator, EmulatorConfig,
-    FaultCommand, MappedObject, PdoConfig, SocketCanBus,
+    CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, MappedObject,
+    PdoConfig, SocketCanBus,
 };
 use dualv_drivers::{AXES, Drive, Plant};
 

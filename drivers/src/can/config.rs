@@ -57,6 +57,9 @@ pub struct CanBusConfig {
     pub rpdos: Vec<PdoConfig>,
     /// TPDOs (drive → master), at most 4; index 0 is TPDO1.
     pub tpdos: Vec<PdoConfig>,
+    /// How the commands travel (`cycle_layout`): per-node RPDOs (`rpdos`) or one
+    /// broadcast torque RPDO + controlwords on change (then `rpdos` is not used).
+    pub cycle_layout: CycleLayout,
     /// Encoder increments per joint revolution (position actual 0x6064 units).
     pub encoder_increments_per_rev: u32,
     /// Rated torque 0x6076 (mN·m) the drives must report; target torque is in per mille
@@ -92,9 +95,6 @@ pub struct CanBusConfig {
     /// Abort connection option code written to 0x6007 (0 none, 1 fault, 2 disable
     /// voltage, 3 quick stop).
     pub abort_connection_option: i16,
-    /// How the commands travel (`cycle_layout`): per-node RPDOs (`rpdos`) or one
-    /// broadcast torque RPDO + controlwords on change (then `rpdos` is not used).
-    pub cycle_layout: CycleLayout,
 }
 
 /// A configuration value out of range.
@@ -227,6 +227,7 @@ impl CanBusConfig {
                 PdoConfig::new(&[MappedObject::STATUSWORD, MappedObject::POSITION_ACTUAL]),
                 PdoConfig::disabled(&[MappedObject::VELOCITY_ACTUAL]),
             ],
+            cycle_layout: CycleLayout::PerNode,
             encoder_increments_per_rev: 1 << 20,
             rated_torque_mnm: 127_000,
             torque_limit_nm: 60.0,
@@ -241,7 +242,6 @@ impl CanBusConfig {
             heartbeat_consumer_ms: 300,
             master_heartbeat_ms: 100,
             abort_connection_option: 1,
-            cycle_layout: CycleLayout::PerNode,
         }
     }
 

@@ -16,14 +16,14 @@
 //!   0x6071, 0x6072, 0x6076, 0x6077, 0x6502. Other objects abort with 0x06020000,
 //!   unmappable mapping entries with 0x06040041, mapping changes on a valid PDO with
 //!   0x06010000, wrong lengths with 0x06070010, read-only writes with 0x06010002.
-//! - Dummy mapping (CiA 301 §7.4.7.1): the data-type objects 0x0002..=0x0007 answer
-//!   reads (their length in bits, u32) and may be mapped into RPDOs, whose receiver then
-//!   skips those bytes. An RPDO is taken by every node that has a valid RPDO with the
-//!   frame's COB-ID, so one frame can command several drives (the broadcast torque).
 //! - PDOs as mapped by SDO: RPDOs of transmission type 0..=240 are latched and actuated
 //!   at the next SYNC, 254/255 at once; TPDOs of type 1..=240 are sent every n-th SYNC
 //!   (other TPDO types are not transmitted by the emulator). A received PDO whose length
 //!   differs from the mapping is not processed and answered by EMCY 0x8210/0x8220.
+//! - Dummy mapping (CiA 301 §7.4.7.1): the data-type objects 0x0002..=0x0007 answer
+//!   reads (their length in bits, u32) and may be mapped into RPDOs, whose receiver then
+//!   skips those bytes. An RPDO is taken by every node that has a valid RPDO with the
+//!   frame's COB-ID, so one frame can command several drives (the broadcast torque).
 //! - The CiA 402 automaton ([`DriveAutomaton`]), mode 10 (CST) only: target torque
 //!   (per mille of 0x6076, clamped to 0x6072) is applied to an [`EmulatedPlant`] while the
 //!   drive is operation enabled in NMT operational, zero otherwise.
@@ -328,11 +328,10 @@ impl PdoParams {
 
 /// Size in bytes of a mappable object, if `o` is mappable in `kind`.
 fn mappable(kind: PdoKind, o: MappedObject) -> Result<(), AbortCode> {
-    if kind == PdoKind::Rpdo && o.is_dummy() {
-        return Ok(());
-    }
     match o.signal() {
         Some(s) if s.kind() == kind && s.object().bits == o.bits => Ok(()),
+        // CiA 301 dummy entries, receive side only.
+        None if kind == PdoKind::Rpdo && o.is_dummy() => Ok(()),
         _ => Err(AbortCode::NOT_MAPPABLE),
     }
 }

@@ -231,6 +231,10 @@ pub struct CanMaster<B: CanBus> {
     bus: B,
     cfg: CanBusConfig,
     layout: PdoLayout,
+    /// The broadcast-torque layout, `None` for per-node.
+    broadcast: Option<BroadcastLayout>,
+    /// When each node's controlword goes out (broadcast-torque only).
+    cw_schedule: ControlwordSchedule,
     tpdo_mask: u8,
     /// TPDO number bit carrying the statusword.
     statusword_bit: u8,
@@ -244,10 +248,6 @@ pub struct CanMaster<B: CanBus> {
     phase: Phase,
     configured: bool,
     last_master_heartbeat: Option<Instant>,
-    /// The broadcast-torque layout, `None` for per-node.
-    broadcast: Option<BroadcastLayout>,
-    /// When each node's controlword goes out (broadcast-torque only).
-    cw_schedule: ControlwordSchedule,
 }
 
 impl<B: CanBus> CanMaster<B> {
@@ -623,8 +623,13 @@ impl<B: CanBus> CanMaster<B> {
     }
 
     /// The COB-ID and mapping of PDO `pdo` of the drive of `axis` in the layout.
-    fn pdo_setup(&self, kind: PdoKind, pdo: u8, axis: usize) -> (u16, Option<pdo::PdoMapping>) {
-        let node = self.nodes[axis].node_id;
+    fn pdo_setup(
+        &self,
+        kind: PdoKind,
+        pdo: u8,
+        axis: usize,
+        node: u8,
+    ) -> (u16, Option<pdo::PdoMapping>) {
         let i = usize::from(pdo.clamp(1, 4)) - 1;
         match (kind, self.broadcast) {
             (PdoKind::Rpdo, Some(b)) => b.rpdo(pdo, axis, node),
@@ -846,10 +851,11 @@ impl<B: CanBus> CanMaster<B> {
 
     /// The SDO configuration of one node, in the order of the CiA 301 notes.
     fn configure_node(&mut self, axis: usize) -> Result<(), DriveError> {
+        let node = self.nodes[axis].node_id;
         let mut writes = Vec::with_capacity(16);
         for kind in [PdoKind::Rpdo, PdoKind::Tpdo] {
             for pdo in 1..=4u8 {
-                let (cob_id, m) = self.pdo_setup(kind, pdo, axis);
+                let (cob_id, m) = self.pdo_setup(kind, pdo, axis, node);
                 writes.clear();
                 pdo::configuration_writes_with_cob_id(kind, pdo, cob_id, m.as_ref(), &mut writes);
                 for &w in &writes {

@@ -39,6 +39,8 @@ pub mod socket;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_broadcast;
 
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
 pub use config::{CanBusConfig, ConfigError, PdoConfig};
