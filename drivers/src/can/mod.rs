@@ -11,7 +11,8 @@
 //! | [`sdo`] | expedited and segmented-upload SDO, the CiA 301 abort codes (§7.2.4.3) |
 //! | [`pdo`] | declarative PDO mappings, RPDO encoding, TPDO decoding, configuration order (§7.2.2) |
 //! | [`cia402`] | controlword, statusword, master sequencer, drive automaton (CiA 402-2 §7.3) |
-//! | [`busload`] | bus time per cycle and load at a rate |
+//! | [`busload`] | bus time per cycle and load at a rate, for both cycle layouts |
+//! | [`cycle`] | cycle layouts (per-node, broadcast-torque) and the controlword schedule |
 //! | [`config`] | `CanBusConfig` and its validation |
 //! | [`bus`] | the `CanBus` trait, error frames, the in-memory `MemoryBus` |
 //! | `socket` | SocketCAN (`socketcan` 4.x), Linux only |
@@ -25,6 +26,7 @@ pub mod bus;
 pub mod busload;
 pub mod cia402;
 pub mod config;
+pub mod cycle;
 pub mod emcy;
 pub mod emulator;
 pub mod frame;
@@ -39,9 +41,12 @@ pub mod socket;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_broadcast;
 
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
 pub use config::{CanBusConfig, ConfigError, PdoConfig};
+pub use cycle::{BroadcastTorque, CycleLayout};
 pub use emulator::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, FaultInjection};
 pub use frame::CanFrame;
 pub use identity::{DriveIdentity, ExpectedIdentity};
