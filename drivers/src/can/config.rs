@@ -56,8 +56,14 @@ pub struct CanBusConfig {
     pub rpdos: Vec<PdoConfig>,
     /// TPDOs (drive → master), at most 4; index 0 is TPDO1.
     pub tpdos: Vec<PdoConfig>,
-    /// Encoder increments per joint revolution (position actual 0x6064 units).
-    pub encoder_increments_per_rev: u32,
+    /// Encoder increments per joint revolution (position actual 0x6064 units), per axis.
+    pub encoder_increments_per_rev: [u32; AXES],
+    /// Joint angle (rad) at encoder count 0, per axis: `q = direction · counts · 2π /
+    /// increments + offset` (see [`super::calibration::JointMap`]).
+    pub joint_offset_rad: [f64; AXES],
+    /// +1 if the encoder counts up (and positive target torque turns) the way the joint
+    /// angle increases, −1 if reversed. Applied to positions, velocities and torques.
+    pub joint_direction: [i8; AXES],
     /// Rated torque 0x6076 (mN·m) the drives must report; target torque is in per mille
     /// of it.
     pub rated_torque_mnm: u32,
@@ -223,7 +229,9 @@ impl CanBusConfig {
                 PdoConfig::new(&[MappedObject::STATUSWORD, MappedObject::POSITION_ACTUAL]),
                 PdoConfig::disabled(&[MappedObject::VELOCITY_ACTUAL]),
             ],
-            encoder_increments_per_rev: 1 << 20,
+            encoder_increments_per_rev: [1 << 20; AXES],
+            joint_offset_rad: [0.0; AXES],
+            joint_direction: [1; AXES],
             rated_torque_mnm: 127_000,
             torque_limit_nm: 60.0,
             sync_timeout: Duration::from_micros(800),
@@ -296,8 +304,21 @@ impl CanBusConfig {
                 ));
             }
         }
-        if self.encoder_increments_per_rev == 0 {
+        if self.encoder_increments_per_rev.contains(&0) {
             return Err(err("encoder_increments_per_rev", "must be at least 1"));
+        }
+        if let Some(o) = self
+            .joint_offset_rad
+            .iter()
+            .find(|o| !(o.is_finite() && o.abs() <= 1.0e3))
+        {
+            return Err(err(
+                "joint_offset_rad",
+                format!("{o} must be finite and within ±1000 rad"),
+            ));
+        }
+        if let Some(d) = self.joint_direction.iter().find(|d| !matches!(d, 1 | -1)) {
+            return Err(err("joint_direction", format!("{d} must be 1 or -1")));
         }
         if self.rated_torque_mnm == 0 {
             return Err(err("rated_torque_mnm", "must be at least 1 mN·m"));
@@ -468,8 +489,13 @@ mod tests {
             "tpdos"
         );
         assert_eq!(
-            field(&|c| c.encoder_increments_per_rev = 0),
+            field(&|c| c.encoder_increments_per_rev[2] = 0),
             "encoder_increments_per_rev"
+        );
+        assert_eq!(field(&|c| c.joint_direction[1] = 0), "joint_direction");
+        assert_eq!(
+            field(&|c| c.joint_offset_rad[3] = f64::INFINITY),
+            "joint_offset_rad"
         );
         assert_eq!(field(&|c| c.torque_limit_nm = f64::NAN), "torque_limit_nm");
         assert_eq!(field(&|c| c.sync_timeout = Duration::ZERO), "sync_timeout");

@@ -83,8 +83,17 @@ impl<P: EmulatedPlant + ?Sized> EmulatedPlant for Box<P> {
 pub struct EmulatorConfig {
     /// Node ids, axis order.
     pub node_ids: [u8; AXES],
-    /// Encoder increments per revolution.
-    pub encoder_increments_per_rev: u32,
+    /// Encoder increments per revolution, per axis.
+    pub encoder_increments_per_rev: [u32; AXES],
+    /// How each emulated motor is mounted: −1 = encoder and torque reversed with respect
+    /// to the joint angle (0x6064 = −q · N / 2π; a positive target torque turns the joint
+    /// the way q decreases). Taken from the configuration's `joint_direction`, so the
+    /// emulated robot is wired as the configuration says.
+    pub direction: [i8; AXES],
+    /// Added to every position actual value (increments): the encoders of an
+    /// uncalibrated robot (`dualvd emulate --encoder-offset-counts`). The configuration's
+    /// `joint_offset_rad` is NOT applied here: at zero shift the encoders read 0 at q = 0.
+    pub encoder_offset_counts: [i32; AXES],
     /// 0x6076 reported (mN·m).
     pub rated_torque_mnm: u32,
     /// 0x6072 at power on (per mille of rated).
@@ -96,6 +105,8 @@ impl From<&CanBusConfig> for EmulatorConfig {
         Self {
             node_ids: c.node_ids,
             encoder_increments_per_rev: c.encoder_increments_per_rev,
+            direction: c.joint_direction,
+            encoder_offset_counts: [0; AXES],
             rated_torque_mnm: c.rated_torque_mnm,
             max_torque_permille: 3000,
         }
@@ -961,19 +972,27 @@ impl<P: EmulatedPlant> Emulator<P> {
         // 1. The period that just ended, under the torques applied during it.
         let rated_nm = f64::from(self.cfg.rated_torque_mnm) / 1000.0;
         let mut torque = [0.0; AXES];
-        for (t, n) in torque.iter_mut().zip(&self.nodes) {
+        let sign = |axis: usize| {
+            if self.cfg.direction[axis] < 0 {
+                -1.0
+            } else {
+                1.0
+            }
+        };
+        for (axis, (t, n)) in torque.iter_mut().zip(&self.nodes).enumerate() {
             if n.torque_applied() {
                 let lim = i32::from(n.max_torque_permille);
                 let p = i32::from(n.values.target_torque).clamp(-lim, lim);
-                *t = f64::from(p) / 1000.0 * rated_nm;
+                *t = sign(axis) * f64::from(p) / 1000.0 * rated_nm;
             }
         }
         self.plant.apply_torque_and_step(torque);
         let q = self.plant.joint_positions_rad();
         let qd = self.plant.joint_velocities_rad_s().unwrap_or([0.0; AXES]);
-        let inc = f64::from(self.cfg.encoder_increments_per_rev) / std::f64::consts::TAU;
-        let to_i32 = |x: f64| {
-            (x * inc)
+        let cfg = self.cfg;
+        let to_i32 = |axis: usize, x: f64, shift: i32| {
+            let inc = f64::from(cfg.encoder_increments_per_rev[axis]) / std::f64::consts::TAU;
+            (sign(axis) * x * inc + f64::from(shift))
                 .round()
                 .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
         };
@@ -988,8 +1007,8 @@ impl<P: EmulatedPlant> Emulator<P> {
                 actuate(n, &l, &mut self.outbox);
             }
             // 3. Sample.
-            n.values.position_actual = to_i32(q[axis]);
-            n.values.velocity_actual = to_i32(qd[axis]);
+            n.values.position_actual = to_i32(axis, q[axis], cfg.encoder_offset_counts[axis]);
+            n.values.velocity_actual = to_i32(axis, qd[axis], 0);
             n.values.statusword = n.statusword();
             n.values.modes_of_operation_display = n.mode;
             n.values.torque_actual = if n.torque_applied() {

@@ -26,6 +26,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use super::bus::{BusError, CanBus};
+use super::calibration::JointMap;
 use super::cia402::{self, EnableFailure, Sequencer, SequencerLimits, State, Step, Target};
 use super::config::{CanBusConfig, ConfigError, PdoLayout};
 use super::emcy::{self, Emcy};
@@ -231,7 +232,8 @@ pub struct CanMaster<B: CanBus> {
     /// TPDO number bit carrying the statusword.
     statusword_bit: u8,
     velocity_mapped: bool,
-    rad_per_increment: f64,
+    /// Counts → joint angle and joint torque → drive torque, per axis.
+    joints: JointMap,
     permille_per_nm: f64,
     nodes: [NodeRt; AXES],
     counters: BusCounters,
@@ -260,7 +262,7 @@ impl<B: CanBus> CanMaster<B> {
         }
         Ok(Self {
             bus,
-            rad_per_increment: std::f64::consts::TAU / f64::from(cfg.encoder_increments_per_rev),
+            joints: JointMap::new(&cfg),
             // per mille = τ / (rated_mNm / 1000) · 1000 = τ · 10⁶ / rated_mNm.
             permille_per_nm: 1.0e6 / f64::from(cfg.rated_torque_mnm),
             cfg,
@@ -1217,8 +1219,8 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         };
         let mut vel = [0.0; AXES];
         for (axis, n) in self.nodes.iter().enumerate() {
-            fb.position_rad[axis] = f64::from(n.values.position_actual) * self.rad_per_increment;
-            vel[axis] = f64::from(n.values.velocity_actual) * self.rad_per_increment;
+            fb.position_rad[axis] = self.joints.position_rad(axis, n.values.position_actual);
+            vel[axis] = self.joints.velocity_rad_s(axis, n.values.velocity_actual);
         }
         if self.velocity_mapped {
             fb.velocity_rad_s = Some(vel);
@@ -1250,7 +1252,8 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
             if !t.is_finite() {
                 self.counters.torque_non_finite += 1;
             }
-            let (p, clamped) = self.torque_to_permille(t);
+            // A reversed axis (joint_direction −1) is commanded with the sign flipped.
+            let (p, clamped) = self.torque_to_permille(self.joints.drive_torque_nm(axis, t));
             if clamped {
                 self.counters.torque_saturated += 1;
             }

@@ -12,6 +12,7 @@
 //! | [`cia402`] | controlword, statusword, master sequencer, drive automaton (CiA 402-2 §7.3) |
 //! | [`busload`] | bus time per cycle and load at a rate |
 //! | [`config`] | `CanBusConfig` and its validation |
+//! | [`calibration`] | counts ↔ joint angles, the start-up encoder check, offsets at a known pose |
 //! | [`bus`] | the `CanBus` trait, error frames, the in-memory `MemoryBus` |
 //! | `socket` | SocketCAN (`socketcan` 4.x), Linux only |
 //! | [`master`] | `CanMaster`: bring-up, the cyclic read/write, counters |
@@ -22,6 +23,7 @@
 
 pub mod bus;
 pub mod busload;
+pub mod calibration;
 pub mod cia402;
 pub mod config;
 pub mod emcy;
