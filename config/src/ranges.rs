@@ -929,13 +929,44 @@ fn check_can(c: &mut Checker<'_>, can: &CanSection) {
             );
         }
     }
-    c.int(
-        "can.encoder_increments_per_rev",
-        can.encoder_increments_per_rev.into(),
-        1,
-        u32::MAX.into(),
-        "increments per revolution",
-    );
+    let inc = can.encoder_increments_per_rev;
+    if inc.iter().all(|&n| n == inc[0]) {
+        c.int(
+            "can.encoder_increments_per_rev",
+            inc[0].into(),
+            1,
+            u32::MAX.into(),
+            "increments per revolution",
+        );
+    } else {
+        for (i, n) in inc.iter().enumerate() {
+            c.int(
+                &format!("can.encoder_increments_per_rev[{i}]"),
+                (*n).into(),
+                1,
+                u32::MAX.into(),
+                "increments per revolution",
+            );
+        }
+    }
+    for (i, o) in can.joint_offset_rad.iter().enumerate() {
+        c.real(
+            &format!("can.joint_offset_rad[{i}]"),
+            *o,
+            Incl(-1000.0),
+            Incl(1000.0),
+            "rad",
+        );
+    }
+    for (i, d) in can.joint_direction.iter().enumerate() {
+        if !matches!(d, 1 | -1) {
+            let key = format!("can.joint_direction[{i}]");
+            c.invalid(
+                &key,
+                format!("`{key}` = {d} must be 1 or -1 (the sign of the encoder and torque against the joint angle)"),
+            );
+        }
+    }
     c.int(
         "can.rated_torque_mnm",
         can.rated_torque_mnm.into(),

@@ -78,6 +78,27 @@ pub(crate) mod exact {
         Exact::<T, N>::deserialize(d).map(|e| e.0)
     }
 
+    /// `T` or `[T; N]`: a scalar stands for N copies of itself.
+    pub(crate) fn one_or_array<'de, D, T, const N: usize>(d: D) -> Result<[T; N], D::Error>
+    where
+        D: Deserializer<'de>,
+        T: Deserialize<'de> + Copy,
+    {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum OneOrMany<T, const N: usize> {
+            One(T),
+            Many(Exact<T, N>),
+        }
+        match OneOrMany::<T, N>::deserialize(d) {
+            Ok(OneOrMany::One(v)) => Ok([v; N]),
+            Ok(OneOrMany::Many(a)) => Ok(a.0),
+            Err(_) => Err(D::Error::custom(format!(
+                "expected one value, or an array of exactly {N} values (one per axis)"
+            ))),
+        }
+    }
+
     /// `[[T; M]; N]`.
     pub(crate) fn nested<'de, D, T, const M: usize, const N: usize>(
         d: D,
@@ -423,6 +444,9 @@ fn default_heartbeat_producer_ms() -> u32 {
 fn default_heartbeat_consumer_ms() -> u32 {
     300
 }
+fn default_joint_direction() -> [i8; 4] {
+    [1; 4]
+}
 fn default_master_node_id() -> u8 {
     crate::ranges::DEFAULT_MASTER_NODE_ID
 }
@@ -454,8 +478,19 @@ pub struct CanSection {
     /// it.
     #[serde(default = "default_master_node_id")]
     pub master_node_id: u8,
-    /// Position increments per motor revolution (0x6064 scaling).
-    pub encoder_increments_per_rev: u32,
+    /// Position increments per joint revolution (0x6064 scaling): one value for all axes
+    /// or `[q1, q2, q3, q4]`.
+    #[serde(deserialize_with = "exact::one_or_array")]
+    pub encoder_increments_per_rev: [u32; 4],
+    /// Joint angle (rad) at position actual 0: `q = joint_direction · counts · 2π /
+    /// encoder_increments_per_rev + joint_offset_rad`, per axis. `dualvd calibrate`
+    /// computes it.
+    #[serde(default, deserialize_with = "exact::array")]
+    pub joint_offset_rad: [f64; 4],
+    /// +1, or −1 for an axis whose encoder counts (and positive torque turns) against the
+    /// joint angle; the commanded torque takes the same sign.
+    #[serde(default = "default_joint_direction", deserialize_with = "exact::array")]
+    pub joint_direction: [i8; 4],
     /// Rated torque 0x6076 (mN·m): target torque 0x6071 is in per mille of it.
     pub rated_torque_mnm: u32,
     #[serde(default = "default_boot_timeout_ms")]

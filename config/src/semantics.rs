@@ -339,7 +339,14 @@ impl Config {
         if let Some(can) = &self.can {
             out.push((
                 "can.encoder_increments_per_rev",
-                f64::from(can.encoder_increments_per_rev),
+                // The coarsest axis.
+                f64::from(
+                    can.encoder_increments_per_rev
+                        .iter()
+                        .copied()
+                        .min()
+                        .unwrap_or(1),
+                ),
                 None,
             ));
         }

@@ -587,6 +587,64 @@ fn can_section_parses_with_defaults() {
 }
 
 #[test]
+fn can_joint_calibration_keys() {
+    let base = "[can]\ninterface = \"vcan0\"\nbitrate_bps = 1000000\nnode_ids = [1, 2, 3, 4]\nrated_torque_mnm = 127000\n";
+    // Defaults: zero offsets, direction +1; the scalar increments stand for all axes.
+    let text = with_can(
+        &format!("{base}encoder_increments_per_rev = 1048576\n"),
+        "rate_hz = 500.0",
+    );
+    let can = Config::from_str(&text, ORIGIN)
+        .expect("valid")
+        .can
+        .expect("present");
+    assert_eq!(can.encoder_increments_per_rev, [1048576; 4]);
+    assert_eq!(can.joint_offset_rad, [0.0; 4]);
+    assert_eq!(can.joint_direction, [1; 4]);
+    // The per-axis forms.
+    let text = with_can(
+        &format!(
+            "{base}encoder_increments_per_rev = [1048576, 2097152, 2097152, 1048576]\njoint_offset_rad = [0.1, -0.2, 0.0, 3.0]\njoint_direction = [1, -1, -1, 1]\n"
+        ),
+        "rate_hz = 500.0",
+    );
+    let can = Config::from_str(&text, ORIGIN)
+        .expect("valid")
+        .can
+        .expect("present");
+    assert_eq!(
+        can.encoder_increments_per_rev,
+        [1048576, 2097152, 2097152, 1048576]
+    );
+    assert_eq!(can.joint_offset_rad, [0.1, -0.2, 0.0, 3.0]);
+    assert_eq!(can.joint_direction, [1, -1, -1, 1]);
+    // Refusals, named.
+    let errors = errors_of(&with_can(
+        &format!(
+            "{base}encoder_increments_per_rev = [1048576, 0, 4096, 4096]\njoint_direction = [1, 0, 1, 1]\njoint_offset_rad = [0.0, 0.0, 2000.0, 0.0]\n"
+        ),
+        "rate_hz = 500.0",
+    ));
+    let shown = messages(&errors);
+    for expected in [
+        "`can.encoder_increments_per_rev[1]` = 0 is out of range",
+        "`can.joint_direction[1]` = 0 must be 1 or -1",
+        "`can.joint_offset_rad[2]` = 2000",
+    ] {
+        assert!(shown.contains(expected), "{expected}\n{shown}");
+    }
+    let e = Config::from_str(
+        &with_can(
+            &format!("{base}encoder_increments_per_rev = [1, 2, 3]\n"),
+            "rate_hz = 500.0",
+        ),
+        ORIGIN,
+    )
+    .expect_err("three values");
+    assert!(e.to_string().contains("exactly 4 values"), "{e}");
+}
+
+#[test]
 fn can_section_errors_are_all_reported() {
     let bad = "[can]\ninterface = \"can0\"\nbitrate_bps = 2000000\nmax_bus_load_percent = 0.5\nnode_ids = [1, 2, 2, 128]\nencoder_increments_per_rev = 0\nrated_torque_mnm = 127000\nheartbeat_producer_ms = 100\nheartbeat_consumer_ms = 50\nrpdo = [[\"controlword\", \"target_torque\", \"statusword\"]]\ntpdo = [[\"statusword\", \"position_actual\", \"velocity_actual\"]]\n";
     let errors = errors_of(&with_can(bad, "rate_hz = 500.0"));

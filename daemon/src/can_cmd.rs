@@ -49,6 +49,8 @@ pub fn bus_config(cfg: &Config, interface: Option<&str>) -> Result<CanBusConfig,
     bus.node_ids = section.node_ids;
     bus.master_node_id = section.master_node_id;
     bus.encoder_increments_per_rev = section.encoder_increments_per_rev;
+    bus.joint_offset_rad = section.joint_offset_rad;
+    bus.joint_direction = section.joint_direction;
     bus.rated_torque_mnm = section.rated_torque_mnm;
     bus.torque_limit_nm = cfg.limits.torque_nm;
     bus.boot_timeout = Duration::from_millis(u64::from(section.boot_timeout_ms));
