@@ -151,9 +151,11 @@ pub fn run_can(
     let bus = SocketCanBus::open_for_nodes(&bus_cfg.interface, &bus_cfg.node_ids)
         .map_err(|e| format!("cannot open CAN interface {}: {e}", bus_cfg.interface))?;
     let interface = bus_cfg.interface.clone();
-    let master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
+    let mut master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
     let counters = master.shared_counters();
     tracing::info!("drive = can: CiA 402 master on {interface}");
+    // Joint calibration: the redundant encoders must agree before any torque (exit 2).
+    crate::calibrate::check_before_enable(&mut master, cfg)?;
     let status = run_on_drive(cfg, opts, master, stop, None);
     // Malformed, unexpected and missing frames are counted by the master, never trusted.
     let c = counters.snapshot();
@@ -205,6 +207,17 @@ pub fn serve_can(
         .drive
         .bring_up()
         .map_err(|e| format!("CAN bring-up failed: {e}"))?;
+    // Joint calibration: the redundant encoders must agree before the service may ever
+    // enable the drives; otherwise it does not start (exit 2), drives stopped.
+    let kin = setup::kinematics(cfg)?;
+    if let Err(e) = crate::calibrate::startup_check(
+        &mut prepared.work.drive,
+        &kin,
+        crate::calibrate::tolerance_m(cfg),
+    ) {
+        let _ = prepared.work.drive.disable();
+        return Err(e);
+    }
     tracing::info!(
         "CAN drives up: NMT operational, ready to switch on, torque off (enable walks them to operation enabled)"
     );
@@ -247,6 +260,7 @@ pub fn emulate(
     scenario: Scenario,
     start_pose: Pose,
     control: Option<PathBuf>,
+    encoder_offset_counts: [i32; AXES],
     stop: Arc<StopRequests>,
 ) -> Result<(), String> {
     let bus_cfg = bus_config(cfg, Some(interface))?;
@@ -256,17 +270,18 @@ pub fn emulate(
     let plant = Plant::new(kin, params, cfg.control.rate_hz, start_pose)
         .map_err(|e| format!("start pose: {e}"))?;
     let positions = plant.joint_positions().map_err(|e| e.to_string())?.into();
-    let mut emulator = Emulator::new(
-        EmulatorConfig::from(&bus_cfg),
-        PlantForEmulator { plant, positions },
-    );
+    let mut ecfg = EmulatorConfig::from(&bus_cfg);
+    // An uncalibrated robot: every position actual value shifted by a known amount.
+    ecfg.encoder_offset_counts = encoder_offset_counts;
+    let mut emulator = Emulator::new(ecfg, PlantForEmulator { plant, positions });
     let faults = emulator.fault_injection();
     let mut bus = SocketCanBus::open(interface)
         .map_err(|e| format!("cannot open CAN interface {interface}: {e}"))?;
     eprintln!(
-        "dualvd emulate: EMULATED CiA 402 drives (not hardware) on {interface}, nodes {:?}, simulated plant ({} scenario)",
+        "dualvd emulate: EMULATED CiA 402 drives (not hardware) on {interface}, nodes {:?}, simulated plant ({} scenario), encoder shift {:?} increments",
         bus_cfg.node_ids,
-        scenario.name()
+        scenario.name(),
+        encoder_offset_counts
     );
     if let Some(fifo) = control {
         make_fifo(&fifo)?;

@@ -2,6 +2,8 @@
 //! and the real-time machinery. `main.rs` is only the command line.
 
 #[cfg(target_os = "linux")]
+pub mod calibrate;
+#[cfg(target_os = "linux")]
 pub mod can_cmd;
 pub mod check_config;
 pub mod control;

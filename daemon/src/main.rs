@@ -146,6 +146,33 @@ enum Command {
         /// `silent NODE`, `resume NODE`, `bus-off`, `bus-on` (created if missing).
         #[arg(long)]
         control: Option<PathBuf>,
+        /// Shift every position actual value by `a,b,c,d` increments (an uncalibrated
+        /// robot, for testing `dualvd calibrate` and the start-up encoder check).
+        #[arg(long, default_value = "0,0,0,0", allow_hyphen_values = true)]
+        encoder_offset_counts: String,
+    },
+    /// Joint calibration of the CAN drives: with the plate held at a known pose (a
+    /// fixture at O by default), bring the drives up WITHOUT enabling them (no torque,
+    /// encoders only), average the encoders and print the `[can] joint_offset_rad`
+    /// snippet that makes the measured joints equal IK(pose).
+    Calibrate {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Only `can` (the mock drive has nothing to calibrate).
+        #[arg(long, value_enum, default_value = "can")]
+        drive: DriveKind,
+        /// CAN interface (default: can.interface).
+        #[arg(long)]
+        iface: Option<String>,
+        /// The pose the plate is held at, `x_m,y_m,theta_deg`.
+        #[arg(long, default_value = "0,0,0", allow_hyphen_values = true)]
+        pose: String,
+        /// Encoder samples averaged (one per bring-up period, 5 ms).
+        #[arg(long, default_value_t = 200)]
+        samples: usize,
+        /// Also write the snippet to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// The service: the control loop runs continuously from start, Idle with torque off,
     /// and the robot moves only on a command from `dualvd ctl` (or the socket protocol,
@@ -393,6 +420,14 @@ fn main() -> ExitCode {
         } => compare(duration, config, jobs, keep_telemetry, out),
         Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
             .map(|p| println!("wrote {}", p.display())),
+        Command::Calibrate {
+            config,
+            drive,
+            iface,
+            pose,
+            samples,
+            out,
+        } => calibrate(config, drive, iface, &pose, samples, out),
         Command::Run { .. }
         | Command::CheckConfig { .. }
         | Command::Emulate { .. }
@@ -405,6 +440,36 @@ fn main() -> ExitCode {
             eprintln!("dualvd: error: {message}");
             ExitCode::from(2)
         }
+    }
+}
+
+fn calibrate(
+    config: Option<PathBuf>,
+    drive: DriveKind,
+    iface: Option<String>,
+    pose: &str,
+    samples: usize,
+    out: Option<PathBuf>,
+) -> Result<(), String> {
+    if drive != DriveKind::Can {
+        return Err("calibrate needs --drive can (the mock drive has no encoder offsets)".into());
+    }
+    let cfg = load_config(config.as_ref())?;
+    let pose = parse_pose(pose)?;
+    #[cfg(target_os = "linux")]
+    {
+        let opts = dualvd::calibrate::CalibrateOptions {
+            pose,
+            samples,
+            out,
+            interface: iface,
+        };
+        dualvd::calibrate::calibrate(&cfg, &opts).map(|_| ())
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (cfg, pose, samples, out, iface);
+        Err("the CAN backend needs Linux (SocketCAN)".into())
     }
 }
 
@@ -537,6 +602,7 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
         scenario,
         start_pose,
         control,
+        encoder_offset_counts,
     } = command
     {
         let cfg = load_config(config.as_ref())?;
@@ -548,13 +614,22 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
                 scenario,
                 parse_pose(&start_pose)?,
                 control,
+                dualvd::calibrate::parse_counts(&encoder_offset_counts)?,
                 stop,
             )?;
             return Ok(0);
         }
         #[cfg(not(target_os = "linux"))]
         {
-            let _ = (cfg, iface, scenario, start_pose, control, stop);
+            let _ = (
+                cfg,
+                iface,
+                scenario,
+                start_pose,
+                control,
+                encoder_offset_counts,
+                stop,
+            );
             return Err("the CAN emulator needs Linux (SocketCAN)".into());
         }
     }

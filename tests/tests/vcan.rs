@@ -833,3 +833,115 @@ fn serve_over_vcan_idles_enables_on_command_estops_resets_and_stops_on_sigterm()
         "the CAN counters are printed: {output}"
     );
 }
+
+/// Joint calibration over vcan (issue 12 item 3): the emulator's encoders shifted by known
+/// counts, plate at O. `run --drive can` refuses before enabling (exit 2, no enable
+/// controlword, no torque on the bus) naming axis 1; `calibrate` at O prints offsets equal
+/// to −shift within one increment; with the snippet applied `run` passes the check and
+/// completes.
+#[test]
+#[ignore = "needs vcan: scripts/vcan-tests.sh"]
+fn calibrate_with_shifted_encoders_then_run_with_the_snippet() {
+    let dir = temp_dir("calib");
+    let cfg = config(&dir);
+    let shift = [5825i64, 0, -3000, 12_000];
+    let shift_arg = shift.map(|s| s.to_string()).join(",");
+    let rec = Recorder::start();
+    let emu = spawn(&[
+        "emulate",
+        "--iface",
+        &iface(),
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--start-pose",
+        "0,0,0",
+        "--encoder-offset-counts",
+        &shift_arg,
+    ]);
+    std::thread::sleep(Duration::from_millis(500));
+    // 1. Uncalibrated: refused before any torque.
+    let refused = daemon(&cfg, &dir.join("refused"), "3")
+        .wait_with_output()
+        .expect("daemon output");
+    let frames = rec.finish();
+    let shown = text(&refused);
+    assert_eq!(refused.status.code(), Some(2), "{shown}");
+    assert!(
+        shown.contains("refusing to enable the drives") && shown.contains("axis 1"),
+        "{shown}"
+    );
+    for (_, id, d) in &frames {
+        if is_rpdo1(*id, d) {
+            assert!(
+                matches!(controlword(d), 0x0000 | 0x0006) && target_torque(d) == 0,
+                "{id:#x}: {d:02x?}"
+            );
+        }
+    }
+    // 2. Calibrate at O.
+    let snippet_path = dir.join("calibration.toml");
+    let cal = Command::new(dualvd())
+        .args([
+            "calibrate",
+            "--drive",
+            "can",
+            "--config",
+            cfg.to_str().expect("utf8"),
+            "--pose",
+            "0,0,0",
+            "--samples",
+            "50",
+            "--out",
+            snippet_path.to_str().expect("utf8"),
+        ])
+        .output()
+        .expect("calibrate runs");
+    assert!(cal.status.success(), "calibrate: {}", text(&cal));
+    let snippet = std::fs::read_to_string(&snippet_path).expect("snippet");
+    let line = snippet
+        .lines()
+        .find(|l| l.starts_with("joint_offset_rad = ["))
+        .expect("joint_offset_rad line");
+    let offsets: Vec<f64> = line
+        .trim_start_matches("joint_offset_rad = [")
+        .trim_end_matches(']')
+        .split(", ")
+        .map(|x| x.parse().expect("number"))
+        .collect();
+    let one = std::f64::consts::TAU / 1_048_576.0;
+    for (a, (o, s)) in offsets.iter().zip(shift).enumerate() {
+        assert!(
+            (o + s as f64 * one).abs() <= one,
+            "axis {}: offset {o} for a shift of {s} increments\n{snippet}",
+            a + 1
+        );
+    }
+    // 3. The snippet applied: the check passes and the run completes.
+    let text_cfg = std::fs::read_to_string(&cfg).expect("config");
+    let patched: String = text_cfg
+        .lines()
+        .map(|l| {
+            if l.starts_with("joint_offset_rad") {
+                format!("{line}\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
+    assert!(
+        patched.contains(line),
+        "the shipped CAN file has a joint_offset_rad line"
+    );
+    let cfg2 = dir.join("dual-v-vcan-calibrated.toml");
+    std::fs::write(&cfg2, patched).expect("patched config");
+    let out = daemon(&cfg2, &dir.join("calibrated"), "3")
+        .wait_with_output()
+        .expect("daemon output");
+    let emu_out = stop_child(emu);
+    assert!(
+        out.status.success(),
+        "calibrated run: {}\nemulator: {}",
+        text(&out),
+        text(&emu_out)
+    );
+}

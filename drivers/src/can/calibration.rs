@@ -144,13 +144,19 @@ fn bisect(f: &dyn Fn(f64) -> Option<f64>, mut lo: f64, f_lo: f64, mut hi: f64) -
     let s_lo = f_lo.signum();
     for _ in 0..80 {
         let mid = 0.5 * (lo + hi);
-        match f(mid) {
-            Some(r) if r == 0.0 => return mid,
-            Some(r) if r.signum() == s_lo => lo = mid,
-            Some(_) => hi = mid,
-            // Both ends assemble and the set where FK fails is closed off from a sign
-            // change by continuity; treat a failure like the far side.
-            None => hi = mid,
+        // Both ends assemble; a point in between that does not is treated like the far
+        // side.
+        let Some(r) = f(mid) else {
+            hi = mid;
+            continue;
+        };
+        if r == 0.0 {
+            return mid;
+        }
+        if r.signum() == s_lo {
+            lo = mid;
+        } else {
+            hi = mid;
         }
     }
     0.5 * (lo + hi)
@@ -420,7 +426,7 @@ impl Calibration {
 }
 
 #[cfg(test)]
-#[allow(clippy::unwrap_used)]
+#[allow(clippy::unwrap_used, clippy::needless_range_loop)]
 mod tests {
     use super::*;
     use dualv_controller::Geometry;

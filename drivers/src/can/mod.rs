@@ -38,6 +38,8 @@ pub mod sdo;
 pub mod socket;
 
 #[cfg(test)]
+mod calibration_tests;
+#[cfg(test)]
 mod tests;
 
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};

@@ -126,9 +126,18 @@ pub(crate) fn test_config() -> CanBusConfig {
 }
 
 pub(crate) fn rig_with(cfg: CanBusConfig, ecfg: EmulatorConfig) -> Rig {
+    rig_with_plant(cfg, ecfg, DoubleIntegrator::new(0.002))
+}
+
+/// A rig whose emulated drives move `plant`.
+pub(crate) fn rig_with_plant<P: EmulatedPlant + 'static>(
+    cfg: CanBusConfig,
+    ecfg: EmulatorConfig,
+    plant: P,
+) -> Rig {
     let (a, mut b) = MemoryBus::pair();
     let switch = a.bus_off_switch();
-    let mut emu = Emulator::new(ecfg, DoubleIntegrator::new(0.002));
+    let mut emu = Emulator::new(ecfg, plant);
     emu.attach_bus_off_switch(switch);
     let faults = emu.fault_injection();
     let stop = Arc::new(AtomicBool::new(false));
