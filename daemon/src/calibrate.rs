@@ -176,7 +176,144 @@ pub fn parse_counts(text: &str) -> Result<[i32; dualv_drivers::AXES], String> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::{Arc, Mutex};
+    use std::time::Duration;
+
+    use dualv_config::Config;
+    use dualv_drivers::can::cia402::State;
+    use dualv_drivers::can::{
+        BusError, CanBus, CanFrame, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, MemoryBus,
+    };
+    use dualv_drivers::{AXES, Drive, DriveStatus};
+
+    use super::check_before_enable;
+    use crate::can_cmd::bus_config;
+
+    /// The plate at rest, recording the largest torque it was ever given.
+    struct Still {
+        q: [f64; AXES],
+        max_torque: Arc<Mutex<f64>>,
+    }
+
+    impl EmulatedPlant for Still {
+        fn apply_torque_and_step(&mut self, torque_nm: [f64; AXES]) {
+            let mut m = self.max_torque.lock().unwrap();
+            for t in torque_nm {
+                *m = m.max(t.abs());
+            }
+        }
+        fn joint_positions_rad(&self) -> [f64; AXES] {
+            self.q
+        }
+    }
+
+    struct Recording {
+        inner: MemoryBus,
+        sent: Arc<Mutex<Vec<CanFrame>>>,
+    }
+
+    impl CanBus for Recording {
+        fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
+            self.sent.lock().unwrap().push(*f);
+            self.inner.send(f)
+        }
+        fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
+            self.inner.recv(timeout)
+        }
+    }
+
+    /// `run --drive can`'s check against the emulator (plate at O, encoder shift) over the
+    /// in-memory bus: the result, the RPDO1 controlwords sent, the largest torque the
+    /// plant saw, the drives' final states; `then_enable` enables after a passed check.
+    fn run_check(
+        shift: [i32; AXES],
+        then_enable: bool,
+    ) -> (Result<(), String>, Vec<u16>, f64, [Option<State>; AXES]) {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/dual-v-can.toml");
+        let cfg = Config::load(std::path::Path::new(path)).expect("shipped CAN file");
+        let mut bus_cfg = bus_config(&cfg, Some("mem")).unwrap();
+        // Generous: the tests share two CPUs.
+        bus_cfg.sync_timeout = Duration::from_millis(50);
+        bus_cfg.sdo_timeout = Duration::from_millis(500);
+        bus_cfg.enable_timeout = Duration::from_secs(3);
+        bus_cfg.bringup_period = Duration::from_millis(1);
+        let q = crate::setup::kinematics(&cfg)
+            .unwrap()
+            .inverse(&dualv_controller::Pose::zeros())
+            .unwrap()
+            .into();
+        let max_torque = Arc::new(Mutex::new(0.0));
+        let mut ecfg = EmulatorConfig::from(&bus_cfg);
+        ecfg.encoder_offset_counts = shift;
+        let mut emu = Emulator::new(
+            ecfg,
+            Still {
+                q,
+                max_torque: max_torque.clone(),
+            },
+        );
+        let (a, mut b) = MemoryBus::pair();
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let emu_thread = std::thread::spawn(move || {
+            emu.run(&mut b, &stop2).unwrap();
+            std::array::from_fn(|i| emu.drive_state(i))
+        });
+        let sent = Arc::new(Mutex::new(Vec::new()));
+        let mut master = CanMaster::new(
+            Recording {
+                inner: a,
+                sent: sent.clone(),
+            },
+            bus_cfg,
+        )
+        .unwrap();
+        let r = check_before_enable(&mut master, &cfg);
+        assert_ne!(master.status(), DriveStatus::Enabled);
+        if then_enable && r.is_ok() {
+            master.enable().expect("enable after the check");
+            assert_eq!(master.status(), DriveStatus::Enabled);
+            master.disable().unwrap();
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let states = emu_thread.join().unwrap();
+        let cws = sent
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|f| (0x201..=0x204).contains(&f.id))
+            .map(|f| u16::from_le_bytes([f.data[0], f.data[1]]))
+            .collect();
+        let t = *max_torque.lock().unwrap();
+        (r, cws, t, states)
+    }
+
+    #[test]
+    fn run_refuses_shifted_encoders_before_enabling_and_passes_calibrated_ones() {
+        // Axis 3 off by 2° (2^20 / 180 increments).
+        let (r, cws, torque, states) = run_check([0, 0, 5825, 0], false);
+        let e = r.expect_err("refused");
+        assert!(e.contains("refusing to enable the drives"), "{e}");
+        assert!(e.contains("axis 3 -2.000 deg"), "{e}");
+        assert!(
+            cws.iter().all(|&c| c == 0x0006 || c == 0x0000),
+            "only shutdown / disable voltage: {cws:x?}"
+        );
+        assert_eq!(torque, 0.0);
+        assert!(
+            states.iter().all(|s| *s != Some(State::OperationEnabled)),
+            "{states:?}"
+        );
+        // Consistent encoders: the check passes, and `enable` (a fresh bring-up after the
+        // check's NMT stop) reaches operation enabled.
+        let (r, cws, _, _) = run_check([0; AXES], true);
+        r.expect("passes");
+        assert!(cws.contains(&0x000F), "{cws:x?}");
+    }
+
     #[test]
     fn counts_parse() {
         assert_eq!(super::parse_counts("1,-2, 3,4"), Ok([1, -2, 3, 4]));
