@@ -836,7 +836,7 @@ fn serve_over_vcan_idles_enables_on_command_estops_resets_and_stops_on_sigterm()
 
 /// Joint calibration over vcan (issue 12 item 3): the emulator's encoders shifted by known
 /// counts, plate at O. `run --drive can` refuses before enabling (exit 2, no enable
-/// controlword, no torque on the bus) naming axis 1; `calibrate` at O prints offsets equal
+/// controlword, no torque on the bus) naming the residual; `calibrate` at O prints offsets equal
 /// to −shift within one increment; with the snippet applied `run` passes the check and
 /// completes.
 #[test]
@@ -867,7 +867,7 @@ fn calibrate_with_shifted_encoders_then_run_with_the_snippet() {
     let shown = text(&refused);
     assert_eq!(refused.status.code(), Some(2), "{shown}");
     assert!(
-        shown.contains("refusing to enable the drives") && shown.contains("axis 1"),
+        shown.contains("refusing to enable the drives") && shown.contains("residual"),
         "{shown}"
     );
     for (_, id, d) in &frames {
