@@ -420,6 +420,11 @@ fn main() -> ExitCode {
         } => compare(duration, config, jobs, keep_telemetry, out),
         Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
             .map(|p| println!("wrote {}", p.display())),
+        Command::Run { .. }
+        | Command::CheckConfig { .. }
+        | Command::Emulate { .. }
+        | Command::Serve { .. }
+        | Command::Ctl { .. } => Err("handled above".into()),
         Command::Calibrate {
             config,
             drive,
@@ -428,11 +433,6 @@ fn main() -> ExitCode {
             samples,
             out,
         } => calibrate(config, drive, iface, &pose, samples, out),
-        Command::Run { .. }
-        | Command::CheckConfig { .. }
-        | Command::Emulate { .. }
-        | Command::Serve { .. }
-        | Command::Ctl { .. } => Err("handled above".into()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -440,36 +440,6 @@ fn main() -> ExitCode {
             eprintln!("dualvd: error: {message}");
             ExitCode::from(2)
         }
-    }
-}
-
-fn calibrate(
-    config: Option<PathBuf>,
-    drive: DriveKind,
-    iface: Option<String>,
-    pose: &str,
-    samples: usize,
-    out: Option<PathBuf>,
-) -> Result<(), String> {
-    if drive != DriveKind::Can {
-        return Err("calibrate needs --drive can (the mock drive has no encoder offsets)".into());
-    }
-    let cfg = load_config(config.as_ref())?;
-    let pose = parse_pose(pose)?;
-    #[cfg(target_os = "linux")]
-    {
-        let opts = dualvd::calibrate::CalibrateOptions {
-            pose,
-            samples,
-            out,
-            interface: iface,
-        };
-        dualvd::calibrate::calibrate(&cfg, &opts).map(|_| ())
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        let _ = (cfg, pose, samples, out, iface);
-        Err("the CAN backend needs Linux (SocketCAN)".into())
     }
 }
 
@@ -725,5 +695,35 @@ fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Re
             let _ = iface;
             Err("the CAN backend needs Linux (SocketCAN)".into())
         }
+    }
+}
+
+fn calibrate(
+    config: Option<PathBuf>,
+    drive: DriveKind,
+    iface: Option<String>,
+    pose: &str,
+    samples: usize,
+    out: Option<PathBuf>,
+) -> Result<(), String> {
+    if drive != DriveKind::Can {
+        return Err("calibrate needs --drive can (the mock drive has no encoder offsets)".into());
+    }
+    let cfg = load_config(config.as_ref())?;
+    let pose = parse_pose(pose)?;
+    #[cfg(target_os = "linux")]
+    {
+        let opts = dualvd::calibrate::CalibrateOptions {
+            pose,
+            samples,
+            out,
+            interface: iface,
+        };
+        dualvd::calibrate::calibrate(&cfg, &opts).map(|_| ())
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = (cfg, pose, samples, out, iface);
+        Err("the CAN backend needs Linux (SocketCAN)".into())
     }
 }
