@@ -247,7 +247,7 @@ mod tests {
             .into();
         let max_torque = Arc::new(Mutex::new(0.0));
         let mut ecfg = EmulatorConfig::from(&bus_cfg);
-        ecfg.encoder_offset_counts = shift;
+        ecfg.start_offset_increments = shift;
         let mut emu = Emulator::new(
             ecfg,
             Still {

@@ -260,7 +260,7 @@ pub fn emulate(
     scenario: Scenario,
     start_pose: Pose,
     control: Option<PathBuf>,
-    encoder_offset_counts: [i32; AXES],
+    start_offset_increments: [i32; AXES],
     stop: Arc<StopRequests>,
 ) -> Result<(), String> {
     let bus_cfg = bus_config(cfg, Some(interface))?;
@@ -272,7 +272,7 @@ pub fn emulate(
     let positions = plant.joint_positions().map_err(|e| e.to_string())?.into();
     let mut ecfg = EmulatorConfig::from(&bus_cfg);
     // An uncalibrated robot: every position actual value shifted by a known amount.
-    ecfg.encoder_offset_counts = encoder_offset_counts;
+    ecfg.start_offset_increments = start_offset_increments;
     let mut emulator = Emulator::new(ecfg, PlantForEmulator { plant, positions });
     let faults = emulator.fault_injection();
     let mut bus = SocketCanBus::open(interface)
@@ -281,7 +281,7 @@ pub fn emulate(
         "dualvd emulate: EMULATED CiA 402 drives (not hardware) on {interface}, nodes {:?}, simulated plant ({} scenario), encoder shift {:?} increments",
         bus_cfg.node_ids,
         scenario.name(),
-        encoder_offset_counts
+        start_offset_increments
     );
     if let Some(fifo) = control {
         make_fifo(&fifo)?;

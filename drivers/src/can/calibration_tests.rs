@@ -27,7 +27,7 @@ fn rig_at(pose: &Pose, cfg: super::config::CanBusConfig, shift: [i32; AXES]) -> 
     let mut plant = DoubleIntegrator::new(0.002);
     plant.q = kin().inverse(pose).unwrap().into();
     let mut ecfg = EmulatorConfig::from(&cfg);
-    ecfg.encoder_offset_counts = shift;
+    ecfg.start_offset_increments = shift;
     rig_with_plant(cfg, ecfg, plant)
 }
 

@@ -93,7 +93,7 @@ pub struct EmulatorConfig {
     /// Added to every position actual value (increments): the encoders of an
     /// uncalibrated robot (`dualvd emulate --encoder-offset-counts`). The configuration's
     /// `joint_offset_rad` is NOT applied here: at zero shift the encoders read 0 at q = 0.
-    pub encoder_offset_counts: [i32; AXES],
+    pub start_offset_increments: [i32; AXES],
     /// 0x6076 reported (mN·m).
     pub rated_torque_mnm: u32,
     /// 0x6072 at power on (per mille of rated).
@@ -106,7 +106,7 @@ impl From<&CanBusConfig> for EmulatorConfig {
             node_ids: c.node_ids,
             encoder_increments_per_rev: c.encoder_increments_per_rev,
             direction: c.joint_direction,
-            encoder_offset_counts: [0; AXES],
+            start_offset_increments: [0; AXES],
             rated_torque_mnm: c.rated_torque_mnm,
             max_torque_permille: 3000,
         }
@@ -1007,7 +1007,7 @@ impl<P: EmulatedPlant> Emulator<P> {
                 actuate(n, &l, &mut self.outbox);
             }
             // 3. Sample.
-            n.values.position_actual = to_i32(axis, q[axis], cfg.encoder_offset_counts[axis]);
+            n.values.position_actual = to_i32(axis, q[axis], cfg.start_offset_increments[axis]);
             n.values.velocity_actual = to_i32(axis, qd[axis], 0);
             n.values.statusword = n.statusword();
             n.values.modes_of_operation_display = n.mode;
