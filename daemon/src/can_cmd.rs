@@ -51,6 +51,8 @@ pub fn bus_config(cfg: &Config, interface: Option<&str>) -> Result<CanBusConfig,
     bus.node_ids = section.node_ids;
     bus.master_node_id = section.master_node_id;
     bus.encoder_increments_per_rev = section.encoder_increments_per_rev;
+    bus.joint_offset_rad = section.joint_offset_rad;
+    bus.joint_direction = section.joint_direction;
     bus.rated_torque_mnm = section.rated_torque_mnm;
     bus.torque_limit_nm = cfg.limits.torque_nm;
     bus.boot_timeout = Duration::from_millis(u64::from(section.boot_timeout_ms));
@@ -219,11 +221,13 @@ pub fn run_can(
     let bus = SocketCanBus::open_for_nodes(&bus_cfg.interface, &bus_cfg.node_ids)
         .map_err(|e| format!("cannot open CAN interface {}: {e}", bus_cfg.interface))?;
     let interface = bus_cfg.interface.clone();
-    let master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
+    let mut master = CanMaster::new(bus, bus_cfg).map_err(|e| e.to_string())?;
     let counters = master.shared_counters();
     let info = master.shared_info();
     tracing::info!("drive = can: CiA 402 master on {interface}");
     let watcher = log_bring_up(info.clone());
+    // Joint calibration: the redundant encoders must agree before any torque (exit 2).
+    crate::calibrate::check_before_enable(&mut master, cfg)?;
     let status = run_on_drive(cfg, opts, master, stop, None);
     watcher.finish();
     // Malformed, unexpected and missing frames are counted by the master, never trusted.
@@ -364,6 +368,17 @@ pub fn serve_can(
     if let Ok(mut d) = prepared.side.drives.lock() {
         *d = identities_json(&info);
     }
+    // Joint calibration: the redundant encoders must agree before the service may ever
+    // enable the drives; otherwise it does not start (exit 2), drives stopped.
+    let kin = setup::kinematics(cfg)?;
+    if let Err(e) = crate::calibrate::startup_check(
+        &mut prepared.work.drive,
+        &kin,
+        crate::calibrate::tolerance_m(cfg),
+    ) {
+        let _ = prepared.work.drive.disable();
+        return Err(e);
+    }
     tracing::info!(
         "CAN drives up: NMT operational, ready to switch on, torque off (enable walks them to operation enabled)"
     );
@@ -406,6 +421,7 @@ pub fn emulate(
     scenario: Scenario,
     start_pose: Pose,
     control: Option<PathBuf>,
+    start_offset_increments: [i32; AXES],
     stop: Arc<StopRequests>,
 ) -> Result<(), String> {
     let bus_cfg = bus_config(cfg, Some(interface))?;
@@ -415,17 +431,18 @@ pub fn emulate(
     let plant = Plant::new(kin, params, cfg.control.rate_hz, start_pose)
         .map_err(|e| format!("start pose: {e}"))?;
     let positions = plant.joint_positions().map_err(|e| e.to_string())?.into();
-    let mut emulator = Emulator::new(
-        EmulatorConfig::from(&bus_cfg),
-        PlantForEmulator { plant, positions },
-    );
+    let mut ecfg = EmulatorConfig::from(&bus_cfg);
+    // An uncalibrated robot: every position actual value shifted by a known amount.
+    ecfg.start_offset_increments = start_offset_increments;
+    let mut emulator = Emulator::new(ecfg, PlantForEmulator { plant, positions });
     let faults = emulator.fault_injection();
     let mut bus = SocketCanBus::open(interface)
         .map_err(|e| format!("cannot open CAN interface {interface}: {e}"))?;
     eprintln!(
-        "dualvd emulate: EMULATED CiA 402 drives (not hardware) on {interface}, nodes {:?}, simulated plant ({} scenario)",
+        "dualvd emulate: EMULATED CiA 402 drives (not hardware) on {interface}, nodes {:?}, simulated plant ({} scenario), encoder shift {:?} increments",
         bus_cfg.node_ids,
-        scenario.name()
+        scenario.name(),
+        start_offset_increments
     );
     if let Some(fifo) = control {
         make_fifo(&fifo)?;

@@ -14,6 +14,7 @@
 //! | [`busload`] | bus time per cycle and load at a rate, for both cycle layouts |
 //! | [`cycle`] | cycle layouts (per-node, broadcast-torque) and the controlword schedule |
 //! | [`config`] | `CanBusConfig` and its validation |
+//! | [`calibration`] | counts ↔ joint angles, the start-up encoder check, offsets at a known pose |
 //! | [`bus`] | the `CanBus` trait, error frames, the in-memory `MemoryBus` |
 //! | `socket` | SocketCAN (`socketcan` 4.x), Linux only |
 //! | [`master`] | `CanMaster`: bring-up, the cyclic read/write, counters |
@@ -24,6 +25,7 @@
 
 pub mod bus;
 pub mod busload;
+pub mod calibration;
 pub mod cia402;
 pub mod config;
 pub mod cycle;
@@ -39,6 +41,8 @@ pub mod sdo;
 #[cfg(target_os = "linux")]
 pub mod socket;
 
+#[cfg(test)]
+mod calibration_tests;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]

@@ -168,7 +168,7 @@ pub(crate) fn test_config() -> CanBusConfig {
 }
 
 pub(crate) fn rig_with(cfg: CanBusConfig, ecfg: EmulatorConfig) -> Rig {
-    rig_with_bus(cfg, ecfg, |b| Box::new(b))
+    rig_with_plant(cfg, ecfg, DoubleIntegrator::new(0.002))
 }
 
 fn rig_with_bus(
@@ -176,10 +176,30 @@ fn rig_with_bus(
     ecfg: EmulatorConfig,
     wrap: impl FnOnce(MemoryBus) -> Box<dyn CanBus + Send>,
 ) -> Rig {
+    rig_full(cfg, ecfg, DoubleIntegrator::new(0.002), wrap)
+}
+
+/// A rig whose emulated drives move `plant`.
+pub(crate) fn rig_with_plant<P: EmulatedPlant + 'static>(
+    cfg: CanBusConfig,
+    ecfg: EmulatorConfig,
+    plant: P,
+) -> Rig {
+    rig_full(cfg, ecfg, plant, |b| Box::new(b))
+}
+
+/// The rig: the master on one end of an in-memory bus, the emulator (moving `plant`) on
+/// the other, behind `wrap` (e.g. a slow bus).
+fn rig_full<P: EmulatedPlant + 'static>(
+    cfg: CanBusConfig,
+    ecfg: EmulatorConfig,
+    plant: P,
+    wrap: impl FnOnce(MemoryBus) -> Box<dyn CanBus + Send>,
+) -> Rig {
     let (a, b) = MemoryBus::pair();
     let mut b = wrap(b);
     let switch = a.bus_off_switch();
-    let mut emu = Emulator::new(ecfg, DoubleIntegrator::new(0.002));
+    let mut emu = Emulator::new(ecfg, plant);
     emu.attach_bus_off_switch(switch);
     let faults = emu.fault_injection();
     let stop = Arc::new(AtomicBool::new(false));
