@@ -36,6 +36,11 @@ MODE
 OPTIONS
   --with FILE       copy FILE into the guest's /bin (natively: put it on PATH),
                     e.g. a dualvd binary the tests spawn; repeatable
+  --tree DIR        VM only: copy the contents of DIR into the guest's root
+                    (e.g. DIR/py/opt/x lands at /py/opt/x); repeatable
+  --initrd CPIO     VM only: a prebuilt (cached) newc cpio archive loaded before
+                    the run's own, e.g. a Python root filesystem under /py;
+                    repeatable
   --args "A B ..."  arguments appended to every executable (split on spaces),
                     e.g. --args "--ignored --test-threads=1"
   --env NAME=VALUE  set in the tests' environment; repeatable
@@ -81,6 +86,8 @@ shq() { local s=${1//\'/\'\\\'\'}; printf "'%s'" "$s"; }
 MODE=auto
 SETUP_ONLY=0
 WITH=()
+TREES=()
+INITRDS=()
 COMMON_ARGS=()
 ENVS=()
 CARGO_ARGS=
@@ -94,6 +101,8 @@ while (($#)); do
         --auto | --native | --vm) MODE=${1#--}; shift ;;
         --setup) SETUP_ONLY=1; shift ;;
         --with) (($# >= 2)) || usage_error "--with needs a FILE"; WITH+=("$2"); shift 2 ;;
+        --tree) (($# >= 2)) || usage_error "--tree needs a DIR"; TREES+=("$2"); shift 2 ;;
+        --initrd) (($# >= 2)) || usage_error "--initrd needs a CPIO file"; INITRDS+=("$2"); shift 2 ;;
         --args) (($# >= 2)) || usage_error "--args needs a string"
             read -r -a _words <<<"$2"; COMMON_ARGS+=("${_words[@]}"); shift 2 ;;
         --env) (($# >= 2)) || usage_error "--env needs NAME=VALUE"
@@ -131,6 +140,14 @@ if ((!SETUP_ONLY)); then
         [[ $w == /* ]] || w=$PWD/$w
         [[ -f $w ]] || die "--with file '${WITH[i]}' does not exist"
         WITH[i]=$w
+    done
+    for i in "${!TREES[@]}"; do
+        [[ ${TREES[i]} == /* ]] || TREES[i]=$PWD/${TREES[i]}
+        [[ -d ${TREES[i]} ]] || die "--tree folder '${TREES[i]}' does not exist"
+    done
+    for i in "${!INITRDS[@]}"; do
+        [[ ${INITRDS[i]} == /* ]] || INITRDS[i]=$PWD/${INITRDS[i]}
+        [[ -f ${INITRDS[i]} ]] || die "--initrd file '${INITRDS[i]}' does not exist"
     done
 fi
 
@@ -244,6 +261,7 @@ run_vm() {
         cp -- "$w" "$root/bin/${w##*/}"; chmod 755 "$root/bin/${w##*/}"
         add_libs "$root" "$w"
     done
+    for w in "${TREES[@]}"; do cp -a -- "$w"/. "$root"/; done
 
     local init=$root/init m e
     {
@@ -314,6 +332,11 @@ EOF
     } >"$init"
     chmod 755 "$init"
     pack_initrd "$root" "$WORK/initrd.cpio"
+    if ((${#INITRDS[@]})); then
+        # The kernel unpacks concatenated newc archives into one tmpfs, later files winning.
+        cat -- "${INITRDS[@]}" "$WORK/initrd.cpio" >"$WORK/initrd-all.cpio" || die "joining the initramfs archives failed"
+        mv -- "$WORK/initrd-all.cpio" "$WORK/initrd.cpio"
+    fi
     log "initramfs: $(du -h "$WORK/initrd.cpio" | cut -f1) with $n test executable(s); booting $(cat "$KDIR/release") under ${ACCEL^^} (timeout ${TIMEOUT}s)"
     log "---------------------------------------------------------------- guest console"
 
