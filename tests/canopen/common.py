@@ -1,7 +1,6 @@
 """Shared pieces of the CANopen interoperability tests: the configuration, the dualvd
 processes, the robot's starting joint angles, telemetry, and the VM adaptation."""
 
-import math
 import os
 import pathlib
 import shutil
@@ -40,9 +39,9 @@ def shipped_config_text():
 RATE_HZ = 500.0
 
 
-def config(tmp, heartbeat_consumer_ms=None, name="dual-v-canopen.toml"):
+def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, name="dual-v-canopen.toml"):
     """The shipped CAN configuration on the test interface (vcan has no bit timing: the
-    bus-load limit is lifted, as in tests/tests/vcan.rs)."""
+    bus-load limit is lifted, as in tests/tests/vcan.rs). `sync_timeout_us` only in the VM."""
     if heartbeat_consumer_ms is None:
         heartbeat_consumer_ms = 5000 if emulated_cpu() else 300
     text = shipped_config_text()
@@ -51,7 +50,7 @@ def config(tmp, heartbeat_consumer_ms=None, name="dual-v-canopen.toml"):
             ("substeps = 8 ", "substeps = 4 "),
             ("heartbeat_consumer_ms = 300 ", f"heartbeat_consumer_ms = {heartbeat_consumer_ms} ")]
     if emulated_cpu():
-        subs.append(("pdo_timeout_cycles = 3 ", "pdo_timeout_cycles = 3\nsync_timeout_us = 250000 "))
+        subs.append(("pdo_timeout_cycles = 3 ", f"pdo_timeout_cycles = 3\nsync_timeout_us = {sync_timeout_us} "))
     for a, b in subs:
         assert a in text, f"the shipped configuration changed: no '{a}'"
         text = text.replace(a, b)
@@ -64,25 +63,11 @@ def load_config(path):
     return tomllib.loads(pathlib.Path(path).read_text())
 
 
-def start_joints(cfg):
-    """Joint angles (rad) of the pose O = (0, 0, 0) by the configuration's inverse
-    kinematics: q_i = atan2(C_i - A_i) + sigma_i acos((lp^2 + h^2 - ld^2) / (2 lp h)),
-    legs 1-2 on P1 = (-d/2, 0), legs 3-4 on P2 = (d/2, 0)."""
-    g = cfg["geometry"]
-    half = g["plate_joint_spacing_m"] / 2
-    lp, ld = g["crank_length_m"], g["coupler_length_m"]
-    out = []
-    for leg, (a, sigma) in enumerate(zip(g["base_joints_m"], g["working_modes"])):
-        c = (-half, 0.0) if leg < 2 else (half, 0.0)
-        vx, vy = c[0] - a[0], c[1] - a[1]
-        h = math.hypot(vx, vy)
-        out.append(math.atan2(vy, vx) + sigma * math.acos((lp * lp + h * h - ld * ld) / (2 * lp * h)))
-    return out
-
-
 def spawn(args):
+    every = range(os.cpu_count() or 1)
     return subprocess.Popen([dualvd()] + [str(a) for a in args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: os.sched_setaffinity(0, every))
 
 
 def run_daemon(cfg, out, duration):

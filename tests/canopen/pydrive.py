@@ -10,10 +10,16 @@ tests count): PDO mapping changes while the PDO is valid or while its count is n
 (0x06090030), read-only objects (python-canopen: 0x06010002), unknown objects
 (0x06020000) and sub-indices (0x06090011).
 
-Load model of each axis: an inertia J with viscous friction b, torque from the target
-torque (per mille of 0x6076) while operation enabled in NMT operational, stepped once per
-SYNC by the SYNC period (semi-implicit Euler); 0x6064 position in increments of
-`increments_per_rev`, 0x606C velocity in increments/s.
+The load: the four drives share one `ChainLoad`, the robot's closed chain reduced to its
+plate (pose x = (x, y, theta)): joint angles q = IK(x) always, so the chain stays closed;
+joint torques act through the inverse Jacobian (f = Jinv^T tau), the mass is
+Jinv^T I_a Jinv + diag(m, m, I) with viscous joint friction, stepped once per SYNC by the
+SYNC period (semi-implicit Euler). A drive's torque is its target torque (per mille of
+0x6076) while operation enabled in NMT operational and CST, zero otherwise. 0x6064
+position in increments of `increments_per_rev`, 0x606C velocity in increments/s.
+(Four independent inertias are not enough: the master projects its torques onto the
+chain's three degrees of freedom, so the fourth, which only the mechanism holds, drifts
+until the redundant-encoder check trips; seen in the first runs.)
 """
 
 import math
@@ -47,6 +53,79 @@ ABORT_VALUE_RANGE = 0x06090030
 ABORT_VALUE_HIGH = 0x06090031
 
 
+class ChainLoad:
+    """The Dual-V's closed chain reduced to the plate: state x = [x, y, theta], xdot."""
+
+    def __init__(self, cfg):
+        g, p = cfg["geometry"], cfg["plant"]
+        self.A = g["base_joints_m"]
+        self.sigma = g["working_modes"]
+        self.half = g["plate_joint_spacing_m"] / 2
+        self.lp, self.ld = g["crank_length_m"], g["coupler_length_m"]
+        self.Ia = p["crank_inertia_kgm2"]
+        self.mass = (p["plate_mass_kg"], p["plate_mass_kg"], p["plate_inertia_kgm2"])
+        self.b = p["viscous_friction_nms_per_rad"]
+        self.x = [0.0, 0.0, 0.0]
+        self.xd = [0.0, 0.0, 0.0]
+        self.q = self.ik(self.x)
+        self.qd = [0.0] * 4
+        self.J = None
+        self.tau = [0.0] * 4      # N·m per joint, set by the drives for the coming period
+
+    def ik(self, x):
+        c, s = math.cos(x[2]), math.sin(x[2])
+        out = []
+        for leg in range(4):
+            lx = -self.half if leg < 2 else self.half
+            vx = x[0] + c * lx - self.A[leg][0]
+            vy = x[1] + s * lx - self.A[leg][1]
+            h = math.hypot(vx, vy)
+            cosv = max(-1.0, min(1.0, (self.lp ** 2 + h * h - self.ld ** 2) / (2 * self.lp * h)))
+            out.append(math.atan2(vy, vx) + self.sigma[leg] * math.acos(cosv))
+        return out
+
+    def jinv(self, x, q=None, eps=1e-7):
+        q = q if q is not None else self.ik(x)
+        cols = []
+        for k in range(3):
+            a = list(x)
+            a[k] += eps
+            qa = self.ik(a)
+            cols.append([(qa[i] - q[i]) / eps for i in range(4)])
+        return [[cols[k][i] for k in range(3)] for i in range(4)]   # 4 x 3: dq/dx
+
+    def step(self, dt):
+        J = self.J if self.J is not None else self.jinv(self.x)
+        qd = [sum(J[i][k] * self.xd[k] for k in range(3)) for i in range(4)]
+        tj = [self.tau[i] - self.b * qd[i] for i in range(4)]
+        f = [sum(J[i][k] * tj[i] for i in range(4)) for k in range(3)]
+        M = [[self.Ia * sum(J[i][r] * J[i][c] for i in range(4)) + (self.mass[r] if r == c else 0.0)
+              for c in range(3)] for r in range(3)]
+        xdd = solve3(M, f)
+        self.xd = [self.xd[k] + xdd[k] * dt for k in range(3)]
+        self.x = [self.x[k] + self.xd[k] * dt for k in range(3)]
+        self.q = self.ik(self.x)
+        # (one-sided differences from q: 4 IK evaluations per step, not 7; under the VM's
+        # emulated floating point every one counts)
+        self.J = self.jinv(self.x, self.q)
+        self.qd = [sum(self.J[i][k] * self.xd[k] for k in range(3)) for i in range(4)]
+
+
+def solve3(M, f):
+    def det(m):
+        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+    d = det(M)
+    out = []
+    for k in range(3):
+        m = [row[:] for row in M]
+        for r in range(3):
+            m[r][k] = f[r]
+        out.append(det(m) / d)
+    return out
+
+
 class Log:
     """Every event of every drive, in arrival order, with a monotonic time stamp."""
 
@@ -71,15 +150,14 @@ def sdo_request_kind(data):
 
 
 class PyDrive:
-    def __init__(self, network, node_id, log, q0_rad, period_s, with_heartbeat_consumer=True,
-                 increments_per_rev=1 << 20, inertia_kgm2=0.034, viscous_nms=0.3):
+    def __init__(self, network, node_id, log, load, axis, period_s, with_heartbeat_consumer=True,
+                 increments_per_rev=1 << 20):
         self.id = node_id
         self.log = log
         self.lock = threading.RLock()
         self.period = period_s
         self.incr = increments_per_rev
-        self.J, self.b = inertia_kgm2, viscous_nms
-        self.q, self.qd = q0_rad, 0.0
+        self.load, self.axis = load, axis
         self.state = SOD
         self.cw = 0
         self.target = 0          # 0x6071 as actuated (per mille)
@@ -93,6 +171,7 @@ class PyDrive:
         self.hb_last = None
         self.hb_tripped = False
         self.syncs = 0
+        self.sync_s = 0.0
         self.tpdo_counts = {}
         self.rpdo_latched = {}
         self.received = []       # (sync number, controlword, target torque) per actuated RPDO
@@ -136,7 +215,7 @@ class PyDrive:
     def _on_read(self, index, subindex, od):
         with self.lock:
             return {0x6041: self.statusword(), 0x6064: self.position_increments(),
-                    0x606C: int(round(self.qd * self.incr / (2 * math.pi))),
+                    0x606C: int(round(self.load.qd[self.axis] * self.incr / (2 * math.pi))),
                     0x6077: self.applied, 0x6061: self.mode, 0x603F: self.error_code,
                     0x1001: self.error_register, 0x6040: self.cw, 0x6071: self.target,
                     0x6060: self.mode, 0x6007: self.abort_option}.get(index)
@@ -207,7 +286,7 @@ class PyDrive:
         return sw
 
     def position_increments(self):
-        return int(round(self.q * self.incr / (2 * math.pi)))
+        return int(round(self.load.q[self.axis] * self.incr / (2 * math.pi)))
 
     def _set_state(self, s, why):
         if s != self.state:
@@ -323,21 +402,26 @@ class PyDrive:
         self.received.append((self.syncs, self.cw, self.target))
 
     def _on_sync(self, can_id, data, timestamp):
+        t0 = time.perf_counter()
+        try:
+            self._sync(data)
+        finally:
+            self.sync_s += time.perf_counter() - t0
+
+    def _sync(self, data):
         if self.silent:
             return
         with self.lock:
             self.syncs += 1
             operational = self.node.nmt.state == "OPERATIONAL"
-            # 1. the load moves under the torque of the period that just ended
-            tau = self.applied * od402.RATED_TORQUE_MNM / 1e6
-            self.qd += (tau - self.b * self.qd) / self.J * self.period
-            self.q += self.qd * self.period
-            # 2. the RPDOs received since the last SYNC take effect
+            # 1. the load has moved under the torques of the period that just ended
+            #    (DriveSet steps it before the drives see this SYNC); 2. the RPDOs received since the last SYNC take effect
             if self.rpdo_latched:
                 values, self.rpdo_latched = self.rpdo_latched, {}
                 self._actuate(values)
             self.applied = (max(-1000, min(1000, self.target))
                             if operational and self.state == OE and self.mode == MODE_CST else 0)
+            self.load.tau[self.axis] = self.applied * od402.RATED_TORQUE_MNM / 1e6
             if not operational:
                 return
             # 3. the synchronous TPDOs sample the drive
@@ -386,18 +470,43 @@ class DriveSet:
     """Four (or more) python-canopen drives on one python-canopen Network, with a heartbeat
     consumer watchdog thread."""
 
-    def __init__(self, iface, node_ids, q0_rad, period_s, with_heartbeat_consumer=True):
+    def __init__(self, iface, cfg, with_heartbeat_consumer=True):
         self.log = Log()
+        self.period = 1.0 / cfg["control"]["rate_hz"]
+        self.load = ChainLoad(cfg)
         self.network = canopen.Network()
         self.network.connect(interface=common_bus_type(), channel=iface)
-        self.drives = {n: PyDrive(self.network, n, self.log, q, period_s, with_heartbeat_consumer)
-                       for n, q in zip(node_ids, q0_rad)}
+        # Subscribed before the drives: at each SYNC the load steps first, then each drive
+        # actuates its RPDOs and samples its TPDOs (the emulator's order).
+        self.network.subscribe(0x80, self._on_sync)
+        self.syncs, self.plant_s, self.last_sync, self.sync_gap_max = 0, 0.0, None, 0.0
+        self.drives = {n: PyDrive(self.network, n, self.log, self.load, axis, self.period,
+                                  with_heartbeat_consumer,
+                                  cfg["can"]["encoder_increments_per_rev"])
+                       for axis, n in enumerate(cfg["can"]["node_ids"])}
         self._stop = threading.Event()
         self._watch = threading.Thread(target=self._watchdog, daemon=True)
         self._watch.start()
 
+    def _on_sync(self, can_id, data, timestamp):
+        t0 = time.perf_counter()
+        if self.last_sync is not None:
+            self.sync_gap_max = max(self.sync_gap_max, t0 - self.last_sync)
+        self.last_sync = t0
+        self.load.step(self.period)
+        self.plant_s += time.perf_counter() - t0
+        self.syncs += 1
+
+    def timing(self):
+        """Where a SYNC's time goes in the drives (printed by the tests: the VM is slow)."""
+        drive_s = sum(d.sync_s for d in self.drives.values())
+        n = max(self.syncs, 1)
+        return (f"python drives: {self.syncs} SYNCs, load step {self.plant_s / n * 1e3:.2f} ms, "
+                f"four drives' SYNC handling {drive_s / n * 1e3:.2f} ms per SYNC, "
+                f"longest gap between SYNCs {self.sync_gap_max * 1e3:.0f} ms")
+
     def _watchdog(self):
-        while not self._stop.wait(0.005):
+        while not self._stop.wait(0.02):
             now = time.monotonic()
             for d in self.drives.values():
                 d.check_heartbeat(now)

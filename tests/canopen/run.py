@@ -3,6 +3,7 @@ or in the VM). Arguments: test names to run (default all); --list prints them.
 Prints `CANOPEN-TEST pass|fail NAME (SECONDS s)` per test and exits 1 if any failed."""
 
 import logging
+import os
 import pathlib
 import shutil
 import sys
@@ -21,6 +22,18 @@ import test_master  # noqa: E402
 TESTS = test_master.TESTS + test_drives.TESTS
 
 
+def pin_off_the_control_cpu():
+    """The shipped configuration pins dualvd's SCHED_FIFO control thread to CPU 1. In the
+    2-CPU VM (TCG) a Python thread left on that CPU gets only the RT throttling's 5 %: the
+    python-canopen drives then answered a SYNC after 0.5-1 s (first runs). Keep this
+    process (and so its threads) on the other CPUs; dualvd is spawned with all CPUs
+    (common.spawn)."""
+    cpus = os.sched_getaffinity(0)
+    if len(cpus) > 1 and 1 in cpus:
+        os.sched_setaffinity(0, cpus - {1})
+        print(f"CANOPEN-INTEROP python pinned to CPU(s) {sorted(cpus - {1})} (dualvd's control thread: CPU 1)", flush=True)
+
+
 def main(argv):
     names = [t.__name__ for t in TESTS]
     if "--list" in argv:
@@ -32,6 +45,7 @@ def main(argv):
         return 64
     chosen = [t for t in TESTS if not argv or t.__name__ in argv]
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
+    pin_off_the_control_cpu()
     print(f"CANOPEN-INTEROP python-canopen {canopen.__version__}, python-can {can.__version__}, "
           f"Python {sys.version.split()[0]}; {len(chosen)} test(s)", flush=True)
     failed = []

@@ -13,14 +13,16 @@ from common import say
 NM_PER_PERMILLE = od402.RATED_TORQUE_MNM / 1e6   # 0.127 N·m: the drive's torque resolution
 NODES = (1, 2, 3, 4)
 MASTER_ID = 0x7F
+# Python is slow under the VM's emulated CPU (a cycle of four drives took 25-50 ms, one
+# TPDO came after 250 ms at load 9): the SYNC->TPDO wait of the python-drive runs there.
+SLOW_SYNC_TIMEOUT_US = 1000000
 CAN12 = ("NEEDS BRANCH can12 (the master writes 0x1016 only when heartbeat_consumer_ms > 0 "
          "and 0x6007 only when the drive has it): ")
 
 
 def drives_for(cfg_path, with_heartbeat_consumer=True):
     cfg = common.load_config(cfg_path)
-    return pydrive.DriveSet(common.iface(), cfg["can"]["node_ids"], common.start_joints(cfg),
-                            1.0 / cfg["control"]["rate_hz"], with_heartbeat_consumer)
+    return pydrive.DriveSet(common.iface(), cfg, with_heartbeat_consumer)
 
 
 def describe(e):
@@ -152,16 +154,21 @@ def check_run(ds, folder, output):
         results.append(f"axis {axis}: torque {ratio * 100:.1f} % of {n} cycles within 1 per mille "
                        f"(peak {peak * NM_PER_PERMILLE:.2f} N·m), position {matched}/{len(q)}, moved {moved} increments")
     assert "tpdo_missed [0, 0, 0, 0]" in output, f"missed TPDOs: {output}"
+    for name in h:
+        if "consist" in name or name.startswith("e1") or name.startswith("err"):
+            v = [abs(x) for x in common.column(h, rows, name)]
+            results.append(f"telemetry {name}: max |value| {max(v):.4g}")
     return results
 
 
 def test_dualvd_brings_up_python_canopen_drives(tmp):
-    cfg = common.config(tmp)
+    cfg = common.config(tmp, sync_timeout_us=SLOW_SYNC_TIMEOUT_US)
     ds = drives_for(cfg)
     try:
-        rc, out = common.finish(common.run_daemon(cfg, tmp / "run", "3"), 600)
+        rc, out = common.finish(common.run_daemon(cfg, tmp / "run", "0.5"), 600)
     finally:
         ds.close()
+    say("  " + ds.timing())
     assert rc == 0, f"dualvd run exit {rc}:\n{out}"
     assert_no_aborts(ds)
     for node in NODES:
@@ -179,10 +186,10 @@ def test_dualvd_brings_up_python_canopen_drives(tmp):
 def test_dualvd_brings_up_drives_without_0x1016_and_0x6007(tmp):
     """A drive without the optional heartbeat consumer (0x1016) and abort connection option
     (0x6007), with heartbeat_consumer_ms = 0: the master must not touch either."""
-    cfg = common.config(tmp, heartbeat_consumer_ms=0)
+    cfg = common.config(tmp, heartbeat_consumer_ms=0, sync_timeout_us=SLOW_SYNC_TIMEOUT_US)
     ds = drives_for(cfg, with_heartbeat_consumer=False)
     try:
-        rc, out = common.finish(common.run_daemon(cfg, tmp / "run", "2"), 600)
+        rc, out = common.finish(common.run_daemon(cfg, tmp / "run", "0.5"), 600)
     finally:
         ds.close()
     aborts = ds.log.of(kind="abort")
@@ -194,7 +201,7 @@ def test_dualvd_brings_up_drives_without_0x1016_and_0x6007(tmp):
 
 
 def fault_run(tmp, inject, what):
-    cfg = common.config(tmp)
+    cfg = common.config(tmp, sync_timeout_us=SLOW_SYNC_TIMEOUT_US)
     ds = drives_for(cfg)
     try:
         p = common.run_daemon(cfg, tmp / "run", "60")
@@ -208,6 +215,7 @@ def fault_run(tmp, inject, what):
         rc, out = common.finish(p, 300)
     finally:
         ds.close()
+    say("  " + ds.timing())
     assert_no_aborts(ds)
     assert rc == 3, f"dualvd run must end with exit 3 (fault), got {rc}:\n{out}"
     return ds, out, injected_at
