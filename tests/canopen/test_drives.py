@@ -69,8 +69,10 @@ def assert_bring_up_order(ds, node, heartbeat_consumer=True):
     assert preop is not None, f"node {node}: no NMT enter pre-operational"
     assert start is not None and start > preop, f"node {node}: NMT start {start} not after pre-operational {preop}"
     sdo = [(i, e) for i, e in kinds if e["kind"] == "sdo"]
-    early = [describe(e) for i, e in sdo if i < preop and not (e["op"] == "upload" and e["index"] in (0x1000, 0x1018))]
-    assert not early, f"node {node}: SDO before NMT pre-operational other than a 0x1000/0x1018 probe: {early}"
+    # Before pre-operational only reads (the 0x1000 probe of a node whose boot-up the master
+    # missed; branch can12 adds 0x1018 and the 0x1008-0x100A strings).
+    early = [describe(e) for i, e in sdo if i < preop and not e["op"].startswith("upload")]
+    assert not early, f"node {node}: SDO other than uploads before NMT pre-operational: {early}"
     late = [describe(e) for i, e in sdo if i > start]
     assert not late, f"node {node}: SDO after NMT start (the cycle must be PDO only): {late}"
     writes = [(i, e["index"], e["sub"], e["value"]) for i, e in kinds if e["kind"] == "write"]
