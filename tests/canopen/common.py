@@ -39,7 +39,7 @@ def shipped_config_text():
 RATE_HZ = 500.0
 
 
-def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, name="dual-v-canopen.toml"):
+def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, extra_can="", name="dual-v-canopen.toml"):
     """The shipped CAN configuration on the test interface (vcan has no bit timing: the
     bus-load limit is lifted, as in tests/tests/vcan.rs). `sync_timeout_us` only in the VM."""
     if heartbeat_consumer_ms is None:
@@ -54,6 +54,10 @@ def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, name="dual-v
     for a, b in subs:
         assert a in text, f"the shipped configuration changed: no '{a}'"
         text = text.replace(a, b)
+    if extra_can:   # more [can] keys (and sub-tables: they must come last in the file)
+        headers = [line.split("#")[0].strip() for line in text.splitlines() if line.startswith("[")]
+        assert headers[-1] == "[can]", f"[can] is not the last table of the configuration: {headers[-1]}"
+        text = text.rstrip() + "\n" + extra_can
     path = pathlib.Path(tmp) / name
     path.write_text(text)
     return path

@@ -16,8 +16,8 @@ MASTER_ID = 0x7F
 # Python is slow under the VM's emulated CPU (a cycle of four drives took 25-50 ms, one
 # TPDO came after 250 ms at load 9): the SYNC->TPDO wait of the python-drive runs there.
 SLOW_SYNC_TIMEOUT_US = 1000000
-CAN12 = ("NEEDS BRANCH can12 (the master writes 0x1016 only when heartbeat_consumer_ms > 0 "
-         "and 0x6007 only when the drive has it): ")
+CAN12 = ("NEEDS BRANCH can12 (0x1016 written only when heartbeat_consumer_ms > 0, "
+         "write_abort_connection_option = false, [[can.expected_identity]]): ")
 
 
 def drives_for(cfg_path, with_heartbeat_consumer=True):
@@ -187,19 +187,32 @@ def test_dualvd_brings_up_python_canopen_drives(tmp):
 
 def test_dualvd_brings_up_drives_without_0x1016_and_0x6007(tmp):
     """A drive without the optional heartbeat consumer (0x1016) and abort connection option
-    (0x6007), with heartbeat_consumer_ms = 0: the master must not touch either."""
-    cfg = common.config(tmp, heartbeat_consumer_ms=0, sync_timeout_us=SLOW_SYNC_TIMEOUT_US)
+    (0x6007), with heartbeat_consumer_ms = 0 and write_abort_connection_option = false: the
+    master must not touch either. With can12's identity check: axis 1 must report the
+    python drive's 0x1018 vendor id and its 0x1008 name (a segmented upload from
+    python-canopen's SDO server)."""
+    extra = (f"write_abort_connection_option = false\n"
+             f"[[can.expected_identity]]\naxis = 1\nvendor_id = 0x{od402.VENDOR_ID:08X}\n"
+             f"product_code = 0x{od402.PRODUCT_CODE:08X}\ndevice_name = \"{od402.DEVICE_NAME}\"\n")
+    cfg = common.config(tmp, heartbeat_consumer_ms=0, sync_timeout_us=SLOW_SYNC_TIMEOUT_US, extra_can=extra)
     ds = drives_for(cfg, with_heartbeat_consumer=False)
     try:
         rc, out = common.finish(common.run_daemon(cfg, tmp / "run", "0.5"), 600)
     finally:
         ds.close()
+    say("  " + ds.timing())
     aborts = ds.log.of(kind="abort")
     assert rc == 0 and not aborts, CAN12 + f"dualvd run exit {rc}, aborts " + \
         ", ".join(f"node {e['node']}: {describe(e)}" for e in aborts) + f"\n{out[-1500:]}"
     for node in NODES:
         assert_bring_up_order(ds, node, heartbeat_consumer=False)
-    check_run(ds, tmp / "run", out)
+        reads = {(e["index"], e["sub"]) for e in ds.log.of(node=node, kind="sdo") if e["op"] == "upload"}
+        assert (0x1018, 1) in reads, f"node {node}: the master never read 0x1018:01 (vendor id): {sorted(reads)}"
+    segs = [e for e in ds.log.of(node=1, kind="sdo") if e["op"] == "upload-segment" and e["index"] == 0x1008]
+    assert segs, "node 1: 0x1008 was not read by segmented upload"
+    say("  node 1, what the master did, in order: " + ", ".join(access_summary(ds.log.of(node=1))))
+    for line in check_run(ds, tmp / "run", out):
+        say("  " + line)
 
 
 def fault_run(tmp, inject, what):
