@@ -48,7 +48,7 @@ while (($#)); do
     case $1 in
         --auto | --native | --vm) MODE=${1#--}; shift ;;
         --dualvd) (($# >= 2)) || { echo "--dualvd needs a FILE" >&2; exit 64; }; DUALVD=$2; shift 2 ;;
-        -h | --help) sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h | --help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         -*) echo "canopen-interop: unknown option $1 (see --help)" >&2; exit 64 ;;
         *) TESTS+=("$1"); shift ;;
     esac
