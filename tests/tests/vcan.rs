@@ -1030,6 +1030,8 @@ fn broadcast_torque_layout_over_vcan_six_frames_per_cycle_tracks_like_the_mock()
     );
     eprintln!("RMS_exy while running (broadcast-torque): CAN {can:.4} mm, mock {mock:.4} mm");
     assert!(can < 3.0 * mock + 0.05, "CAN {can} mm vs mock {mock} mm");
+}
+
 /// Joint calibration over vcan (issue 12 item 3): the emulator's encoders shifted by known
 /// counts, plate at O. `run --drive can` refuses before enabling (exit 2, no enable
 /// controlword, no torque on the bus) naming the residual; `calibrate` at O prints offsets equal

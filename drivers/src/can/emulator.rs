@@ -1175,11 +1175,7 @@ impl<P: EmulatedPlant> Emulator<P> {
             self.cfg.start_offset_increments,
         );
         let sign = |axis: usize| {
-            if directions[axis] < 0 {
-                -1.0
-            } else {
-                1.0
-            }
+            if directions[axis] < 0 { -1.0 } else { 1.0 }
         };
         for (axis, (t, n)) in torque.iter_mut().zip(&self.nodes).enumerate() {
             if n.torque_applied() {
