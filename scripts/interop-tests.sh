@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Interoperability tests: dualvd's files (and, later, its live stream) read by third-party
+# Interoperability tests: dualvd's files and its live stream read by third-party
 # code only — the MCAP project's Python reader with jsonschema (scripts/interop-venv.sh),
 # never dualvd's own reader.
 #
@@ -8,7 +8,7 @@
 # Stages: a short mock `dualvd run` (telemetry.mcap beside telemetry.csv), a
 # `simulate --mcap`, an export round trip (mcap -> csv equal to the original CSV byte for
 # byte; csv -> mcap read by Python), each MCAP checked by tests/interop/check_mcap.py
-# against its CSV. Prints one line per stage and `interop: N passed, M failed`; exits 1 if
+# against its CSV, and the live stream (scripts/interop-live.sh). Prints one line per stage and `interop: N passed, M failed`; exits 1 if
 # any stage failed.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -96,9 +96,13 @@ stage export-csv-to-mcap export_csv_to_mcap
 stage export-refuses-truncated export_refuses_bad_input
 
 # --- Live stream (Foxglove WebSocket) ------------------------------------------------------
-# LIVE-STREAM CHECKS GO HERE (the live-stream branch adds its stages: a `dualvd run` with
-# [telemetry.live] on, tests/interop/foxglove_ws_client.py subscribing to the channels).
-# Use `stage NAME FUNCTION` as above so that they count in the summary line.
+# scripts/interop-live.sh: a mock `dualvd run` with [telemetry.live] on, subscribed to by
+# tests/interop/foxglove_ws_client.py (written from the protocol's public spec), plus a
+# client that never reads, one that resets mid-run, and the refusals.
+live_stream() {
+    scripts/interop-live.sh --bin "$bin"
+}
+stage live-stream live_stream
 
 echo "interop: $passed passed, $failed failed"
 if [ "$failed" -gt 0 ]; then

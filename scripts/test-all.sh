@@ -9,6 +9,12 @@
 #      where vcan0 can be created, otherwise inside a throw-away qemu VM
 #      (scripts/vcan-tests.sh installs and downloads what it needs). Never skipped:
 #      if neither way works this script fails and says why;
+#   3b. interoperability with third-party code: telemetry.mcap read by the MCAP project's
+#      Python reader and validated with jsonschema, the live Foxglove WebSocket stream
+#      subscribed to by a client written from the protocol's spec (scripts/interop-tests.sh;
+#      scripts/interop-venv.sh installs the pinned PyPI packages);
+#   3c. python-canopen drives under `dualvd run --drive can` and a python-canopen master
+#      driving `dualvd emulate`, over vcan (scripts/canopen-interop.sh, in the VM here);
 #   4. systemd/dualvd.service under a real systemd as PID 1, inside a throw-away qemu VM
 #      (scripts/systemd-vm.sh builds and caches a minimal Debian image; needs root):
 #      install, READY while idle, ctl for group dualv only, an experiment on the mock,
@@ -35,6 +41,9 @@ step "reliability campaign (signals, faults, full disk, concurrent runs, bad inp
 python3 scripts/reliability-campaign.py --bin target/release/dualvd \
     --config-fuzz-json "$campaign_tmp/config-fuzz.json"
 
+step "interoperability: telemetry.mcap read by the mcap package, the live stream by a Foxglove WebSocket client written from the spec"
+scripts/interop-tests.sh --bin target/release/dualvd
+
 step "vcan integration tests (CAN backend against the CiA 402 emulator)"
 # Static (musl) binaries run both natively and inside the VM's initramfs.
 musl=x86_64-unknown-linux-musl
@@ -45,6 +54,9 @@ vcan_exe=$(cargo test --release --locked --target "$musl" -p dualv-tests --test 
 [ -x "$vcan_exe" ] || { echo "test-all: could not build the vcan test executable" >&2; exit 1; }
 scripts/vcan-tests.sh --auto --with "target/$musl/release/dualvd" --env DUALVD_BIN=/bin/dualvd \
     --args "--ignored --test-threads=1" -- "$PWD/$vcan_exe"
+
+step "CANopen interoperability: python-canopen drives and master against dualvd (vcan; VM if needed)"
+scripts/canopen-interop.sh --dualvd "target/$musl/release/dualvd"
 
 step "dualvd.service under systemd as PID 1 (throw-away qemu VM)"
 scripts/systemd-vm.sh --with "target/$musl/release/dualvd"

@@ -415,15 +415,26 @@ impl EmulatedPlant for PlantForEmulator {
 /// `dualvd emulate`: four EMULATED CiA 402 drives until SIGINT/SIGTERM. Faults are
 /// injected by writing lines (`emcy NODE CODE`, `silent NODE`, `resume NODE`, `bus-off`,
 /// `bus-on`) to the `control` FIFO.
+/// How the emulated drives differ from the configuration's nominal ones.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EmulatedDrives {
+    /// Added to every position actual value (an uncalibrated robot).
+    pub start_offset_increments: [i32; AXES],
+    /// 0x1017 heartbeat producer time at power on and after an NMT reset (ms; 0 = off, as
+    /// CiA 301's default), until the master writes its own.
+    pub heartbeat_producer_default_ms: u16,
+}
+
 pub fn emulate(
     cfg: &Config,
     interface: &str,
     scenario: Scenario,
     start_pose: Pose,
     control: Option<PathBuf>,
-    start_offset_increments: [i32; AXES],
+    drives: EmulatedDrives,
     stop: Arc<StopRequests>,
 ) -> Result<(), String> {
+    let start_offset_increments = drives.start_offset_increments;
     let bus_cfg = bus_config(cfg, Some(interface))?;
     let kin = setup::kinematics(cfg)?;
     let mut params = setup::plant_params(cfg, scenario);
@@ -434,6 +445,7 @@ pub fn emulate(
     let mut ecfg = EmulatorConfig::from(&bus_cfg);
     // An uncalibrated robot: every position actual value shifted by a known amount.
     ecfg.start_offset_increments = start_offset_increments;
+    ecfg.heartbeat_producer_default_ms = drives.heartbeat_producer_default_ms;
     let mut emulator = Emulator::new(ecfg, PlantForEmulator { plant, positions });
     let faults = emulator.fault_injection();
     let mut bus = SocketCanBus::open(interface)

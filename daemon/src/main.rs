@@ -87,7 +87,7 @@ enum Command {
         /// One telemetry row every N control samples (default: 10).
         #[arg(long, default_value_t = 10)]
         telemetry_every: u32,
-        /// Also write OUT/telemetry.mcap (the same rows as telemetry.csv, docs/telemetry-mcap.md).
+        /// Also write OUT/telemetry.mcap (the same rows as telemetry.csv, docs/telemetry.md).
         #[arg(long)]
         mcap: bool,
         /// Stream the run live (Foxglove WebSocket on telemetry.live.address, whether or
@@ -161,6 +161,10 @@ enum Command {
         /// robot, for testing `dualvd calibrate` and the start-up encoder check).
         #[arg(long, default_value = "0,0,0,0", allow_hyphen_values = true)]
         encoder_offset_counts: String,
+        /// 0x1017 (heartbeat producer time, ms) of the emulated drives at power on and
+        /// after an NMT reset, before the master writes its own; 0 = off (CiA 301 default).
+        #[arg(long, default_value_t = 0)]
+        heartbeat_default_ms: u16,
     },
     /// Joint calibration of the CAN drives: with the plate held at a known pose (a
     /// fixture at O by default), bring the drives up WITHOUT enabling them (no torque,
@@ -250,7 +254,7 @@ enum Command {
     },
     /// Convert a recording: `FILE.mcap --csv` gives the columns of telemetry.csv back,
     /// `FILE.csv --mcap` an MCAP file (what the CSV lacks is 0 or unknown:
-    /// docs/telemetry-mcap.md).
+    /// docs/telemetry.md).
     Export {
         /// A telemetry.mcap, or a telemetry.csv of run, serve or simulate.
         file: PathBuf,
@@ -629,6 +633,7 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
         start_pose,
         control,
         encoder_offset_counts,
+        heartbeat_default_ms,
     } = command
     {
         let cfg = load_config(config.as_ref())?;
@@ -640,7 +645,12 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
                 scenario,
                 parse_pose(&start_pose)?,
                 control,
-                dualvd::calibrate::parse_counts(&encoder_offset_counts)?,
+                dualvd::can_cmd::EmulatedDrives {
+                    start_offset_increments: dualvd::calibrate::parse_counts(
+                        &encoder_offset_counts,
+                    )?,
+                    heartbeat_producer_default_ms: heartbeat_default_ms,
+                },
                 stop,
             )?;
             return Ok(0);
@@ -654,6 +664,7 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
                 start_pose,
                 control,
                 encoder_offset_counts,
+                heartbeat_default_ms,
                 stop,
             );
             return Err("the CAN emulator needs Linux (SocketCAN)".into());

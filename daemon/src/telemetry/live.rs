@@ -2,7 +2,7 @@
 //! (subprotocol `foxglove.websocket.v1`), so that Foxglove or Lichtblick ("Open
 //! connection" → "Foxglove WebSocket" → `ws://127.0.0.1:8765`) plots a run as it happens.
 //!
-//! Built on `tungstenite` with plain threads (no async runtime: docs/telemetry-live.md says
+//! Built on `tungstenite` with plain threads (no async runtime: docs/telemetry.md says
 //! why not the foxglove SDK). The threads, none of them real-time:
 //!
 //! - the **writer thread** (rt logger, serve recorder, offline loop) calls

@@ -1,5 +1,5 @@
 //! The MCAP recording of a run: `telemetry.mcap` beside `telemetry.csv`, the same records
-//! as one JSON message per channel of [`CHANNELS`] (docs/telemetry-mcap.md).
+//! as one JSON message per channel of [`CHANNELS`] (docs/telemetry.md).
 //!
 //! Written like the CSV: as `.telemetry.mcap.partial` next to the final path (created
 //! exclusively), finished (summary, indexes, footer), flushed, fsync'ed and renamed only at
@@ -41,7 +41,7 @@ pub fn write_options() -> WriteOptions {
         .compression(Some(Compression::Zstd))
         // Level 1, not zstd's default 3: on these messages (full-precision JSON numbers)
         // it is both faster and smaller (measured on a 10 kHz mock run: 270 against
-        // 317 bytes and 9.7 against 11.1 µs per record; docs/telemetry-mcap.md).
+        // 317 bytes and 9.7 against 11.1 µs per record; docs/telemetry.md).
         .compression_level(1)
         .chunk_size(Some(CHUNK_SIZE))
         .compression_threads(0)
