@@ -5,7 +5,8 @@
 #
 #   scripts/interop-tests.sh --bin target/release/dualvd [--keep]
 #
-# Stages: a short mock `dualvd run` (telemetry.mcap beside telemetry.csv), a
+# Stages: a short mock `dualvd run` (telemetry.mcap beside telemetry.csv), a `serve`
+# experiment commanded with `dualvd ctl`, a
 # `simulate --mcap`, an export round trip (mcap -> csv equal to the original CSV byte for
 # byte; csv -> mcap read by Python), each MCAP checked by tests/interop/check_mcap.py
 # against its CSV, and the live stream (scripts/interop-live.sh). Prints one line per stage and `interop: N passed, M failed`; exits 1 if
@@ -89,7 +90,29 @@ export_refuses_bad_input() {
     echo "check_mcap: truncated input refused: $(cat "$work/export/cut.err")"
 }
 
+# A `serve` experiment on the mock, commanded through `dualvd ctl` as an operator would:
+# its folder's telemetry.mcap, read by Python against its telemetry.csv.
+serve_experiment() {
+    local sock="$work/serve.sock" state="$work/serve-state" pid dir i
+    "$bin" serve --drive mock --no-rt --socket "$sock" --state-dir "$state" &
+    pid=$!
+    for i in $(seq 1 100); do [ -S "$sock" ] && break; sleep 0.2; done
+    [ -S "$sock" ] || { echo "serve did not open $sock"; kill "$pid"; return 1; }
+    "$bin" ctl --socket "$sock" enable
+    "$bin" ctl --socket "$sock" run --law rise --gains soft --cycles 1
+    for i in $(seq 1 300); do
+        "$bin" ctl --json --socket "$sock" runs | grep -q '"complete": *true' && break
+        sleep 0.5
+    done
+    "$bin" ctl --socket "$sock" disable || true
+    kill -TERM "$pid"; wait "$pid" || true
+    dir="$(ls -d "$state"/runs/*/ | head -n 1)"
+    test -f "$dir/telemetry.mcap" || { echo "no telemetry.mcap in $dir"; ls -la "$dir"; return 1; }
+    "$py" "$check" "$dir/telemetry.mcap" --csv "$dir/telemetry.csv" --source serve
+}
+
 stage run-mock-mcap run_mock
+stage serve-experiment-mcap serve_experiment
 stage simulate-mcap simulate_mcap
 stage export-mcap-to-csv export_mcap_to_csv
 stage export-csv-to-mcap export_csv_to_mcap
