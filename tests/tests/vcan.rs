@@ -150,12 +150,41 @@ impl Recorder {
 }
 
 fn spawn(args: &[&str]) -> Child {
-    Command::new(dualvd())
+    let child = Command::new(dualvd())
         .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("dualvd starts")
+        .expect("dualvd starts");
+    if args.first() == Some(&"emulate") {
+        kill_on_panic(child.id());
+    }
+    child
+}
+
+/// Emulators of the running test, killed if it panics: a failed assertion must not leave
+/// a second set of drives answering on the bus for the next test (two emulators answer
+/// every SDO twice, which a segmented upload rightly refuses as a toggle error).
+static EMULATORS: std::sync::Mutex<Vec<u32>> = std::sync::Mutex::new(Vec::new());
+
+fn kill_on_panic(pid: u32) {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if let Ok(mut pids) = EMULATORS.lock() {
+                for pid in pids.drain(..) {
+                    let _ = Command::new("kill")
+                        .args(["-KILL", &pid.to_string()])
+                        .status();
+                }
+            }
+            previous(info);
+        }));
+    });
+    if let Ok(mut pids) = EMULATORS.lock() {
+        pids.push(pid);
+    }
 }
 
 fn emulator(cfg: &std::path::Path, control: Option<&std::path::Path>) -> Child {
@@ -1107,9 +1136,13 @@ fn calibrate_with_shifted_encoders_then_run_with_the_snippet() {
         .map(|x| x.parse().expect("number"))
         .collect();
     let one = std::f64::consts::TAU / 1_048_576.0;
+    // Nothing holds the emulated plate (a real fixture would): with the torque off it
+    // settles in a cogging detent next to O, measured 2 increments (12 µrad) away on every
+    // axis. 16 increments (0.1 mrad) separates that from a wrong offset (the shifts are
+    // 3000 to 12000 increments).
     for (a, (o, s)) in offsets.iter().zip(shift).enumerate() {
         assert!(
-            (o + s as f64 * one).abs() <= one,
+            (o + s as f64 * one).abs() <= 16.0 * one,
             "axis {}: offset {o} for a shift of {s} increments\n{snippet}",
             a + 1
         );
