@@ -39,7 +39,8 @@ def shipped_config_text():
 RATE_HZ = 500.0
 
 
-def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, extra_can="", name="dual-v-canopen.toml"):
+def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, extra_can="", name="dual-v-canopen.toml",
+           replace=()):
     """The shipped CAN configuration on the test interface (vcan has no bit timing: the
     bus-load limit is lifted, as in tests/tests/vcan.rs). `sync_timeout_us` only in the VM."""
     if heartbeat_consumer_ms is None:
@@ -51,6 +52,7 @@ def config(tmp, heartbeat_consumer_ms=None, sync_timeout_us=250000, extra_can=""
             ("heartbeat_consumer_ms = 300 ", f"heartbeat_consumer_ms = {heartbeat_consumer_ms} ")]
     if emulated_cpu():
         subs.append(("pdo_timeout_cycles = 3 ", f"pdo_timeout_cycles = 3\nsync_timeout_us = {sync_timeout_us} "))
+    subs.extend(replace)   # (shipped text, test text): keys the shipped file already has
     for a, b in subs:
         assert a in text, f"the shipped configuration changed: no '{a}'"
         text = text.replace(a, b)

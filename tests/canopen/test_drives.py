@@ -16,8 +16,8 @@ MASTER_ID = 0x7F
 # Python is slow under the VM's emulated CPU (a cycle of four drives took 25-50 ms, one
 # TPDO came after 250 ms at load 9): the SYNC->TPDO wait of the python-drive runs there.
 SLOW_SYNC_TIMEOUT_US = 1000000
-CAN12 = ("NEEDS BRANCH can12 (0x1016 written only when heartbeat_consumer_ms > 0, "
-         "write_abort_connection_option = false, [[can.expected_identity]]): ")
+CAN12 = ("a drive without the optional 0x1016/0x6007 must come up (0x1016 written only when "
+         "heartbeat_consumer_ms > 0, 0x6007 only with write_abort_connection_option): ")
 
 
 def drives_for(cfg_path, with_heartbeat_consumer=True):
@@ -63,20 +63,30 @@ def assert_no_aborts(ds, extra=""):
 def assert_bring_up_order(ds, node, heartbeat_consumer=True):
     ev = ds.log.of(node=node)
     kinds = [(i, e) for i, e in enumerate(ev)]
-    first = lambda pred: next((i for i, e in kinds if pred(e)), None)
-    preop = first(lambda e: e["kind"] == "nmt" and e["cmd"] == 0x80)
-    start = first(lambda e: e["kind"] == "nmt" and e["cmd"] == 0x01)
-    assert preop is not None, f"node {node}: no NMT enter pre-operational"
-    assert start is not None and start > preop, f"node {node}: NMT start {start} not after pre-operational {preop}"
+    nmt = [(i, e["cmd"]) for i, e in kinds if e["kind"] == "nmt"]
+    # `dualvd run` on CAN brings the drives up twice: once for the encoder check made
+    # before any torque (then NMT stop), and again to enable them. Every bring-up must
+    # keep the order; the one checked in detail is the last (the one the run used).
+    starts = [i for i, c in nmt if c == 0x01]
+    assert starts, f"node {node}: no NMT start"
+    start = starts[-1]
+    preops = [i for i, c in nmt if c == 0x80 and i < start]
+    assert preops, f"node {node}: no NMT enter pre-operational before NMT start {start}"
+    preop = preops[-1]
+    def state_at(i):   # the last NMT command before event i (None before any)
+        before = [c for j, c in nmt if j < i]
+        return before[-1] if before else None
     sdo = [(i, e) for i, e in kinds if e["kind"] == "sdo"]
     # Before pre-operational only reads (the 0x1000 probe of a node whose boot-up the master
-    # missed; branch can12 adds 0x1018 and the 0x1008-0x100A strings).
-    early = [describe(e) for i, e in sdo if i < preop and not e["op"].startswith("upload")]
+    # missed, 0x1018 and the 0x1008-0x100A strings).
+    early = [describe(e) for i, e in sdo if state_at(i) is None and not e["op"].startswith("upload")]
     assert not early, f"node {node}: SDO other than uploads before NMT pre-operational: {early}"
-    late = [describe(e) for i, e in sdo if i > start]
-    assert not late, f"node {node}: SDO after NMT start (the cycle must be PDO only): {late}"
-    writes = [(i, e["index"], e["sub"], e["value"]) for i, e in kinds if e["kind"] == "write"]
-    assert writes and all(preop < i < start for i, *_ in writes), f"node {node}: SDO writes outside pre-operational"
+    late = [describe(e) for i, e in sdo if state_at(i) == 0x01]
+    assert not late, f"node {node}: SDO while operational (the cycle must be PDO only): {late}"
+    writes_all = [(i, e["index"], e["sub"], e["value"]) for i, e in kinds if e["kind"] == "write"]
+    assert writes_all and all(state_at(i) == 0x80 for i, *_ in writes_all), \
+        f"node {node}: SDO writes outside pre-operational"
+    writes = [w for w in writes_all if preop < w[0] < start]
     # CiA 301 PDO mapping order for the used PDOs (RPDO1, TPDO1): invalidate the COB-ID,
     # count 0, entries, count n, re-validate the COB-ID last.
     for com, mp in ((0x1400, 0x1600), (0x1800, 0x1A00)):
@@ -188,13 +198,13 @@ def test_dualvd_brings_up_python_canopen_drives(tmp):
 def test_dualvd_brings_up_drives_without_0x1016_and_0x6007(tmp):
     """A drive without the optional heartbeat consumer (0x1016) and abort connection option
     (0x6007), with heartbeat_consumer_ms = 0 and write_abort_connection_option = false: the
-    master must not touch either. With can12's identity check: axis 1 must report the
+    master must not touch either. With the identity check: axis 1 must report the
     python drive's 0x1018 vendor id and its 0x1008 name (a segmented upload from
     python-canopen's SDO server)."""
-    extra = (f"write_abort_connection_option = false\n"
-             f"[[can.expected_identity]]\naxis = 1\nvendor_id = 0x{od402.VENDOR_ID:08X}\n"
+    extra = (f"[[can.expected_identity]]\naxis = 1\nvendor_id = 0x{od402.VENDOR_ID:08X}\n"
              f"product_code = 0x{od402.PRODUCT_CODE:08X}\ndevice_name = \"{od402.DEVICE_NAME}\"\n")
-    cfg = common.config(tmp, heartbeat_consumer_ms=0, sync_timeout_us=SLOW_SYNC_TIMEOUT_US, extra_can=extra)
+    cfg = common.config(tmp, heartbeat_consumer_ms=0, sync_timeout_us=SLOW_SYNC_TIMEOUT_US, extra_can=extra,
+                        replace=[("write_abort_connection_option = true ", "write_abort_connection_option = false ")])
     ds = drives_for(cfg, with_heartbeat_consumer=False)
     try:
         rc, out = common.finish(common.run_daemon(cfg, tmp / "run", "0.5"), 600)
