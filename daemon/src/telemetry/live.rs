@@ -800,6 +800,15 @@ fn client_ended(shared: &Shared, client: &Arc<Client>, end: String) {
     ended.push_back(report);
 }
 
+/// How a closed connection ended: after our close frame, or by the client.
+fn closed_by(we_were_closing: bool) -> String {
+    if we_were_closing {
+        "closed by dualvd".into()
+    } else {
+        "closed by the client".into()
+    }
+}
+
 fn would_block(e: &WsError) -> bool {
     matches!(e, WsError::Io(io) if io.kind() == io::ErrorKind::WouldBlock)
 }
@@ -846,11 +855,7 @@ fn serve_client(shared: &Shared, client: &Client, mut ws: WebSocket<TcpStream>) 
                 Ok(_) => busy = true,
                 Err(e) if would_block(&e) => break,
                 Err(WsError::ConnectionClosed | WsError::AlreadyClosed) => {
-                    return if closing.is_some() {
-                        "closed by dualvd".into()
-                    } else {
-                        "closed by the client".into()
-                    };
+                    return closed_by(closing.is_some());
                 }
                 Err(e) => return format!("lost: {e}"),
             }
@@ -890,11 +895,7 @@ fn serve_client(shared: &Shared, client: &Client, mut ws: WebSocket<TcpStream>) 
             Ok(()) => pending = false,
             Err(e) if would_block(&e) => pending = true,
             Err(WsError::ConnectionClosed | WsError::AlreadyClosed) => {
-                return if closing.is_some() {
-                    "closed by dualvd".into()
-                } else {
-                    "closed by the client".into()
-                };
+                return closed_by(closing.is_some());
             }
             Err(e) => return format!("lost: {e}"),
         }
