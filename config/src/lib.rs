@@ -42,12 +42,14 @@ pub use ranges::{
     MAX_CYCLE_S, MAX_GAIN_SETS, MAX_SEQUENCE_ENTRIES, MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS,
     PDO_MAX_BYTES, PDO_MAX_COUNT,
 };
-pub use schema::CycleLayoutName;
 pub use schema::{
     CanSection, Config, ControlSection, DEFAULT_LIVE_ADDRESS, ExpectedIdentitySection, GainSet,
     GeometrySection, LimitsSection, LiveSection, ModelSection, OverrunPolicy, PdoObject,
     PlantSection, RealtimeSection, RobotSection, TelemetryErrorPolicy, TelemetrySection,
     TrajectorySection,
+};
+pub use schema::{
+    CycleLayoutName, DEFAULT_START_OFFSET_DEG, DEFAULT_START_OFFSET_MM, EncoderNoiseModel,
 };
 pub use semantics::{
     GainStability, RINGING_DAMPING_RATIO, SAMPLE_PERIOD_S, SemanticReport, TrajectoryPoint,

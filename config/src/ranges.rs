@@ -7,7 +7,9 @@ use std::collections::BTreeSet;
 use dualv_controller::LawKind;
 
 use crate::error::{ConfigError, ErrorKind, closest, echo};
-use crate::schema::{CanSection, Config, CycleLayoutName, LiveSection, PdoObject};
+use crate::schema::{
+    CanSection, Config, CycleLayoutName, EncoderNoiseModel, LiveSection, PdoObject,
+};
 use crate::source::{SourceMap, join_key};
 
 /// One end of an allowed range.
@@ -35,6 +37,12 @@ pub const DEFAULT_MASTER_NODE_ID: u8 = 127;
 pub const DEFAULT_BROADCAST_COB_ID: u32 = 0x200;
 /// Default `can.controlword_refresh_cycles`.
 pub const DEFAULT_CONTROLWORD_REFRESH_CYCLES: u32 = 100;
+
+/// Largest `plant.start_offset_mm`: a few times the soft gains' tracking error, far
+/// inside the following-error and workspace limits (a 1 mm offset moves a crank < 1°).
+pub const MAX_START_OFFSET_MM: f64 = 1.0;
+/// Largest `plant.start_offset_deg`.
+pub const MAX_START_OFFSET_DEG: f64 = 0.5;
 
 /// Largest classic-CAN PDO payload (bytes).
 pub const PDO_MAX_BYTES: usize = 8;
@@ -429,6 +437,33 @@ impl Config {
             Incl(0.0),
             Incl(1000.0),
             "counts",
+        );
+        if p.encoder_noise_model == EncoderNoiseModel::Integer
+            && p.encoder_noise_counts.fract() != 0.0
+        {
+            c.push(
+                ErrorKind::OutOfRange,
+                "plant.encoder_noise_counts",
+                format!(
+                    "`plant.encoder_noise_counts` = {} must be a whole number of counts with `plant.encoder_noise_model` = \"integer\" (the offset is uniform in the integers −a..a); allowed 0, 1, 2, … 1000, or another model ({})",
+                    number(p.encoder_noise_counts),
+                    EncoderNoiseModel::ALL.map(EncoderNoiseModel::name).join(", ")
+                ),
+            );
+        }
+        c.real(
+            "plant.start_offset_mm",
+            p.start_offset_mm,
+            Incl(0.0),
+            Incl(MAX_START_OFFSET_MM),
+            "mm",
+        );
+        c.real(
+            "plant.start_offset_deg",
+            p.start_offset_deg,
+            Incl(0.0),
+            Incl(MAX_START_OFFSET_DEG),
+            "deg",
         );
         c.int(
             "plant.actuation_delay_periods",

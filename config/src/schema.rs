@@ -205,10 +205,95 @@ pub struct PlantSection {
     pub cogging_amplitude_nm: f64,
     pub cogging_periods_per_rev: u32,
     pub encoder_counts_per_rev: u64,
+    /// The noise amplitude `a` of `encoder_noise_model` (counts).
     pub encoder_noise_counts: f64,
+    /// How the noise enters a reading (default `uniform`, the model before the key existed).
+    #[serde(default)]
+    pub encoder_noise_model: EncoderNoiseModel,
     pub actuation_delay_periods: u32,
     pub substeps: u32,
     pub seed: u64,
+    /// `simulate`/`compare --seeds N`: seeds 1..N-1 start the plant this far (uniform in
+    /// ± this, mm, per axis x and y) from the trajectory's first pose; seed 0 starts on it.
+    #[serde(default = "default_start_offset_mm")]
+    pub start_offset_mm: f64,
+    /// Likewise for the plate angle (deg).
+    #[serde(default = "default_start_offset_deg")]
+    pub start_offset_deg: f64,
+}
+
+/// The simulated encoders' noise model (`plant.encoder_noise_model`); `a` is
+/// `plant.encoder_noise_counts`, `x` the true angle in counts, `r` the reading in counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EncoderNoiseModel {
+    /// `r = round(x + u)`, u uniform in [−a, a]: error variance a²/3 + 1/12 count².
+    #[default]
+    Uniform,
+    /// `r = round(x + n)`, n normal with standard deviation a: variance a² + 1/12.
+    Gaussian,
+    /// `r = round(x) + k`, k uniform in the integers {−a..a} (a a whole number):
+    /// variance a(a+1)/3 + 1/12.
+    Integer,
+    /// `r = round(x)`: quantisation only, variance 1/12 (`encoder_noise_counts` ignored).
+    None,
+}
+
+impl EncoderNoiseModel {
+    pub const ALL: [EncoderNoiseModel; 4] = [
+        EncoderNoiseModel::Uniform,
+        EncoderNoiseModel::Gaussian,
+        EncoderNoiseModel::Integer,
+        EncoderNoiseModel::None,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EncoderNoiseModel::Uniform => "uniform",
+            EncoderNoiseModel::Gaussian => "gaussian",
+            EncoderNoiseModel::Integer => "integer",
+            EncoderNoiseModel::None => "none",
+        }
+    }
+
+    /// Variance of the reading error (count²) for amplitude `a`, the true angle's
+    /// fraction of a count being uniformly distributed (so that the rounding adds 1/12).
+    pub fn error_variance_counts2(self, a: f64) -> f64 {
+        let quantisation = 1.0 / 12.0;
+        quantisation
+            + match self {
+                EncoderNoiseModel::Uniform => a * a / 3.0,
+                EncoderNoiseModel::Gaussian => a * a,
+                EncoderNoiseModel::Integer => {
+                    let n = a.round();
+                    n * (n + 1.0) / 3.0
+                }
+                EncoderNoiseModel::None => 0.0,
+            }
+    }
+
+    /// The largest reading error the configuration checks assume (counts): half a count
+    /// plus the noise's bound (3 standard deviations for the unbounded Gaussian).
+    pub fn worst_error_counts(self, a: f64) -> f64 {
+        0.5 + match self {
+            EncoderNoiseModel::Uniform => a,
+            EncoderNoiseModel::Gaussian => 3.0 * a,
+            EncoderNoiseModel::Integer => a.round(),
+            EncoderNoiseModel::None => 0.0,
+        }
+    }
+}
+
+/// Default `plant.start_offset_mm`: of the order of the soft gains' tracking error.
+pub const DEFAULT_START_OFFSET_MM: f64 = 0.1;
+/// Default `plant.start_offset_deg`.
+pub const DEFAULT_START_OFFSET_DEG: f64 = 0.02;
+
+fn default_start_offset_mm() -> f64 {
+    DEFAULT_START_OFFSET_MM
+}
+fn default_start_offset_deg() -> f64 {
+    DEFAULT_START_OFFSET_DEG
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]

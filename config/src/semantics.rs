@@ -395,9 +395,17 @@ impl Config {
         let mut failed = false;
         for (key, counts, noise) in self.encoders() {
             let noise_counts = noise.map_or(0.0, |(_, n)| n);
-            // Rounded to the nearest count, plus uniform noise of ± noise counts.
+            // Rounded to the nearest count, plus the noise model's bound (± a counts;
+            // 3 standard deviations for the Gaussian model; nothing for "none").
             let count_rad = std::f64::consts::TAU / counts;
-            let delta = (0.5 + noise_counts) * count_rad;
+            let worst_counts = if noise.is_some() {
+                self.plant
+                    .encoder_noise_model
+                    .worst_error_counts(noise_counts)
+            } else {
+                0.5
+            };
+            let delta = worst_counts * count_rad;
             largest = largest.max(delta);
             let Some((residual, pose)) = worst_residual(delta) else {
                 continue;
@@ -407,7 +415,7 @@ impl Config {
             }
             failed = true;
             // The noise is to blame when the resolution alone would pass.
-            let noise_to_blame = noise_counts > 0.0
+            let noise_to_blame = worst_counts > 0.5
                 && worst_residual(0.5 * count_rad).is_some_and(|(r, _)| r < 0.5 * tolerance_m);
             let (named, cause) = match noise {
                 Some((noise_key, n)) if noise_to_blame => (

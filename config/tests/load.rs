@@ -760,3 +760,96 @@ fn live_telemetry_keys_are_checked_with_their_ranges() {
     );
     assert_eq!(errors.len(), 3, "{errors}");
 }
+
+#[test]
+fn encoder_noise_model_defaults_to_uniform_and_lists_the_models_when_unknown() {
+    use dualv_config::EncoderNoiseModel;
+    // A file without the key (as every file before it) loads with the old model.
+    let without = edited(&[("encoder_noise_model = \"uniform\"\n", "")]);
+    let cfg = Config::from_str(&without, ORIGIN).expect("valid without the key");
+    assert_eq!(cfg.plant.encoder_noise_model, EncoderNoiseModel::Uniform);
+    for model in EncoderNoiseModel::ALL {
+        let text = edited(&[(
+            "encoder_noise_model = \"uniform\"",
+            &format!("encoder_noise_model = \"{}\"", model.name()),
+        )]);
+        let cfg = Config::from_str(&text, ORIGIN).expect("every model loads");
+        assert_eq!(cfg.plant.encoder_noise_model, model);
+    }
+    let text = edited(&[(
+        "encoder_noise_model = \"uniform\"",
+        "encoder_noise_model = \"normal\"",
+    )]);
+    let errors = errors_of(&text);
+    let shown = messages(&errors);
+    assert!(shown.contains("plant.encoder_noise_model"), "{shown}");
+    for name in ["uniform", "gaussian", "integer", "none"] {
+        assert!(shown.contains(name), "{name} missing from: {shown}");
+    }
+}
+
+#[test]
+fn integer_noise_needs_a_whole_number_of_counts() {
+    let text = edited(&[
+        (
+            "encoder_noise_model = \"uniform\"",
+            "encoder_noise_model = \"integer\"",
+        ),
+        ("encoder_noise_counts = 1.0 ", "encoder_noise_counts = 1.5 "),
+    ]);
+    let errors = errors_of(&text);
+    assert_eq!(errors.len(), 1, "{errors}");
+    let e = &errors.errors[0];
+    assert_eq!(e.kind, ErrorKind::OutOfRange);
+    assert_eq!(e.key.as_deref(), Some("plant.encoder_noise_counts"));
+    assert!(
+        e.message.contains("= 1.5 must be a whole number of counts")
+            && e.message.contains("uniform, gaussian, integer, none"),
+        "{e}"
+    );
+    // 1.5 counts is fine for the other models.
+    let uniform = edited(&[("encoder_noise_counts = 1.0 ", "encoder_noise_counts = 1.5 ")]);
+    Config::from_str(&uniform, ORIGIN).expect("1.5 counts of uniform noise");
+}
+
+#[test]
+fn start_offsets_default_when_absent_and_are_range_checked() {
+    let without = edited(&[
+        ("start_offset_mm = 0.1 ", "# "),
+        ("start_offset_deg = 0.02 ", "# "),
+    ]);
+    let cfg = Config::from_str(&without, ORIGIN).expect("valid without the keys");
+    assert_eq!(
+        (cfg.plant.start_offset_mm, cfg.plant.start_offset_deg),
+        (
+            dualv_config::DEFAULT_START_OFFSET_MM,
+            dualv_config::DEFAULT_START_OFFSET_DEG
+        )
+    );
+    for (from, to, key, allowed) in [
+        (
+            "start_offset_mm = 0.1 ",
+            "start_offset_mm = 5.0 ",
+            "plant.start_offset_mm",
+            "allowed 0 ≤ start_offset_mm ≤ 1",
+        ),
+        (
+            "start_offset_mm = 0.1 ",
+            "start_offset_mm = -0.1 ",
+            "plant.start_offset_mm",
+            "allowed 0 ≤ start_offset_mm ≤ 1",
+        ),
+        (
+            "start_offset_deg = 0.02 ",
+            "start_offset_deg = 2.0 ",
+            "plant.start_offset_deg",
+            "allowed 0 ≤ start_offset_deg ≤ 0.5",
+        ),
+    ] {
+        let errors = errors_of(&edited(&[(from, to)]));
+        assert_eq!(errors.len(), 1, "{errors}");
+        let e = &errors.errors[0];
+        assert_eq!(e.key.as_deref(), Some(key), "{e}");
+        assert!(e.message.contains(allowed), "{e}");
+    }
+}

@@ -98,6 +98,11 @@ enum Command {
         /// (without it the simulation runs as fast as it can; a slow client drops).
         #[arg(long, requires = "live")]
         paced: bool,
+        /// Runs differing in the encoder noise's seed and a small start offset
+        /// (plant.start_offset_mm / _deg), in parallel: metrics.json gains every seed's
+        /// criteria and their mean, sd, min and max; telemetry is seed 0's only.
+        #[arg(long, default_value_t = 1)]
+        seeds: u32,
         #[arg(long)]
         out: PathBuf,
     },
@@ -279,9 +284,17 @@ enum Command {
         /// Parallel runs (default: the number of CPUs).
         #[arg(long)]
         jobs: Option<usize>,
-        /// Also keep each run's telemetry.csv and metrics.json under OUT/runs/.
+        /// Also keep each run's telemetry.csv and metrics.json under OUT/runs/ (seed 0).
         #[arg(long)]
         keep_telemetry: bool,
+        /// Runs per law, scenario and gain set, differing in the encoder noise's seed and
+        /// a small start offset; the tables show mean ± sd, the expectations are judged
+        /// on the means.
+        #[arg(long, default_value_t = DEFAULT_COMPARE_SEEDS)]
+        seeds: u32,
+        /// Skip the sweep of the encoder-noise amplitude (payload scenario).
+        #[arg(long)]
+        no_noise_sweep: bool,
         #[arg(long)]
         out: PathBuf,
     },
@@ -439,8 +452,20 @@ fn main() -> ExitCode {
             config,
             jobs,
             keep_telemetry,
+            seeds,
+            no_noise_sweep,
             out,
-        } => compare(duration, config, jobs, keep_telemetry, out),
+        } => compare(
+            duration,
+            config,
+            jobs,
+            CompareRuns {
+                keep_telemetry,
+                seeds,
+                noise_sweep: !no_noise_sweep,
+            },
+            out,
+        ),
         Command::Export {
             file,
             csv,
@@ -491,11 +516,13 @@ fn simulate(command: Command) -> Result<(), String> {
         mcap,
         live,
         paced,
+        seeds,
         out,
     } = command
     else {
         return Err("not a simulate command".into());
     };
+    let seeds = dualvd::offline::simulate::check_seeds(seeds)?;
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = match duration {
@@ -536,8 +563,11 @@ fn simulate(command: Command) -> Result<(), String> {
     {
         taps.push(Box::new(server.feed()));
     }
-    let result = dualvd::offline::simulate::run_simulation_with(&cfg, &opts, &mut taps, paced)?;
-    let m = &result.metrics;
+    let jobs = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let all = dualvd::offline::simulate::run_seeds(&cfg, &opts, seeds, jobs, &mut taps, paced)?;
+    let m = &all.runs[0].metrics;
     println!(
         "{} {} {}: RMS_exy {:.4} mm, RMS_eθ {:.4} deg, E {:.4e} N·m (summed at {} Hz), mean |τ| {:.3} N·m, m̂ {:.3} kg, Î {:.5} kg·m², {:.0}× real time",
         m.law,
@@ -553,7 +583,38 @@ fn simulate(command: Command) -> Result<(), String> {
         m.realtime_factor
     );
     println!(
-        "wrote {}/telemetry.csv{} and {}/metrics.json",
+        "  Θ̂ over the last cycle: m̂ {:.3} kg (swing {:.3}, drift {} per cycle), Î {:.5} kg·m² (swing {:.5}, drift {} per cycle)",
+        m.m_tp_hat_cycles.last_cycle_mean,
+        m.m_tp_hat_cycles.last_cycle_swing,
+        m.m_tp_hat_cycles
+            .drift_per_cycle
+            .map_or("–".to_owned(), |d| format!("{d:+.4}")),
+        m.i_tp_hat_cycles.last_cycle_mean,
+        m.i_tp_hat_cycles.last_cycle_swing,
+        m.i_tp_hat_cycles
+            .drift_per_cycle
+            .map_or("–".to_owned(), |d| format!("{d:+.6}")),
+    );
+    if seeds > 1 {
+        let s = &all.summary;
+        println!(
+            "over {seeds} seeds (mean ± sd [min, max]): RMS_exy {:.4} ± {:.4} [{:.4}, {:.4}] mm, RMS_eθ {:.4} ± {:.4} [{:.4}, {:.4}] deg, E {:.4e} ± {:.2e} N·m, m̂ last cycle {:.3} ± {:.3} kg",
+            s.rms_exy_mm.mean,
+            s.rms_exy_mm.sd,
+            s.rms_exy_mm.min,
+            s.rms_exy_mm.max,
+            s.rms_etheta_deg.mean,
+            s.rms_etheta_deg.sd,
+            s.rms_etheta_deg.min,
+            s.rms_etheta_deg.max,
+            s.energy_nm.mean,
+            s.energy_nm.sd,
+            s.m_tp_hat_last_cycle_mean.mean,
+            s.m_tp_hat_last_cycle_mean.sd,
+        );
+    }
+    println!(
+        "wrote {}/telemetry.csv{} (seed 0) and {}/metrics.json",
         out.display(),
         if mcap {
             format!(", {}/telemetry.mcap", out.display())
@@ -565,13 +626,25 @@ fn simulate(command: Command) -> Result<(), String> {
     Ok(())
 }
 
+/// `compare`'s default `--seeds`: keeps the README's first command near a minute on two
+/// cores (docs/simulation.md, "Seeds").
+const DEFAULT_COMPARE_SEEDS: u32 = 3;
+
+/// `compare`'s switches beside the duration, configuration and threads.
+struct CompareRuns {
+    keep_telemetry: bool,
+    seeds: u32,
+    noise_sweep: bool,
+}
+
 fn compare(
     duration: Option<f64>,
     config: Option<PathBuf>,
     jobs: Option<usize>,
-    keep_telemetry: bool,
+    runs: CompareRuns,
     out: PathBuf,
 ) -> Result<(), String> {
+    let seeds = dualvd::offline::simulate::check_seeds(runs.seeds)?;
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = match duration {
@@ -595,7 +668,9 @@ fn compare(
         out_dir: out,
         jobs,
         telemetry_every: 10,
-        keep_telemetry,
+        keep_telemetry: runs.keep_telemetry,
+        seeds,
+        noise_sweep: runs.noise_sweep,
     };
     let report = dualvd::offline::compare::run_compare(&cfg, &opts)?;
     println!(

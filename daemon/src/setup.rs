@@ -1,9 +1,9 @@
 //! Wiring the configuration to the maths and the drives: the one place that turns a
 //! validated `Config` into controllers, plants and safety limits.
 
-use dualv_config::Config;
+use dualv_config::{Config, EncoderNoiseModel};
 use dualv_controller::{Controller, Kinematics, LawKind, LawSettings};
-use dualv_drivers::PlantParams;
+use dualv_drivers::{EncoderNoise, PlantParams};
 
 use crate::control::SafetyLimits;
 
@@ -50,9 +50,21 @@ pub fn plant_params(cfg: &Config, scenario: Scenario) -> PlantParams {
         torque_limit_nm: cfg.limits.torque_nm,
         encoder_counts_per_rev: u32::try_from(p.encoder_counts_per_rev).unwrap_or(u32::MAX),
         encoder_noise_counts: p.encoder_noise_counts,
+        encoder_noise_model: encoder_noise(p.encoder_noise_model),
         actuation_delay_periods: p.actuation_delay_periods as usize,
         substeps: p.substeps,
         seed: p.seed,
+    }
+}
+
+/// The configuration's encoder-noise model as the plant's (the drivers crate does not
+/// depend on the configuration's).
+pub fn encoder_noise(model: EncoderNoiseModel) -> EncoderNoise {
+    match model {
+        EncoderNoiseModel::Uniform => EncoderNoise::Uniform,
+        EncoderNoiseModel::Gaussian => EncoderNoise::Gaussian,
+        EncoderNoiseModel::Integer => EncoderNoise::Integer,
+        EncoderNoiseModel::None => EncoderNoise::None,
     }
 }
 
@@ -159,6 +171,33 @@ pub fn gain_set_index(cfg: &Config, name: &str) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_configured_noise_model_maps_to_the_plant_model_with_the_same_variance() {
+        for model in EncoderNoiseModel::ALL {
+            for a in [0.0, 1.0, 2.0] {
+                assert_eq!(
+                    model.error_variance_counts2(a),
+                    encoder_noise(model).error_variance_counts2(a),
+                    "{}",
+                    model.name()
+                );
+            }
+        }
+        let cfg = Config::parse(
+            &dualv_config::EMBEDDED_TOML.replacen(
+                "encoder_noise_model = \"uniform\"",
+                "encoder_noise_model = \"integer\"",
+                1,
+            ),
+            "integer.toml",
+        )
+        .expect("parses");
+        assert_eq!(
+            plant_params(&cfg, Scenario::Nominal).encoder_noise_model,
+            EncoderNoise::Integer
+        );
+    }
 
     #[test]
     fn durations_outside_ten_periods_to_a_day_are_refused() {

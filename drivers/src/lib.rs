@@ -8,4 +8,4 @@ pub mod plant;
 
 pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 pub use loopback::{FaultInjector, LoopbackDrive};
-pub use plant::{Plant, PlantParams, PlantState};
+pub use plant::{EncoderNoise, Plant, PlantParams, PlantState};

@@ -18,6 +18,84 @@ use rand_core::{Rng, SeedableRng};
 /// Longest actuation delay the plant models (periods).
 pub const MAX_DELAY_PERIODS: usize = 8;
 
+/// How the noise of amplitude `a` counts enters an encoder reading; `x` is the true angle
+/// in counts. The variances (count²) hold for a true angle whose fraction of a count is
+/// uniformly distributed, the rounding then adding 1/12
+/// ([`EncoderNoise::error_variance_counts2`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EncoderNoise {
+    /// `round(x + u)`, u uniform in [−a, a]: variance a²/3 + 1/12 (0.417 at a = 1).
+    #[default]
+    Uniform,
+    /// `round(x + n)`, n normal with standard deviation a: variance a² + 1/12.
+    Gaussian,
+    /// `round(x) + k`, k uniform in the integers {−n..n}, n = round(a): variance
+    /// n(n+1)/3 + 1/12 (0.75 at a = 1).
+    Integer,
+    /// `round(x)`: quantisation only, variance 1/12; `a` is ignored.
+    None,
+}
+
+impl EncoderNoise {
+    /// Variance of the reading error `r − x` (count²) for amplitude `a`.
+    pub fn error_variance_counts2(self, a: f64) -> f64 {
+        1.0 / 12.0
+            + match self {
+                EncoderNoise::Uniform => a * a / 3.0,
+                EncoderNoise::Gaussian => a * a,
+                EncoderNoise::Integer => {
+                    let n = a.round();
+                    n * (n + 1.0) / 3.0
+                }
+                EncoderNoise::None => 0.0,
+            }
+    }
+
+    /// The reading (counts, a whole number) of the true angle `x_counts` with noise of
+    /// amplitude `a`, drawing from `rng`. Uniform draws one u64 per reading when `a > 0`
+    /// (the plant's stream before the other models existed), Gaussian two, Integer one.
+    pub fn read_counts(self, x_counts: f64, a: f64, rng: &mut impl Rng) -> f64 {
+        match self {
+            EncoderNoise::Uniform => {
+                let jitter = if a > 0.0 {
+                    a * (2.0 * unit_interval(rng) - 1.0)
+                } else {
+                    0.0
+                };
+                (x_counts + jitter).round()
+            }
+            EncoderNoise::Gaussian => {
+                let jitter = if a > 0.0 {
+                    // Box–Muller; 1 − u keeps the logarithm's argument in (0, 1].
+                    let u1 = 1.0 - unit_interval(rng);
+                    let u2 = unit_interval(rng);
+                    a * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+                } else {
+                    0.0
+                };
+                (x_counts + jitter).round()
+            }
+            EncoderNoise::Integer => {
+                let n = a.round().max(0.0) as u64;
+                let offset = if n > 0 {
+                    // Uniform in 0..=2n by rejection-free widening multiply (bias < 2⁻⁵⁰).
+                    let k = ((u128::from(rng.next_u64()) * u128::from(2 * n + 1)) >> 64) as f64;
+                    k - n as f64
+                } else {
+                    0.0
+                };
+                x_counts.round() + offset
+            }
+            EncoderNoise::None => x_counts.round(),
+        }
+    }
+}
+
+/// A uniform number in [0, 1) from the top 53 bits of one draw.
+fn unit_interval(rng: &mut impl Rng) -> f64 {
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
 /// Physical parameters of the simulated plant ("truth"), SI units.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantParams {
@@ -40,8 +118,9 @@ pub struct PlantParams {
     /// Commanded torque is saturated at ± this (N·m).
     pub torque_limit_nm: f64,
     pub encoder_counts_per_rev: u32,
-    /// Uniform noise of ± this many counts on every reading (0 = none).
+    /// The amplitude `a` of the encoder noise (counts; 0 = none), see [`EncoderNoise`].
     pub encoder_noise_counts: f64,
+    pub encoder_noise_model: EncoderNoise,
     /// Periods between a torque command and its effect (0..=MAX_DELAY_PERIODS).
     pub actuation_delay_periods: usize,
     /// RK4 steps per control period.
@@ -66,6 +145,7 @@ impl PlantParams {
             torque_limit_nm: 127.0,
             encoder_counts_per_rev: 1 << 20,
             encoder_noise_counts: 1.0,
+            encoder_noise_model: EncoderNoise::Uniform,
             actuation_delay_periods: 1,
             substeps: 4,
             seed: 42,
@@ -172,20 +252,18 @@ impl Plant {
         self.kin.inverse(&self.state.pose)
     }
 
-    /// What the encoders read: the true angle quantized to the configured counts per
-    /// revolution, plus uniform noise of ± `encoder_noise_counts` counts.
+    /// What the encoders read: the true angle in counts of the configured resolution,
+    /// with noise of amplitude `encoder_noise_counts` as `encoder_noise_model` says,
+    /// quantized to a whole count ([`EncoderNoise::read_counts`]).
     pub fn encoder_reading(&mut self) -> Result<Joints, KinematicsError> {
         let q = self.joint_positions()?;
         let counts_per_rad = f64::from(self.params.encoder_counts_per_rev) / std::f64::consts::TAU;
-        let noise = self.params.encoder_noise_counts;
+        let (model, noise) = (
+            self.params.encoder_noise_model,
+            self.params.encoder_noise_counts,
+        );
         Ok(q.map(|angle| {
-            let jitter = if noise > 0.0 {
-                let unit = (self.rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-                noise * (2.0 * unit - 1.0)
-            } else {
-                0.0
-            };
-            (angle * counts_per_rad + jitter).round() / counts_per_rad
+            model.read_counts(angle * counts_per_rad, noise, &mut self.rng) / counts_per_rad
         }))
     }
 
@@ -345,5 +423,91 @@ impl Plant {
     /// Overwrite the velocity (tests of energy conservation start from motion).
     pub fn set_velocity(&mut self, velocity: Pose) {
         self.state.velocity = velocity;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Mean and variance of the reading error over `n` readings of true angles whose
+    /// fraction of a count is spread uniformly (a golden-ratio sequence over 1000 counts).
+    fn error_moments(model: EncoderNoise, a: f64, n: usize) -> (f64, f64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (mut sum, mut sum2) = (0.0, 0.0);
+        for i in 0..n {
+            let x = 1000.0 * ((i as f64 * 0.618_033_988_749_895) % 1.0) - 500.0;
+            let e = model.read_counts(x, a, &mut rng) - x;
+            sum += e;
+            sum2 += e * e;
+        }
+        let mean = sum / n as f64;
+        (mean, sum2 / n as f64 - mean * mean)
+    }
+
+    #[test]
+    fn each_noise_models_empirical_variance_matches_its_formula() {
+        let n = 400_000;
+        for (model, a, expected) in [
+            (EncoderNoise::Uniform, 1.0, 1.0 / 3.0 + 1.0 / 12.0),
+            (EncoderNoise::Uniform, 2.0, 4.0 / 3.0 + 1.0 / 12.0),
+            (EncoderNoise::Gaussian, 1.0, 1.0 + 1.0 / 12.0),
+            (EncoderNoise::Gaussian, 0.5, 0.25 + 1.0 / 12.0),
+            (EncoderNoise::Integer, 1.0, 0.75),
+            (EncoderNoise::Integer, 2.0, 2.0 + 1.0 / 12.0),
+            (EncoderNoise::None, 1.0, 1.0 / 12.0),
+            (EncoderNoise::Uniform, 0.0, 1.0 / 12.0),
+        ] {
+            assert!(
+                (model.error_variance_counts2(a) - expected).abs() < 1e-12,
+                "{model:?} a = {a}: formula"
+            );
+            let (mean, var) = error_moments(model, a, n);
+            // Standard error of a variance estimate ~ var·sqrt(2/n) ≈ 0.2 % here; 2 % allowed.
+            assert!(
+                (var - expected).abs() < 0.02 * expected,
+                "{model:?} a = {a}: variance {var} against {expected}"
+            );
+            assert!(
+                mean.abs() < 0.01,
+                "{model:?} a = {a}: unbiased, mean {mean}"
+            );
+        }
+    }
+
+    #[test]
+    fn readings_are_whole_counts_and_integer_offsets_stay_within_a() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut seen = std::collections::BTreeSet::new();
+        for i in 0..10_000 {
+            let x = i as f64 * 0.37;
+            for model in [
+                EncoderNoise::Uniform,
+                EncoderNoise::Gaussian,
+                EncoderNoise::Integer,
+                EncoderNoise::None,
+            ] {
+                let r = model.read_counts(x, 2.0, &mut rng);
+                assert_eq!(r, r.round(), "{model:?}");
+            }
+            let r = EncoderNoise::Integer.read_counts(x, 2.0, &mut rng);
+            seen.insert((r - x.round()) as i64);
+        }
+        assert_eq!(seen.into_iter().collect::<Vec<_>>(), vec![-2, -1, 0, 1, 2]);
+    }
+
+    #[test]
+    fn the_uniform_model_draws_the_stream_it_always_drew() {
+        // The reading before the models existed: round(x + a (2u − 1)), u from one draw.
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(42), ChaCha8Rng::seed_from_u64(42));
+        for i in 0..1000 {
+            let x = 1234.5678 + i as f64 * 0.01;
+            let unit = (b.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            let before = (x + 1.0 * (2.0 * unit - 1.0)).round();
+            assert_eq!(
+                EncoderNoise::Uniform.read_counts(x, 1.0, &mut a).to_bits(),
+                before.to_bits()
+            );
+        }
     }
 }

@@ -5,5 +5,9 @@ pub mod compare;
 pub mod files;
 pub mod plots;
 pub mod simulate;
+pub mod stats;
 
-pub use simulate::{SimulationOptions, SimulationResult, run_simulation};
+pub use simulate::{
+    SeedVariant, SeedsResult, SimulationOptions, SimulationResult, run_seeds, run_simulation,
+    run_simulation_variant,
+};

@@ -1,4 +1,5 @@
-//! PNG figures of offline runs (the paper's Figs. 4–9 and the comparison bar charts),
+//! PNG figures of offline runs (the paper's Figs. 4–9, the comparison bar charts and the
+//! encoder-noise sweep),
 //! drawn with plotters' bitmap backend.
 //!
 //! Text uses DejaVu Sans, embedded (`daemon/assets/DejaVuSans.ttf`, license beside it) and
@@ -877,6 +878,92 @@ pub fn bar_chart(
     present(&root, &path)
 }
 
+/// One law's criterion against the encoder-noise amplitude: (noise counts, mean over
+/// seeds, standard deviation over seeds) per level.
+#[derive(Debug, Clone)]
+pub struct SweepSeries {
+    pub label: String,
+    pub points: Vec<(f64, f64, f64)>,
+}
+
+/// A criterion against the noise amplitude in stacked panels (one per `(y label,
+/// series)`): a line through each law's means, a marker and a ±1 sd bar at each level.
+pub fn noise_sweep(
+    dir: &Path,
+    file: &str,
+    title: &str,
+    x_desc: &str,
+    panels: &[(String, Vec<SweepSeries>)],
+) -> Result<PathBuf, String> {
+    const LAYOUT: Layout = Layout {
+        x_label: 62,
+        y_label: 120,
+    };
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+    let areas = body.split_evenly((panels.len().max(1), 1));
+    for (area, (y_desc, series)) in areas.iter().zip(panels) {
+        let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
+        let x = padded_range(xs, 0.05);
+        let mut y = padded_range(
+            series
+                .iter()
+                .flat_map(|s| s.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2])),
+            0.08,
+        );
+        let lines: Vec<Line> = series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| Line {
+                label: s.label.clone(),
+                colour: colour(i),
+                points: finite(&s.points.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>()),
+                dashed: false,
+            })
+            .collect();
+        let mut pos = SeriesLabelPosition::UpperRight;
+        if !lines.is_empty() {
+            let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
+            let size = legend_size(area, &labels, &path)?;
+            (pos, y.1) = place_legend(LAYOUT.plot_size(area), x, y, size, |f| {
+                let mut obs = line_obstacles(&lines, f);
+                for s in series {
+                    for &(px, m, sd) in &s.points {
+                        let (ax, ay) = f.px((px, m + sd));
+                        let (_, by) = f.px((px, m - sd));
+                        obs.push([ax - 6.0, ay, ax + 6.0, by]);
+                    }
+                }
+                obs
+            });
+        }
+        let mut chart = LAYOUT.build(area, x, y, &path)?;
+        draw_mesh(&mut chart, &path, Some(x_desc), y_desc, (10, 7))?;
+        for (i, (line, s)) in lines.iter().zip(series).enumerate() {
+            draw_line(&mut chart, line, &path)?;
+            let c = colour(i);
+            for &(px, m, sd) in s.points.iter().filter(|p| p.1.is_finite()) {
+                chart
+                    .draw_series(std::iter::once(Circle::new((px, m), 5, c.filled())))
+                    .map_err(on(&path))?;
+                if sd.is_finite() && sd > 0.0 {
+                    chart
+                        .draw_series(std::iter::once(PathElement::new(
+                            vec![(px, m - sd), (px, m + sd)],
+                            c.stroke_width(2),
+                        )))
+                        .map_err(on(&path))?;
+                }
+            }
+        }
+        if !lines.is_empty() {
+            draw_legend(&mut chart, pos, &path)?;
+        }
+    }
+    present(&root, &path)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1023,6 +1110,36 @@ mod tests {
             ),
             // Micrometre-sized errors, as with the paper's stiff gains.
             cartesian_errors(&dir, "fig4_small.png", "Cartesian errors, µm-sized", &small),
+            noise_sweep(
+                &dir,
+                "sweep.png",
+                "Sensitivity to encoder noise",
+                "encoder noise amplitude (counts)",
+                &[
+                    (
+                        "RMS_exy (mm)".into(),
+                        vec![
+                            SweepSeries {
+                                label: "RISE".into(),
+                                points: vec![
+                                    (0.0, 0.198, 0.01),
+                                    (1.0, 0.179, 0.012),
+                                    (2.0, 0.22, 0.0),
+                                ],
+                            },
+                            SweepSeries {
+                                label: "RISE-torque".into(),
+                                points: vec![
+                                    (0.0, 0.168, 0.004),
+                                    (1.0, 0.17, f64::NAN),
+                                    (2.0, 0.176, 0.005),
+                                ],
+                            },
+                        ],
+                    ),
+                    ("RMS_eθ (deg)".into(), vec![]),
+                ],
+            ),
         ];
         let names = [
             "fig4_errors.png",
@@ -1031,6 +1148,7 @@ mod tests {
             "path.png",
             "rms_exy.png",
             "fig4_small.png",
+            "sweep.png",
         ];
         for (p, name) in written.iter().zip(names) {
             let p = p.as_ref().expect("figure drawn");

@@ -4,16 +4,21 @@
 //! `Drive::write`, on the loopback drive, without the real-time scheduler. The plant
 //! starts at rest at the trajectory's first pose; the criteria (eqs. 18–20) are
 //! accumulated on every control sample.
+//!
+//! `--seeds N` ([`run_seeds`]) repeats the run N times, in parallel, with other encoder
+//! noise and a small random start offset ([`SeedVariant`]), and summarises every
+//! criterion over the seeds (mean, sample standard deviation, min, max).
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use dualv_config::Config;
-use dualv_controller::{Criteria, CriteriaSummary, LawKind, ReferenceState};
+use dualv_controller::{Criteria, CriteriaSummary, LawKind, Pose, ReferenceState};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 use serde::Serialize;
 
 use super::files::{AtomicFile, prepare_output_dir, write_atomic};
+use super::stats::{self, CycleAccumulator, CycleStats, Spread};
 use crate::control::{ControlStep, TelemetryRecord};
 use crate::rt::LogEnd;
 use crate::setup::{self, Scenario};
@@ -38,6 +43,60 @@ pub struct SimulationOptions {
     pub progress: bool,
 }
 
+/// The most runs `--seeds` asks for.
+pub const MAX_SEEDS: u32 = 1000;
+
+/// A `--seeds N`, checked: 1 to [`MAX_SEEDS`].
+pub fn check_seeds(seeds: u32) -> Result<u32, String> {
+    if (1..=MAX_SEEDS).contains(&seeds) {
+        Ok(seeds)
+    } else {
+        Err(format!(
+            "--seeds = {seeds} is out of range: allowed 1 to {MAX_SEEDS} runs (1 = the configured plant.seed alone)"
+        ))
+    }
+}
+
+/// Which run of `--seeds N` a simulation is: index 0 is the configured `plant.seed` with
+/// the plant starting exactly at the trajectory's first pose (the run of a plain
+/// `simulate`); index k ≥ 1 has a seed derived from `plant.seed` and k, and starts
+/// uniformly within ± `plant.start_offset_mm` / `_deg` of that pose.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SeedVariant {
+    pub index: u32,
+    pub plant_seed: u64,
+    /// The plant's start pose minus the trajectory's first pose: x (mm), y (mm), θ (deg).
+    pub start_offset_mm_mm_deg: [f64; 3],
+}
+
+impl SeedVariant {
+    /// Run `index` of `--seeds N` on this configuration (deterministic).
+    pub fn of(cfg: &Config, index: u32) -> Self {
+        let plant_seed = stats::derived_seed(cfg.plant.seed, index);
+        let start_offset_mm_mm_deg = if index == 0 {
+            [0.0; 3]
+        } else {
+            let u = stats::unit_offsets(plant_seed);
+            [
+                u[0] * cfg.plant.start_offset_mm,
+                u[1] * cfg.plant.start_offset_mm,
+                u[2] * cfg.plant.start_offset_deg,
+            ]
+        };
+        Self {
+            index,
+            plant_seed,
+            start_offset_mm_mm_deg,
+        }
+    }
+
+    /// `pose` moved by the start offset.
+    pub fn offset(&self, pose: Pose) -> Pose {
+        let [x_mm, y_mm, theta_deg] = self.start_offset_mm_mm_deg;
+        pose + Pose::new(x_mm * 1e-3, y_mm * 1e-3, theta_deg.to_radians())
+    }
+}
+
 /// `metrics.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Metrics {
@@ -55,8 +114,13 @@ pub struct Metrics {
     pub energy_summed_at_hz: f64,
     pub mean_abs_torque_nm: f64,
     pub peak_abs_torque_nm: f64,
+    /// Θ̂ at the last sample (a phase sample: Θ̂ swings within each cycle).
     pub m_tp_hat_final: f64,
     pub i_tp_hat_final: f64,
+    /// Θ̂ over the trajectory's cycles: last complete cycle's mean and swing (max − min),
+    /// and the change of the cycle mean between the last two cycles.
+    pub m_tp_hat_cycles: CycleStats,
+    pub i_tp_hat_cycles: CycleStats,
     pub m_tp_true_lumped: f64,
     pub i_tp_true_lumped: f64,
     /// Largest |RISE integral| component at the end (N·m): boundedness.
@@ -68,6 +132,10 @@ pub struct Metrics {
     pub wall_s: f64,
     pub realtime_factor: f64,
     pub plant: &'static str,
+    pub encoder_noise_model: &'static str,
+    pub encoder_noise_counts: f64,
+    /// Which run of `--seeds N` this is.
+    pub seed: SeedVariant,
 }
 
 #[derive(Debug, Clone)]
@@ -78,8 +146,209 @@ pub struct SimulationResult {
 }
 
 /// Run one simulation. Errors are messages for the user; nothing half-written is left.
+/// The configured `plant.seed`, at the trajectory's first pose (seed 0 of `--seeds`).
 pub fn run_simulation(cfg: &Config, opts: &SimulationOptions) -> Result<SimulationResult, String> {
     run_simulation_with(cfg, opts, &mut Taps::new(), false)
+}
+
+/// [`run_simulation`] as run `variant` of `--seeds N`.
+pub fn run_simulation_variant(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    variant: &SeedVariant,
+) -> Result<SimulationResult, String> {
+    simulate_into(cfg, opts, &mut Taps::new(), false, variant, true)
+}
+
+/// Every criterion of `metrics.json` over the seeds: mean, sample standard deviation,
+/// min and max (`seeds` runs; the drifts over the runs that have two cycles).
+#[derive(Debug, Clone, Serialize)]
+pub struct SeedSummary {
+    pub seeds: usize,
+    pub rms_exy_mm: Spread,
+    pub rms_etheta_deg: Spread,
+    pub energy_nm: Spread,
+    pub mean_abs_torque_nm: Spread,
+    pub peak_abs_torque_nm: Spread,
+    pub rms_exy_first_cycles_mm: Spread,
+    pub rms_exy_last_cycles_mm: Spread,
+    pub rise_integral_final_nm: Spread,
+    pub m_tp_hat_final: Spread,
+    pub i_tp_hat_final: Spread,
+    pub m_tp_hat_last_cycle_mean: Spread,
+    pub i_tp_hat_last_cycle_mean: Spread,
+    pub m_tp_hat_last_cycle_swing: Spread,
+    pub i_tp_hat_last_cycle_swing: Spread,
+    pub m_tp_hat_drift_per_cycle: Option<Spread>,
+    pub i_tp_hat_drift_per_cycle: Option<Spread>,
+    pub realtime_factor: Spread,
+}
+
+/// The summary of `runs` (one per seed).
+pub fn summarize<'a>(runs: impl IntoIterator<Item = &'a Metrics> + Clone) -> SeedSummary {
+    let of = |f: &dyn Fn(&Metrics) -> f64| {
+        let v: Vec<f64> = runs.clone().into_iter().map(f).collect();
+        stats::spread(&v).unwrap_or(Spread {
+            mean: f64::NAN,
+            sd: f64::NAN,
+            min: f64::NAN,
+            max: f64::NAN,
+        })
+    };
+    let drift = |f: &dyn Fn(&Metrics) -> Option<f64>| {
+        let v: Vec<f64> = runs.clone().into_iter().filter_map(f).collect();
+        stats::spread(&v)
+    };
+    SeedSummary {
+        seeds: runs.clone().into_iter().count(),
+        rms_exy_mm: of(&|m| m.rms_exy_mm),
+        rms_etheta_deg: of(&|m| m.rms_etheta_deg),
+        energy_nm: of(&|m| m.energy_nm),
+        mean_abs_torque_nm: of(&|m| m.mean_abs_torque_nm),
+        peak_abs_torque_nm: of(&|m| m.peak_abs_torque_nm),
+        rms_exy_first_cycles_mm: of(&|m| m.rms_exy_first_cycles_mm),
+        rms_exy_last_cycles_mm: of(&|m| m.rms_exy_last_cycles_mm),
+        rise_integral_final_nm: of(&|m| m.rise_integral_final_nm),
+        m_tp_hat_final: of(&|m| m.m_tp_hat_final),
+        i_tp_hat_final: of(&|m| m.i_tp_hat_final),
+        m_tp_hat_last_cycle_mean: of(&|m| m.m_tp_hat_cycles.last_cycle_mean),
+        i_tp_hat_last_cycle_mean: of(&|m| m.i_tp_hat_cycles.last_cycle_mean),
+        m_tp_hat_last_cycle_swing: of(&|m| m.m_tp_hat_cycles.last_cycle_swing),
+        i_tp_hat_last_cycle_swing: of(&|m| m.i_tp_hat_cycles.last_cycle_swing),
+        m_tp_hat_drift_per_cycle: drift(&|m| m.m_tp_hat_cycles.drift_per_cycle),
+        i_tp_hat_drift_per_cycle: drift(&|m| m.i_tp_hat_cycles.drift_per_cycle),
+        realtime_factor: of(&|m| m.realtime_factor),
+    }
+}
+
+/// `simulate --seeds N`'s `metrics.json`: seed 0's fields at the top level (the run in
+/// `telemetry.csv`, and with N = 1 exactly the single run's file), then every seed's and
+/// the summary.
+#[derive(Debug, Serialize)]
+struct SeedsMetricsFile<'a> {
+    #[serde(flatten)]
+    seed_0: &'a Metrics,
+    seeds: usize,
+    telemetry_of: &'static str,
+    per_seed: Vec<&'a Metrics>,
+    summary: &'a SeedSummary,
+}
+
+/// The N runs of `--seeds N` and their summary.
+#[derive(Debug, Clone)]
+pub struct SeedsResult {
+    /// By seed index; only seed 0 keeps records (`opts.keep_records`).
+    pub runs: Vec<SimulationResult>,
+    pub summary: SeedSummary,
+}
+
+/// `seeds` runs of `opts` ([`SeedVariant::of`] 0..seeds) on `jobs` threads. Seed 0 runs
+/// on this thread with `taps` (and `paced`), writes `telemetry.csv` (and the MCAP file)
+/// to `opts.out_dir` and keeps the records; the others keep only their metrics. With an
+/// `out_dir`, `metrics.json` is written once every seed is done. One failing seed fails
+/// the whole (its index in the message).
+pub fn run_seeds(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    seeds: u32,
+    jobs: usize,
+    taps: &mut Taps,
+    paced: bool,
+) -> Result<SeedsResult, String> {
+    let seeds = check_seeds(seeds)?;
+    let others = SimulationOptions {
+        out_dir: None,
+        keep_records: false,
+        mcap: false,
+        progress: false,
+        ..opts.clone()
+    };
+    let first_opts = SimulationOptions {
+        progress: opts.progress && seeds == 1,
+        ..opts.clone()
+    };
+    let next = std::sync::atomic::AtomicU32::new(1);
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let results: std::sync::Mutex<Vec<(u32, Result<SimulationResult, String>)>> =
+        std::sync::Mutex::new(Vec::new());
+    let bar = (opts.progress && seeds > 1).then(|| {
+        crate::progress::bar(
+            u64::from(seeds),
+            &format!("{} / {}: seeds done", opts.law.name(), opts.scenario.name()),
+        )
+    });
+    let work = || {
+        loop {
+            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            if k >= seeds {
+                break;
+            }
+            let r = run_simulation_variant(cfg, &others, &SeedVariant::of(cfg, k));
+            if let Ok(mut v) = results.lock() {
+                v.push((k, r));
+            }
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if let Some(b) = &bar {
+                b.set_position(n);
+            }
+        }
+    };
+    let first = std::thread::scope(|scope| {
+        for _ in 1..jobs.max(1).min(seeds as usize) {
+            scope.spawn(work);
+        }
+        let first = run_first(cfg, &first_opts, taps, paced);
+        let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        if let Some(b) = &bar {
+            b.set_position(n);
+        }
+        work();
+        first
+    });
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let mut rest = results
+        .into_inner()
+        .map_err(|_| "a simulation thread panicked".to_owned())?;
+    rest.sort_by_key(|(k, _)| *k);
+    let mut runs = vec![first?];
+    for (k, r) in rest {
+        runs.push(r.map_err(|e| format!("seed {k} of {seeds}: {e}"))?);
+    }
+    let summary = summarize(runs.iter().map(|r| &r.metrics).collect::<Vec<_>>());
+    if let Some(dir) = &opts.out_dir {
+        let file = SeedsMetricsFile {
+            seed_0: &runs[0].metrics,
+            seeds: runs.len(),
+            telemetry_of: "seed 0 only (telemetry.csv and telemetry.mcap)",
+            per_seed: runs.iter().map(|r| &r.metrics).collect(),
+            summary: &summary,
+        };
+        let json = serde_json::to_vec_pretty(&file).map_err(|e| e.to_string())?;
+        write_atomic(&dir.join("metrics.json"), &json)
+            .map_err(|e| format!("cannot write {}: {e}", dir.join("metrics.json").display()))?;
+    }
+    Ok(SeedsResult { runs, summary })
+}
+
+/// Seed 0 of [`run_seeds`]: the files and the taps, metrics.json left to the caller.
+fn run_first(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    taps: &mut Taps,
+    paced: bool,
+) -> Result<SimulationResult, String> {
+    let result = simulate_into(cfg, opts, taps, paced, &SeedVariant::of(cfg, 0), false);
+    let end = if result.is_ok() {
+        LogEnd::Complete
+    } else {
+        LogEnd::Incomplete
+    };
+    for p in taps.finish(end) {
+        tracing::warn!("{p}");
+    }
+    result.map_err(|e| format!("seed 0: {e}"))
 }
 
 /// [`run_simulation`], handing every logged record to `taps` too (the live stream of
@@ -91,7 +360,7 @@ pub fn run_simulation_with(
     taps: &mut Taps,
     paced: bool,
 ) -> Result<SimulationResult, String> {
-    let result = simulate_into(cfg, opts, taps, paced);
+    let result = simulate_into(cfg, opts, taps, paced, &SeedVariant::of(cfg, 0), true);
     let end = if result.is_ok() {
         LogEnd::Complete
     } else {
@@ -108,6 +377,8 @@ fn simulate_into(
     opts: &SimulationOptions,
     taps: &mut Taps,
     paced: bool,
+    variant: &SeedVariant,
+    write_metrics: bool,
 ) -> Result<SimulationResult, String> {
     if !(opts.duration_s > 0.0 && opts.duration_s.is_finite()) {
         return Err(format!(
@@ -130,9 +401,13 @@ fn simulate_into(
     let period_s = 1.0 / rate_hz;
     let kin = setup::kinematics(cfg)?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-    let params = setup::plant_params(cfg, opts.scenario);
+    let params = dualv_drivers::PlantParams {
+        seed: variant.plant_seed,
+        ..setup::plant_params(cfg, opts.scenario)
+    };
     let (m_true, i_true) = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant = Plant::new(kin, params, rate_hz, trajectory.start()).map_err(|e| e.to_string())?;
+    let plant = Plant::new(kin, params, rate_hz, variant.offset(trajectory.start()))
+        .map_err(|e| format!("seed {}: start pose: {e}", variant.index))?;
     let mut drive = LoopbackDrive::new(plant);
     let controller = setup::controller(cfg, opts.law, &opts.gains, rate_hz)?;
     let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
@@ -148,6 +423,12 @@ fn simulate_into(
     let cycle_samples = ((5.0 * trajectory.cycle_duration_s() * rate_hz).round() as u64)
         .min(total / 2)
         .max(1);
+    // Θ̂ per trajectory cycle (cycles start at t = 0, as the trajectory's).
+    let period_samples = (trajectory.cycle_duration_s() * rate_hz).round() as u64;
+    let (mut m_cycles, mut i_cycles) = (
+        CycleAccumulator::new(period_samples),
+        CycleAccumulator::new(period_samples),
+    );
     let mut telemetry = match &opts.out_dir {
         Some(dir) => {
             let mut f = AtomicFile::create(&dir.join("telemetry.csv")).map_err(|e| {
@@ -212,6 +493,8 @@ fn simulate_into(
             .write(&out.torque_nm.into())
             .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
         criteria.add(&desired.pose, &out.pose, &out.torque_nm);
+        m_cycles.push(out.law.theta_hat.x);
+        i_cycles.push(out.law.theta_hat.y);
         if k < cycle_samples {
             first_cycle.add(&desired.pose, &out.pose, &out.torque_nm);
         }
@@ -267,6 +550,8 @@ fn simulate_into(
         peak_abs_torque_nm: summary.peak_abs_torque_nm,
         m_tp_hat_final: theta.x,
         i_tp_hat_final: theta.y,
+        m_tp_hat_cycles: m_cycles.finish(),
+        i_tp_hat_cycles: i_cycles.finish(),
         m_tp_true_lumped: m_true,
         i_tp_true_lumped: i_true,
         rise_integral_final_nm: step.controller.rise_integral().amax(),
@@ -275,6 +560,9 @@ fn simulate_into(
         wall_s,
         realtime_factor: total as f64 * period_s / wall_s.max(1e-9),
         plant: "simulated rigid-body Dual-V (loopback drive), not hardware",
+        encoder_noise_model: cfg.plant.encoder_noise_model.name(),
+        encoder_noise_counts: cfg.plant.encoder_noise_counts,
+        seed: *variant,
     };
     if let (Some(dir), Some(f)) = (&opts.out_dir, telemetry) {
         f.commit()
@@ -283,9 +571,11 @@ fn simulate_into(
         if !problems.is_empty() {
             return Err(problems.join("; "));
         }
-        let json = serde_json::to_vec_pretty(&metrics).map_err(|e| e.to_string())?;
-        write_atomic(&dir.join("metrics.json"), &json)
-            .map_err(|e| format!("cannot write {}: {e}", dir.join("metrics.json").display()))?;
+        if write_metrics {
+            let json = serde_json::to_vec_pretty(&metrics).map_err(|e| e.to_string())?;
+            write_atomic(&dir.join("metrics.json"), &json)
+                .map_err(|e| format!("cannot write {}: {e}", dir.join("metrics.json").display()))?;
+        }
     }
     Ok(SimulationResult {
         metrics,
@@ -355,5 +645,144 @@ mod tests {
             ..opts
         };
         run_simulation(&cfg, &soft).expect("soft is stable at 1 kHz");
+    }
+
+    fn short(law: LawKind, out_dir: Option<PathBuf>) -> SimulationOptions {
+        SimulationOptions {
+            law,
+            scenario: Scenario::Payload,
+            gains: "soft".into(),
+            duration_s: 0.5,
+            telemetry_every: 50,
+            out_dir,
+            keep_records: true,
+            progress: false,
+            mcap: false,
+        }
+    }
+
+    #[test]
+    fn seeds_out_of_range_are_refused_naming_the_flag() {
+        let cfg = Config::parse(dualv_config::EMBEDDED_TOML, "dual-v.toml").expect("parses");
+        for bad in [0, MAX_SEEDS + 1] {
+            let e = run_seeds(
+                &cfg,
+                &short(LawKind::Rise, None),
+                bad,
+                2,
+                &mut Taps::new(),
+                false,
+            )
+            .expect_err("refused");
+            assert!(
+                e.contains(&format!(
+                    "--seeds = {bad} is out of range: allowed 1 to 1000"
+                )),
+                "{e}"
+            );
+        }
+        assert_eq!(check_seeds(1), Ok(1));
+    }
+
+    #[test]
+    fn n_seeds_give_n_distinct_runs_and_a_summary_of_them() {
+        let cfg = Config::parse(dualv_config::EMBEDDED_TOML, "dual-v.toml").expect("parses");
+        let out = std::env::temp_dir().join(format!("dualv-sim-seeds-{}", std::process::id()));
+        let opts = short(LawKind::RiseAdaptiveTorque, Some(out.clone()));
+        let all = run_seeds(&cfg, &opts, 4, 2, &mut Taps::new(), false).expect("runs");
+        assert_eq!(all.runs.len(), 4);
+        let exy: Vec<f64> = all.runs.iter().map(|r| r.metrics.rms_exy_mm).collect();
+        let distinct: std::collections::BTreeSet<u64> = exy.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(distinct.len(), 4, "every seed differs: {exy:?}");
+        for (k, r) in all.runs.iter().enumerate() {
+            assert_eq!(r.metrics.seed, SeedVariant::of(&cfg, k as u32));
+        }
+        // Seed 0 is the plain run, bit for bit; only it keeps records.
+        let plain = run_simulation(&cfg, &short(LawKind::RiseAdaptiveTorque, None)).expect("runs");
+        assert_eq!(plain.metrics.rms_exy_mm.to_bits(), exy[0].to_bits());
+        assert_eq!(
+            plain.metrics.energy_nm.to_bits(),
+            all.runs[0].metrics.energy_nm.to_bits()
+        );
+        assert!(
+            !all.runs[0].records.is_empty() && all.runs[1..].iter().all(|r| r.records.is_empty())
+        );
+        // The summary is the recomputation from the per-seed values.
+        let mean = exy.iter().sum::<f64>() / 4.0;
+        let sd = (exy.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / 3.0).sqrt();
+        let s = &all.summary;
+        assert_eq!(s.seeds, 4);
+        assert!((s.rms_exy_mm.mean - mean).abs() < 1e-15 && (s.rms_exy_mm.sd - sd).abs() < 1e-15);
+        assert!(s.rms_exy_mm.sd > 0.0);
+        assert_eq!(
+            s.rms_exy_mm.min,
+            exy.iter().copied().fold(f64::INFINITY, f64::min)
+        );
+        assert_eq!(
+            s.rms_exy_mm.max,
+            exy.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        );
+        // metrics.json: seed 0's fields on top, every seed's and the summary.
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("metrics.json")).expect("written"))
+                .expect("json");
+        assert_eq!(json["rms_exy_mm"].as_f64(), Some(exy[0]));
+        assert_eq!(json["seeds"].as_u64(), Some(4));
+        let per_seed = json["per_seed"].as_array().expect("per_seed");
+        assert_eq!(per_seed.len(), 4);
+        for (k, m) in per_seed.iter().enumerate() {
+            assert_eq!(m["rms_exy_mm"].as_f64(), Some(exy[k]));
+            assert_eq!(m["seed"]["index"].as_u64(), Some(k as u64));
+        }
+        assert_eq!(
+            json["summary"]["rms_exy_mm"]["mean"].as_f64(),
+            Some(s.rms_exy_mm.mean)
+        );
+        assert!(json["m_tp_hat_cycles"]["last_cycle_mean"].is_number());
+        assert!(out.join("telemetry.csv").exists());
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn seeds_start_within_the_configured_offset_and_seed_zero_on_the_pose() {
+        let cfg = Config::parse(dualv_config::EMBEDDED_TOML, "dual-v.toml").expect("parses");
+        assert_eq!(SeedVariant::of(&cfg, 0).start_offset_mm_mm_deg, [0.0; 3]);
+        assert_eq!(SeedVariant::of(&cfg, 0).plant_seed, cfg.plant.seed);
+        let (mm, deg) = (cfg.plant.start_offset_mm, cfg.plant.start_offset_deg);
+        let mut any_far = false;
+        for k in 1..50 {
+            let [x, y, t] = SeedVariant::of(&cfg, k).start_offset_mm_mm_deg;
+            assert!(
+                x.abs() <= mm && y.abs() <= mm && t.abs() <= deg,
+                "{k}: {x} {y} {t}"
+            );
+            any_far |= x.abs() > 0.5 * mm;
+        }
+        assert!(any_far, "the offsets use the range");
+    }
+
+    #[test]
+    fn theta_statistics_cover_the_trajectory_cycles() {
+        // Two cycles of the shipped 6.4 s trajectory, at 1 kHz to keep the test short.
+        let text = dualv_config::EMBEDDED_TOML.replacen("rate_hz = 10000.0", "rate_hz = 1000.0", 1);
+        let cfg = Config::parse(&text, "slow.toml").expect("parses");
+        let opts = SimulationOptions {
+            duration_s: 12.8,
+            scenario: Scenario::Nominal,
+            keep_records: false,
+            ..short(LawKind::RiseAdaptiveTorque, None)
+        };
+        let m = run_simulation(&cfg, &opts).expect("runs").metrics;
+        let c = m.m_tp_hat_cycles;
+        assert_eq!(c.complete_cycles, 2);
+        assert!(
+            c.last_cycle_swing > 0.0 && c.drift_per_cycle.is_some(),
+            "{c:?}"
+        );
+        // The final sample lies within the last cycle's range.
+        assert!(
+            (m.m_tp_hat_final - c.last_cycle_mean).abs() <= c.last_cycle_swing,
+            "{m:?}"
+        );
     }
 }
