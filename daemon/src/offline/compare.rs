@@ -611,15 +611,18 @@ fn sweep_figure(
     };
     let seeds = sweep.first().map_or(0, |p| p.summary.seeds);
     let title = format!(
-        "RMS errors against the encoder-noise amplitude ({} model), payload scenario, {} gains, mean ± sd over {seeds} seed(s) (simulated)",
-        cfg.plant.encoder_noise_model.name(),
+        "Encoder-noise sweep, payload, {} gains, mean ± sd of {seeds} seeds (simulated)",
         cfg.control.gains
+    );
+    let x_desc = format!(
+        "{} encoder noise amplitude a (counts)",
+        cfg.plant.encoder_noise_model.name()
     );
     let path = plots::noise_sweep(
         dir,
         "noise-sweep.png",
         &title,
-        "encoder noise amplitude a (counts)",
+        &x_desc,
         &[
             (
                 "RMS_exy (mm)".to_owned(),
@@ -884,10 +887,10 @@ fn report_markdown(
                     r,
                     "| {} | {name} {paper_cells}| {} | {} | {:.2} % | {} | {:.2} % |",
                     s.name(),
-                    pm(&sr, seeds, fmt_num),
-                    pm(&s11, seeds, fmt_num),
+                    pm(&sr, seeds, fmt_criterion),
+                    pm(&s11, seeds, fmt_criterion),
                     improvement_pct(sr.mean, s11.mean),
-                    pm(&st, seeds, fmt_num),
+                    pm(&st, seeds, fmt_criterion),
                     improvement_pct(sr.mean, st.mean)
                 );
             }
@@ -921,7 +924,7 @@ fn report_markdown(
                         m.rms_exy_mm.min,
                         m.rms_exy_mm.max,
                         pm(&m.rms_etheta_deg, seeds, |v| format!("{v:.4}")),
-                        pm(&m.energy_nm, seeds, fmt_num),
+                        pm(&m.energy_nm, seeds, |v| format!("{v:.4e}")),
                         pm(&m.mean_abs_torque_nm, seeds, |v| format!("{v:.3}")),
                         pm(&m.peak_abs_torque_nm, seeds, |v| format!("{v:.3}")),
                         m.rms_exy_first_cycles_mm.mean,
@@ -1086,6 +1089,16 @@ fn write_sweep_section(r: &mut String, cfg: &Config, sweep: &[SweepPoint], timin
             pm(&t2, seeds, f4),
             improvement_pct(t0.mean, t2.mean),
         );
+    }
+}
+
+/// A table cell of a criterion: values ≥ 100 (energies and their spread over the seeds)
+/// in scientific notation with five digits, the rest as [`fmt_num`].
+fn fmt_criterion(v: f64) -> String {
+    if v.abs() >= 100.0 {
+        format!("{v:.4e}")
+    } else {
+        fmt_num(v)
     }
 }
 
