@@ -252,6 +252,30 @@ enum Command {
         #[arg(required = true)]
         folders: Vec<PathBuf>,
     },
+    /// Batch least-squares identification of the plate's lumped mass and inertia, the
+    /// crank inertia, friction and cogging from logged runs (telemetry.csv):
+    /// OUT/identify.json, model.toml, report.md, residual.png (docs/identification.md).
+    Identify {
+        /// Run folders holding a telemetry.csv (simulate, run or serve experiments).
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Cut-off of the zero-phase low-pass on positions and torques (Hz).
+        #[arg(long, default_value_t = 25.0)]
+        cutoff_hz: f64,
+        /// Actuation delay in control periods (default: plant.actuation_delay_periods).
+        #[arg(long)]
+        delay_periods: Option<u32>,
+        /// ε of the Coulomb model tanh(q̇/ε), 0 = sign (default: plant.coulomb_smoothing_rad_s).
+        #[arg(long)]
+        coulomb_smoothing: Option<f64>,
+        /// Cogging periods per revolution N (default: plant.cogging_periods_per_rev).
+        #[arg(long)]
+        cogging_periods: Option<u32>,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Convert a recording: `FILE.mcap --csv` gives the columns of telemetry.csv back,
     /// `FILE.csv --mcap` an MCAP file (what the CSV lacks is 0 or unknown:
     /// docs/telemetry.md).
@@ -457,6 +481,21 @@ fn main() -> ExitCode {
         }
         Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
             .map(|p| println!("wrote {}", p.display())),
+        Command::Identify {
+            runs,
+            config,
+            cutoff_hz,
+            delay_periods,
+            coulomb_smoothing,
+            cogging_periods,
+            out,
+        } => identify(
+            runs,
+            config,
+            cutoff_hz,
+            (delay_periods, coulomb_smoothing, cogging_periods),
+            out,
+        ),
         Command::Run { .. }
         | Command::CheckConfig { .. }
         | Command::Emulate { .. }
@@ -763,6 +802,56 @@ fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Re
             Err("the CAN backend needs Linux (SocketCAN)".into())
         }
     }
+}
+
+fn identify(
+    runs: Vec<PathBuf>,
+    config: Option<PathBuf>,
+    cutoff_hz: f64,
+    (delay, smoothing, cogging): (Option<u32>, Option<f64>, Option<u32>),
+    out: PathBuf,
+) -> Result<(), String> {
+    let cfg = load_config(config.as_ref())?;
+    let mut settings = dualvd::offline::identify::Settings::from_config(&cfg);
+    settings.cutoff_hz = cutoff_hz;
+    if let Some(d) = delay {
+        settings.delay_periods = f64::from(d);
+    }
+    if let Some(e) = smoothing {
+        if !(e >= 0.0 && e.is_finite()) {
+            return Err(format!("--coulomb-smoothing must be >= 0 rad/s, got {e}"));
+        }
+        settings.choices.coulomb_smoothing_rad_s = e;
+    }
+    if let Some(n) = cogging {
+        settings.choices.cogging_periods_per_rev = f64::from(n);
+    }
+    let _lock = dualvd::offline::files::claim_output_dir(&out)?;
+    let opts = dualvd::offline::identify::IdentifyOptions {
+        runs,
+        out,
+        settings,
+    };
+    let (r, written) = dualvd::offline::identify::run_identify(&cfg, &opts)?;
+    let show = |name: &str| {
+        r.estimate(name)
+            .map_or("?".to_string(), |e| match (e.value, e.std_error) {
+                (Some(v), Some(se)) => format!("{v:.5} ± {se:.1e}"),
+                _ => "not identifiable".into(),
+            })
+    };
+    println!(
+        "m_tp {} kg, I_tp {} kg·m², I_a {} kg·m², condition number {:.1}, {} samples",
+        show("m_tp_kg"),
+        show("i_tp_kgm2"),
+        show("crank_inertia_kgm2"),
+        r.condition_number,
+        r.samples
+    );
+    for p in written {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
 }
 
 fn calibrate(

@@ -3,6 +3,7 @@
 
 pub mod compare;
 pub mod files;
+pub mod identify;
 pub mod plots;
 pub mod simulate;
 
