@@ -164,7 +164,7 @@ fn stretch_rows(
     let n = e - s;
     let lowpass = Biquad::butterworth_lowpass(settings.cutoff_hz, fs).ok_or_else(|| {
         format!(
-            "--cutoff-hz {} must be below half the sample rate of {} ({} Hz)",
+            "--cutoff-hz {} must be below half the sample rate of {} ({:.1} Hz)",
             settings.cutoff_hz,
             run.dir.display(),
             fs / 2.0
@@ -219,7 +219,7 @@ fn stretch_rows(
     // at velocity reversals) is smoothed the same way in the regressor built from it.
     let lowpass_dec = Biquad::butterworth_lowpass(settings.cutoff_hz, fs_dec).ok_or_else(|| {
         format!(
-            "--cutoff-hz {} must be below half the row rate {} Hz",
+            "--cutoff-hz {} must be below half the row rate {:.1} Hz",
             settings.cutoff_hz,
             fs_dec / 2.0
         )

@@ -244,7 +244,7 @@ pub fn to_markdown(cfg: &Config, r: &Identification) -> String {
     let simulated = r.runs.iter().all(|s| s.simulated);
     let _ = writeln!(
         t,
-        "Data: {} run(s), {} regression samples at {} Hz{}.\n",
+        "Data: {} run(s), {} regression samples at {:.1} Hz{}.\n",
         r.runs.len(),
         r.samples,
         r.row_rate_hz,
