@@ -169,9 +169,8 @@ mod tests {
     #[test]
     fn cycle_stats_of_a_drifting_sine_give_its_mean_swing_and_drift() {
         // 100 samples per cycle: v = 2 + 0.1 k/100 + 0.5 sin(2π k/100) over 5 cycles. The
-        // last cycle (k = 400..499) has mean 2 + 0.1·449.5/100 and the sine's swing
-        // (max − min of the samples) plus the ramp's rise inside the cycle; the drift is
-        // the ramp's rise per cycle, 0.1.
+        // last cycle (k = 400..499) has mean 2 + 0.1·449.5/100 (the sine averages out),
+        // the samples' max − min as swing; the drift is the ramp's rise per cycle, 0.1.
         let n = 100;
         let v: Vec<f64> = (0..5 * n)
             .map(|k| {
@@ -187,10 +186,9 @@ mod tests {
         let swing = last.iter().copied().fold(f64::NEG_INFINITY, f64::max)
             - last.iter().copied().fold(f64::INFINITY, f64::min);
         assert!((s.last_cycle_swing - swing).abs() < 1e-12, "{s:?}");
-        assert!(
-            s.last_cycle_swing > 0.99 && s.last_cycle_swing < 1.1,
-            "{s:?}"
-        );
+        // The sine's swing of 1 less the ramp's 0.05 between its peak (k = 425) and its
+        // trough (k = 475).
+        assert!((s.last_cycle_swing - 0.95).abs() < 1e-3, "{s:?}");
         assert!(
             (s.drift_per_cycle.expect("two cycles") - 0.1).abs() < 1e-12,
             "{s:?}"
