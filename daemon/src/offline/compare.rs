@@ -130,6 +130,11 @@ pub struct CompareOptions {
 
 type Key = (String, Scenario, LawKind);
 
+/// A key of the matrix (sweep None) or of the noise sweep (the amplitude's index).
+type Slot = (Key, Option<usize>);
+/// One seed's run.
+type SeedOutcome = (u32, Result<SimulationResult, String>);
+
 /// Every seed of one key, by seed index, with the summary over them.
 #[derive(Debug)]
 pub struct Group {
@@ -228,9 +233,7 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
     );
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    type Slot = (Key, Option<usize>);
-    let results: Mutex<BTreeMap<Slot, Vec<(u32, Result<SimulationResult, String>)>>> =
-        Mutex::new(BTreeMap::new());
+    let results: Mutex<BTreeMap<Slot, Vec<SeedOutcome>>> = Mutex::new(BTreeMap::new());
     let bar = crate::progress::bar(total as u64, "compare: runs done");
     let started = std::time::Instant::now();
     let sweep_wall_ns = std::sync::atomic::AtomicU64::new(0);
