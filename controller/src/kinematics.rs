@@ -84,12 +84,6 @@ pub fn perp(a: &Vector2<f64>) -> Vector2<f64> {
     Vector2::new(-a.y, a.x)
 }
 
-#[inline]
-fn rotate(theta: f64, v: &Vector2<f64>) -> Vector2<f64> {
-    let (s, c) = theta.sin_cos();
-    Vector2::new(c * v.x - s * v.y, s * v.x + c * v.y)
-}
-
 /// Closed-form kinematics of one Dual-V geometry.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kinematics {
@@ -149,10 +143,17 @@ impl Kinematics {
         &self.geometry
     }
 
-    /// Plate joint `C_i` and its offset `r_i` at a pose.
+    /// Plate joint `C_i` and its offset `r_i` at a pose, given `(sin θ, cos θ)` (computed
+    /// once per pose, not once per leg).
     #[inline]
-    fn plate_joint(&self, pose: &Pose, leg: usize) -> (Vector2<f64>, Vector2<f64>) {
-        let r = rotate(pose.z, &self.plate_local[leg]);
+    fn plate_joint(
+        &self,
+        pose: &Pose,
+        (s, c): (f64, f64),
+        leg: usize,
+    ) -> (Vector2<f64>, Vector2<f64>) {
+        let v = &self.plate_local[leg];
+        let r = Vector2::new(c * v.x - s * v.y, s * v.x + c * v.y);
         (Vector2::new(pose.x, pose.y) + r, r)
     }
 
@@ -161,8 +162,9 @@ impl Kinematics {
         let lp = self.geometry.crank_length_m;
         let ld = self.geometry.coupler_length_m;
         let mut q = Joints::zeros();
+        let sc = pose.z.sin_cos();
         for leg in 0..4 {
-            let (c, _) = self.plate_joint(pose, leg);
+            let (c, _) = self.plate_joint(pose, sc, leg);
             let v = c - self.base[leg];
             let h = v.norm();
             let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
@@ -178,8 +180,9 @@ impl Kinematics {
     /// The leg vectors at a consistent (pose, joints) pair.
     pub fn legs(&self, pose: &Pose, q: &Joints) -> Legs {
         let lp = self.geometry.crank_length_m;
+        let sc = pose.z.sin_cos();
         std::array::from_fn(|leg| {
-            let (c, r) = self.plate_joint(pose, leg);
+            let (c, r) = self.plate_joint(pose, sc, leg);
             let (s, co) = q[leg].sin_cos();
             let u = Vector2::new(co, s);
             let elbow = self.base[leg] + lp * u;
@@ -197,10 +200,7 @@ impl Kinematics {
     /// joint angles themselves (no atan2/acos/sin/cos per leg): the crank direction is
     /// `v/h` turned by `±acos(c)`. The plant's hot path uses this.
     pub fn legs_at_pose(&self, pose: &Pose) -> Result<Legs, KinematicsError> {
-        let lp = self.geometry.crank_length_m;
-        let ld = self.geometry.coupler_length_m;
-        let (s, c) = pose.z.sin_cos();
-        let p = Vector2::new(pose.x, pose.y);
+        let sc = pose.z.sin_cos();
         let mut legs = [Leg {
             u: Vector2::zeros(),
             delta: Vector2::zeros(),
@@ -209,32 +209,69 @@ impl Kinematics {
             plate_joint: Vector2::zeros(),
         }; 4];
         for (i, leg) in legs.iter_mut().enumerate() {
-            let local = self.plate_local[i];
-            let r = Vector2::new(c * local.x - s * local.y, s * local.x + c * local.y);
-            let joint = p + r;
-            let v = joint - self.base[i];
-            let h = v.norm();
-            let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
-            if !(-1.0..=1.0).contains(&cos_value) {
-                return Err(KinematicsError::Unreachable { leg: i, cos_value });
-            }
-            let sin_value =
-                f64::from(self.geometry.working_modes[i]) * (1.0 - cos_value * cos_value).sqrt();
-            let dir = v / h;
-            let u = Vector2::new(
-                dir.x * cos_value - dir.y * sin_value,
-                dir.y * cos_value + dir.x * sin_value,
-            );
-            let elbow = self.base[i] + lp * u;
-            *leg = Leg {
+            *leg = self.leg_at_pose(pose, sc, i)?.0;
+        }
+        Ok(legs)
+    }
+
+    /// One leg of [`Self::legs_at_pose`], given `(sin θ, cos θ)` of the pose, with the
+    /// base-to-plate-joint vector `v` and the acos argument `c` its joint angle
+    /// `atan2(v) + σ acos(c)` needs (so that IK and legs share one computation).
+    #[inline]
+    pub fn leg_at_pose(
+        &self,
+        pose: &Pose,
+        sin_cos_theta: (f64, f64),
+        i: usize,
+    ) -> Result<(Leg, Vector2<f64>, f64), KinematicsError> {
+        let lp = self.geometry.crank_length_m;
+        let ld = self.geometry.coupler_length_m;
+        let (joint, r) = self.plate_joint(pose, sin_cos_theta, i);
+        let v = joint - self.base[i];
+        let h = v.norm();
+        let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
+        if !(-1.0..=1.0).contains(&cos_value) {
+            return Err(KinematicsError::Unreachable { leg: i, cos_value });
+        }
+        let sin_value =
+            f64::from(self.geometry.working_modes[i]) * (1.0 - cos_value * cos_value).sqrt();
+        let dir = v / h;
+        let u = Vector2::new(
+            dir.x * cos_value - dir.y * sin_value,
+            dir.y * cos_value + dir.x * sin_value,
+        );
+        let elbow = self.base[i] + lp * u;
+        Ok((
+            Leg {
                 u,
                 delta: joint - elbow,
                 r,
                 elbow,
                 plate_joint: joint,
-            };
+            },
+            v,
+            cos_value,
+        ))
+    }
+
+    /// [`Self::inverse`] and [`Self::legs_at_pose`] at once, sharing the per-leg geometry:
+    /// the same values as the two calls, for the reference of every control period.
+    pub fn inverse_with_legs(&self, pose: &Pose) -> Result<(Joints, Legs), KinematicsError> {
+        let sc = pose.z.sin_cos();
+        let mut q = Joints::zeros();
+        let mut legs = [Leg {
+            u: Vector2::zeros(),
+            delta: Vector2::zeros(),
+            r: Vector2::zeros(),
+            elbow: Vector2::zeros(),
+            plate_joint: Vector2::zeros(),
+        }; 4];
+        for (i, leg) in legs.iter_mut().enumerate() {
+            let (l, v, cos_value) = self.leg_at_pose(pose, sc, i)?;
+            q[i] = v.y.atan2(v.x) + f64::from(self.geometry.working_modes[i]) * cos_value.acos();
+            *leg = l;
         }
-        Ok(legs)
+        Ok((q, legs))
     }
 
     /// Forward kinematics from the four joint angles. Each V gives one plate joint; the
@@ -349,4 +386,39 @@ pub fn condition_number(jm: &Matrix4x3<f64>) -> f64 {
     let max = sv.max();
     let min = sv.min();
     if min > 0.0 { max / min } else { f64::INFINITY }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inverse_with_legs_is_inverse_and_legs_at_pose_and_matches_legs_of_the_angles() {
+        let kin = Kinematics::new(&Geometry::dual_v_default()).expect("valid geometry");
+        let mut checked = 0;
+        for k in 0..2000 {
+            let t = k as f64 * 0.01;
+            let pose = Pose::new(
+                0.04 * (1.3 * t).sin(),
+                0.04 * (0.7 * t).cos(),
+                0.3 * (0.9 * t).sin(),
+            );
+            let Ok((q, legs)) = kin.inverse_with_legs(&pose) else {
+                assert!(kin.inverse(&pose).is_err());
+                continue;
+            };
+            assert_eq!(
+                q,
+                kin.inverse(&pose).expect("reachable"),
+                "same IK, bit for bit"
+            );
+            assert_eq!(legs, kin.legs_at_pose(&pose).expect("reachable"));
+            for (a, b) in legs.iter().zip(kin.legs(&pose, &q).iter()) {
+                assert!((a.u - b.u).amax() <= 1e-14 && (a.delta - b.delta).amax() <= 1e-14);
+                assert_eq!(a.r, b.r);
+            }
+            checked += 1;
+        }
+        assert!(checked > 1000, "{checked}");
+    }
 }
