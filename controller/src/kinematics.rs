@@ -215,8 +215,8 @@ impl Kinematics {
     }
 
     /// One leg of [`Self::legs_at_pose`], given `(sin θ, cos θ)` of the pose, with the
-    /// base-to-plate-joint vector `v` and the acos argument `c` its joint angle
-    /// `atan2(v) + σ acos(c)` needs (so that IK and legs share one computation).
+    /// base-to-plate-joint vector `v` and the acos argument `c` of its joint angle
+    /// `atan2(v) + σ acos(c)`.
     #[inline]
     pub fn leg_at_pose(
         &self,
@@ -252,26 +252,6 @@ impl Kinematics {
             v,
             cos_value,
         ))
-    }
-
-    /// [`Self::inverse`] and [`Self::legs_at_pose`] at once, sharing the per-leg geometry:
-    /// the same values as the two calls, for the reference of every control period.
-    pub fn inverse_with_legs(&self, pose: &Pose) -> Result<(Joints, Legs), KinematicsError> {
-        let sc = pose.z.sin_cos();
-        let mut q = Joints::zeros();
-        let mut legs = [Leg {
-            u: Vector2::zeros(),
-            delta: Vector2::zeros(),
-            r: Vector2::zeros(),
-            elbow: Vector2::zeros(),
-            plate_joint: Vector2::zeros(),
-        }; 4];
-        for (i, leg) in legs.iter_mut().enumerate() {
-            let (l, v, cos_value) = self.leg_at_pose(pose, sc, i)?;
-            q[i] = v.y.atan2(v.x) + f64::from(self.geometry.working_modes[i]) * cos_value.acos();
-            *leg = l;
-        }
-        Ok((q, legs))
     }
 
     /// Forward kinematics from the four joint angles. Each V gives one plate joint; the
@@ -393,7 +373,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn inverse_with_legs_is_inverse_and_legs_at_pose_and_matches_legs_of_the_angles() {
+    fn one_sin_cos_per_pose_gives_the_same_legs_and_angles_bit_for_bit() {
         let kin = Kinematics::new(&Geometry::dual_v_default()).expect("valid geometry");
         let mut checked = 0;
         for k in 0..2000 {
@@ -403,17 +383,29 @@ mod tests {
                 0.04 * (0.7 * t).cos(),
                 0.3 * (0.9 * t).sin(),
             );
-            let Ok((q, legs)) = kin.inverse_with_legs(&pose) else {
-                assert!(kin.inverse(&pose).is_err());
+            let Ok(q) = kin.inverse(&pose) else {
+                assert!(kin.legs_at_pose(&pose).is_err());
                 continue;
             };
-            assert_eq!(
-                q,
-                kin.inverse(&pose).expect("reachable"),
-                "same IK, bit for bit"
-            );
-            assert_eq!(legs, kin.legs_at_pose(&pose).expect("reachable"));
-            for (a, b) in legs.iter().zip(kin.legs(&pose, &q).iter()) {
+            // The former per-leg form: rotate c_i by θ with its own sin_cos.
+            let (s, c) = pose.z.sin_cos();
+            let lp = kin.geometry.crank_length_m;
+            let ld = kin.geometry.coupler_length_m;
+            for i in 0..4 {
+                let v0 = kin.plate_local[i];
+                let r = Vector2::new(c * v0.x - s * v0.y, s * v0.x + c * v0.y);
+                let v = Vector2::new(pose.x, pose.y) + r - kin.base[i];
+                let h = v.norm();
+                let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
+                let qi =
+                    v.y.atan2(v.x) + f64::from(kin.geometry.working_modes[i]) * cos_value.acos();
+                assert_eq!(q[i].to_bits(), qi.to_bits());
+            }
+            let legs = kin.legs(&pose, &q);
+            for (a, b) in legs
+                .iter()
+                .zip(kin.legs_at_pose(&pose).expect("reachable").iter())
+            {
                 assert!((a.u - b.u).amax() <= 1e-14 && (a.delta - b.delta).amax() <= 1e-14);
                 assert_eq!(a.r, b.r);
             }

@@ -10,8 +10,8 @@
 //! integrated by fixed-step RK4 with the torque held over the control period.
 
 use dualv_controller::Joints;
-use dualv_controller::kinematics::{Kinematics, KinematicsError, Pose, cross, perp};
-use nalgebra::{Matrix3, Vector2};
+use dualv_controller::kinematics::{Kinematics, KinematicsError, Legs, Pose, perp};
+use nalgebra::{Matrix2x3, Matrix3, RowVector3, Vector2};
 use rand_chacha::ChaCha8Rng;
 use rand_core::{Rng, SeedableRng};
 
@@ -100,94 +100,9 @@ pub struct PlantState {
     pub velocity: Pose,
 }
 
-/// Mass matrix, velocity-product bias and kinematics at one state.
-#[derive(Debug, Clone, Copy)]
-struct Dynamics {
-    /// Upper triangle of the symmetric `M(X)`: `[m00, m01, m02, m11, m12, m22]`.
-    mass: [f64; 6],
-    bias: Pose,
-    jm: nalgebra::Matrix4x3<f64>,
-    q_dot: Joints,
-    crank_dir: [Vector2<f64>; 4],
-}
-
-/// The full symmetric matrix from its upper triangle.
-fn full_mass(m: &[f64; 6]) -> Matrix3<f64> {
-    Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5])
-}
-
-/// `M += w v vᵀ` on the upper triangle.
-#[inline(always)]
-fn add_outer(mass: &mut [f64; 6], v: &Pose, w: f64) {
-    let (wx, wy, wz) = (w * v.x, w * v.y, w * v.z);
-    mass[0] += wx * v.x;
-    mass[1] += wx * v.y;
-    mass[2] += wx * v.z;
-    mass[3] += wy * v.y;
-    mass[4] += wy * v.z;
-    mass[5] += wz * v.z;
-}
-
-/// Solve `M a = f` for a symmetric positive definite 3×3 `M` (upper triangle) by
-/// Cholesky; `None` when `M` is not positive definite (as nalgebra's `cholesky()`).
-#[inline]
-fn solve_spd3(m: &[f64; 6], f: &Pose) -> Option<Pose> {
-    if !(m[0] > 0.0) {
-        return None;
-    }
-    let l00 = m[0].sqrt();
-    let l10 = m[1] / l00;
-    let l20 = m[2] / l00;
-    let d11 = m[3] - l10 * l10;
-    if !(d11 > 0.0) {
-        return None;
-    }
-    let l11 = d11.sqrt();
-    let l21 = (m[4] - l20 * l10) / l11;
-    let d22 = m[5] - l20 * l20 - l21 * l21;
-    if !(d22 > 0.0) {
-        return None;
-    }
-    let l22 = d22.sqrt();
-    // L y = f, then Lᵀ a = y.
-    let y0 = f.x / l00;
-    let y1 = (f.y - l10 * y0) / l11;
-    let y2 = (f.z - l20 * y0 - l21 * y1) / l22;
-    let a2 = y2 / l22;
-    let a1 = (y1 - l21 * a2) / l11;
-    let a0 = (y0 - l10 * a1 - l20 * a2) / l00;
-    Some(Pose::new(a0, a1, a2))
-}
-
-/// `sin(n q)` from the crank direction `u = (cos q, sin q)`: the imaginary part of
-/// `(u.x + i u.y)ⁿ` by repeated squaring, a few multiplications instead of `atan2` and
-/// `sin` (the cogging term is evaluated in every RK4 stage).
-#[inline]
-fn sin_multiple(u: &Vector2<f64>, n: u32) -> f64 {
-    let (mut re, mut im) = (1.0, 0.0);
-    let (mut base_re, mut base_im) = (u.x, u.y);
-    let mut e = n;
-    while e > 0 {
-        if e & 1 == 1 {
-            (re, im) = (re * base_re - im * base_im, re * base_im + im * base_re);
-        }
-        e >>= 1;
-        if e > 0 {
-            (base_re, base_im) = (
-                base_re * base_re - base_im * base_im,
-                2.0 * base_re * base_im,
-            );
-        }
-    }
-    im
-}
-
-/// Largest cogging period count evaluated by repeated squaring; beyond it (or for a
-/// non-integer count) the angle goes through `atan2` and `sin`.
-const MAX_INTEGER_COGGING_PERIODS: f64 = 4096.0;
-
 /// `tanh` with its saturation taken early: for |x| ≥ 19.1, `tanh(x)` rounds to exactly
-/// ±1 in f64 (1 − tanh x ≈ 2e^(−2x) < 2⁻⁵⁴), which libm finds only after its own test at 22.
+/// ±1 in f64 (1 − tanh x ≈ 2e^(−2x) < 2⁻⁵⁴), which libm finds only after its own test at 22
+/// (through `expm1`). Bit for bit the same values: the Coulomb term is mostly saturated.
 #[inline]
 fn tanh_saturating(x: f64) -> f64 {
     if x >= 19.1 {
@@ -199,9 +114,13 @@ fn tanh_saturating(x: f64) -> f64 {
     }
 }
 
-/// `n` as a `u32` when it is a whole number in `[0, MAX_INTEGER_COGGING_PERIODS]`.
-fn integer_periods(n: f64) -> Option<u32> {
-    (n.fract() == 0.0 && (0.0..=MAX_INTEGER_COGGING_PERIODS).contains(&n)).then_some(n as u32)
+/// Mass matrix, velocity-product bias and kinematics at one state.
+struct Dynamics {
+    mass: Matrix3<f64>,
+    bias: Pose,
+    jm: nalgebra::Matrix4x3<f64>,
+    q_dot: Joints,
+    crank_dir: [Vector2<f64>; 4],
 }
 
 /// The rigid-body Dual-V.
@@ -216,9 +135,6 @@ pub struct Plant {
     delay_head: usize,
     rng: ChaCha8Rng,
     time_s: f64,
-    /// `cogging_periods_per_rev` when it is a whole number (the cogging sine then comes
-    /// from the crank direction by complex powers), else `None`.
-    cogging_integer_periods: Option<u32>,
 }
 
 impl Plant {
@@ -246,7 +162,6 @@ impl Plant {
             delay_head: 0,
             rng: ChaCha8Rng::seed_from_u64(params.seed),
             time_s: 0.0,
-            cogging_integer_periods: integer_periods(params.cogging_periods_per_rev),
         })
     }
 
@@ -291,11 +206,7 @@ impl Plant {
     /// Kinetic energy `½ Ẋᵀ M(X) Ẋ` (J).
     pub fn kinetic_energy(&self) -> Result<f64, KinematicsError> {
         let d = self.dynamics(&self.state)?;
-        Ok(0.5
-            * self
-                .state
-                .velocity
-                .dot(&(full_mass(&d.mass) * self.state.velocity)))
+        Ok(0.5 * self.state.velocity.dot(&(d.mass * self.state.velocity)))
     }
 
     /// Joint velocities `Jm Ẋ` (rad/s).
@@ -308,28 +219,9 @@ impl Plant {
     pub fn loss_torque(&self, q: &Joints, q_dot: &Joints) -> Joints {
         let p = &self.params;
         Joints::from_fn(|i, _| {
-            p.coulomb_friction_nm * (q_dot[i] / p.coulomb_smoothing_rad_s).tanh()
-                + p.viscous_friction_nms_per_rad * q_dot[i]
-                + p.cogging_amplitude_nm * (p.cogging_periods_per_rev * q[i]).sin()
-        })
-    }
-
-    /// [`Self::loss_torque`] from the crank directions `u_i = (cos q_i, sin q_i)` instead
-    /// of the angles: the same values (to rounding) without `atan2` in the integrator.
-    fn loss_torque_at(&self, crank_dir: &[Vector2<f64>; 4], q_dot: &Joints) -> Joints {
-        let p = &self.params;
-        Joints::from_fn(|i, _| {
-            let cogging = if p.cogging_amplitude_nm == 0.0 {
-                0.0
-            } else if let Some(n) = self.cogging_integer_periods {
-                p.cogging_amplitude_nm * sin_multiple(&crank_dir[i], n)
-            } else {
-                let q = crank_dir[i].y.atan2(crank_dir[i].x);
-                p.cogging_amplitude_nm * (p.cogging_periods_per_rev * q).sin()
-            };
             p.coulomb_friction_nm * tanh_saturating(q_dot[i] / p.coulomb_smoothing_rad_s)
                 + p.viscous_friction_nms_per_rad * q_dot[i]
-                + cogging
+                + p.cogging_amplitude_nm * (p.cogging_periods_per_rev * q[i]).sin()
         })
     }
 
@@ -391,82 +283,66 @@ impl Plant {
     #[inline]
     fn acceleration(&self, s: &PlantState, applied_nm: &Joints) -> Result<Pose, KinematicsError> {
         let d = self.dynamics(s)?;
-        // Cogging only needs the crank angle modulo 2π: it comes from the crank direction
-        // (no full IK inside the integrator).
-        let net = applied_nm - self.loss_torque_at(&d.crank_dir, &d.q_dot);
-        let force = d.jm.tr_mul(&net) - d.bias;
-        solve_spd3(&d.mass, &force).ok_or(KinematicsError::Singular)
+        // Cogging only needs the crank angle modulo 2π, so atan2 of the crank direction
+        // suffices (no full IK inside the integrator).
+        let q = if self.params.cogging_amplitude_nm != 0.0 {
+            Joints::from_fn(|i, _| d.crank_dir[i].y.atan2(d.crank_dir[i].x))
+        } else {
+            Joints::zeros()
+        };
+        let net = applied_nm - self.loss_torque(&q, &d.q_dot);
+        let force = d.jm.transpose() * net - d.bias;
+        d.mass
+            .cholesky()
+            .map(|c| c.solve(&force))
+            .ok_or(KinematicsError::Singular)
     }
 
-    /// `M(X)` and `Σ J_bᵀ M_b J̇_b Ẋ` summed over the plate, cranks and couplers, leg by
-    /// leg as rank-one updates of the symmetric `M` (the same sums as
-    /// `Σ J_bᵀ M_b J_b`, without forming the 2×3 and 3×3 products).
-    #[inline]
+    /// `M(X)` and `Σ J_bᵀ M_b J̇_b Ẋ` summed over the plate, cranks and couplers.
     fn dynamics(&self, s: &PlantState) -> Result<Dynamics, KinematicsError> {
         let p = &self.params;
         let lp = self.kin.geometry().crank_length_m;
-        let ld2 = self.kin.geometry().coupler_length_m.powi(2);
-        let sin_cos_theta = s.pose.z.sin_cos();
+        let legs: Legs = self.kin.legs_at_pose(&s.pose)?;
+        let jm = self.kin.inverse_jacobian(&legs);
         let x_dot = &s.velocity;
+        let q_dot = jm * x_dot;
+        let jdx = self.kin.jm_dot_xdot(&legs, &jm, x_dot);
+        let j_phi = self.kin.coupler_jacobian(&legs, &jm);
+        let phi_bias = self.kin.coupler_accel_bias(&legs, &q_dot, &jdx, x_dot.z);
         let omega = x_dot.z;
-        let p_dot = Vector2::new(x_dot.x, x_dot.y);
 
         // Plate: twist = Ẋ, no velocity-product term in these coordinates.
-        let mut mass = [
+        let mut mass = Matrix3::from_diagonal(&Pose::new(
             p.plate_mass_kg,
-            0.0,
-            0.0,
             p.plate_mass_kg,
-            0.0,
             p.plate_inertia_kgm2,
-        ];
-        let mut bias = Pose::zeros();
-        let mut jm = nalgebra::Matrix4x3::zeros();
-        let mut q_dot = Joints::zeros();
-        let mut crank_dir = [Vector2::zeros(); 4];
-        for i in 0..4 {
-            // One leg at a time (no array of legs to build and copy).
-            let (leg, _, _) = self.kin.leg_at_pose(&s.pose, sin_cos_theta, i)?;
-            let d = &leg.delta;
-            // Crank: q̇ᵢ = Jmᵢ Ẋ (eq. 1) and q̈ᵢ at Ẍ = 0 (Kinematics::jm_dot_xdot).
-            let den = lp * cross(&leg.u, d);
-            let jm_i = Pose::new(d.x, d.y, cross(&leg.r, d)) / den;
-            let qd = jm_i.dot(x_dot);
+        ));
+        // Cranks: rotation about the motor axis, q̇ = Jm Ẋ.
+        mass += jm.transpose() * jm * p.crank_inertia_kgm2;
+        let mut bias = jm.transpose() * jdx * p.crank_inertia_kgm2;
+        // Couplers: centre of mass at mid-length, v_G = (Ḃ + Ċ)/2, ω = φ̇.
+        for (i, leg) in legs.iter().enumerate() {
             let eu = perp(&leg.u);
             let er = perp(&leg.r);
-            let delta_dot = p_dot + omega * er - lp * qd * eu;
-            let d_dot_u = d.dot(&leg.u);
-            let jdx = (delta_dot.norm_squared() - omega * omega * d.dot(&leg.r)
-                + lp * qd * qd * d_dot_u)
-                / den;
-            add_outer(&mut mass, &jm_i, p.crank_inertia_kgm2);
-            bias += jm_i * (jdx * p.crank_inertia_kgm2);
-            // Coupler rotation φ̇ᵢ = J_φᵢ Ẋ and φ̈ᵢ at Ẍ = 0 (Kinematics::coupler_jacobian,
-            // coupler_accel_bias).
-            let j_rot = (Pose::new(-d.y, d.x, d.dot(&leg.r)) - jm_i * (lp * d_dot_u)) / ld2;
-            let phi_bias = (-omega * omega * cross(d, &leg.r) - lp * jdx * d_dot_u
-                + lp * qd * qd * cross(d, &leg.u))
-                / ld2;
-            add_outer(&mut mass, &j_rot, p.coupler_inertia_kgm2);
-            bias += j_rot * (phi_bias * p.coupler_inertia_kgm2);
-            // Coupler translation: centre of mass at mid-length, v_G = (Ḃ + Ċ)/2; the rows
-            // of J_G = ½ (e_u l_p Jmᵢ + [I₂ | e_r]) and a_G at Ẍ = 0.
-            let com_x = (jm_i * (eu.x * lp) + Pose::new(1.0, 0.0, er.x)) * 0.5;
-            let com_y = (jm_i * (eu.y * lp) + Pose::new(0.0, 1.0, er.y)) * 0.5;
-            let a_com = (eu * (lp * jdx) - leg.u * (lp * qd * qd) - leg.r * (omega * omega)) * 0.5;
-            add_outer(&mut mass, &com_x, p.coupler_mass_kg);
-            add_outer(&mut mass, &com_y, p.coupler_mass_kg);
-            bias += (com_x * a_com.x + com_y * a_com.y) * p.coupler_mass_kg;
-            jm.set_row(i, &jm_i.transpose());
-            q_dot[i] = qd;
-            crank_dir[i] = leg.u;
+            let jm_row: RowVector3<f64> = jm.row(i).into_owned();
+            let j_elbow: Matrix2x3<f64> = eu * jm_row * lp;
+            let j_joint = Matrix2x3::new(1.0, 0.0, er.x, 0.0, 1.0, er.y);
+            let j_com = (j_elbow + j_joint) * 0.5;
+            let a_elbow: Vector2<f64> = eu * (lp * jdx[i]) - leg.u * (lp * q_dot[i] * q_dot[i]);
+            let a_joint: Vector2<f64> = -leg.r * (omega * omega);
+            let a_com = (a_elbow + a_joint) * 0.5;
+            let j_rot = j_phi.row(i);
+            mass += j_com.transpose() * j_com * p.coupler_mass_kg
+                + j_rot.transpose() * j_rot * p.coupler_inertia_kgm2;
+            bias += j_com.transpose() * a_com * p.coupler_mass_kg
+                + j_rot.transpose() * (phi_bias[i] * p.coupler_inertia_kgm2);
         }
         Ok(Dynamics {
             mass,
             bias,
             jm,
             q_dot,
-            crank_dir,
+            crank_dir: legs.map(|l| l.u),
         })
     }
 
@@ -490,142 +366,6 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dualv_controller::Geometry;
-    use nalgebra::{Matrix2x3, RowVector3};
-
-    fn plant() -> Plant {
-        let kin = Kinematics::new(&Geometry::dual_v_default()).expect("valid geometry");
-        Plant::new(kin, PlantParams::dual_v_default(), 10_000.0, Pose::zeros()).expect("home")
-    }
-
-    /// The textbook assembly `M = Σ J_bᵀ M_b J_b`, `b = Σ J_bᵀ M_b J̇_b Ẋ` with the
-    /// kinematics' own Jacobians (the plant's form before it was fused leg by leg).
-    fn reference_dynamics(plant: &Plant, s: &PlantState) -> (Matrix3<f64>, Pose) {
-        let p = &plant.params;
-        let kin = &plant.kin;
-        let lp = kin.geometry().crank_length_m;
-        let legs = kin.legs_at_pose(&s.pose).expect("reachable");
-        let jm = kin.inverse_jacobian(&legs);
-        let x_dot = &s.velocity;
-        let q_dot = jm * x_dot;
-        let jdx = kin.jm_dot_xdot(&legs, &jm, x_dot);
-        let j_phi = kin.coupler_jacobian(&legs, &jm);
-        let phi_bias = kin.coupler_accel_bias(&legs, &q_dot, &jdx, x_dot.z);
-        let omega = x_dot.z;
-        let mut mass = Matrix3::from_diagonal(&Pose::new(
-            p.plate_mass_kg,
-            p.plate_mass_kg,
-            p.plate_inertia_kgm2,
-        ));
-        mass += jm.transpose() * jm * p.crank_inertia_kgm2;
-        let mut bias = jm.transpose() * jdx * p.crank_inertia_kgm2;
-        for (i, leg) in legs.iter().enumerate() {
-            let eu = perp(&leg.u);
-            let er = perp(&leg.r);
-            let jm_row: RowVector3<f64> = jm.row(i).into_owned();
-            let j_elbow: Matrix2x3<f64> = eu * jm_row * lp;
-            let j_joint = Matrix2x3::new(1.0, 0.0, er.x, 0.0, 1.0, er.y);
-            let j_com = (j_elbow + j_joint) * 0.5;
-            let a_elbow: Vector2<f64> = eu * (lp * jdx[i]) - leg.u * (lp * q_dot[i] * q_dot[i]);
-            let a_joint: Vector2<f64> = -leg.r * (omega * omega);
-            let a_com = (a_elbow + a_joint) * 0.5;
-            let j_rot = j_phi.row(i);
-            mass += j_com.transpose() * j_com * p.coupler_mass_kg
-                + j_rot.transpose() * j_rot * p.coupler_inertia_kgm2;
-            bias += j_com.transpose() * a_com * p.coupler_mass_kg
-                + j_rot.transpose() * (phi_bias[i] * p.coupler_inertia_kgm2);
-        }
-        (mass, bias)
-    }
-
-    /// States over the workspace, deterministic.
-    fn states() -> impl Iterator<Item = PlantState> {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let mut unit = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
-        (0..2000).map(move |_| PlantState {
-            pose: Pose::new(0.04 * unit(), 0.04 * unit(), 0.3 * unit()),
-            velocity: Pose::new(0.5 * unit(), 0.5 * unit(), 3.0 * unit()),
-        })
-    }
-
-    #[test]
-    fn fused_mass_matrix_and_bias_equal_the_body_by_body_assembly() {
-        let plant = plant();
-        let mut checked = 0;
-        for s in states() {
-            let Ok(d) = plant.dynamics(&s) else { continue };
-            let (mass, bias) = reference_dynamics(&plant, &s);
-            let fused = full_mass(&d.mass);
-            assert!(
-                (fused - mass).amax() <= 1e-12 * mass.amax(),
-                "M differs at {s:?}: {fused} vs {mass}"
-            );
-            assert!(
-                (d.bias - bias).amax() <= 1e-12 * bias.amax().max(1e-9),
-                "bias differs at {s:?}: {} vs {bias}",
-                d.bias
-            );
-            let legs = plant.kin.legs_at_pose(&s.pose).expect("reachable");
-            let jm = plant.kin.inverse_jacobian(&legs);
-            assert!((d.jm - jm).amax() <= 1e-12 * jm.amax());
-            assert!((d.q_dot - jm * s.velocity).amax() <= 1e-12 * d.q_dot.amax().max(1e-9));
-            // And the hand-written Cholesky solves like nalgebra's.
-            let f = Pose::new(1.0, -2.0, 0.3);
-            let a = solve_spd3(&d.mass, &f).expect("positive definite");
-            let expected = mass.cholesky().expect("positive definite").solve(&f);
-            assert!((a - expected).amax() <= 1e-10 * expected.amax());
-            checked += 1;
-        }
-        assert!(
-            checked > 1000,
-            "most sampled states are reachable: {checked}"
-        );
-    }
-
-    #[test]
-    fn solve_refuses_a_matrix_that_is_not_positive_definite() {
-        let f = Pose::new(1.0, 1.0, 1.0);
-        assert!(solve_spd3(&[1.0, 0.0, 0.0, 1.0, 0.0, 0.0], &f).is_none());
-        assert!(solve_spd3(&[1.0, 2.0, 0.0, 1.0, 0.0, 1.0], &f).is_none());
-        assert!(solve_spd3(&[-1.0, 0.0, 0.0, 1.0, 0.0, 1.0], &f).is_none());
-        assert!(solve_spd3(&[f64::NAN, 0.0, 0.0, 1.0, 0.0, 1.0], &f).is_none());
-    }
-
-    #[test]
-    fn cogging_sine_from_the_crank_direction_equals_sin_of_n_atan2() {
-        let mut worst: f64 = 0.0;
-        for k in 0..200_000 {
-            let q = -std::f64::consts::PI + std::f64::consts::TAU * (k as f64 + 0.37) / 200_000.0;
-            let u = Vector2::new(q.cos(), q.sin());
-            for n in [0u32, 1, 2, 3, 7, 32, 33, 100] {
-                let expected = (f64::from(n) * u.y.atan2(u.x)).sin();
-                worst = worst.max((sin_multiple(&u, n) - expected).abs());
-            }
-        }
-        assert!(worst <= 1e-12, "worst |difference| {worst:e}");
-    }
-
-    #[test]
-    fn loss_torque_from_crank_directions_equals_the_angle_form() {
-        let mut p = plant();
-        for (n, integer) in [(32.0, true), (32.5, false), (5000.0, false)] {
-            p.params.cogging_periods_per_rev = n;
-            p.cogging_integer_periods = integer_periods(n);
-            assert_eq!(p.cogging_integer_periods.is_some(), integer, "{n}");
-            for k in 0..10_000 {
-                // Angles in (−π, π): a non-integer count is not 2π-periodic, and the
-                // crank direction only knows the angle modulo 2π (as the old atan2 form).
-                let a = -3.1 + 6.2 * k as f64 / 10_000.0;
-                let t = k as f64 * 1e-3;
-                let q = Joints::new(a, -a, 0.9 * a, -0.5 * a);
-                let q_dot = Joints::new((7.0 * t).sin(), 0.003 * (5.0 * t).cos(), -0.3, 40.0 * t);
-                let dirs = std::array::from_fn(|i| Vector2::new(q[i].cos(), q[i].sin()));
-                let fast = p.loss_torque_at(&dirs, &q_dot);
-                let slow = p.loss_torque(&q, &q_dot);
-                assert!((fast - slow).amax() <= 1e-12, "{fast} vs {slow}");
-            }
-        }
-    }
 
     #[test]
     fn early_tanh_saturation_is_exact() {
@@ -634,6 +374,8 @@ mod tests {
             assert_eq!(tanh_saturating(x), x.tanh(), "{x}");
             assert_eq!(tanh_saturating(-x), (-x).tanh(), "{x}");
         }
-        assert_eq!(tanh_saturating(0.3), 0.3f64.tanh());
+        for x in [0.0, -0.0, 0.3, -7.5, 19.09] {
+            assert_eq!(tanh_saturating(x).to_bits(), x.tanh().to_bits(), "{x}");
+        }
     }
 }
