@@ -180,6 +180,20 @@ pub struct PlantState {
     pub velocity: Pose,
 }
 
+/// `tanh` with its saturation taken early: for |x| ≥ 19.1, `tanh(x)` rounds to exactly
+/// ±1 in f64 (1 − tanh x ≈ 2e^(−2x) < 2⁻⁵⁴), which libm finds only after its own test at 22
+/// (through `expm1`). Bit for bit the same values: the Coulomb term is mostly saturated.
+#[inline]
+fn tanh_saturating(x: f64) -> f64 {
+    if x >= 19.1 {
+        1.0
+    } else if x <= -19.1 {
+        -1.0
+    } else {
+        x.tanh()
+    }
+}
+
 /// Mass matrix, velocity-product bias and kinematics at one state.
 struct Dynamics {
     mass: Matrix3<f64>,
@@ -283,7 +297,7 @@ impl Plant {
     pub fn loss_torque(&self, q: &Joints, q_dot: &Joints) -> Joints {
         let p = &self.params;
         Joints::from_fn(|i, _| {
-            p.coulomb_friction_nm * (q_dot[i] / p.coulomb_smoothing_rad_s).tanh()
+            p.coulomb_friction_nm * tanh_saturating(q_dot[i] / p.coulomb_smoothing_rad_s)
                 + p.viscous_friction_nms_per_rad * q_dot[i]
                 + p.cogging_amplitude_nm * (p.cogging_periods_per_rev * q[i]).sin()
         })
@@ -344,6 +358,7 @@ impl Plant {
     }
 
     /// Ẍ from the equations of motion.
+    #[inline]
     fn acceleration(&self, s: &PlantState, applied_nm: &Joints) -> Result<Pose, KinematicsError> {
         let d = self.dynamics(s)?;
         // Cogging only needs the crank angle modulo 2π, so atan2 of the crank direction
@@ -508,6 +523,18 @@ mod tests {
                 EncoderNoise::Uniform.read_counts(x, 1.0, &mut a).to_bits(),
                 before.to_bits()
             );
+        }
+    }
+
+    #[test]
+    fn early_tanh_saturation_is_exact() {
+        for k in 0..100_000 {
+            let x = 19.0 + k as f64 * 1e-4;
+            assert_eq!(tanh_saturating(x), x.tanh(), "{x}");
+            assert_eq!(tanh_saturating(-x), (-x).tanh(), "{x}");
+        }
+        for x in [0.0, -0.0, 0.3, -7.5, 19.09] {
+            assert_eq!(tanh_saturating(x).to_bits(), x.tanh().to_bits(), "{x}");
         }
     }
 }
