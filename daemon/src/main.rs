@@ -285,6 +285,9 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Search a gain set for a law (CMA-ES, stability-constrained) on the simulated
+    /// plant: OUT/best.toml, report.md, convergence.png, tune.json (docs/tuning.md).
+    Tune(dualvd::offline::tune::TuneArgs),
 }
 
 /// `dualvd ctl` commands.
@@ -455,6 +458,7 @@ fn main() -> ExitCode {
             dualvd::telemetry::export::export(&file, to, out.as_deref())
                 .map(|p| println!("wrote {}", p.display()))
         }
+        Command::Tune(args) => dualvd::offline::tune::run_cli(&args),
         Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
             .map(|p| println!("wrote {}", p.display())),
         Command::Run { .. }

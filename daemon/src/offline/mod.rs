@@ -5,5 +5,6 @@ pub mod compare;
 pub mod files;
 pub mod plots;
 pub mod simulate;
+pub mod tune;
 
 pub use simulate::{SimulationOptions, SimulationResult, run_simulation};

@@ -101,7 +101,7 @@ fn on<E: Display>(path: &Path) -> impl Fn(E) -> String + '_ {
 }
 
 /// Checks `dir` and `file` and registers the font; returns the file's path.
-fn open(dir: &Path, file: &str) -> Result<PathBuf, String> {
+pub(crate) fn open(dir: &Path, file: &str) -> Result<PathBuf, String> {
     let path = dir.join(file);
     if file.is_empty() || Path::new(file).file_name().is_none() {
         return Err(format!("plot {}: not a file name", path.display()));

@@ -1,0 +1,905 @@
+//! `dualvd tune`: a stability-constrained, derivative-free search (CMA-ES) over one gain
+//! set's RISE and adaptation gains on the SIMULATED plant (docs/tuning.md).
+//!
+//! - [`space`]: the searched keys, their bounds, the log-space map;
+//! - [`objective`]: the pure objective and the penalties;
+//! - [`cmaes`]: the strategy; [`search`]: the generic loop (replay, threads);
+//! - this module: the simulation evaluator, the log, the command;
+//! - [`report`]: best.toml, report.md, convergence.png, tune.json.
+
+pub mod cmaes;
+pub mod objective;
+pub mod report;
+pub mod search;
+pub mod space;
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use dualv_config::{Config, GainSet};
+use dualv_controller::stability::{self, LinearFeedback};
+use dualv_controller::{Gains, LawKind};
+use serde::{Deserialize, Serialize};
+
+use self::objective::{Combine, Criteria, Infeasible, ScenarioCriteria, Weights};
+use self::search::{Evaluate, Evaluation, LogEntry, SearchSettings};
+use self::space::SearchSpace;
+use super::simulate::{SimulationOptions, run_simulation};
+use crate::setup::Scenario;
+
+/// The name candidates are inserted under in a cloned configuration.
+pub const CANDIDATE_NAME: &str = "tune-candidate";
+
+/// The log's file name in the output folder.
+pub const LOG_FILE: &str = "tune-log.jsonl";
+
+/// What to tune, and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TuneSettings {
+    pub law: String,
+    /// The gain set the search starts from and normalises by (control.gains).
+    pub reference_set: String,
+    pub evaluations: usize,
+    /// Plant seeds: cfg.plant.seed, +1, ...
+    pub seeds: Vec<u64>,
+    /// CMA-ES's seed.
+    pub search_seed: u64,
+    pub sigma: f64,
+    /// Simulated seconds per run of an evaluation.
+    pub duration_s: f64,
+    pub min_damping: f64,
+    pub rates_hz: Vec<f64>,
+    pub weights: Weights,
+    /// The searched keys and their bounds.
+    pub bounds: Vec<(String, f64, f64)>,
+}
+
+impl TuneSettings {
+    /// Whether a log written with `other` can be resumed with these settings (the budget
+    /// may grow).
+    fn same_search(&self, other: &TuneSettings) -> bool {
+        TuneSettings {
+            evaluations: 0,
+            ..self.clone()
+        } == TuneSettings {
+            evaluations: 0,
+            ..other.clone()
+        }
+    }
+}
+
+/// One line of the log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum LogLine {
+    Settings(TuneSettings),
+    Reference(Evaluation),
+    Candidate(LogEntry),
+}
+
+/// The least damping and stability of the RISE loop (all three RISE laws share it) of
+/// `gains` at `rate_hz`, over the configuration's extreme joint inertias.
+pub fn screen(cfg: &Config, gains: &GainSet, rate_hz: f64, inertias: &[f64]) -> (f64, bool) {
+    let g = Gains::from(gains);
+    match stability::analyse_worst(
+        |_| LinearFeedback::rise(&g),
+        inertias,
+        rate_hz,
+        cfg.control.velocity_filter_hz,
+        cfg.analysis_delay_periods(),
+    ) {
+        Some(r) if r.min_damping_ratio.is_finite() => (r.min_damping_ratio, r.stable),
+        _ => (f64::NAN, false),
+    }
+}
+
+/// One simulated run of `gains` (inserted under [`CANDIDATE_NAME`] in a clone of `cfg`
+/// with plant.seed = `seed`), in memory.
+pub fn simulate_set(
+    cfg: &Config,
+    gains: &GainSet,
+    law: LawKind,
+    scenario: Scenario,
+    seed: u64,
+    duration_s: f64,
+) -> Result<ScenarioCriteria, String> {
+    let mut c = cfg.clone();
+    c.gains.insert(CANDIDATE_NAME.to_owned(), gains.clone());
+    c.plant.seed = seed;
+    let opts = SimulationOptions {
+        law,
+        scenario,
+        gains: CANDIDATE_NAME.to_owned(),
+        duration_s,
+        // Only the criteria are used: one record at t = 0, not kept.
+        telemetry_every: u32::MAX,
+        out_dir: None,
+        keep_records: false,
+        mcap: false,
+        progress: false,
+    };
+    let m = run_simulation(&c, &opts)?.metrics;
+    Ok(ScenarioCriteria {
+        rms_exy_mm: m.rms_exy_mm,
+        rms_etheta_deg: m.rms_etheta_deg,
+        energy_nm: m.energy_nm,
+        peak_abs_torque_nm: m.peak_abs_torque_nm,
+    })
+}
+
+/// The simulation evaluator: screen, then both scenarios × every seed.
+#[derive(Debug)]
+pub struct SimEvaluator<'a> {
+    pub cfg: &'a Config,
+    pub base: GainSet,
+    pub space: &'a SearchSpace,
+    pub law: LawKind,
+    pub settings: &'a TuneSettings,
+    pub inertias: Vec<f64>,
+    /// `None` while evaluating the reference itself.
+    pub reference: Option<Criteria>,
+}
+
+impl SimEvaluator<'_> {
+    /// Evaluate a whole gain set.
+    pub fn evaluate_set(&self, gains: &GainSet) -> Evaluation {
+        let s = self.settings;
+        let mut least_damping = Vec::with_capacity(s.rates_hz.len());
+        let mut infeasible = None;
+        for &rate in &s.rates_hz {
+            let (zeta, stable) = screen(self.cfg, gains, rate, &self.inertias);
+            least_damping.push(zeta);
+            if infeasible.is_none() && !(stable && zeta >= s.min_damping) {
+                infeasible = Some(Infeasible::Damping {
+                    rate_hz: rate,
+                    least_damping: if zeta.is_finite() { zeta } else { -1.0 },
+                    required: s.min_damping,
+                });
+            }
+        }
+        // The reference is simulated whatever its damping (it only normalises).
+        if let (Some(why), Some(_)) = (&infeasible, &self.reference) {
+            return Evaluation {
+                objective: why.value(),
+                infeasible,
+                criteria: None,
+                least_damping,
+                simulated_s: 0.0,
+            };
+        }
+        let mut simulated_s = 0.0;
+        let mut per_scenario = Vec::with_capacity(2);
+        for scenario in Scenario::ALL {
+            let mut runs = Vec::with_capacity(s.seeds.len());
+            for &seed in &s.seeds {
+                match simulate_set(self.cfg, gains, self.law, scenario, seed, s.duration_s) {
+                    Ok(c) => runs.push(c),
+                    Err(message) => {
+                        let why = Infeasible::Fault {
+                            message: format!("{} seed {seed}: {message}", scenario.name()),
+                        };
+                        return Evaluation {
+                            objective: why.value(),
+                            infeasible: Some(why),
+                            criteria: None,
+                            least_damping,
+                            simulated_s: simulated_s + s.duration_s,
+                        };
+                    }
+                }
+                simulated_s += s.duration_s;
+            }
+            per_scenario.push(ScenarioCriteria::mean(&runs).unwrap_or(ScenarioCriteria {
+                rms_exy_mm: f64::NAN,
+                rms_etheta_deg: f64::NAN,
+                energy_nm: f64::NAN,
+                peak_abs_torque_nm: f64::NAN,
+            }));
+        }
+        let criteria: Criteria = [per_scenario[0], per_scenario[1]];
+        let limit = self.cfg.limits.torque_nm;
+        let peak = criteria[0]
+            .peak_abs_torque_nm
+            .max(criteria[1].peak_abs_torque_nm);
+        if infeasible.is_none() && !(peak < limit * (1.0 - 1e-9)) {
+            infeasible = Some(Infeasible::Torque {
+                peak_nm: peak,
+                limit_nm: limit,
+            });
+        }
+        let objective = match (&infeasible, &self.reference) {
+            (Some(why), _) => why.value(),
+            (None, Some(r)) => objective::objective(&criteria, r, &s.weights),
+            (None, None) => 1.0,
+        };
+        Evaluation {
+            objective,
+            infeasible,
+            criteria: Some(criteria),
+            least_damping,
+            simulated_s,
+        }
+    }
+}
+
+impl Evaluate for SimEvaluator<'_> {
+    fn evaluate(&self, values: &[f64]) -> Evaluation {
+        self.evaluate_set(&self.space.apply(&self.base, values))
+    }
+}
+
+/// `tune`'s options once the flags are checked.
+#[derive(Debug, Clone)]
+pub struct TuneOptions {
+    pub law: LawKind,
+    pub evaluations: usize,
+    pub jobs: usize,
+    pub seeds: usize,
+    pub search_seed: u64,
+    pub sigma: f64,
+    pub duration_s: f64,
+    pub report_duration_s: f64,
+    pub min_damping: f64,
+    pub rates_hz: Vec<f64>,
+    pub weights: Weights,
+    pub name: String,
+    pub out_dir: PathBuf,
+    pub resume: bool,
+    pub progress: bool,
+}
+
+/// What a finished tune measured (also in tune.json).
+#[derive(Debug, Clone, Serialize)]
+pub struct TuneOutcome {
+    pub best_toml: PathBuf,
+    pub report: PathBuf,
+    pub best_objective: f64,
+    pub evaluated: usize,
+    pub replayed: usize,
+    pub search_wall_s: f64,
+    pub search_simulated_s: f64,
+    pub sim_s_per_wall_s: f64,
+    pub jobs: usize,
+}
+
+fn read_log(path: &Path) -> Result<Vec<LogLine>, String> {
+    let f = File::open(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let mut lines = Vec::new();
+    let all: Vec<String> = BufReader::new(f)
+        .lines()
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let n = all.len();
+    for (i, text) in all.into_iter().enumerate() {
+        if text.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str(&text) {
+            Ok(l) => lines.push(l),
+            // The last line of a killed run may be cut short: dropped, re-evaluated.
+            Err(_) if i + 1 == n => {}
+            Err(e) => {
+                return Err(format!(
+                    "{}:{}: not a tune log line: {e}",
+                    path.display(),
+                    i + 1
+                ));
+            }
+        }
+    }
+    Ok(lines)
+}
+
+/// Appends lines, each flushed whole (a crash loses at most the line being written).
+struct LogWriter(Mutex<File>);
+
+impl LogWriter {
+    fn write(&self, line: &LogLine) -> Result<(), String> {
+        let mut text = serde_json::to_string(line).map_err(|e| e.to_string())?;
+        text.push('\n');
+        let mut f = self
+            .0
+            .lock()
+            .map_err(|_| "log writer poisoned".to_owned())?;
+        f.write_all(text.as_bytes())
+            .and_then(|()| f.flush())
+            .map_err(|e| format!("cannot append to {LOG_FILE}: {e}"))
+    }
+}
+
+/// The default rates: the configuration's, 1 kHz and 500 Hz (once each).
+pub fn default_rates(cfg: &Config) -> Vec<f64> {
+    let mut rates = vec![cfg.control.rate_hz];
+    for r in [1000.0, 500.0] {
+        if !rates.contains(&r) {
+            rates.push(r);
+        }
+    }
+    rates
+}
+
+/// Run the whole command: search, then the outputs.
+pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String> {
+    super::files::prepare_output_dir(&opts.out_dir)?;
+    let reference_set = cfg.control.gains.clone();
+    let base = cfg
+        .gains
+        .get(&reference_set)
+        .cloned()
+        .ok_or_else(|| format!("control.gains = \"{reference_set}\" is not a gain set"))?;
+    let space = SearchSpace::for_law(opts.law, &base)?;
+    let base_seed = cfg.plant.seed;
+    let settings = TuneSettings {
+        law: opts.law.name().to_owned(),
+        reference_set: reference_set.clone(),
+        evaluations: opts.evaluations,
+        seeds: (0..opts.seeds as u64)
+            .map(|i| base_seed.wrapping_add(i))
+            .collect(),
+        search_seed: opts.search_seed,
+        sigma: opts.sigma,
+        duration_s: opts.duration_s,
+        min_damping: opts.min_damping,
+        rates_hz: opts.rates_hz.clone(),
+        weights: opts.weights,
+        bounds: space
+            .dims
+            .iter()
+            .map(|d| (d.param.key(), d.lo, d.hi))
+            .collect(),
+    };
+    let inertias = cfg.stability_inertias().map_err(|e| e.to_string())?;
+    let log_path = opts.out_dir.join(LOG_FILE);
+    let mut replay = Vec::new();
+    let mut reference: Option<Evaluation> = None;
+    if log_path.exists() {
+        if !opts.resume {
+            return Err(format!(
+                "{} exists: pass --resume to continue that search, or choose another --out",
+                log_path.display()
+            ));
+        }
+        for line in read_log(&log_path)? {
+            match line {
+                LogLine::Settings(s) if !s.same_search(&settings) => {
+                    return Err(format!(
+                        "{} was written with other settings (law, seeds, duration, weights, rates, bounds or --seed differ): resume with the same flags and configuration, or choose another --out",
+                        log_path.display()
+                    ));
+                }
+                LogLine::Settings(_) => {}
+                LogLine::Reference(r) => reference = Some(r),
+                LogLine::Candidate(e) => replay.push(e),
+            }
+        }
+    } else if opts.resume {
+        return Err(format!(
+            "--resume: {} does not exist, there is nothing to resume",
+            log_path.display()
+        ));
+    }
+    let file = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|e| format!("cannot write {}: {e}", log_path.display()))?;
+    let log = LogWriter(Mutex::new(file));
+    log.write(&LogLine::Settings(settings.clone()))?;
+
+    let started = Instant::now();
+    let mut evaluator = SimEvaluator {
+        cfg,
+        base: base.clone(),
+        space: &space,
+        law: opts.law,
+        settings: &settings,
+        inertias,
+        reference: None,
+    };
+    let mut simulated_s = 0.0;
+    let reference = match reference {
+        Some(r) => r,
+        None => {
+            eprintln!(
+                "dualvd tune: the reference set \"{reference_set}\" under {} ({} seeds x 2 scenarios)",
+                opts.law.name(),
+                settings.seeds.len()
+            );
+            let r = evaluator.evaluate_set(&base);
+            simulated_s += r.simulated_s;
+            log.write(&LogLine::Reference(r.clone()))?;
+            r
+        }
+    };
+    // The reference only normalises: its damping and torque do not matter, a fault does.
+    let Some(reference_criteria) = reference.criteria else {
+        return Err(format!(
+            "the reference set \"{reference_set}\" cannot be simulated under {}: {}",
+            opts.law.name(),
+            reference
+                .infeasible
+                .as_ref()
+                .map_or_else(|| "no criteria".to_owned(), Infeasible::describe)
+        ));
+    };
+    evaluator.reference = Some(reference_criteria);
+
+    let bar = opts
+        .progress
+        .then(|| crate::progress::bar(opts.evaluations as u64, "tune: evaluations"));
+    let search_settings = SearchSettings {
+        evaluations: opts.evaluations,
+        jobs: opts.jobs,
+        seed: opts.search_seed,
+        sigma: opts.sigma,
+    };
+    let sink = |e: &LogEntry| log.write(&LogLine::Candidate(e.clone()));
+    let progress = |n: usize| {
+        if let Some(b) = &bar {
+            b.set_position(n as u64);
+        }
+    };
+    let start_values = space.values_of(&base);
+    let outcome = search::search(
+        &space,
+        &start_values,
+        &evaluator,
+        &search_settings,
+        &replay,
+        &sink,
+        &progress,
+    )?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let search_wall_s = started.elapsed().as_secs_f64();
+    let replayed_indices: std::collections::BTreeSet<usize> =
+        replay.iter().map(|e| e.index).collect();
+    simulated_s += outcome
+        .entries
+        .iter()
+        .filter(|e| !replayed_indices.contains(&e.index))
+        .map(|e| e.evaluation.simulated_s)
+        .sum::<f64>();
+    let throughput = simulated_s / search_wall_s.max(1e-9);
+    let best = outcome.best.map(|i| &outcome.entries[i]);
+    eprintln!(
+        "dualvd tune: {} evaluations ({} replayed from the log), {:.0} simulated s in {:.1} wall s on {} thread(s): {:.1} simulated s per wall s",
+        outcome.entries.len(),
+        outcome.replayed,
+        simulated_s,
+        search_wall_s,
+        opts.jobs,
+        throughput
+    );
+    let Some(best) = best else {
+        return Err(format!(
+            "no feasible candidate in {} evaluations (least damping >= {} at {:?} Hz, torque below the limit, no fault): widen the budget or lower --min-damping; the log is in {}",
+            outcome.entries.len(),
+            opts.min_damping,
+            opts.rates_hz,
+            log_path.display()
+        ));
+    };
+    let tuned = report::rounded(&space.apply(&base, &best.values), &space);
+    let ctx = report::ReportContext {
+        cfg,
+        opts,
+        settings: &settings,
+        space: &space,
+        reference: &reference,
+        outcome: &outcome,
+        best,
+        tuned: &tuned,
+        search_wall_s,
+        search_simulated_s: simulated_s,
+        throughput,
+    };
+    report::write_all(&ctx)
+}
+
+/// The `tune` subcommand's flags (main.rs forwards them).
+#[derive(Debug, Clone, clap::Args)]
+pub struct TuneArgs {
+    /// The law to tune for: rise, rise-adaptive or rise-adaptive-torque.
+    #[arg(long)]
+    pub law: String,
+    /// Configuration file (default: the embedded dual-v.toml); the search starts from its
+    /// control.gains set and normalises by it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Candidates to evaluate (each: both scenarios x --seeds runs).
+    #[arg(long, default_value_t = 48)]
+    pub evaluations: usize,
+    /// Parallel candidates (default: the number of CPUs).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Plant seeds per scenario (plant.seed, plant.seed + 1, ...).
+    #[arg(long, default_value_t = 2)]
+    pub seeds: usize,
+    /// CMA-ES's seed (a resumed search must use the same).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Initial CMA-ES step in the unit cube of the log-scaled bounds.
+    #[arg(long, default_value_t = 0.15)]
+    pub sigma: f64,
+    /// Simulated seconds per run while searching (default: 2 trajectory cycles).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Simulated seconds per run of the final report (default: the whole trajectory).
+    #[arg(long)]
+    pub report_duration: Option<f64>,
+    /// Least damping the linear screen must show at every rate.
+    #[arg(long, default_value_t = 0.25)]
+    pub min_damping: f64,
+    /// Rates (Hz) the screen checks (default: the configuration's, 1000, 500).
+    #[arg(long, value_delimiter = ',')]
+    pub rates: Vec<f64>,
+    #[arg(long, default_value_t = 1.0)]
+    pub weight_exy: f64,
+    #[arg(long, default_value_t = 1.0)]
+    pub weight_etheta: f64,
+    /// `worst`: the largest weighted ratio; `mean`: their weighted mean.
+    #[arg(long, default_value = "worst")]
+    pub combine: String,
+    /// E may exceed the reference set's by this much (%) without a penalty.
+    #[arg(long, default_value_t = 2.0)]
+    pub energy_tolerance_pct: f64,
+    /// Penalty per % of E beyond the tolerance.
+    #[arg(long, default_value_t = 0.1)]
+    pub energy_penalty: f64,
+    /// The name of the tuned set in best.toml.
+    #[arg(long, default_value = "tuned")]
+    pub name: String,
+    /// Continue the search logged in OUT/tune-log.jsonl.
+    #[arg(long)]
+    pub resume: bool,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Upper bound of --jobs.
+const MAX_JOBS: usize = 256;
+
+fn range_error(flag: &str, v: impl std::fmt::Display, allowed: &str) -> String {
+    format!("{flag} = {v} is out of range: allowed {allowed}")
+}
+
+/// Check the flags against the configuration: [`TuneOptions`] or an error naming the flag.
+pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
+    let law = LawKind::from_name(&a.law)
+        .filter(|l| {
+            matches!(
+                l,
+                LawKind::Rise | LawKind::RiseAdaptive | LawKind::RiseAdaptiveTorque
+            )
+        })
+        .ok_or_else(|| {
+            format!(
+                "--law {} cannot be tuned: allowed rise, rise-adaptive, rise-adaptive-torque",
+                a.law
+            )
+        })?;
+    if !(1..=100_000).contains(&a.evaluations) {
+        return Err(range_error("--evaluations", a.evaluations, "1 to 100000"));
+    }
+    let jobs = match a.jobs {
+        Some(j) if (1..=MAX_JOBS).contains(&j) => j,
+        Some(j) => return Err(range_error("--jobs", j, &format!("1 to {MAX_JOBS}"))),
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    if !(1..=100).contains(&a.seeds) {
+        return Err(range_error("--seeds", a.seeds, "1 to 100"));
+    }
+    if !(a.sigma > 0.0 && a.sigma <= 1.0) {
+        return Err(range_error("--sigma", a.sigma, "(0, 1]"));
+    }
+    let cycle_s = cfg
+        .trajectory()
+        .map_err(|e| e.to_string())?
+        .cycle_duration_s();
+    let rate = cfg.control.rate_hz;
+    let duration_s = match a.duration {
+        Some(d) => crate::setup::check_duration_s(d, rate)?,
+        None => 2.0 * cycle_s,
+    };
+    let report_duration_s = match a.report_duration {
+        Some(d) => crate::setup::check_duration_s(d, rate)
+            .map_err(|e| e.replacen("--duration", "--report-duration", 1))?,
+        None => cfg.trajectory().map_err(|e| e.to_string())?.duration_s(),
+    };
+    if !(a.min_damping.is_finite() && (-1.0..=1.0).contains(&a.min_damping)) {
+        return Err(range_error("--min-damping", a.min_damping, "-1 to 1"));
+    }
+    let rates_hz = if a.rates.is_empty() {
+        default_rates(cfg)
+    } else {
+        a.rates.clone()
+    };
+    for r in &rates_hz {
+        if !(r.is_finite() && (100.0..=20_000.0).contains(r)) {
+            return Err(range_error("--rates", r, "100 to 20000 Hz each"));
+        }
+        if cfg.control.velocity_filter_hz >= r / 2.0 {
+            return Err(format!(
+                "--rates: {r} Hz is too slow for control.velocity_filter_hz = {} Hz (it must stay below half the rate)",
+                cfg.control.velocity_filter_hz
+            ));
+        }
+    }
+    let combine = match a.combine.as_str() {
+        "worst" => Combine::Worst,
+        "mean" => Combine::Mean,
+        other => {
+            return Err(format!(
+                "--combine {other} is not known: allowed worst, mean"
+            ));
+        }
+    };
+    let weights = Weights {
+        exy: a.weight_exy,
+        etheta: a.weight_etheta,
+        combine,
+        energy_tolerance_pct: a.energy_tolerance_pct,
+        energy_penalty_per_pct: a.energy_penalty,
+    };
+    weights.check()?;
+    let name_ok = !a.name.is_empty()
+        && a.name.len() <= 64
+        && a.name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if !name_ok || a.name == CANDIDATE_NAME {
+        return Err(format!(
+            "--name {:?} is not usable: 1 to 64 of A-Z a-z 0-9 _ -, not \"{CANDIDATE_NAME}\"",
+            a.name
+        ));
+    }
+    Ok(TuneOptions {
+        law,
+        evaluations: a.evaluations,
+        jobs,
+        seeds: a.seeds,
+        search_seed: a.seed,
+        sigma: a.sigma,
+        duration_s,
+        report_duration_s,
+        min_damping: a.min_damping,
+        rates_hz,
+        weights,
+        name: a.name.clone(),
+        out_dir: a.out.clone(),
+        resume: a.resume,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    })
+}
+
+/// `dualvd tune`: load the configuration, check the flags, run, print what was written.
+pub fn run_cli(a: &TuneArgs) -> Result<(), String> {
+    let cfg = Config::load_or_default(a.config.as_deref())
+        .map(|(cfg, _)| cfg)
+        .map_err(|e| e.to_string())?;
+    let opts = options(&cfg, a)?;
+    let _lock = super::files::claim_output_dir(&opts.out_dir)?;
+    eprintln!(
+        "dualvd tune: SIMULATED plant (no hardware): law {}, {} evaluations x 2 scenarios x {} seeds x {:.1} s at {} Hz on {} thread(s); screen: least damping >= {} at {:?} Hz",
+        opts.law.name(),
+        opts.evaluations,
+        opts.seeds,
+        opts.duration_s,
+        cfg.control.rate_hz,
+        opts.jobs,
+        opts.min_damping,
+        opts.rates_hz
+    );
+    let out = run_tune(&cfg, &opts)?;
+    println!(
+        "best objective {:.4} (reference set = 1 with the default weights); {} evaluated, {} replayed; {:.1} simulated s per wall s on {} thread(s)",
+        out.best_objective, out.evaluated, out.replayed, out.sim_s_per_wall_s, out.jobs
+    );
+    println!(
+        "wrote {}, {}, convergence.png, tune.json and {LOG_FILE} in {}",
+        out.best_toml.display(),
+        out.report.display(),
+        opts.out_dir.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: TuneArgs,
+    }
+
+    fn args(extra: &[&str]) -> Result<TuneArgs, String> {
+        let mut all = vec!["tune"];
+        all.extend_from_slice(extra);
+        Cli::try_parse_from(all)
+            .map(|c| c.args)
+            .map_err(|e| e.to_string())
+    }
+
+    fn temp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("dualv-tune-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn bad_flags_are_refused_naming_the_flag_and_the_range() {
+        let cfg = Config::embedded_default();
+        for (flags, expected) in [
+            (
+                vec!["--law", "pd"],
+                "--law pd cannot be tuned: allowed rise",
+            ),
+            (vec!["--law", "nope"], "--law nope cannot be tuned"),
+            (
+                vec!["--evaluations", "0"],
+                "--evaluations = 0 is out of range: allowed 1 to 100000",
+            ),
+            (vec!["--jobs", "0"], "--jobs = 0 is out of range"),
+            (
+                vec!["--seeds", "0"],
+                "--seeds = 0 is out of range: allowed 1 to 100",
+            ),
+            (vec!["--duration=-1"], "--duration = -1 s is out of range"),
+            (
+                vec!["--report-duration", "0"],
+                "--report-duration = 0 s is out of range",
+            ),
+            (
+                vec!["--min-damping", "2"],
+                "--min-damping = 2 is out of range: allowed -1 to 1",
+            ),
+            (vec!["--rates", "10000,50"], "--rates = 50 is out of range"),
+            (vec!["--rates", "300"], "--rates: 300 Hz is too slow"),
+            (
+                vec!["--combine", "best"],
+                "--combine best is not known: allowed worst, mean",
+            ),
+            (vec!["--weight-exy=-1"], "--weight-exy = -1 is out of range"),
+            (vec!["--name", "a b"], "--name \"a b\" is not usable"),
+            (vec!["--sigma", "0"], "--sigma = 0 is out of range"),
+        ] {
+            let mut all = vec!["--out", "/tmp/x"];
+            if !flags.contains(&"--law") {
+                all.extend(["--law", "rise"]);
+            }
+            all.extend(flags.iter().copied());
+            let a = args(&all).unwrap_or_else(|e| panic!("{flags:?}: clap refused: {e}"));
+            let e = options(&cfg, &a).expect_err("refused");
+            assert!(e.contains(expected), "{flags:?}: {e}");
+        }
+        let e = args(&["--law", "rise"]).expect_err("--out is required");
+        assert!(e.contains("--out"), "{e}");
+        let ok = options(
+            &cfg,
+            &args(&["--law", "rise-adaptive-torque", "--out", "/tmp/x"]).expect("ok"),
+        )
+        .expect("defaults are valid");
+        assert_eq!(ok.rates_hz, [10_000.0, 1000.0, 500.0]);
+        assert!((ok.duration_s - 12.8).abs() < 1e-9, "2 cycles of 6.4 s");
+        assert_eq!(ok.weights, Weights::default());
+    }
+
+    #[test]
+    fn the_screen_refuses_the_soft_set_and_passes_the_hinted_one() {
+        // Issue 11: soft's least damping 0.089 at 10 kHz; ks 5, α1 40, α2 2, β 4 ≈ 0.37.
+        let cfg = Config::embedded_default();
+        let inertias = cfg.stability_inertias().expect("inertias");
+        let soft = cfg.gains["soft"].clone();
+        let (z, stable) = screen(&cfg, &soft, 10_000.0, &inertias);
+        assert!(stable && (z - 0.089).abs() < 0.005, "{z}");
+        let mut hint = soft.clone();
+        (hint.ks, hint.alpha1, hint.alpha2, hint.beta) = (5.0, 40.0, 2.0, 4.0);
+        for (rate, expected) in [(10_000.0, 0.37), (1000.0, 0.36), (500.0, 0.34)] {
+            let (z, stable) = screen(&cfg, &hint, rate, &inertias);
+            assert!(stable && (z - expected).abs() < 0.01, "{rate} Hz: {z}");
+        }
+    }
+
+    #[test]
+    fn a_tiny_tune_writes_a_gain_set_the_config_crate_accepts_and_resumes_from_its_log() {
+        let cfg = Config::embedded_default();
+        let out = temp("e2e");
+        let flags = [
+            "--law",
+            "rise-adaptive-torque",
+            "--evaluations",
+            "3",
+            "--jobs",
+            "2",
+            "--seeds",
+            "1",
+            "--duration",
+            "0.05",
+            "--report-duration",
+            "0.05",
+            "--min-damping=-1",
+            "--rates",
+            "10000",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ];
+        let opts = options(&cfg, &args(&flags).expect("parses")).expect("valid");
+        let first = run_tune(&cfg, &opts).expect("tunes");
+        assert_eq!((first.evaluated, first.replayed), (3, 0));
+        assert!(first.sim_s_per_wall_s > 0.0);
+        for f in [
+            "best.toml",
+            "report.md",
+            "convergence.png",
+            "tune.json",
+            LOG_FILE,
+        ] {
+            assert!(out.join(f).is_file(), "{f}");
+        }
+        let snippet = std::fs::read_to_string(out.join("best.toml")).expect("read");
+        assert!(snippet.contains("[gains.tuned]"), "{snippet}");
+        let text = format!(
+            "{}\n{snippet}",
+            dualv_config::EMBEDDED_TOML.replace("[gains.tuned]", "[gains.tuned_shipped]")
+        );
+        let back = Config::from_str(&text, "with-best.toml").expect("the config crate accepts it");
+        let g = back.gain_set("tuned").expect("usable");
+        assert!(g.ks > 0.0 && g.beta > 0.0);
+        let report = std::fs::read_to_string(out.join("report.md")).expect("read");
+        for s in [
+            "SIMULATED",
+            "| rise-adaptive-torque | `tuned` ",
+            "| `paper` |",
+            "500 Hz",
+            "simulated s per wall s",
+        ] {
+            assert!(report.contains(s), "missing {s} in:\n{report}");
+        }
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("tune.json")).expect("read"))
+                .expect("json");
+        assert!(
+            json["sim_s_per_wall_s"].as_f64().is_some_and(|v| v > 0.0),
+            "{json}"
+        );
+        // Settings, reference, 3 candidates.
+        let log = read_log(&out.join(LOG_FILE)).expect("log");
+        assert_eq!(log.len(), 5);
+
+        // Without --resume the log is not overwritten.
+        let e = run_tune(&cfg, &opts).expect_err("refused");
+        assert!(e.contains("pass --resume"), "{e}");
+        // Resumed with a larger budget: the 3 logged ones and the reference are replayed.
+        let more = TuneOptions {
+            evaluations: 5,
+            resume: true,
+            ..opts.clone()
+        };
+        let second = run_tune(&cfg, &more).expect("resumes");
+        assert_eq!((second.evaluated, second.replayed), (2, 3));
+        let log = read_log(&out.join(LOG_FILE)).expect("log");
+        assert_eq!(
+            log.iter()
+                .filter(|l| matches!(l, LogLine::Reference(_)))
+                .count(),
+            1,
+            "the reference is not simulated again"
+        );
+        // Other settings cannot resume that log.
+        let other = TuneOptions {
+            duration_s: 0.06,
+            ..more
+        };
+        let e = run_tune(&cfg, &other).expect_err("refused");
+        assert!(e.contains("other settings"), "{e}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
