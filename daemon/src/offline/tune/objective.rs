@@ -163,7 +163,16 @@ impl Infeasible {
                 rate_hz,
                 least_damping,
                 required,
-            } => format!("least damping {least_damping:.3} < {required} at {rate_hz} Hz"),
+            } if least_damping < required => {
+                format!("least damping {least_damping:.3} < {required} at {rate_hz} Hz")
+            }
+            Infeasible::Damping {
+                rate_hz,
+                least_damping,
+                ..
+            } => format!(
+                "linear loop unstable or too slow at {rate_hz} Hz (least damping {least_damping:.3})"
+            ),
             Infeasible::Torque { peak_nm, limit_nm } => {
                 format!("peak |τ| {peak_nm:.2} N·m reaches the limit {limit_nm} N·m")
             }

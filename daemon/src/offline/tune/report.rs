@@ -306,14 +306,15 @@ fn convergence_png(dir: &Path, entries: &[LogEntry], title: &str) -> Result<Path
         .filter(|(_, v)| v.is_finite())
         .map(|(i, v)| (i as f64, *v))
         .collect();
-    let ys: Vec<f64> = line.iter().map(|p| p.1).collect();
+    // Log y: the objective falls by decades. From the best value to twice the first
+    // feasible one (worse feasible points above are left out).
+    let ys: Vec<f64> = line.iter().map(|p| p.1).filter(|v| *v > 0.0).collect();
     let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
-    // The y range: the best curve and the feasible points up to twice its start.
     let hi = ys.first().map_or(1.0, |v| v * 2.0).max(1.0);
     let (lo, hi) = if lo.is_finite() && hi > lo {
-        (lo - 0.05 * (hi - lo), hi)
+        (lo * 0.8, hi)
     } else {
-        (0.0, 2.0)
+        (0.01, 2.0)
     };
     let root = BitMapBackend::new(&path, (1200, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
@@ -322,12 +323,12 @@ fn convergence_png(dir: &Path, entries: &[LogEntry], title: &str) -> Result<Path
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(80)
-        .build_cartesian_2d(0.0..(entries.len().max(2) as f64), lo..hi)
+        .build_cartesian_2d(0.0..(entries.len().max(2) as f64), (lo..hi).log_scale())
         .map_err(|e| err(&e))?;
     chart
         .configure_mesh()
         .x_desc("evaluation")
-        .y_desc("objective (reference set = 1)")
+        .y_desc("objective (reference set = 1, log scale)")
         .label_style(("sans-serif", 18))
         .draw()
         .map_err(|e| err(&e))?;
@@ -335,7 +336,7 @@ fn convergence_png(dir: &Path, entries: &[LogEntry], title: &str) -> Result<Path
         .draw_series(
             feasible
                 .iter()
-                .filter(|p| p.1 <= hi)
+                .filter(|p| p.1 <= hi && p.1 >= lo)
                 .map(|p| Circle::new(*p, 3, RGBColor(150, 150, 150).filled())),
         )
         .map_err(|e| err(&e))?
