@@ -214,6 +214,7 @@ fn a_100001_entry_sequence_is_refused_at_the_documented_limit() {
 
 #[test]
 fn too_many_gain_sets_are_refused() {
+    let shipped_sets = dualv_config::Config::embedded_default().gains.len();
     let mut extra = String::new();
     for i in 0..70 {
         let set = EMBEDDED_TOML
@@ -228,7 +229,8 @@ fn too_many_gain_sets_are_refused() {
     assert!(
         errors
             .iter()
-            .any(|e| e.key.as_deref() == Some("gains") && e.message.contains("72 gain sets")),
+            .any(|e| e.key.as_deref() == Some("gains")
+                && e.message.contains(&format!("{} gain sets", 70 + shipped_sets))),
         "{errors}"
     );
 }
