@@ -204,7 +204,8 @@ impl SimEvaluator<'_> {
         let peak = criteria[0]
             .peak_abs_torque_nm
             .max(criteria[1].peak_abs_torque_nm);
-        if infeasible.is_none() && !(peak < limit * (1.0 - 1e-9)) {
+        let saturated = peak.is_nan() || peak >= limit * (1.0 - 1e-9);
+        if infeasible.is_none() && saturated {
             infeasible = Some(Infeasible::Torque {
                 peak_nm: peak,
                 limit_nm: limit,

@@ -248,7 +248,7 @@ pub fn convergence(entries: &[LogEntry]) -> Vec<f64> {
     entries
         .iter()
         .map(|e| {
-            if e.evaluation.feasible() && !(e.evaluation.objective >= best) {
+            if e.evaluation.feasible() && (best.is_nan() || e.evaluation.objective < best) {
                 best = e.evaluation.objective;
             }
             best
@@ -325,7 +325,11 @@ mod tests {
         assert!(best.evaluation.objective < 1e-6, "{best:?}");
         assert!((best.params["ks"] / 5.0 - 1.0).abs() < 1e-2, "{best:?}");
         let c = convergence(&out.entries);
-        assert!(c.windows(2).all(|w| !(w[1] > w[0])), "never rises");
+        assert!(
+            c.windows(2)
+                .all(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater)),
+            "never rises"
+        );
     }
 
     #[test]
