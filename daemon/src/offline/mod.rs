@@ -7,6 +7,7 @@ pub mod identify;
 pub mod plots;
 pub mod simulate;
 pub mod stats;
+pub mod tune;
 
 pub use simulate::{
     SeedVariant, SeedsResult, SimulationOptions, SimulationResult, run_seeds, run_simulation,
