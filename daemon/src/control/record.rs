@@ -180,7 +180,7 @@ impl<'a> FixedRow<'a> {
             return self.standard(v, decimals);
         };
         let x = v.abs() * scale as f64;
-        if !(x < FIXED_FAST_LIMIT) {
+        if !x.is_finite() || x >= FIXED_FAST_LIMIT {
             return self.standard(v, decimals);
         }
         let whole = x.floor();
