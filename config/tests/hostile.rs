@@ -227,10 +227,9 @@ fn too_many_gain_sets_are_refused() {
     let text = edited(&[("[realtime]", &format!("{extra}[realtime]"))]);
     let errors = errors_of(&text);
     assert!(
-        errors
-            .iter()
-            .any(|e| e.key.as_deref() == Some("gains")
-                && e.message.contains(&format!("{} gain sets", 70 + shipped_sets))),
+        errors.iter().any(|e| e.key.as_deref() == Some("gains")
+            && e.message
+                .contains(&format!("{} gain sets", 70 + shipped_sets))),
         "{errors}"
     );
 }
