@@ -121,7 +121,11 @@ pub fn simulate_set(
         mcap: false,
         progress: false,
     };
-    let m = run_simulation(&c, &opts)?.metrics;
+    // The candidate's temporary name means nothing to the reader of a report that also
+    // evaluates `soft` and `paper` through here.
+    let m = run_simulation(&c, &opts)
+        .map_err(|e| e.replace(&format!("gain set `{CANDIDATE_NAME}`"), "the gain set"))?
+        .metrics;
     Ok(ScenarioCriteria {
         rms_exy_mm: m.rms_exy_mm,
         rms_etheta_deg: m.rms_etheta_deg,
@@ -733,6 +737,18 @@ mod tests {
         let d = std::env::temp_dir().join(format!("dualv-tune-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         d
+    }
+
+    #[test]
+    fn a_refused_reference_set_is_not_reported_under_the_candidates_name() {
+        // `paper` is unstable at 1 kHz: refused by the stability check before simulating.
+        let text = dualv_config::EMBEDDED_TOML.replacen("rate_hz = 10000.0", "rate_hz = 1000.0", 1);
+        let cfg = Config::parse(&text, "slow.toml").expect("parses");
+        let paper = cfg.gains["paper"].clone();
+        let e = simulate_set(&cfg, &paper, LawKind::Rise, Scenario::Nominal, 42, 0.1)
+            .expect_err("unstable at 1 kHz");
+        assert!(e.contains("the gain set is unstable under law rise"), "{e}");
+        assert!(!e.contains(CANDIDATE_NAME), "{e}");
     }
 
     #[test]
