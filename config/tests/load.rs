@@ -63,7 +63,8 @@ fn shipped_file_loads_and_validates() {
         assert!(report.peak_joint_speed_rad_s[axis] > 0.1);
         assert!(report.peak_joint_accel_rad_s2[axis] > 0.1);
     }
-    assert_eq!(report.stability.len(), 2);
+    // paper, soft and tuned (dualvd tune's set, docs/tuning.md).
+    assert_eq!(report.stability.len(), 3);
     for s in &report.stability {
         assert!(
             s.rise.stable && s.pd.stable && s.computed_torque.stable,
@@ -395,7 +396,7 @@ fn unknown_gain_set_lists_the_available_ones() {
     let line = line_of(&text, "gains = \"sofft\"");
     assert!(
         e.to_string().starts_with(&format!(
-            "dual-v.toml:{line}:9: `control.gains` = \"sofft\" is not a known gain set (a table [gains.NAME]); available: paper, soft; did you mean `soft`?"
+            "dual-v.toml:{line}:9: `control.gains` = \"sofft\" is not a known gain set (a table [gains.NAME]); available: paper, soft, tuned; did you mean `soft`?"
         )),
         "{e}"
     );
@@ -458,7 +459,8 @@ fn adaptive_initial_estimate_must_lie_within_its_bounds() {
     )]);
     let shown = messages(&errors_of(&text));
     assert!(
-        shown.contains("`gains.soft.theta_hat_initial[0]` = 20 is out of range: allowed 0 ≤ theta_hat_initial[0] ≤ 10 (kg)"),
+        // The first set with these lines in the file is `tuned` (between paper and soft).
+        shown.contains("`gains.tuned.theta_hat_initial[0]` = 20 is out of range: allowed 0 ≤ theta_hat_initial[0] ≤ 10 (kg)"),
         "{shown}"
     );
 }

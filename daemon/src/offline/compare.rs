@@ -1241,7 +1241,8 @@ mod tests {
         )
         .expect("json");
         let runs = json["runs"].as_array().expect("runs");
-        assert_eq!(runs.len(), 2 * 2 * 5, "gain sets × scenarios × laws");
+        // paper, soft and tuned × both scenarios × the five laws.
+        assert_eq!(runs.len(), 3 * 2 * 5, "gain sets × scenarios × laws");
         for g in runs {
             let per_seed = g["per_seed"].as_array().expect("per_seed");
             assert_eq!(per_seed.len(), 2);
