@@ -48,6 +48,18 @@ step "vcan integration tests (CAN backend against the CiA 402 emulator)"
 # Static (musl) binaries run both natively and inside the VM's initramfs.
 musl=x86_64-unknown-linux-musl
 rustup target list --installed | grep -qx "$musl" || rustup target add "$musl"
+# The MCAP writer's zstd-sys is C: the musl build needs a musl C compiler. Debian's
+# musl-tools has `musl-gcc`, which cc-rs does not look for by itself.
+if ! command -v x86_64-linux-musl-gcc >/dev/null && ! command -v musl-gcc >/dev/null; then
+    if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null; then
+        apt-get install -y musl-tools >/dev/null 2>&1 \
+            || { apt-get update >/dev/null && apt-get install -y musl-tools >/dev/null; }
+    else
+        echo "test-all: the musl build needs a musl C compiler (Debian: apt-get install musl-tools)" >&2
+        exit 1
+    fi
+fi
+command -v x86_64-linux-musl-gcc >/dev/null || export CC_x86_64_unknown_linux_musl=musl-gcc
 cargo build --release --locked --target "$musl" -p dualvd
 vcan_exe=$(cargo test --release --locked --target "$musl" -p dualv-tests --test vcan --no-run 2>&1 \
     | sed -n 's/.*Executable .*(\(.*\))$/\1/p' | tail -n 1)
