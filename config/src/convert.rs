@@ -1,6 +1,8 @@
 //! From the file's sections to the controller's plain structs, in SI units (radians).
 
-use dualv_controller::{Gains, Geometry, LawKind, LawSettings, NominalModel, Pose, Trajectory};
+use dualv_controller::{
+    Gains, Geometry, JointLosses, LawKind, LawSettings, NominalModel, Pose, Trajectory,
+};
 
 use crate::error::{ConfigError, ErrorKind, closest};
 use crate::schema::{Config, GainSet};
@@ -49,6 +51,9 @@ impl From<&GainSet> for Gains {
             theta_hat_min: g.theta_hat_min,
             theta_hat_max: g.theta_hat_max,
             project_theta_hat: g.project_theta_hat,
+            adapt_joint_losses: g.adapt_joint_losses,
+            adapt_gain_losses: g.adapt_gain_losses,
+            adapt_gain_losses_torque: g.adapt_gain_losses_torque,
             pd_kp: g.pd_kp,
             pd_kd: g.pd_kd,
             ct_natural_frequency_hz: g.ct_natural_frequency_hz,
@@ -92,6 +97,18 @@ impl Config {
             coupler_inertia_kgm2: m.coupler_inertia_kgm2,
             plate_mass_kg: m.plate_mass_kg,
             plate_inertia_kgm2: m.plate_inertia_kgm2,
+            joint_losses: JointLosses {
+                per_joint: std::array::from_fn(|joint| {
+                    [
+                        m.coulomb_friction_nm[joint],
+                        m.viscous_friction_nms_per_rad[joint],
+                        m.cogging_sin_nm[joint],
+                        m.cogging_cos_nm[joint],
+                    ]
+                }),
+                coulomb_smoothing_rad_s: m.coulomb_smoothing_rad_s,
+                cogging_periods_per_rev: f64::from(m.cogging_periods_per_rev),
+            },
         }
     }
 
@@ -117,6 +134,17 @@ impl Config {
             plate_inertia_kgm2: p.plate_inertia_kgm2
                 + payload_i
                 + 4.0 * half * (g.plate_joint_spacing_m / 2.0).powi(2),
+            // The plant's cogging is `amplitude · sin(N q)`: a = amplitude, b = 0.
+            joint_losses: JointLosses {
+                per_joint: [[
+                    p.coulomb_friction_nm,
+                    p.viscous_friction_nms_per_rad,
+                    p.cogging_amplitude_nm,
+                    0.0,
+                ]; 4],
+                coulomb_smoothing_rad_s: p.coulomb_smoothing_rad_s,
+                cogging_periods_per_rev: f64::from(p.cogging_periods_per_rev),
+            },
         }
     }
 

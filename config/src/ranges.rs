@@ -337,6 +337,41 @@ impl Config {
             Incl(MAX_INERTIA_KGM2),
             "kg·m²",
         );
+        for (leaf, values, lo, unit) in [
+            ("coulomb_friction_nm", m.coulomb_friction_nm, 0.0, "N·m"),
+            (
+                "viscous_friction_nms_per_rad",
+                m.viscous_friction_nms_per_rad,
+                0.0,
+                "N·m·s/rad",
+            ),
+            ("cogging_sin_nm", m.cogging_sin_nm, -100.0, "N·m"),
+            ("cogging_cos_nm", m.cogging_cos_nm, -100.0, "N·m"),
+        ] {
+            for (i, v) in values.iter().enumerate() {
+                c.real(
+                    &format!("model.{leaf}[{i}]"),
+                    *v,
+                    Incl(lo),
+                    Incl(100.0),
+                    unit,
+                );
+            }
+        }
+        c.real(
+            "model.coulomb_smoothing_rad_s",
+            m.coulomb_smoothing_rad_s,
+            Excl(0.0),
+            Incl(10.0),
+            "rad/s",
+        );
+        c.int(
+            "model.cogging_periods_per_rev",
+            m.cogging_periods_per_rev.into(),
+            0,
+            10_000,
+            "periods per revolution",
+        );
 
         // [plant]
         let p = &self.plant;
@@ -729,6 +764,20 @@ impl Config {
                         Excl(0.0),
                         Incl(MAX_GAIN),
                         unit[i],
+                    );
+                }
+            }
+            for (leaf, gains) in [
+                ("adapt_gain_losses", gs.adapt_gain_losses),
+                ("adapt_gain_losses_torque", gs.adapt_gain_losses_torque),
+            ] {
+                for (i, v) in gains.iter().enumerate() {
+                    c.real(
+                        &format!("{}[{i}]", k(leaf)),
+                        *v,
+                        Incl(0.0),
+                        Incl(MAX_GAIN),
+                        "",
                     );
                 }
             }

@@ -187,6 +187,31 @@ pub struct ModelSection {
     pub coupler_inertia_kgm2: f64,
     pub plate_mass_kg: f64,
     pub plate_inertia_kgm2: f64,
+    /// Joint losses per joint (all zero by default: the paper's model), as
+    /// `dualvd identify` writes them: Coulomb (N·m), viscous (N·m·s/rad), and the cogging
+    /// `a sin(N q) + b cos(N q)` (N·m).
+    #[serde(default, deserialize_with = "exact::array")]
+    pub coulomb_friction_nm: [f64; 4],
+    #[serde(default, deserialize_with = "exact::array")]
+    pub viscous_friction_nms_per_rad: [f64; 4],
+    #[serde(default, deserialize_with = "exact::array")]
+    pub cogging_sin_nm: [f64; 4],
+    #[serde(default, deserialize_with = "exact::array")]
+    pub cogging_cos_nm: [f64; 4],
+    /// ε of `tanh(q̇ / ε)` in the Coulomb term (rad/s).
+    #[serde(default = "default_model_coulomb_smoothing_rad_s")]
+    pub coulomb_smoothing_rad_s: f64,
+    /// N of the cogging term (periods per motor revolution).
+    #[serde(default = "default_model_cogging_periods_per_rev")]
+    pub cogging_periods_per_rev: u32,
+}
+
+fn default_model_coulomb_smoothing_rad_s() -> f64 {
+    0.01
+}
+
+fn default_model_cogging_periods_per_rev() -> u32 {
+    32
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -347,6 +372,14 @@ pub struct GainSet {
     #[serde(deserialize_with = "exact::array")]
     pub theta_hat_max: [f64; 2],
     pub project_theta_hat: bool,
+    /// Adapt the `[model]` joint losses too (default false: the paper's laws).
+    #[serde(default)]
+    pub adapt_joint_losses: bool,
+    /// Gains `[Fc, Fv, a, b]` of the joint-loss estimates, law (11) and the torque variant.
+    #[serde(default, deserialize_with = "exact::array")]
+    pub adapt_gain_losses: [f64; 4],
+    #[serde(default, deserialize_with = "exact::array")]
+    pub adapt_gain_losses_torque: [f64; 4],
     pub pd_kp: f64,
     pub pd_kd: f64,
     pub ct_natural_frequency_hz: f64,

@@ -7,10 +7,10 @@
 //! `ΔI = I_c − m l_d²/4` through the couplers' angular kinematics, so that with exact
 //! parameters this model equals the rigid-body plant.
 
-use nalgebra::{Matrix4x2, Matrix4x3, Vector2};
+use nalgebra::{Matrix4, Matrix4x2, Matrix4x3, Vector2};
 
 use crate::kinematics::{Joints, Kinematics, Legs, Pose};
-use crate::params::NominalModel;
+use crate::params::{JointLosses, NominalModel};
 
 /// Rotational inertia (kg·m²) that lumping a coupler into two end masses gets wrong.
 pub fn coupler_inertia_correction(model: &NominalModel, coupler_length_m: f64) -> f64 {
@@ -83,4 +83,29 @@ pub fn inverse_dynamics(
 ) -> Joints {
     known_torque(kin, model, legs, jm, jm_t_pinv, jm_dot_xdot, x_dot, x_ddot)
         + plate_regressor(jm_t_pinv, x_ddot) * theta
+}
+
+/// The joint-loss regressor at joint angles `q` (rad) and rates `q_dot` (rad/s): row i is
+/// `[tanh(q̇_i / ε), q̇_i, sin(N q_i), cos(N q_i)]`, so that joint i's friction and cogging
+/// torque is row i · `[Fc, Fv, a, b]` of joint i ([`JointLosses`]).
+pub fn joint_loss_regressor(losses: &JointLosses, q: &Joints, q_dot: &Joints) -> Matrix4<f64> {
+    let epsilon = losses.coulomb_smoothing_rad_s;
+    let periods = losses.cogging_periods_per_rev;
+    Matrix4::from_fn(|joint, term| match term {
+        0 => (q_dot[joint] / epsilon).tanh(),
+        1 => q_dot[joint],
+        2 => (periods * q[joint]).sin(),
+        _ => (periods * q[joint]).cos(),
+    })
+}
+
+/// Per-joint loss torque (N·m): `τ_i = Σ_j regressor[i, j] · parameters[i, j]`
+/// (the regressor is block-diagonal over the joints; one row of parameters per joint).
+pub fn joint_loss_torque(regressor: &Matrix4<f64>, parameters: &Matrix4<f64>) -> Joints {
+    Joints::from_fn(|joint, _| regressor.row(joint).dot(&parameters.row(joint)))
+}
+
+/// A [`JointLosses`]' parameter rows as a matrix (rows: joints; columns: Fc, Fv, a, b).
+pub fn joint_loss_parameters(losses: &JointLosses) -> Matrix4<f64> {
+    Matrix4::from_fn(|joint, term| losses.per_joint[joint][term])
 }

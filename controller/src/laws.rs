@@ -83,6 +83,29 @@ impl Adaptation {
     }
 }
 
+/// Joint-loss estimates (rows: joints; columns: Fc, Fv, a, b), integrated like Θ̂ by the
+/// trapezoid; not projected (a loss parameter has no physical bound worth enforcing here).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LossAdaptation {
+    estimates: Matrix4<f64>,
+    previous_rate: Option<Matrix4<f64>>,
+}
+
+impl LossAdaptation {
+    fn new(model: &NominalModel) -> Self {
+        Self {
+            estimates: dynamics::joint_loss_parameters(&model.joint_losses),
+            previous_rate: None,
+        }
+    }
+
+    fn integrate(&mut self, rate: Matrix4<f64>, period_s: f64) {
+        let previous = self.previous_rate.unwrap_or(rate);
+        self.estimates += (rate + previous) * (0.5 * period_s);
+        self.previous_rate = Some(rate);
+    }
+}
+
 /// RISE feedback (8) with the re-projected integral.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Rise {
@@ -125,6 +148,7 @@ pub struct Controller {
     filter: ErrorRateFilter,
     rise: Rise,
     adaptation: Adaptation,
+    losses: LossAdaptation,
 }
 
 impl Controller {
@@ -145,6 +169,7 @@ impl Controller {
             filter: ErrorRateFilter::new(settings.rate_hz, settings.velocity_filter_hz),
             rise: Rise::new(),
             adaptation: Adaptation::new(&gains),
+            losses: LossAdaptation::new(&model),
         }
     }
 
@@ -166,6 +191,12 @@ impl Controller {
         }
     }
 
+    /// The joint-loss parameters in use (rows: joints; columns: Fc, Fv, a, b): the nominal
+    /// model's, or their estimates when the gain set adapts them.
+    pub fn joint_losses(&self) -> Matrix4<f64> {
+        self.losses.estimates
+    }
+
     /// The RISE integral state (N·m), for boundedness checks.
     pub fn rise_integral(&self) -> Joints {
         self.rise.integral
@@ -176,6 +207,7 @@ impl Controller {
         self.filter.reset();
         self.rise = Rise::new();
         self.adaptation = Adaptation::new(&self.gains);
+        self.losses = LossAdaptation::new(&self.model);
     }
 
     /// Bumpless restart of the feedback from the measured state: forget the error-rate
@@ -228,13 +260,35 @@ impl Controller {
                     &desired.velocity,
                     &desired.acceleration,
                 );
-                let feedforward = known + regressor * self.adaptation.theta_hat;
-                let rate = if self.kind == LawKind::RiseAdaptive {
-                    (regressor.transpose() * e2).component_mul(&Vector2::from(gains.adapt_gain))
+                let mut feedforward = known + regressor * self.adaptation.theta_hat;
+                // What drives the estimates: e2 (law 11) or R Γ_RISE (the variant).
+                let (signal, plate_gain, loss_gain) = if self.kind == LawKind::RiseAdaptive {
+                    (e2, gains.adapt_gain, gains.adapt_gain_losses)
                 } else {
-                    (regressor.transpose() * (projector * rise_torque))
-                        .component_mul(&Vector2::from(gains.adapt_gain_torque))
+                    (
+                        projector * rise_torque,
+                        gains.adapt_gain_torque,
+                        gains.adapt_gain_losses_torque,
+                    )
                 };
+                let rate =
+                    (regressor.transpose() * signal).component_mul(&Vector2::from(plate_gain));
+                if gains.adapt_joint_losses || self.model.joint_losses.any() {
+                    // Skipped entirely without losses: the paper's laws stay bit for bit.
+                    let loss_regressor = dynamics::joint_loss_regressor(
+                        &self.model.joint_losses,
+                        &reference.q,
+                        &reference.q_dot,
+                    );
+                    feedforward +=
+                        dynamics::joint_loss_torque(&loss_regressor, &self.losses.estimates);
+                    if gains.adapt_joint_losses {
+                        let loss_rate = Matrix4::from_fn(|joint, term| {
+                            loss_regressor[(joint, term)] * signal[joint] * loss_gain[term]
+                        });
+                        self.losses.integrate(loss_rate, self.period_s);
+                    }
+                }
                 self.adaptation.integrate(rate, self.period_s, &gains);
                 (rise_torque + feedforward, feedforward)
             }
@@ -283,7 +337,7 @@ impl Controller {
             + e1 * (omega * omega);
         let x_ddot = jm_left_inverse * (q_ddot_cmd - jm_dot_xdot);
         let theta = Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2);
-        Ok(dynamics::inverse_dynamics(
+        let mut torque = dynamics::inverse_dynamics(
             &self.kin,
             &self.model,
             &legs,
@@ -293,6 +347,12 @@ impl Controller {
             &x_dot,
             &x_ddot,
             &theta,
-        ))
+        );
+        if self.model.joint_losses.any() {
+            let regressor =
+                dynamics::joint_loss_regressor(&self.model.joint_losses, q_measured, &q_dot);
+            torque += dynamics::joint_loss_torque(&regressor, &self.losses.estimates);
+        }
+        Ok(torque)
     }
 }

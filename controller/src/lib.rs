@@ -17,7 +17,7 @@ pub mod trajectory;
 pub use kinematics::{Joints, Kinematics, KinematicsError, Pose};
 pub use laws::{Controller, LawOutput};
 pub use metrics::{Criteria, CriteriaSummary};
-pub use params::{Gains, Geometry, LawKind, LawSettings, NominalModel};
+pub use params::{Gains, Geometry, JointLosses, LawKind, LawSettings, NominalModel};
 pub use projector::Projection;
 pub use reference::ReferenceState;
 pub use trajectory::{CartesianSample, QuinticMove, Trajectory};

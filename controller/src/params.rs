@@ -42,6 +42,42 @@ pub struct NominalModel {
     pub plate_mass_kg: f64,
     /// Lumped plate inertia I_tp (kg·m²): computed torque only.
     pub plate_inertia_kgm2: f64,
+    /// Friction and cogging of each joint (zero: not modelled, the laws as the paper has them).
+    pub joint_losses: JointLosses,
+}
+
+/// Per-joint friction and cogging, in the form `dualvd identify` estimates them:
+/// `τ_loss,i = Fc,i tanh(q̇_i / ε) + Fv,i q̇_i + a_i sin(N q_i) + b_i cos(N q_i)`.
+/// It is linear in the per-joint parameters `[Fc, Fv, a, b]`, so the adaptive laws can
+/// also estimate them (`Gains::adapt_joint_losses`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointLosses {
+    /// Row i = joint i: `[Fc (N·m), Fv (N·m·s/rad), a (N·m), b (N·m)]`.
+    pub per_joint: [[f64; JOINT_LOSS_TERMS]; 4],
+    /// ε (rad/s) of the smoothed Coulomb term.
+    pub coulomb_smoothing_rad_s: f64,
+    /// N, cogging periods per motor revolution.
+    pub cogging_periods_per_rev: f64,
+}
+
+/// Parameters per joint in [`JointLosses`]: Coulomb, viscous, cogging sine, cogging cosine.
+pub const JOINT_LOSS_TERMS: usize = 4;
+
+impl JointLosses {
+    /// No friction, no cogging (ε and N are then unused).
+    pub fn none() -> Self {
+        Self {
+            per_joint: [[0.0; JOINT_LOSS_TERMS]; 4],
+            coulomb_smoothing_rad_s: 0.01,
+            cogging_periods_per_rev: 32.0,
+        }
+    }
+
+    /// Whether any term is non-zero (the laws skip the whole computation otherwise, so a
+    /// model without losses gives the paper's laws bit for bit).
+    pub fn any(&self) -> bool {
+        self.per_joint.iter().flatten().any(|v| *v != 0.0)
+    }
 }
 
 impl NominalModel {
@@ -52,6 +88,7 @@ impl NominalModel {
             coupler_inertia_kgm2: 0.0016,
             plate_mass_kg: 1.8,
             plate_inertia_kgm2: 0.0195,
+            joint_losses: JointLosses::none(),
         }
     }
 }
@@ -72,6 +109,13 @@ pub struct Gains {
     pub theta_hat_max: [f64; 2],
     /// Project Θ̂ onto [min, max] after every update (the paper's future work).
     pub project_theta_hat: bool,
+    /// Also adapt the 16 joint-loss parameters of the nominal model (friction and cogging,
+    /// [`JointLosses`]), starting from the model's values; the paper's laws when false.
+    pub adapt_joint_losses: bool,
+    /// Gains `[Fc, Fv, a, b]` of the joint-loss estimates under law (11) (driven by e2).
+    pub adapt_gain_losses: [f64; JOINT_LOSS_TERMS],
+    /// The same under the RISE-torque variant (driven by R Γ_RISE).
+    pub adapt_gain_losses_torque: [f64; JOINT_LOSS_TERMS],
     /// Joint PD baseline (N·m/rad, N·m·s/rad).
     pub pd_kp: f64,
     pub pd_kd: f64,
@@ -94,6 +138,9 @@ impl Gains {
             theta_hat_min: [0.0, 0.0],
             theta_hat_max: [10.0, 0.1],
             project_theta_hat: false,
+            adapt_joint_losses: false,
+            adapt_gain_losses: [0.0; JOINT_LOSS_TERMS],
+            adapt_gain_losses_torque: [0.0; JOINT_LOSS_TERMS],
             pd_kp: 1060.0,
             pd_kd: 26.5,
             ct_natural_frequency_hz: 30.0,

@@ -5,8 +5,8 @@ mod common;
 
 use common::{kinematics, random_pose, rng, uniform};
 use dualv_controller::{
-    CartesianSample, Controller, Gains, Joints, LawKind, LawSettings, NominalModel, Pose,
-    ReferenceState, Trajectory,
+    CartesianSample, Controller, Gains, JointLosses, Joints, LawKind, LawSettings, NominalModel,
+    Pose, ReferenceState, Trajectory, dynamics,
 };
 
 fn controller(kind: LawKind, gains: Gains, rate_hz: f64) -> Controller {
@@ -150,4 +150,102 @@ fn the_adaptive_law_moves_the_estimate_toward_a_missing_plate_and_projection_bou
         theta.x <= 0.5 + 1e-12,
         "projected onto the bound: {theta:?}"
     );
+}
+
+/// The nominal model with the simulated plant's kind of joint losses on every joint.
+fn model_with_losses() -> NominalModel {
+    NominalModel {
+        joint_losses: JointLosses {
+            per_joint: [[0.2, 0.3, 0.05, -0.01]; 4],
+            coulomb_smoothing_rad_s: 0.01,
+            cogging_periods_per_rev: 32.0,
+        },
+        ..NominalModel::dual_v_default()
+    }
+}
+
+#[test]
+fn the_models_joint_losses_add_exactly_their_torque_to_the_feedforward() {
+    let kin = kinematics();
+    let settings = LawSettings {
+        rate_hz: 1_000.0,
+        velocity_filter_hz: 200.0,
+        project_torque: true,
+    };
+    let traj = fig3_trajectory(1);
+    let reference = ReferenceState::new(&kin, &traj.sample(0.33)).expect("reachable");
+    assert!(reference.q_dot.amax() > 0.05, "a moving sample");
+    for kind in [LawKind::RiseAdaptive, LawKind::RiseAdaptiveTorque] {
+        let without = Controller::new(
+            kind,
+            Gains::soft(),
+            settings,
+            NominalModel::dual_v_default(),
+            kin,
+        )
+        .step(&reference.q, &reference)
+        .expect("finite");
+        // Adapting with zero gains: the estimates stay the model's.
+        let gains = Gains {
+            adapt_joint_losses: true,
+            ..Gains::soft()
+        };
+        let mut law = Controller::new(kind, gains, settings, model_with_losses(), kin);
+        let with = law.step(&reference.q, &reference).expect("finite");
+        let losses = model_with_losses().joint_losses;
+        let expected = dynamics::joint_loss_torque(
+            &dynamics::joint_loss_regressor(&losses, &reference.q, &reference.q_dot),
+            &dynamics::joint_loss_parameters(&losses),
+        );
+        let added = with.feedforward_nm - without.feedforward_nm;
+        assert!(
+            (added - expected).amax() < 1e-12,
+            "{kind:?}: added {added:?}, expected {expected:?}"
+        );
+        assert!(expected.amax() > 0.1, "the losses are not negligible here");
+        assert_eq!(law.joint_losses(), dynamics::joint_loss_parameters(&losses));
+    }
+}
+
+#[test]
+fn the_joint_loss_estimates_follow_the_adaptation_law_joint_by_joint() {
+    // Law (11): dθ̂_i/dt = K ⊙ φ_i e2_i. An error on joint 1 only moves joint 1's
+    // estimates, by exactly one trapezoid step of that rate on the first step.
+    let kin = kinematics();
+    let rate_hz = 1_000.0;
+    let settings = LawSettings {
+        rate_hz,
+        velocity_filter_hz: 200.0,
+        project_torque: true,
+    };
+    let gains = Gains {
+        adapt_joint_losses: true,
+        adapt_gain_losses: [5.0, 7.0, 3.0, 2.0],
+        ..Gains::soft()
+    };
+    let traj = fig3_trajectory(1);
+    let reference = ReferenceState::new(&kin, &traj.sample(0.33)).expect("reachable");
+    let model = model_with_losses();
+    let mut law = Controller::new(LawKind::RiseAdaptive, gains, settings, model, kin);
+    let offset_rad = 1e-4;
+    let measured = reference.q - Joints::new(offset_rad, 0.0, 0.0, 0.0);
+    let out = law.step(&measured, &reference).expect("finite");
+    let e2 = out.e2[0];
+    assert!((e2 - gains.alpha1 * offset_rad).abs() < 1e-15, "e2 {e2}");
+    let phi = dynamics::joint_loss_regressor(&model.joint_losses, &reference.q, &reference.q_dot);
+    let before = dynamics::joint_loss_parameters(&model.joint_losses);
+    let after = law.joint_losses();
+    for term in 0..4 {
+        let expected = gains.adapt_gain_losses[term] * phi[(0, term)] * e2 / rate_hz;
+        let moved = after[(0, term)] - before[(0, term)];
+        assert!(
+            // Exact up to the rounding of before + Δ (a few ulps of the parameter).
+            (moved - expected).abs() <= 4.0 * f64::EPSILON * before[(0, term)].abs(),
+            "term {term}: moved {moved:e}, expected {expected:e}"
+        );
+        assert!(expected.abs() > 0.0 || phi[(0, term)] == 0.0);
+        for joint in 1..4 {
+            assert_eq!(after[(joint, term)], before[(joint, term)], "joint {joint}");
+        }
+    }
 }

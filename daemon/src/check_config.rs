@@ -349,6 +349,9 @@ fn candidates(cfg: &Config) -> Vec<Candidate> {
             theta_hat_min,
             theta_hat_max,
             project_theta_hat,
+            adapt_joint_losses,
+            adapt_gain_losses,
+            adapt_gain_losses_torque,
             pd_kp,
             pd_kd,
             ct_natural_frequency_hz,
@@ -417,6 +420,13 @@ fn candidates(cfg: &Config) -> Vec<Candidate> {
     field!("model.crank_inertia_kgm2", model.crank_inertia_kgm2);
     field!("model.plate_mass_kg", model.plate_mass_kg);
     field!("model.plate_inertia_kgm2", model.plate_inertia_kgm2);
+    field!("model.coulomb_friction_nm", model.coulomb_friction_nm);
+    field!(
+        "model.viscous_friction_nms_per_rad",
+        model.viscous_friction_nms_per_rad
+    );
+    field!("model.cogging_sin_nm", model.cogging_sin_nm);
+    field!("model.cogging_cos_nm", model.cogging_cos_nm);
     field!("control.velocity_filter_hz", control.velocity_filter_hz);
     field!("control.project_torque", control.project_torque);
     field!("control.law", control.law);

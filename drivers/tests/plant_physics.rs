@@ -3,7 +3,9 @@
 
 use dualv_controller::kinematics::Kinematics;
 use dualv_controller::trajectory::QuinticMove;
-use dualv_controller::{Geometry, Joints, NominalModel, Pose, ReferenceState, dynamics};
+use dualv_controller::{
+    Geometry, JointLosses, Joints, NominalModel, Pose, ReferenceState, dynamics,
+};
 use dualv_drivers::{Plant, PlantParams};
 use nalgebra::Vector2;
 
@@ -83,6 +85,16 @@ fn exact_nominal(params: &PlantParams, geometry: &Geometry) -> (NominalModel, Ve
         coupler_inertia_kgm2: params.coupler_inertia_kgm2,
         plate_mass_kg: m_tp,
         plate_inertia_kgm2: i_tp,
+        joint_losses: JointLosses {
+            per_joint: [[
+                params.coulomb_friction_nm,
+                params.viscous_friction_nms_per_rad,
+                params.cogging_amplitude_nm,
+                0.0,
+            ]; 4],
+            coulomb_smoothing_rad_s: params.coulomb_smoothing_rad_s,
+            cogging_periods_per_rev: params.cogging_periods_per_rev,
+        },
     };
     (model, Vector2::new(m_tp, i_tp))
 }
@@ -103,7 +115,7 @@ fn open_loop_deviation(
     for k in 0..(m.duration_s * rate).round() as usize {
         let sample = m.sample((k as f64 + 0.5) * dt);
         let r = ReferenceState::new(kin, &sample).expect("reachable");
-        let torque = dynamics::inverse_dynamics(
+        let mut torque = dynamics::inverse_dynamics(
             kin,
             model,
             &r.legs,
@@ -114,6 +126,11 @@ fn open_loop_deviation(
             &sample.acceleration,
             theta,
         );
+        if model.joint_losses.any() {
+            let regressor = dynamics::joint_loss_regressor(&model.joint_losses, &r.q, &r.q_dot);
+            let parameters = dynamics::joint_loss_parameters(&model.joint_losses);
+            torque += dynamics::joint_loss_torque(&regressor, &parameters);
+        }
         p.advance(&torque, dt).expect("reachable");
         worst = worst.max((p.state().pose - m.sample((k + 1) as f64 * dt).pose).amax());
     }
@@ -158,6 +175,40 @@ fn nominal_inverse_dynamics_drives_the_frictionless_plant_along_the_trajectory_o
     assert!(
         deviation > 100.0 * worst,
         "model mismatch shows: {deviation:e}"
+    );
+}
+
+#[test]
+fn the_joint_loss_model_is_the_plants_friction_and_cogging() {
+    // The plant with its Coulomb, viscous and cogging torques on: the nominal inverse
+    // dynamics plus the nominal joint losses (the form `identify` estimates and the laws
+    // can adapt) drive it along the move open loop; without the losses it drifts away.
+    let geometry = Geometry::dual_v_default();
+    let kin = Kinematics::new(&geometry).expect("valid geometry");
+    let params = PlantParams::dual_v_default();
+    assert!(params.coulomb_friction_nm > 0.0 && params.cogging_amplitude_nm > 0.0);
+    let (model, theta) = exact_nominal(&params, &geometry);
+    let rate = 20_000.0;
+    let motion = QuinticMove {
+        from: Pose::zeros(),
+        to: Pose::new(0.02, 0.04, 15f64.to_radians()),
+        duration_s: 0.8,
+    };
+    let mut p = plant(params, rate);
+    let with_losses = open_loop_deviation(&kin, &model, &theta, &mut p, &motion, rate);
+    assert!(
+        with_losses < 2e-6,
+        "open-loop deviation {with_losses:e} (m/rad)"
+    );
+    let frictionless_model = NominalModel {
+        joint_losses: JointLosses::none(),
+        ..model
+    };
+    let mut q = plant(params, rate);
+    let without = open_loop_deviation(&kin, &frictionless_model, &theta, &mut q, &motion, rate);
+    assert!(
+        without > 100.0 * with_losses,
+        "the losses matter: {without:e} against {with_losses:e}"
     );
 }
 

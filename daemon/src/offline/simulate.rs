@@ -123,6 +123,13 @@ pub struct Metrics {
     pub i_tp_hat_cycles: CycleStats,
     pub m_tp_true_lumped: f64,
     pub i_tp_true_lumped: f64,
+    /// The joint-loss parameters the law used at the end, per joint `[Fc, Fv, a, b]`
+    /// (N·m, N·m·s/rad, N·m, N·m): the `[model]`'s, or their estimates when the gain set
+    /// adapts them; absent when the model has none and nothing adapts them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub joint_losses_final: Option<[[f64; 4]; 4]>,
+    /// The plant's truth in the same form (the cogging is `amplitude · sin(N q)`: b = 0).
+    pub joint_losses_true: [[f64; 4]; 4],
     /// Largest |RISE integral| component at the end (N·m): boundedness.
     pub rise_integral_final_nm: f64,
     /// RMS_exy over the first and the last five trajectory cycles (at most half the run
@@ -554,6 +561,13 @@ fn simulate_into(
         i_tp_hat_cycles: i_cycles.finish(),
         m_tp_true_lumped: m_true,
         i_tp_true_lumped: i_true,
+        joint_losses_final: (cfg.nominal_model().joint_losses.any()
+            || step.controller.gains().adapt_joint_losses)
+            .then(|| {
+                let hat = step.controller.joint_losses();
+                std::array::from_fn(|joint| std::array::from_fn(|term| hat[(joint, term)]))
+            }),
+        joint_losses_true: cfg.plant_lumped_model(false).joint_losses.per_joint,
         rise_integral_final_nm: step.controller.rise_integral().amax(),
         rms_exy_first_cycles_mm: first_cycle.summary().rms_exy_m * 1e3,
         rms_exy_last_cycles_mm: last_cycle.summary().rms_exy_m * 1e3,

@@ -710,6 +710,33 @@ mod tests {
         ] {
             assert!(model[key].is_float(), "{key}");
         }
+        // And it is a valid [model] for the laws: put into the shipped file in place of its
+        // [model], the configuration loads, with the plant's friction and cogging.
+        let mut merged: toml::Table = dualv_config::EMBEDDED_TOML.parse().expect("shipped");
+        merged.insert("model".into(), snippet["model"].clone());
+        let text = toml::to_string(&merged).expect("serialises");
+        let with_identified = Config::parse(&text, "identified").expect("the snippet validates");
+        let losses = with_identified.nominal_model().joint_losses;
+        let plant = crate::setup::plant_params(&cfg, Scenario::Nominal);
+        for (joint, row) in losses.per_joint.iter().enumerate() {
+            within("model Coulomb", row[0], plant.coulomb_friction_nm, 0.10);
+            within(
+                "model viscous",
+                row[1],
+                plant.viscous_friction_nms_per_rad,
+                0.10,
+            );
+            within("model cogging a", row[2], plant.cogging_amplitude_nm, 0.10);
+            assert!(
+                row[3].abs() < 0.1 * plant.cogging_amplitude_nm,
+                "joint {joint}: cogging b = {} (truth 0)",
+                row[3]
+            );
+        }
+        assert_eq!(
+            losses.cogging_periods_per_rev,
+            plant.cogging_periods_per_rev
+        );
         let png = std::fs::read(out.join("residual.png")).expect("png");
         assert_eq!(&png[1..4], b"PNG");
         let _ = std::fs::remove_dir_all(&run);

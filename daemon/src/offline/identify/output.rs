@@ -197,42 +197,58 @@ pub fn to_toml(cfg: &Config, r: &Identification) -> String {
             "# For a [gains.*] set: theta_hat_initial = [{m:.4}, {i:.6}]"
         );
     }
+    // The joint losses, per joint 1..4, as the `[model]` keys the laws read (their
+    // feedforward and, with `adapt_joint_losses`, the starting point of their estimates).
+    // A term that was not identified is written as 0 (not modelled) and says why; so is
+    // a friction estimate below zero, which no joint has.
     let _ = writeln!(
         t,
-        "# Not part of [model] (the laws do not model them), per joint 1..4:"
+        "# Joint losses per joint 1..4: Fc tanh(qdot / eps) + Fv qdot + a sin(N q) + b cos(N q)."
     );
-    for (label, prefix) in [
-        ("Coulomb friction (N·m)", "coulomb_friction_nm"),
-        (
-            "viscous friction (N·m·s/rad)",
-            "viscous_friction_nms_per_rad",
-        ),
-        ("cogging amplitude (N·m)", "cogging_amplitude_nm"),
-        ("cogging phase (rad)", "cogging_phase_rad"),
+    for (key, physical_floor) in [
+        ("coulomb_friction_nm", true),
+        ("viscous_friction_nms_per_rad", true),
+        ("cogging_sin_nm", false),
+        ("cogging_cos_nm", false),
     ] {
-        let values: Vec<String> = (1..=4)
-            .map(|j| {
-                r.estimate(&format!("{prefix}[{j}]"))
-                    .and_then(|e| e.value.zip(e.std_error))
-                    .map_or("not identified".into(), |(v, se)| {
-                        format!("{v:.4} ± {se:.1e}")
-                    })
-            })
-            .collect();
-        let _ = writeln!(t, "#   {label}: {}", values.join(", "));
+        let mut values = Vec::new();
+        let mut notes = Vec::new();
+        for j in 1..=4 {
+            let est = r.estimate(&format!("{key}[{j}]"));
+            match est.and_then(|e| e.value.zip(e.std_error)) {
+                Some((v, _)) if physical_floor && v < 0.0 => {
+                    values.push("0.0".to_string());
+                    notes.push(format!("joint {j}: estimate {v:.4} < 0, 0 kept"));
+                }
+                Some((v, se)) => {
+                    values.push(format!("{v:.6}"));
+                    notes.push(format!("± {se:.1e}"));
+                }
+                None => {
+                    values.push("0.0".to_string());
+                    let why = est
+                        .and_then(|e| e.reason.clone())
+                        .unwrap_or_else(|| "not estimated".into());
+                    notes.push(format!("joint {j} NOT identified ({why})"));
+                }
+            }
+        }
+        let _ = writeln!(t, "{key} = [{}]  # {}", values.join(", "), notes.join("; "));
+    }
+    let epsilon = r.settings.choices.coulomb_smoothing_rad_s;
+    if epsilon > 0.0 {
+        let _ = writeln!(t, "coulomb_smoothing_rad_s = {epsilon}");
+    } else {
+        let _ = writeln!(
+            t,
+            "coulomb_smoothing_rad_s = {}  # identified with sign(qdot); the laws need eps > 0",
+            cfg.model.coulomb_smoothing_rad_s
+        );
     }
     let _ = writeln!(
         t,
-        "#   cogging: A sin(N q + phase), N = {}; Coulomb: {}",
-        r.settings.choices.cogging_periods_per_rev,
-        if r.settings.choices.coulomb_smoothing_rad_s > 0.0 {
-            format!(
-                "Fc tanh(qdot / {} rad/s)",
-                r.settings.choices.coulomb_smoothing_rad_s
-            )
-        } else {
-            "Fc sign(qdot)".into()
-        }
+        "cogging_periods_per_rev = {}",
+        r.settings.choices.cogging_periods_per_rev
     );
     t
 }

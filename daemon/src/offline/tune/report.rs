@@ -50,7 +50,12 @@ fn num(v: f64) -> String {
 }
 
 fn pair(p: [f64; 2]) -> String {
-    format!("[{}, {}]", num(p[0]), num(p[1]))
+    list(&p)
+}
+
+fn list(values: &[f64]) -> String {
+    let items: Vec<String> = values.iter().map(|v| num(*v)).collect();
+    format!("[{}]", items.join(", "))
 }
 
 /// A whole `[gains.NAME]` table, every key a gain set has.
@@ -71,6 +76,9 @@ pub fn gain_set_toml(name: &str, g: &GainSet, comment: &str) -> String {
         ("theta_hat_min", pair(g.theta_hat_min)),
         ("theta_hat_max", pair(g.theta_hat_max)),
         ("project_theta_hat", g.project_theta_hat.to_string()),
+        ("adapt_joint_losses", g.adapt_joint_losses.to_string()),
+        ("adapt_gain_losses", list(&g.adapt_gain_losses)),
+        ("adapt_gain_losses_torque", list(&g.adapt_gain_losses_torque)),
         ("pd_kp", num(g.pd_kp)),
         ("pd_kd", num(g.pd_kd)),
         ("ct_natural_frequency_hz", num(g.ct_natural_frequency_hz)),
