@@ -737,6 +737,50 @@ mod tests {
             losses.cogging_periods_per_rev,
             plant.cogging_periods_per_rev
         );
+        // Fed back to the laws (the question): with the identified plate and crank
+        // inertia as the start and the model, Î's last-cycle mean settles within 10 % of the
+        // truth only when the identified friction and cogging are in the model too; without
+        // them those torques project onto Y2 and pull Î away.
+        let theta0 = format!(
+            "theta_hat_initial = [{}, {}]",
+            value(&r, "m_tp_kg"),
+            value(&r, "i_tp_kgm2")
+        );
+        let start_identified = |c: &Config| -> Config {
+            let mut c = c.clone();
+            let soft = c.gains.get_mut("soft").expect("soft");
+            soft.theta_hat_initial = [value(&r, "m_tp_kg"), value(&r, "i_tp_kgm2")];
+            c
+        };
+        let mut plate_only = with_identified.clone();
+        plate_only.model.coulomb_friction_nm = [0.0; 4];
+        plate_only.model.viscous_friction_nms_per_rad = [0.0; 4];
+        plate_only.model.cogging_sin_nm = [0.0; 4];
+        plate_only.model.cogging_cos_nm = [0.0; 4];
+        let i_truth = cfg.plant_lumped_model(false).plate_inertia_kgm2;
+        let settle = |c: &Config| -> f64 {
+            let opts = SimulationOptions {
+                law: LawKind::RiseAdaptiveTorque,
+                scenario: Scenario::Nominal,
+                gains: "soft".into(),
+                duration_s: 19.2,
+                telemetry_every: 10,
+                out_dir: None,
+                keep_records: false,
+                mcap: false,
+                progress: false,
+            };
+            let m = run_simulation(c, &opts).expect("simulates").metrics;
+            m.i_tp_hat_cycles.last_cycle_mean
+        };
+        let with_losses = settle(&start_identified(&with_identified));
+        let without = settle(&start_identified(&plate_only));
+        eprintln!("{theta0}: last-cycle Î {with_losses} with the losses, {without} without");
+        within("Î with the identified losses", with_losses, i_truth, 0.10);
+        assert!(
+            (without / i_truth - 1.0).abs() > 0.10,
+            "without the losses Î {without} was expected off by > 10 % of {i_truth}"
+        );
         let png = std::fs::read(out.join("residual.png")).expect("png");
         assert_eq!(&png[1..4], b"PNG");
         let _ = std::fs::remove_dir_all(&run);

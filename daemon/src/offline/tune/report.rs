@@ -78,7 +78,10 @@ pub fn gain_set_toml(name: &str, g: &GainSet, comment: &str) -> String {
         ("project_theta_hat", g.project_theta_hat.to_string()),
         ("adapt_joint_losses", g.adapt_joint_losses.to_string()),
         ("adapt_gain_losses", list(&g.adapt_gain_losses)),
-        ("adapt_gain_losses_torque", list(&g.adapt_gain_losses_torque)),
+        (
+            "adapt_gain_losses_torque",
+            list(&g.adapt_gain_losses_torque),
+        ),
         ("pd_kp", num(g.pd_kp)),
         ("pd_kd", num(g.pd_kd)),
         ("ct_natural_frequency_hz", num(g.ct_natural_frequency_hz)),
