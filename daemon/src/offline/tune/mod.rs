@@ -556,9 +556,11 @@ pub struct TuneArgs {
     /// Penalty per % of E beyond the tolerance.
     #[arg(long, default_value_t = 0.1)]
     pub energy_penalty: f64,
-    /// The name of the tuned set in best.toml.
-    #[arg(long, default_value = "tuned")]
-    pub name: String,
+    /// The name of the tuned set in best.toml (default: `tuned`, or the first free of
+    /// `tuned2`, `tuned3`, … when the configuration has a set `tuned`; a name the
+    /// configuration already uses is refused).
+    #[arg(long)]
+    pub name: Option<String>,
     /// Continue the search logged in OUT/tune-log.jsonl.
     #[arg(long)]
     pub resume: bool,
@@ -652,15 +654,30 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
         energy_penalty_per_pct: a.energy_penalty,
     };
     weights.check()?;
-    let name_ok = !a.name.is_empty()
-        && a.name.len() <= 64
-        && a.name
+    let name = match &a.name {
+        Some(n) => n.clone(),
+        None => free_set_name(cfg),
+    };
+    let name_ok = !name.is_empty()
+        && name.len() <= 64
+        && name
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
-    if !name_ok || a.name == CANDIDATE_NAME {
+    if !name_ok || name == CANDIDATE_NAME {
         return Err(format!(
-            "--name {:?} is not usable: 1 to 64 of A-Z a-z 0-9 _ -, not \"{CANDIDATE_NAME}\"",
-            a.name
+            "--name {name:?} is not usable: 1 to 64 of A-Z a-z 0-9 _ -, not \"{CANDIDATE_NAME}\""
+        ));
+    }
+    // The report tells the sets apart by name (the tuned one against the reference,
+    // control.gains), and best.toml is pasted beside the existing sets.
+    if cfg.gains.contains_key(&name) {
+        return Err(format!(
+            "--name {name:?} is already a gain set of the configuration ([gains.{name}]{}): choose another name",
+            if name == cfg.control.gains {
+                ", the reference set control.gains"
+            } else {
+                ""
+            }
         ));
     }
     Ok(TuneOptions {
@@ -675,11 +692,20 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
         min_damping: a.min_damping,
         rates_hz,
         weights,
-        name: a.name.clone(),
+        name,
         out_dir: a.out.clone(),
         resume: a.resume,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
     })
+}
+
+/// The default --name: `tuned`, or `tuned2`, `tuned3`, … if the configuration has it (the
+/// shipped dual-v.toml has `tuned`, its default set since issue 11).
+fn free_set_name(cfg: &Config) -> String {
+    std::iter::once("tuned".to_owned())
+        .chain((2..).map(|i| format!("tuned{i}")))
+        .find(|n| !cfg.gains.contains_key(n))
+        .expect("a free name among infinitely many")
 }
 
 /// `dualvd tune`: load the configuration, check the flags, run, print what was written.
@@ -786,6 +812,14 @@ mod tests {
             ),
             (vec!["--weight-exy=-1"], "--weight-exy = -1 is out of range"),
             (vec!["--name", "a b"], "--name \"a b\" is not usable"),
+            (
+                vec!["--name", "tuned"],
+                "--name \"tuned\" is already a gain set of the configuration ([gains.tuned], the reference set control.gains)",
+            ),
+            (
+                vec!["--name", "soft"],
+                "--name \"soft\" is already a gain set of the configuration ([gains.soft]): choose another name",
+            ),
             (vec!["--sigma", "0"], "--sigma = 0 is out of range"),
         ] {
             let mut all = vec!["--out", "/tmp/x"];
@@ -807,6 +841,11 @@ mod tests {
         assert_eq!(ok.rates_hz, [10_000.0, 1000.0, 500.0]);
         assert!((ok.duration_s - 12.8).abs() < 1e-9, "2 cycles of 6.4 s");
         assert_eq!(ok.weights, Weights::default());
+        // The shipped file has `tuned` (its default set): the default name is the next free one.
+        assert_eq!(ok.name, "tuned2");
+        let mut without = cfg.clone();
+        without.gains.remove("tuned");
+        assert_eq!(free_set_name(&without), "tuned");
     }
 
     #[test]
@@ -862,18 +901,18 @@ mod tests {
             assert!(out.join(f).is_file(), "{f}");
         }
         let snippet = std::fs::read_to_string(out.join("best.toml")).expect("read");
-        assert!(snippet.contains("[gains.tuned]"), "{snippet}");
-        let text = format!(
-            "{}\n{snippet}",
-            dualv_config::EMBEDDED_TOML.replace("[gains.tuned]", "[gains.tuned_shipped]")
-        );
+        // The default name beside the shipped `tuned` (the reference, control.gains).
+        assert!(snippet.contains("[gains.tuned2]"), "{snippet}");
+        let text = format!("{}\n{snippet}", dualv_config::EMBEDDED_TOML);
         let back = Config::from_str(&text, "with-best.toml").expect("the config crate accepts it");
-        let g = back.gain_set("tuned").expect("usable");
+        let g = back.gain_set("tuned2").expect("usable");
         assert!(g.ks > 0.0 && g.beta > 0.0);
         let report = std::fs::read_to_string(out.join("report.md")).expect("read");
         for s in [
             "SIMULATED",
+            "| rise-adaptive-torque | `tuned2` ",
             "| rise-adaptive-torque | `tuned` ",
+            "| rise-adaptive-torque | `soft` ",
             "| `paper` |",
             "500 Hz",
             "simulated s per wall s",
