@@ -70,8 +70,7 @@ fn shipped_file_loads_and_validates() {
             s.rise.stable && s.pd.stable && s.computed_torque.stable,
             "{s:?}"
         );
-        // control.gains = "tuned" since it beat soft (docs/tuning.md, "Made the defaults").
-        assert_eq!(s.selected, s.name == "tuned");
+        assert_eq!(s.selected, s.name == "soft");
     }
     assert!(cfg.can.is_none());
     assert_eq!(cfg.realtime.overrun_policy, OverrunPolicy::Skip);
@@ -84,15 +83,7 @@ fn embedded_default_converts_to_the_controller_defaults() {
     assert_eq!(cfg.nominal_model(), NominalModel::dual_v_default());
     assert_eq!(cfg.gain_set("paper").expect("shipped"), Gains::paper());
     assert_eq!(cfg.gain_set("soft").expect("shipped"), Gains::soft());
-    // The default set is `tuned` (config/dual-v.toml), the keys dualvd tune searched.
-    let tuned = cfg.default_gains().expect("shipped");
-    assert_eq!(tuned, cfg.gain_set("tuned").expect("shipped"));
-    assert_ne!(tuned, Gains::soft());
-    assert_eq!(
-        (tuned.ks, tuned.alpha1, tuned.alpha2, tuned.beta),
-        (7.74, 14.4, 4.53, 49.2)
-    );
-    assert_eq!(tuned.adapt_gain_torque, [457.0, 0.219]);
+    assert_eq!(cfg.default_gains().expect("shipped"), Gains::soft());
     assert_eq!(cfg.law().expect("valid"), LawKind::RiseAdaptiveTorque);
     let settings = cfg.law_settings();
     assert_eq!(settings.rate_hz, 10_000.0);
@@ -396,7 +387,7 @@ fn torque_above_the_limit_is_refused() {
 
 #[test]
 fn unknown_gain_set_lists_the_available_ones() {
-    let text = edited(&[("gains = \"tuned\"", "gains = \"sofft\"")]);
+    let text = edited(&[("gains = \"soft\"", "gains = \"sofft\"")]);
     let errors = errors_of(&text);
     assert_eq!(errors.len(), 1, "{errors}");
     let e = &errors.errors[0];
@@ -511,7 +502,7 @@ fn multiple_errors_are_collected_at_once() {
 fn paper_gains_are_refused_at_1_khz() {
     let text = edited(&[
         ("rate_hz = 10000.0", "rate_hz = 1000.0"),
-        ("gains = \"tuned\"", "gains = \"paper\""),
+        ("gains = \"soft\"", "gains = \"paper\""),
     ]);
     let errors = errors_of(&text);
     assert_eq!(errors.len(), 1, "{errors}");
@@ -529,10 +520,10 @@ fn paper_gains_are_refused_at_1_khz() {
         "{shown}"
     );
 
-    // With the default (tuned) selected the file is accepted, and paper is only a warning.
-    let shipped = edited(&[("rate_hz = 10000.0", "rate_hz = 1000.0")]);
+    // With soft selected the file is accepted, and paper is only a warning.
+    let soft = edited(&[("rate_hz = 10000.0", "rate_hz = 1000.0")]);
     let (cfg, report) =
-        Config::from_str_with_report(&shipped, ORIGIN).expect("tuned is stable at 1 kHz");
+        Config::from_str_with_report(&soft, ORIGIN).expect("soft is stable at 1 kHz");
     assert!(
         report
             .warnings
@@ -546,7 +537,6 @@ fn paper_gains_are_refused_at_1_khz() {
         .expect_err("paper oscillates at 1 kHz");
     assert!(e.to_string().contains("1000 Hz"), "{e}");
     assert!(cfg.check_gain_stability("soft", LawKind::Rise).is_ok());
-    assert!(cfg.check_gain_stability("tuned", LawKind::Rise).is_ok());
 }
 
 #[test]

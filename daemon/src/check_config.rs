@@ -710,7 +710,7 @@ mod tests {
         let text = summary(&cfg, &report);
         for expected in [
             "configuration: dual-v.toml (embedded default)",
-            "control: 10000 Hz, law rise-adaptive-torque, gains \"tuned\"",
+            "control: 10000 Hz, law rise-adaptive-torque, gains \"soft\"",
             "trajectory: 8 moves per cycle (O-A-O-B-O-C-O-D-O) x 7 cycles",
             "worst cond(Jm) = 7.30",
             "serial margin:",
@@ -718,8 +718,7 @@ mod tests {
             "peak nominal feedforward torque",
             "(limit 127 N·m)",
             "gains \"paper\": rise radius",
-            "gains \"soft\": rise radius",
-            "gains \"tuned\" (selected): rise radius",
+            "gains \"soft\" (selected): rise radius",
             "can: no [can] section",
             "configuration OK",
         ] {
@@ -765,7 +764,7 @@ mod tests {
         }
         // Each file's default set (control.gains) is the one screened.
         for (file, gains) in [
-            ("dual-v.toml", "tuned"),
+            ("dual-v.toml", "soft"),
             ("dual-v-can.toml", "can500"),
             ("dual-v-can-broadcast.toml", "can500"),
         ] {
@@ -798,10 +797,9 @@ mod tests {
     fn the_screen_names_the_key_of_a_configuration_that_faults() {
         for (from, to, key, fault) in [
             (
-                // The selected set's (tuned) adaptation gain: the screen runs that set.
-                "adapt_gain_torque = [457.0, 0.219]",
-                "adapt_gain_torque = [1e7, 1e7]",
-                "gains.tuned.adapt_gain_torque",
+                "adapt_gain_torque = [60.0, 0.0706]\ntheta_hat_initial = [0.0, 0.0]\ntheta_hat_min = [0.0, 0.0]\ntheta_hat_max = [10.0, 0.1]\nproject_theta_hat = false\npd_kp = 120.0",
+                "adapt_gain_torque = [1e7, 1e7]\ntheta_hat_initial = [0.0, 0.0]\ntheta_hat_min = [0.0, 0.0]\ntheta_hat_max = [10.0, 0.1]\nproject_theta_hat = false\npd_kp = 120.0",
+                "gains.soft.adapt_gain_torque",
                 "following error",
             ),
             (

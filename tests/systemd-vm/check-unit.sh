@@ -42,8 +42,8 @@ MAX_EXPOSURE=${MAX_EXPOSURE:-2.0}
 # wide margin (compute p50 108 µs, p99 343 µs in the VM); what the guest still loses is
 # the host's: on the 2-core dev host at load 5 its vCPUs were descheduled for up to
 # 166 ms (wake-up p99) and it executed 237 of the 500 cycles/s, so a one-cycle
-# experiment took 15-20 s. The selected gain set, tuned (the shipped default), is stable
-# at 500 Hz (least damping 0.365; dualvd checks it at start, and `run` checks it again). "shipped" keeps the shipped
+# experiment took 15-20 s. The selected gain set, soft, is stable at 500 Hz (dualvd
+# checks it at start, and `run` checks it again). "shipped" keeps the shipped
 # configuration.
 VM_RATE_HZ=${DUALV_VM_RATE_HZ:-500}
 VM_CONFIG=/etc/dualv/vm-test.toml

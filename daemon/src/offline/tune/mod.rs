@@ -700,7 +700,7 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
 }
 
 /// The default --name: `tuned`, or `tuned2`, `tuned3`, … if the configuration has it (the
-/// shipped dual-v.toml has `tuned`, its default set since issue 11).
+/// shipped dual-v.toml has `tuned`, dualvd tune's set of issue 11).
 fn free_set_name(cfg: &Config) -> String {
     std::iter::once("tuned".to_owned())
         .chain((2..).map(|i| format!("tuned{i}")))
@@ -814,11 +814,11 @@ mod tests {
             (vec!["--name", "a b"], "--name \"a b\" is not usable"),
             (
                 vec!["--name", "tuned"],
-                "--name \"tuned\" is already a gain set of the configuration ([gains.tuned], the reference set control.gains)",
+                "--name \"tuned\" is already a gain set of the configuration ([gains.tuned]): choose another name",
             ),
             (
                 vec!["--name", "soft"],
-                "--name \"soft\" is already a gain set of the configuration ([gains.soft]): choose another name",
+                "--name \"soft\" is already a gain set of the configuration ([gains.soft], the reference set control.gains)",
             ),
             (vec!["--sigma", "0"], "--sigma = 0 is out of range"),
         ] {
@@ -841,7 +841,7 @@ mod tests {
         assert_eq!(ok.rates_hz, [10_000.0, 1000.0, 500.0]);
         assert!((ok.duration_s - 12.8).abs() < 1e-9, "2 cycles of 6.4 s");
         assert_eq!(ok.weights, Weights::default());
-        // The shipped file has `tuned` (its default set): the default name is the next free one.
+        // The shipped file has `tuned`: the default name is the next free one.
         assert_eq!(ok.name, "tuned2");
         let mut without = cfg.clone();
         without.gains.remove("tuned");
@@ -901,7 +901,7 @@ mod tests {
             assert!(out.join(f).is_file(), "{f}");
         }
         let snippet = std::fs::read_to_string(out.join("best.toml")).expect("read");
-        // The default name beside the shipped `tuned` (the reference, control.gains).
+        // The default name beside the shipped `tuned`; the reference is control.gains (soft).
         assert!(snippet.contains("[gains.tuned2]"), "{snippet}");
         let text = format!("{}\n{snippet}", dualv_config::EMBEDDED_TOML);
         let back = Config::from_str(&text, "with-best.toml").expect("the config crate accepts it");
