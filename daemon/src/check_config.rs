@@ -772,8 +772,7 @@ mod tests {
             assert!(
                 text.contains(&format!(
                     "closed-loop screen: law rise-adaptive-torque, gains \"{gains}\""
-                ))
-                    && text.contains("(the whole first cycle)")
+                )) && text.contains("(the whole first cycle)")
                     && text.contains("no fault"),
                 "{text}"
             );
