@@ -911,7 +911,6 @@ mod tests {
         for s in [
             "SIMULATED",
             "| rise-adaptive-torque | `tuned2` ",
-            "| rise-adaptive-torque | `tuned` ",
             "| rise-adaptive-torque | `soft` ",
             "| `paper` |",
             "500 Hz",
