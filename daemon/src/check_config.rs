@@ -772,15 +772,17 @@ mod tests {
             assert!(e.contains("`realtime.cpu` = 1 is not a CPU"), "{e}");
             return;
         }
-        for file in [
-            "dual-v.toml",
-            "dual-v-can.toml",
-            "dual-v-can-broadcast.toml",
+        // Each file's default set (control.gains) is the one screened.
+        for (file, gains) in [
+            ("dual-v.toml", "soft"),
+            ("dual-v-can.toml", "can500"),
+            ("dual-v-can-broadcast.toml", "can500"),
         ] {
             let text = check(Some(&shipped(file))).unwrap_or_else(|e| panic!("{file}: {e}"));
             assert!(
-                text.contains("closed-loop screen: law rise-adaptive-torque, gains \"soft\"")
-                    && text.contains("(the whole first cycle)")
+                text.contains(&format!(
+                    "closed-loop screen: law rise-adaptive-torque, gains \"{gains}\""
+                )) && text.contains("(the whole first cycle)")
                     && text.contains("no fault"),
                 "{text}"
             );
