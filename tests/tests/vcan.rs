@@ -140,6 +140,32 @@ impl Recorder {
         }
     }
 
+    /// Block until the master has commanded Enable Operation (controlword 0x000F in RPDO1,
+    /// COB-ID 0x200 + node) to every node, then one more second of running: a fault
+    /// injected before that would test the bring-up (exit 2) instead of the running loop
+    /// (exit 3). Under TCG the bring-up alone can take several seconds, so no fixed sleep.
+    fn wait_until_running(&self, limit: Duration) {
+        let t0 = Instant::now();
+        loop {
+            let enabled = (1..=4u32).all(|node| {
+                self.frames.lock().expect("lock").iter().any(|(_, id, d)| {
+                    *id == 0x200 + node
+                        && d.len() >= 2
+                        && u16::from_le_bytes([d[0], d[1]]) == 0x000F
+                })
+            });
+            if enabled {
+                break;
+            }
+            assert!(
+                t0.elapsed() < limit,
+                "the master did not enable all four drives within {limit:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_secs(1));
+    }
+
     fn finish(mut self) -> Vec<Recorded> {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {
@@ -429,7 +455,7 @@ fn killing_the_emulator_faults_the_daemon_with_zero_torque_within_the_configured
     let rec = Recorder::start();
     let mut emu = emulator(&cfg, None);
     let run = daemon(&cfg, &dir, "30");
-    std::thread::sleep(Duration::from_secs(4));
+    rec.wait_until_running(Duration::from_secs(120));
     emu.kill().expect("kill emulator");
     let _ = emu.wait();
     let out = run.wait_with_output().expect("daemon");
@@ -486,11 +512,13 @@ fn an_injected_emcy_faults_the_daemon_naming_the_node() {
     let dir = temp_dir("emcy");
     let cfg = config(&dir);
     let fifo = dir.join("control.fifo");
+    let rec = Recorder::start();
     let emu = emulator(&cfg, Some(&fifo));
     let run = daemon(&cfg, &dir, "30");
-    std::thread::sleep(Duration::from_secs(4));
+    rec.wait_until_running(Duration::from_secs(120));
     std::fs::write(&fifo, "emcy 2 0x2310\n").expect("write the control FIFO");
     let out = run.wait_with_output().expect("daemon");
+    drop(rec.finish());
     let _ = stop_child(emu);
     assert_eq!(out.status.code(), Some(3), "fault exit: {}", text(&out));
     let output = text(&out);
