@@ -192,9 +192,32 @@ add_libs() {
 
 # Uncompressed on purpose: under TCG the guest's gunzip of a 60 MB initramfs costs
 # seconds, loading the plain cpio costs nothing (memory: twice its size at boot).
+# A full disk is the usual cause of a failed pack: the room is checked first (the
+# archive is about the size of the tree), and a failure still carries cpio's own words
+# and the free space, so the cause is named, not guessed.
 pack_initrd() { # $1 root dir, $2 output file
-    (cd "$1" && find . -mindepth 1 | LC_ALL=C sort | "$BUSYBOX" cpio -o -H newc 2>/dev/null) >"$2" ||
-        die "packing the initramfs failed"
+    local err=$WORK/cpio.err out_dir size_kb
+    out_dir=$(dirname -- "$2")
+    size_kb=$(du -sk -- "$1" 2>/dev/null | cut -f1)
+    require_free_space "$out_dir" $(((${size_kb:-0} + 1023) / 1024 + 64)) "the initramfs of ${size_kb:-?} KiB"
+    if ! (cd "$1" && find . -mindepth 1 | LC_ALL=C sort | "$BUSYBOX" cpio -o -H newc 2>"$err") >"$2"; then
+        [[ ! -s $err ]] || tail -n 5 -- "$err" >&2
+        die "packing the initramfs $2 failed: the tree $1 holds ${size_kb:-?} KiB, $(free_mib "$out_dir") MiB are free in $out_dir"
+    fi
+}
+
+free_mib() { # $1 folder: MiB free there, or ? if df cannot tell
+    df -Pk -- "$1" 2>/dev/null | awk 'NR == 2 { printf "%d", $4 / 1024; found = 1 } END { if (!found) print "?" }'
+}
+
+# Refuse early, with the numbers, when a folder lacks the room a step needs.
+require_free_space() { # $1 folder, $2 MiB needed, $3 what for
+    local free
+    free=$(free_mib "$1")
+    [[ $free != "?" ]] || return 0
+    if ((free < $2)); then
+        die "only $free MiB free in $1, $3 needs about $2 MiB (free some space, or point TMPDIR / DUALV_VM_CACHE at a disk with room)"
+    fi
 }
 
 # Arguments for qemu besides the initrd: kernel, machine, console, exit device.
