@@ -17,7 +17,7 @@
 //! no error and would wind up (spec §3), and projecting only the integrand is not enough
 //! because `R` turns with the pose.
 
-use nalgebra::{Matrix4, Vector2};
+use nalgebra::{Matrix4, SMatrix, Vector2};
 
 use crate::dynamics;
 use crate::estimator::ErrorRateFilter;
@@ -55,55 +55,55 @@ fn sign(v: f64) -> f64 {
     }
 }
 
-/// Θ̂ integrator: trapezoid over the sampled integrand, optional box projection.
+/// A parameter estimate integrated by the trapezoid over its sampled rate (paper §V):
+/// `x ← x + Ts (ẋ_k + ẋ_{k−1}) / 2`, the first step taking `ẋ_{−1} = ẋ_0`. Used for Θ̂
+/// (whose box projection its caller applies) and for the joint-loss estimates.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Adaptation {
-    theta_hat: Vector2<f64>,
-    previous_rate: Option<Vector2<f64>>,
+struct Trapezoid<const R: usize, const C: usize> {
+    value: SMatrix<f64, R, C>,
+    previous_rate: Option<SMatrix<f64, R, C>>,
 }
 
-impl Adaptation {
-    fn new(gains: &Gains) -> Self {
+impl<const R: usize, const C: usize> Trapezoid<R, C> {
+    fn starting_at(value: SMatrix<f64, R, C>) -> Self {
         Self {
-            theta_hat: Vector2::from(gains.theta_hat_initial),
+            value,
             previous_rate: None,
         }
     }
 
-    fn integrate(&mut self, rate: Vector2<f64>, period_s: f64, gains: &Gains) {
+    fn integrate(&mut self, rate: SMatrix<f64, R, C>, period_s: f64) {
         let previous = self.previous_rate.unwrap_or(rate);
-        self.theta_hat += (rate + previous) * (0.5 * period_s);
+        self.value += (rate + previous) * (0.5 * period_s);
         self.previous_rate = Some(rate);
-        if gains.project_theta_hat {
-            for i in 0..2 {
-                self.theta_hat[i] =
-                    self.theta_hat[i].clamp(gains.theta_hat_min[i], gains.theta_hat_max[i]);
-            }
+    }
+}
+
+/// Θ̂2 = [m̂, Î] from the gain set's initial values.
+fn plate_estimate(gains: &Gains) -> Trapezoid<2, 1> {
+    Trapezoid::starting_at(Vector2::from(gains.theta_hat_initial))
+}
+
+/// Θ̂ after one step, projected onto the configured box when the gain set asks for it.
+fn integrate_plate_estimate(
+    estimate: &mut Trapezoid<2, 1>,
+    rate: Vector2<f64>,
+    period_s: f64,
+    gains: &Gains,
+) {
+    estimate.integrate(rate, period_s);
+    if gains.project_theta_hat {
+        for i in 0..2 {
+            estimate.value[i] =
+                estimate.value[i].clamp(gains.theta_hat_min[i], gains.theta_hat_max[i]);
         }
     }
 }
 
-/// Joint-loss estimates (rows: joints; columns: Fc, Fv, a, b), integrated like Θ̂ by the
-/// trapezoid; not projected (a loss parameter has no physical bound worth enforcing here).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct LossAdaptation {
-    estimates: Matrix4<f64>,
-    previous_rate: Option<Matrix4<f64>>,
-}
-
-impl LossAdaptation {
-    fn new(model: &NominalModel) -> Self {
-        Self {
-            estimates: dynamics::joint_loss_parameters(&model.joint_losses),
-            previous_rate: None,
-        }
-    }
-
-    fn integrate(&mut self, rate: Matrix4<f64>, period_s: f64) {
-        let previous = self.previous_rate.unwrap_or(rate);
-        self.estimates += (rate + previous) * (0.5 * period_s);
-        self.previous_rate = Some(rate);
-    }
+/// Joint-loss estimates (rows: joints; columns: Fc, Fv, a, b) from the nominal model's
+/// values; not projected (a loss parameter has no physical bound worth enforcing here).
+fn loss_estimate(model: &NominalModel) -> Trapezoid<4, 4> {
+    Trapezoid::starting_at(dynamics::joint_loss_parameters(&model.joint_losses))
 }
 
 /// RISE feedback (8) with the re-projected integral.
@@ -147,8 +147,11 @@ pub struct Controller {
     period_s: f64,
     filter: ErrorRateFilter,
     rise: Rise,
-    adaptation: Adaptation,
-    losses: LossAdaptation,
+    /// Whether the nominal model has any joint loss: fixed with the model, so the cycle
+    /// tests a bool instead of 16 values.
+    model_has_losses: bool,
+    adaptation: Trapezoid<2, 1>,
+    losses: Trapezoid<4, 4>,
 }
 
 impl Controller {
@@ -168,8 +171,9 @@ impl Controller {
             period_s: 1.0 / settings.rate_hz,
             filter: ErrorRateFilter::new(settings.rate_hz, settings.velocity_filter_hz),
             rise: Rise::new(),
-            adaptation: Adaptation::new(&gains),
-            losses: LossAdaptation::new(&model),
+            model_has_losses: model.joint_losses.any(),
+            adaptation: plate_estimate(&gains),
+            losses: loss_estimate(&model),
         }
     }
 
@@ -187,14 +191,14 @@ impl Controller {
             LawKind::ComputedTorque => {
                 Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2)
             }
-            _ => self.adaptation.theta_hat,
+            _ => self.adaptation.value,
         }
     }
 
     /// The joint-loss parameters in use (rows: joints; columns: Fc, Fv, a, b): the nominal
     /// model's, or their estimates when the gain set adapts them.
     pub fn joint_losses(&self) -> Matrix4<f64> {
-        self.losses.estimates
+        self.losses.value
     }
 
     /// The RISE integral state (N·m), for boundedness checks.
@@ -206,8 +210,8 @@ impl Controller {
     pub fn reset(&mut self) {
         self.filter.reset();
         self.rise = Rise::new();
-        self.adaptation = Adaptation::new(&self.gains);
-        self.losses = LossAdaptation::new(&self.model);
+        self.adaptation = plate_estimate(&self.gains);
+        self.losses = loss_estimate(&self.model);
     }
 
     /// Bumpless restart of the feedback from the measured state: forget the error-rate
@@ -260,7 +264,7 @@ impl Controller {
                     &desired.velocity,
                     &desired.acceleration,
                 );
-                let mut feedforward = known + regressor * self.adaptation.theta_hat;
+                let mut feedforward = known + regressor * self.adaptation.value;
                 // What drives the estimates: e2 (law 11) or R Γ_RISE (the variant).
                 let (signal, plate_gain, loss_gain) = if self.kind == LawKind::RiseAdaptive {
                     (e2, gains.adapt_gain, gains.adapt_gain_losses)
@@ -273,15 +277,14 @@ impl Controller {
                 };
                 let rate =
                     (regressor.transpose() * signal).component_mul(&Vector2::from(plate_gain));
-                if gains.adapt_joint_losses || self.model.joint_losses.any() {
+                if gains.adapt_joint_losses || self.model_has_losses {
                     // Skipped entirely without losses: the paper's laws stay bit for bit.
                     let loss_regressor = dynamics::joint_loss_regressor(
                         &self.model.joint_losses,
                         &reference.q,
                         &reference.q_dot,
                     );
-                    feedforward +=
-                        dynamics::joint_loss_torque(&loss_regressor, &self.losses.estimates);
+                    feedforward += dynamics::joint_loss_torque(&loss_regressor, &self.losses.value);
                     if gains.adapt_joint_losses {
                         let loss_rate = Matrix4::from_fn(|joint, term| {
                             loss_regressor[(joint, term)] * signal[joint] * loss_gain[term]
@@ -289,7 +292,7 @@ impl Controller {
                         self.losses.integrate(loss_rate, self.period_s);
                     }
                 }
-                self.adaptation.integrate(rate, self.period_s, &gains);
+                integrate_plate_estimate(&mut self.adaptation, rate, self.period_s, &gains);
                 (rise_torque + feedforward, feedforward)
             }
         };
@@ -302,7 +305,7 @@ impl Controller {
             LawKind::ComputedTorque => {
                 Vector2::new(self.model.plate_mass_kg, self.model.plate_inertia_kgm2)
             }
-            _ => self.adaptation.theta_hat,
+            _ => self.adaptation.value,
         };
         Ok(LawOutput {
             torque_nm: torque,
@@ -348,10 +351,10 @@ impl Controller {
             &x_ddot,
             &theta,
         );
-        if self.model.joint_losses.any() {
+        if self.model_has_losses {
             let regressor =
                 dynamics::joint_loss_regressor(&self.model.joint_losses, q_measured, &q_dot);
-            torque += dynamics::joint_loss_torque(&regressor, &self.losses.estimates);
+            torque += dynamics::joint_loss_torque(&regressor, &self.losses.value);
         }
         Ok(torque)
     }
