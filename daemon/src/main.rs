@@ -905,7 +905,7 @@ fn identify(
     if let Some(n) = cogging {
         settings.choices.cogging_periods_per_rev = f64::from(n);
     }
-    let _lock = dualvd::offline::files::claim_output_dir(&out)?;
+    // run_identify claims `out` once there is a result to write in it.
     let opts = dualvd::offline::identify::IdentifyOptions {
         runs,
         out,

@@ -208,3 +208,65 @@ fn bad_input_is_refused_with_a_clear_message_and_no_metrics() {
     let _ = std::fs::remove_file(&cfg);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `dualvd identify` from the command line: a run it cannot use, and runs of two plants,
+/// are refused naming the run, and no `--out` folder is left behind by a refusal.
+#[test]
+fn identify_refuses_unusable_and_mixed_runs_without_leaving_an_output_folder() {
+    let simulate = |scenario: &str, dir: &Path| {
+        let out = dualvd(&[
+            "simulate",
+            "--law",
+            "rise",
+            "--scenario",
+            scenario,
+            "--duration",
+            "0.3",
+            "--out",
+            dir.to_str().expect("utf8"),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    };
+    let nominal = temp_dir("ident-nominal");
+    let payload = temp_dir("ident-payload");
+    simulate("nominal", &nominal);
+    simulate("payload", &payload);
+    let out_dir = temp_dir("ident-out");
+    let identify = |runs: &[&Path]| {
+        let mut args = vec!["identify".to_string()];
+        args.extend(runs.iter().map(|r| r.display().to_string()));
+        args.extend(["--out".to_string(), out_dir.display().to_string()]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        dualvd(&args)
+    };
+    let out = identify(&[&nominal]);
+    assert!(
+        !out.status.success(),
+        "0.3 s of motion cannot be identified"
+    );
+    assert!(
+        stderr(&out).contains("too few samples")
+            && stderr(&out).contains(&nominal.display().to_string()),
+        "{}",
+        stderr(&out)
+    );
+    assert!(
+        !out_dir.exists(),
+        "a refused identify left {}",
+        out_dir.display()
+    );
+    let out = identify(&[&nominal, &payload]);
+    assert!(!out.status.success(), "two plants");
+    assert!(
+        stderr(&out).contains("different plants"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(
+        !out_dir.exists(),
+        "a refused identify left {}",
+        out_dir.display()
+    );
+    let _ = std::fs::remove_dir_all(&nominal);
+    let _ = std::fs::remove_dir_all(&payload);
+}

@@ -79,8 +79,9 @@ static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 static FONT_STATE: OnceLock<Result<(), String>> = OnceLock::new();
 
 /// Registers the embedded font once per process, under every family name plotters or
-/// this module asks for (plotters' own defaults use "sans-serif").
-fn ensure_font() -> Result<(), String> {
+/// this module asks for (plotters' own defaults use "sans-serif"). Every offline figure
+/// (`identify`'s and `tune`'s too) draws through it, so the font is embedded once.
+pub(crate) fn ensure_font() -> Result<(), String> {
     FONT_STATE
         .get_or_init(|| {
             for family in ["sans-serif", "serif", "monospace"] {

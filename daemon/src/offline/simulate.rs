@@ -346,16 +346,7 @@ fn run_first(
     taps: &mut Taps,
     paced: bool,
 ) -> Result<SimulationResult, String> {
-    let result = simulate_into(cfg, opts, taps, paced, &SeedVariant::of(cfg, 0), false);
-    let end = if result.is_ok() {
-        LogEnd::Complete
-    } else {
-        LogEnd::Incomplete
-    };
-    for p in taps.finish(end) {
-        tracing::warn!("{p}");
-    }
-    result.map_err(|e| format!("seed 0: {e}"))
+    simulate_and_finish(cfg, opts, taps, paced, false).map_err(|e| format!("seed 0: {e}"))
 }
 
 /// [`run_simulation`], handing every logged record to `taps` too (the live stream of
@@ -367,7 +358,26 @@ pub fn run_simulation_with(
     taps: &mut Taps,
     paced: bool,
 ) -> Result<SimulationResult, String> {
-    let result = simulate_into(cfg, opts, taps, paced, &SeedVariant::of(cfg, 0), true);
+    simulate_and_finish(cfg, opts, taps, paced, true)
+}
+
+/// The plain run (seed 0), then the taps finished: complete only when the run is, so a
+/// failed run's recording is marked incomplete rather than passed off as whole.
+fn simulate_and_finish(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    taps: &mut Taps,
+    paced: bool,
+    write_metrics: bool,
+) -> Result<SimulationResult, String> {
+    let result = simulate_into(
+        cfg,
+        opts,
+        taps,
+        paced,
+        &SeedVariant::of(cfg, 0),
+        write_metrics,
+    );
     let end = if result.is_ok() {
         LogEnd::Complete
     } else {

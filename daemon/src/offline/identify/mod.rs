@@ -268,6 +268,43 @@ fn stretch_rows(
     Ok(out)
 }
 
+/// Runs identified together must come from one plant: a fit over two plants is an
+/// average of neither. Refused are a simulated run beside a logged one (the model of a
+/// robot is not fitted to a simulation of it), and two simulated runs whose
+/// `metrics.json` gives different plate truths (the nominal and the payload scenario).
+fn check_one_plant(runs: &[Run]) -> Result<(), String> {
+    let first = &runs[0];
+    for run in &runs[1..] {
+        if run.simulated != first.simulated {
+            let (sim, real) = if first.simulated {
+                (first, run)
+            } else {
+                (run, first)
+            };
+            return Err(format!(
+                "{} is a simulated run but {} is not (its metrics.json does not say so): identify runs of one plant together",
+                sim.dir.display(),
+                real.dir.display()
+            ));
+        }
+        if let (Some(a), Some(b)) = (first.truth, run.truth) {
+            let differs = |x: f64, y: f64| (x - y).abs() > 1e-9 * x.abs().max(y.abs());
+            if differs(a.m_tp_kg, b.m_tp_kg) || differs(a.i_tp_kgm2, b.i_tp_kgm2) {
+                return Err(format!(
+                    "{} and {} were simulated on different plants (lumped plate m_tp {} / {} kg, I_tp {} / {} kg·m², from their metrics.json): identify runs of one plant together",
+                    first.dir.display(),
+                    run.dir.display(),
+                    a.m_tp_kg,
+                    b.m_tp_kg,
+                    a.i_tp_kgm2,
+                    b.i_tp_kgm2
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Identify from runs already read. Pure: no files.
 pub fn identify(
     kin: &Kinematics,
@@ -295,6 +332,7 @@ pub fn identify(
             ));
         }
     }
+    check_one_plant(runs)?;
     let mut summaries = Vec::new();
     let mut stretches = Vec::new();
     let min_len = (2.0 * settings.trim_s() / period).ceil() as usize + 10;
@@ -572,8 +610,10 @@ pub struct IdentifyOptions {
     pub settings: Settings,
 }
 
-/// The shell: read the runs, identify, write the four files (atomically). Returns the
-/// result and the paths written.
+/// The shell: read the runs, identify, then claim `--out` (one writer per folder) and
+/// write the four files (atomically). Returns the result and the paths written. The
+/// folder is created only once there is something to write in it: a failed
+/// identification leaves no empty `--out` behind.
 pub fn run_identify(
     cfg: &Config,
     opts: &IdentifyOptions,
@@ -585,7 +625,7 @@ pub fn run_identify(
         .map(|d| read_run(d))
         .collect::<Result<Vec<_>, _>>()?;
     let result = identify(&kin, &opts.settings, &runs)?;
-    super::files::prepare_output_dir(&opts.out)?;
+    let _lock = super::files::claim_output_dir(&opts.out)?;
     let written = output::write_all(cfg, &result, &opts.out)?;
     Ok((result, written))
 }
@@ -741,15 +781,10 @@ mod tests {
         // inertia as the start and the model, Î's last-cycle mean settles within 10 % of the
         // truth only when the identified friction and cogging are in the model too; without
         // them those torques project onto Y2 and pull Î away.
-        let theta0 = format!(
-            "theta_hat_initial = [{}, {}]",
-            value(&r, "m_tp_kg"),
-            value(&r, "i_tp_kgm2")
-        );
+        let theta0 = [value(&r, "m_tp_kg"), value(&r, "i_tp_kgm2")];
         let start_identified = |c: &Config| -> Config {
             let mut c = c.clone();
-            let soft = c.gains.get_mut("soft").expect("soft");
-            soft.theta_hat_initial = [value(&r, "m_tp_kg"), value(&r, "i_tp_kgm2")];
+            c.gains.get_mut("soft").expect("soft").theta_hat_initial = theta0;
             c
         };
         let mut plate_only = with_identified.clone();
@@ -775,7 +810,9 @@ mod tests {
         };
         let with_losses = settle(&start_identified(&with_identified));
         let without = settle(&start_identified(&plate_only));
-        eprintln!("{theta0}: last-cycle Î {with_losses} with the losses, {without} without");
+        eprintln!(
+            "Θ̂ from {theta0:?}: last-cycle Î {with_losses} with the losses, {without} without"
+        );
         within("Î with the identified losses", with_losses, i_truth, 0.10);
         assert!(
             (without / i_truth - 1.0).abs() > 0.10,
@@ -864,6 +901,27 @@ mod tests {
             e.contains(&b.display().to_string()) && e.contains("sample period"),
             "{e}"
         );
+        // Runs of two plants: the payload scenario's plate is not the nominal one.
+        let p = simulate(&cfg, Scenario::Payload, 0.5, 10, "short-payload");
+        let rp = read_run(&p).expect("reads");
+        assert!(rp.truth.is_some() && rp.truth != ra.truth, "{:?}", rp.truth);
+        let e = identify(&kin, &settings, &[ra.clone(), rp.clone()]).expect_err("two plants");
+        assert!(
+            e.contains("different plants") && e.contains(&p.display().to_string()),
+            "{e}"
+        );
+        // A logged (not simulated) run beside a simulated one.
+        let logged = Run {
+            simulated: false,
+            truth: None,
+            dir: PathBuf::from("/lab/run-7"),
+            ..rp
+        };
+        let e = identify(&kin, &settings, &[ra.clone(), logged]).expect_err("mixed");
+        assert!(
+            e.contains("is a simulated run but /lab/run-7 is not"),
+            "{e}"
+        );
         let e = identify(&kin, &settings, &[ra]).expect_err("too short");
         assert!(
             e.contains("too few samples") && e.contains(&a.display().to_string()),
@@ -881,7 +939,20 @@ mod tests {
             !opts.out.exists(),
             "nothing is written for a failed identification"
         );
+        // A run that reads but cannot be identified (too short) leaves no --out either.
+        let opts = IdentifyOptions {
+            runs: vec![a.clone()],
+            out: temp("short-out"),
+            settings,
+        };
+        let e = run_identify(&cfg, &opts).expect_err("too short");
+        assert!(e.contains("too few samples"), "{e}");
+        assert!(
+            !opts.out.exists(),
+            "no empty --out after a failed identification"
+        );
         let _ = std::fs::remove_dir_all(&a);
         let _ = std::fs::remove_dir_all(&b);
+        let _ = std::fs::remove_dir_all(&p);
     }
 }

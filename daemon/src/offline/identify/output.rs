@@ -4,11 +4,9 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use dualv_config::Config;
 use plotters::prelude::*;
-use plotters::style::{FontStyle, register_font};
 use serde_json::{Value, json};
 
 use super::{Estimate, Identification};
@@ -344,22 +342,10 @@ pub fn to_markdown(cfg: &Config, r: &Identification) -> String {
     t
 }
 
-static FONT_BYTES: &[u8] = include_bytes!("../../../assets/DejaVuSans.ttf");
-static FONT_STATE: OnceLock<Result<(), String>> = OnceLock::new();
-
-fn ensure_font() -> Result<(), String> {
-    FONT_STATE
-        .get_or_init(|| {
-            register_font("sans-serif", FontStyle::Normal, FONT_BYTES)
-                .map_err(|_| "the embedded DejaVuSans.ttf is not a valid font".to_string())
-        })
-        .clone()
-}
-
 /// `residual.png`: for the first run, the fitted left side of each equation, the
 /// model's prediction and their difference.
 pub fn residual_figure(r: &Identification, path: &Path) -> Result<(), String> {
-    ensure_font().map_err(|e| format!("plot {}: {e}", path.display()))?;
+    crate::offline::plots::ensure_font().map_err(|e| format!("plot {}: {e}", path.display()))?;
     let err = |e: &dyn std::fmt::Display| format!("plot {}: {e}", path.display());
     let root = BitMapBackend::new(path, (1200, 1200)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
