@@ -50,19 +50,28 @@ pub fn startup_check<B: CanBus + Send>(
     }
 }
 
-/// `dualvd run --drive can`, before the loop: bring the drives up (torque off), run
-/// [`startup_check`], then stop them again (controlword 0, NMT stop); the loop's `enable`
-/// brings them up afresh. `Err` (exit 2): nothing was enabled.
+/// `dualvd run --drive can`, before the loop: bring the drives up (torque off, ready to
+/// switch on) and run [`startup_check`]. Passed, the drives stay up and the loop's
+/// `enable` only steps them to operation enabled, as `serve` does: a second SDO bring-up
+/// would leave the bus without SYNC and master heartbeat for as long as it takes, which
+/// a drive with a short heartbeat consumer time (0x1016) reports as EMCY 0x8130 before
+/// the run even starts. Refused, the drives are stopped (controlword 0, NMT stop) and
+/// `Err` (exit 2) says why; nothing was enabled.
 pub fn check_before_enable<B: CanBus + Send>(
     master: &mut CanMaster<B>,
     cfg: &Config,
 ) -> Result<(), String> {
     let kin = setup::kinematics(cfg)?;
-    master
-        .bring_up()
-        .map_err(|e| format!("CAN bring-up (before the encoder check) failed: {e}"))?;
+    if let Err(e) = master.bring_up() {
+        let _ = master.disable();
+        return Err(format!(
+            "CAN bring-up (before the encoder check) failed: {e}"
+        ));
+    }
     let r = startup_check(master, &kin, tolerance_m(cfg));
-    let _ = master.disable();
+    if r.is_err() {
+        let _ = master.disable();
+    }
     r.map(|_| ())
 }
 
@@ -225,13 +234,22 @@ mod tests {
         }
     }
 
+    /// What [`run_check`] saw.
+    struct Checked {
+        result: Result<(), String>,
+        /// The RPDO1 controlwords sent.
+        controlwords: Vec<u16>,
+        /// NMT commands sent (byte 0 of COB-ID 0), in order.
+        nmt: Vec<u8>,
+        /// The largest torque the plant saw (N·m).
+        max_torque_nm: f64,
+        /// The drives' final states.
+        states: [Option<State>; AXES],
+    }
+
     /// `run --drive can`'s check against the emulator (plate at O, encoder shift) over the
-    /// in-memory bus: the result, the RPDO1 controlwords sent, the largest torque the
-    /// plant saw, the drives' final states; `then_enable` enables after a passed check.
-    fn run_check(
-        shift: [i32; AXES],
-        then_enable: bool,
-    ) -> (Result<(), String>, Vec<u16>, f64, [Option<State>; AXES]) {
+    /// in-memory bus; `then_enable` enables after a passed check, as the loop does.
+    fn run_check(shift: [i32; AXES], then_enable: bool) -> Checked {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/dual-v-can.toml");
         let cfg = Config::load(std::path::Path::new(path)).expect("shipped CAN file");
         let mut bus_cfg = bus_config(&cfg, Some("mem")).unwrap();
@@ -271,47 +289,140 @@ mod tests {
             bus_cfg,
         )
         .unwrap();
-        let r = check_before_enable(&mut master, &cfg);
+        let result = check_before_enable(&mut master, &cfg);
         assert_ne!(master.status(), DriveStatus::Enabled);
-        if then_enable && r.is_ok() {
+        if then_enable && result.is_ok() {
             master.enable().expect("enable after the check");
             assert_eq!(master.status(), DriveStatus::Enabled);
             master.disable().unwrap();
         }
         stop.store(true, std::sync::atomic::Ordering::Relaxed);
         let states = emu_thread.join().unwrap();
-        let cws = sent
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|f| (0x201..=0x204).contains(&f.id))
-            .map(|f| u16::from_le_bytes([f.data[0], f.data[1]]))
-            .collect();
-        let t = *max_torque.lock().unwrap();
-        (r, cws, t, states)
+        let sent = sent.lock().unwrap();
+        Checked {
+            result,
+            controlwords: sent
+                .iter()
+                .filter(|f| (0x201..=0x204).contains(&f.id))
+                .map(|f| u16::from_le_bytes([f.data[0], f.data[1]]))
+                .collect(),
+            nmt: sent
+                .iter()
+                .filter(|f| f.id == 0)
+                .map(|f| f.data[0])
+                .collect(),
+            max_torque_nm: *max_torque.lock().unwrap(),
+            states,
+        }
     }
 
     #[test]
     fn run_refuses_shifted_encoders_before_enabling_and_passes_calibrated_ones() {
         // Axis 3 off by 2° (2^20 / 180 increments).
-        let (r, cws, torque, states) = run_check([0, 0, 5825, 0], false);
-        let e = r.expect_err("refused");
+        let refused = run_check([0, 0, 5825, 0], false);
+        let e = refused.result.expect_err("refused");
         assert!(e.contains("refusing to enable the drives"), "{e}");
         assert!(e.contains("axis 3 -2.000 deg"), "{e}");
+        let cws = &refused.controlwords;
         assert!(
             cws.iter().all(|&c| c == 0x0006 || c == 0x0000),
             "only shutdown / disable voltage: {cws:x?}"
         );
-        assert_eq!(torque, 0.0);
+        assert_eq!(refused.max_torque_nm, 0.0);
         assert!(
-            states.iter().all(|s| *s != Some(State::OperationEnabled)),
-            "{states:?}"
+            refused
+                .states
+                .iter()
+                .all(|s| *s != Some(State::OperationEnabled)),
+            "{:?}",
+            refused.states
         );
-        // Consistent encoders: the check passes, and `enable` (a fresh bring-up after the
-        // check's NMT stop) reaches operation enabled.
-        let (r, cws, _, _) = run_check([0; AXES], true);
-        r.expect("passes");
-        assert!(cws.contains(&0x000F), "{cws:x?}");
+        assert_eq!(
+            refused.nmt.last(),
+            Some(&0x02),
+            "a refused check stops the drives: {:x?}",
+            refused.nmt
+        );
+        // Consistent encoders: the check passes and the drives stay up, so `enable` only
+        // steps them to operation enabled: one NMT start per node, no NMT stop before the
+        // enable (a second bring-up would be a gap without SYNC and heartbeat).
+        let passed = run_check([0; AXES], true);
+        passed.result.expect("passes");
+        assert!(
+            passed.controlwords.contains(&0x000F),
+            "{:x?}",
+            passed.controlwords
+        );
+        let starts = passed.nmt.iter().filter(|&&c| c == 0x01).count();
+        assert_eq!(starts, AXES, "one NMT start per node: {:x?}", passed.nmt);
+        assert_eq!(
+            passed.nmt.iter().filter(|&&c| c == 0x02).count(),
+            1,
+            "the only NMT stop is the final disable: {:x?}",
+            passed.nmt
+        );
+    }
+
+    /// A master dropped with its drives up stops them (an early return between the check
+    /// and the loop must not leave them operational); one already down sends nothing.
+    #[test]
+    fn a_master_dropped_with_its_drives_up_stops_them() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/dual-v-can.toml");
+        let cfg = Config::load(std::path::Path::new(path)).expect("shipped CAN file");
+        let mut bus_cfg = bus_config(&cfg, Some("mem")).unwrap();
+        bus_cfg.sdo_timeout = Duration::from_millis(500);
+        bus_cfg.enable_timeout = Duration::from_secs(3);
+        bus_cfg.bringup_period = Duration::from_millis(1);
+        let (a, mut b) = MemoryBus::pair();
+        let q = crate::setup::kinematics(&cfg)
+            .unwrap()
+            .inverse(&dualv_controller::Pose::zeros())
+            .unwrap()
+            .into();
+        let mut emu = Emulator::new(
+            EmulatorConfig::from(&bus_cfg),
+            Still {
+                q,
+                max_torque: Arc::new(Mutex::new(0.0)),
+            },
+        );
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let emu_thread = std::thread::spawn(move || emu.run(&mut b, &stop2).unwrap());
+        let sent = Arc::new(Mutex::new(Vec::new()));
+        let bus = Recording {
+            inner: a,
+            sent: sent.clone(),
+        };
+        let nmt_stops = |sent: &Arc<Mutex<Vec<CanFrame>>>| {
+            sent.lock()
+                .unwrap()
+                .iter()
+                .filter(|f| f.id == 0 && f.data[0] == 0x02)
+                .count()
+        };
+        let mut master = CanMaster::new(bus, bus_cfg.clone()).unwrap();
+        master.bring_up().expect("brought up");
+        assert_eq!(nmt_stops(&sent), 0);
+        drop(master);
+        assert_eq!(nmt_stops(&sent), 1, "dropped while up: NMT stop sent");
+        let (c, _d) = MemoryBus::pair();
+        let quiet = Arc::new(Mutex::new(Vec::new()));
+        let down = CanMaster::new(
+            Recording {
+                inner: c,
+                sent: quiet.clone(),
+            },
+            bus_cfg,
+        )
+        .unwrap();
+        drop(down);
+        assert!(
+            quiet.lock().unwrap().is_empty(),
+            "a master never brought up sends nothing"
+        );
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        emu_thread.join().unwrap();
     }
 
     #[test]

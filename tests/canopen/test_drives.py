@@ -64,12 +64,16 @@ def assert_bring_up_order(ds, node, heartbeat_consumer=True):
     ev = ds.log.of(node=node)
     kinds = [(i, e) for i, e in enumerate(ev)]
     nmt = [(i, e["cmd"]) for i, e in kinds if e["kind"] == "nmt"]
-    # `dualvd run` on CAN brings the drives up twice: once for the encoder check made
-    # before any torque (then NMT stop), and again to enable them. Every bring-up must
-    # keep the order; the one checked in detail is the last (the one the run used).
+    # `dualvd run` on CAN brings the drives up once: the encoder check made before any
+    # torque reads them torque off (ready to switch on), and the enable continues from
+    # there. A second bring-up (NMT stop, SDO configuration again) would leave the bus
+    # without SYNC and master heartbeat while it lasts.
     starts = [i for i, c in nmt if c == 0x01]
-    assert starts, f"node {node}: no NMT start"
+    assert len(starts) == 1, f"node {node}: {len(starts)} NMT starts, one bring-up expected: {nmt}"
     start = starts[-1]
+    first_oe = next((i for i, e in kinds if e["kind"] == "state" and e["state"] == pydrive.OE), None)
+    early_stops = [i for i, c in nmt if c == 0x02 and (first_oe is None or i < first_oe)]
+    assert not early_stops, f"node {node}: NMT stop before operation enabled (a second bring-up?): {nmt}"
     preops = [i for i, c in nmt if c == 0x80 and i < start]
     assert preops, f"node {node}: no NMT enter pre-operational before NMT start {start}"
     preop = preops[-1]

@@ -453,11 +453,6 @@ impl<B: CanBus> CanMaster<B> {
         &mut self.bus
     }
 
-    /// Give the bus back.
-    pub fn into_bus(self) -> B {
-        self.bus
-    }
-
     /// Torque (N·m) → target torque (per mille of rated), clamped to the torque limit
     /// and the i16 range; non-finite → 0. Returns the value and whether it was clamped.
     pub fn torque_to_permille(&self, torque_nm: f64) -> (i16, bool) {
@@ -1500,6 +1495,27 @@ impl<B: CanBus> CanMaster<B> {
         }
     }
 
+    /// [`Drive::disable`]'s body, here so that [`Drop`] can use it too.
+    fn stop_drives(&mut self) -> Result<(), DriveError> {
+        let mut first = Ok(());
+        if self.configured {
+            for _ in 0..2 {
+                if let Err(e) = self.zero_torque_all() {
+                    first = first.and(Err(bus_error(e)));
+                }
+            }
+        }
+        if let Err(e) = self.send_nmt(NmtCommand::Stop, 0) {
+            first = first.and(Err(e));
+        }
+        self.phase = Phase::Down;
+        if !matches!(self.status, DriveStatus::Fault(_)) {
+            self.status = DriveStatus::Disabled;
+        }
+        self.publish();
+        first
+    }
+
     fn send_nmt(&mut self, cmd: NmtCommand, node: u8) -> Result<(), DriveError> {
         self.bus.send(&nmt::encode(cmd, node)).map_err(bus_error)
     }
@@ -1726,6 +1742,18 @@ impl<B: CanBus> CanMaster<B> {
     }
 }
 
+/// A master dropped with its drives up (brought up, stepping or enabled) stops them: zero
+/// torque, disable voltage, NMT stop, as [`Drive::disable`]. So no early return between a
+/// bring-up and the control loop (a refused option, a failed thread set-up) leaves the
+/// drives operational with nobody sending SYNC. A master already down sends nothing.
+impl<B: CanBus> Drop for CanMaster<B> {
+    fn drop(&mut self) {
+        if !matches!(self.phase, Phase::Down) {
+            let _ = self.stop_drives();
+        }
+    }
+}
+
 fn bus_error(e: BusError) -> DriveError {
     DriveError::Bus { code: e.code() }
 }
@@ -1768,23 +1796,7 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
     /// lost frame does not leave a drive enabled), then NMT stop to all nodes. Does not
     /// wait for answers; safe in any state and repeatedly. A latched fault stays latched.
     fn disable(&mut self) -> Result<(), DriveError> {
-        let mut first = Ok(());
-        if self.configured {
-            for _ in 0..2 {
-                if let Err(e) = self.zero_torque_all() {
-                    first = first.and(Err(bus_error(e)));
-                }
-            }
-        }
-        if let Err(e) = self.send_nmt(NmtCommand::Stop, 0) {
-            first = first.and(Err(e));
-        }
-        self.phase = Phase::Down;
-        if !matches!(self.status, DriveStatus::Fault(_)) {
-            self.status = DriveStatus::Disabled;
-        }
-        self.publish();
-        first
+        self.stop_drives()
     }
 
     fn read(&mut self) -> Result<JointFeedback, DriveError> {
