@@ -29,7 +29,7 @@ step() { printf '\n==== %s\n' "$*"; }
 # A cold run writes about 6 GiB (debug, release and musl builds, the VM images); a disk
 # that fills half-way fails a late stage with a confusing message, so say it up front.
 for dir in "$PWD" "${TMPDIR:-/tmp}"; do
-    free_mib=$(df -Pk -- "$dir" 2>/dev/null | awk 'NR == 2 { printf "%d", $4 / 1024 }')
+    free_mib=$(df -Pk -- "$dir" 2>/dev/null | awk 'NR == 2 { printf "%d", $4 / 1024 }') || free_mib=
     echo "test-all: ${free_mib:-?} MiB free in $dir"
     if [ -n "$free_mib" ] && [ "$free_mib" -lt 8192 ]; then
         echo "test-all: warning: under 8 GiB free in $dir; a cold run needs about 6 GiB (builds and VM images)" >&2

@@ -198,7 +198,8 @@ add_libs() {
 pack_initrd() { # $1 root dir, $2 output file
     local err=$WORK/cpio.err out_dir size_kb
     out_dir=$(dirname -- "$2")
-    size_kb=$(du -sk -- "$1" 2>/dev/null | cut -f1)
+    # Apparent size: the archive holds the bytes, not the blocks a small file occupies.
+    size_kb=$(du -sk --apparent-size -- "$1" 2>/dev/null | cut -f1) || size_kb=
     require_free_space "$out_dir" $(((${size_kb:-0} + 1023) / 1024 + 64)) "the initramfs of ${size_kb:-?} KiB"
     if ! (cd "$1" && find . -mindepth 1 | LC_ALL=C sort | "$BUSYBOX" cpio -o -H newc 2>"$err") >"$2"; then
         [[ ! -s $err ]] || tail -n 5 -- "$err" >&2
@@ -206,8 +207,10 @@ pack_initrd() { # $1 root dir, $2 output file
     fi
 }
 
-free_mib() { # $1 folder: MiB free there, or ? if df cannot tell
-    df -Pk -- "$1" 2>/dev/null | awk 'NR == 2 { printf "%d", $4 / 1024; found = 1 } END { if (!found) print "?" }'
+free_mib() { # $1 folder: MiB free there, or ? if df cannot tell (never fails: set -e)
+    local out
+    out=$(df -Pk -- "$1" 2>/dev/null | awk 'NR == 2 { printf "%d", $4 / 1024 }') || out=
+    echo "${out:-?}"
 }
 
 # Refuse early, with the numbers, when a folder lacks the room a step needs.

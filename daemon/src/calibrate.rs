@@ -62,12 +62,10 @@ pub fn check_before_enable<B: CanBus + Send>(
     cfg: &Config,
 ) -> Result<(), String> {
     let kin = setup::kinematics(cfg)?;
-    if let Err(e) = master.bring_up() {
-        let _ = master.disable();
-        return Err(format!(
-            "CAN bring-up (before the encoder check) failed: {e}"
-        ));
-    }
+    // A failed bring-up has already stopped the drives (Drive::bring_up).
+    master
+        .bring_up()
+        .map_err(|e| format!("CAN bring-up (before the encoder check) failed: {e}"))?;
     let r = startup_check(master, &kin, tolerance_m(cfg));
     if r.is_err() {
         let _ = master.disable();
@@ -373,26 +371,32 @@ mod tests {
         bus_cfg.sdo_timeout = Duration::from_millis(500);
         bus_cfg.enable_timeout = Duration::from_secs(3);
         bus_cfg.bringup_period = Duration::from_millis(1);
-        let (a, mut b) = MemoryBus::pair();
-        let q = crate::setup::kinematics(&cfg)
+        let q: [f64; AXES] = crate::setup::kinematics(&cfg)
             .unwrap()
             .inverse(&dualv_controller::Pose::zeros())
             .unwrap()
             .into();
-        let mut emu = Emulator::new(
-            EmulatorConfig::from(&bus_cfg),
-            Still {
-                q,
-                max_torque: Arc::new(Mutex::new(0.0)),
-            },
-        );
-        let stop = Arc::new(AtomicBool::new(false));
-        let stop2 = stop.clone();
-        let emu_thread = std::thread::spawn(move || emu.run(&mut b, &stop2).unwrap());
-        let sent = Arc::new(Mutex::new(Vec::new()));
-        let bus = Recording {
-            inner: a,
-            sent: sent.clone(),
+        // An emulator on a fresh in-memory bus, and a master on the other end that
+        // records what it sends.
+        let start = || {
+            let (a, mut b) = MemoryBus::pair();
+            let mut emu = Emulator::new(
+                EmulatorConfig::from(&bus_cfg),
+                Still {
+                    q,
+                    max_torque: Arc::new(Mutex::new(0.0)),
+                },
+            );
+            let stop = Arc::new(AtomicBool::new(false));
+            let stop2 = stop.clone();
+            let emu_thread = std::thread::spawn(move || emu.run(&mut b, &stop2).unwrap());
+            let sent = Arc::new(Mutex::new(Vec::new()));
+            let bus = Recording {
+                inner: a,
+                sent: sent.clone(),
+            };
+            let master = CanMaster::new(bus, bus_cfg.clone()).unwrap();
+            (master, sent, stop, emu_thread)
         };
         let nmt_stops = |sent: &Arc<Mutex<Vec<CanFrame>>>| {
             sent.lock()
@@ -401,11 +405,38 @@ mod tests {
                 .filter(|f| f.id == 0 && f.data[0] == 0x02)
                 .count()
         };
-        let mut master = CanMaster::new(bus, bus_cfg.clone()).unwrap();
+        // Brought up (Ready), then dropped.
+        let (mut master, sent, stop, emu_thread) = start();
         master.bring_up().expect("brought up");
         assert_eq!(nmt_stops(&sent), 0);
         drop(master);
         assert_eq!(nmt_stops(&sent), 1, "dropped while up: NMT stop sent");
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        emu_thread.join().unwrap();
+        // Brought up, then latched in a fault (the drives went silent): the latch zeroes
+        // the torque but sends no NMT stop, so the drop must.
+        let (mut master, sent, stop, emu_thread) = start();
+        master.bring_up().expect("brought up");
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        emu_thread.join().unwrap();
+        let latched = (0..50).any(|_| {
+            let _ = master.read();
+            let _ = master.write(&[0.0; AXES]);
+            matches!(master.status(), DriveStatus::Fault(_))
+        });
+        assert!(
+            latched,
+            "silent drives latch a fault: {:?}",
+            master.status()
+        );
+        assert_eq!(nmt_stops(&sent), 0);
+        drop(master);
+        assert_eq!(
+            nmt_stops(&sent),
+            1,
+            "dropped after a latched fault: NMT stop sent"
+        );
+        // Never brought up: nothing on the bus.
         let (c, _d) = MemoryBus::pair();
         let quiet = Arc::new(Mutex::new(Vec::new()));
         let down = CanMaster::new(
@@ -413,7 +444,7 @@ mod tests {
                 inner: c,
                 sent: quiet.clone(),
             },
-            bus_cfg,
+            bus_cfg.clone(),
         )
         .unwrap();
         drop(down);
@@ -421,8 +452,6 @@ mod tests {
             quiet.lock().unwrap().is_empty(),
             "a master never brought up sends nothing"
         );
-        stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        emu_thread.join().unwrap();
     }
 
     #[test]

@@ -329,6 +329,9 @@ pub struct CanMaster<B: CanBus> {
     status: DriveStatus,
     phase: Phase,
     configured: bool,
+    /// NMT start was sent and no NMT stop since: the nodes may be operational even where
+    /// `phase` is `Down` (a latched fault zeroes the torque but sends no NMT stop).
+    nodes_started: bool,
     last_master_heartbeat: Option<Instant>,
     identities: Vec<DriveIdentity>,
     failure: Option<BringUpFailure>,
@@ -379,6 +382,7 @@ impl<B: CanBus> CanMaster<B> {
             status: DriveStatus::Disabled,
             phase: Phase::Down,
             configured: false,
+            nodes_started: false,
             last_master_heartbeat: None,
             identities: Vec::new(),
             failure: None,
@@ -1505,8 +1509,9 @@ impl<B: CanBus> CanMaster<B> {
                 }
             }
         }
-        if let Err(e) = self.send_nmt(NmtCommand::Stop, 0) {
-            first = first.and(Err(e));
+        match self.send_nmt(NmtCommand::Stop, 0) {
+            Ok(()) => self.nodes_started = false,
+            Err(e) => first = first.and(Err(e)),
         }
         self.phase = Phase::Down;
         if !matches!(self.status, DriveStatus::Fault(_)) {
@@ -1541,6 +1546,7 @@ impl<B: CanBus> CanMaster<B> {
             self.configure_node(axis)?;
         }
         self.configured = true;
+        self.nodes_started = true;
         for axis in 0..AXES {
             self.send_nmt(NmtCommand::Start, self.nodes[axis].node_id)?;
         }
@@ -1742,13 +1748,14 @@ impl<B: CanBus> CanMaster<B> {
     }
 }
 
-/// A master dropped with its drives up (brought up, stepping or enabled) stops them: zero
-/// torque, disable voltage, NMT stop, as [`Drive::disable`]. So no early return between a
-/// bring-up and the control loop (a refused option, a failed thread set-up) leaves the
-/// drives operational with nobody sending SYNC. A master already down sends nothing.
+/// A master dropped with its drives up (brought up, stepping, enabled, or NMT started and
+/// then latched in a fault) stops them: zero torque, disable voltage, NMT stop, as
+/// [`Drive::disable`]. So no early return between a bring-up and the control loop (a
+/// refused option, a failed thread set-up) leaves the drives operational with nobody
+/// sending SYNC. A master never started, or already stopped, sends nothing.
 impl<B: CanBus> Drop for CanMaster<B> {
     fn drop(&mut self) {
-        if !matches!(self.phase, Phase::Down) {
+        if self.nodes_started || !matches!(self.phase, Phase::Down) {
             let _ = self.stop_drives();
         }
     }
@@ -1994,6 +2001,7 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         };
         // The nodes restart: send them every controlword again.
         self.cw_schedule.forget();
+        self.nodes_started = true;
         let r = self.send_nmt(NmtCommand::Start, 0);
         if let Err(e) = r {
             self.latch(e);

@@ -269,9 +269,11 @@ fn stretch_rows(
 }
 
 /// Runs identified together must come from one plant: a fit over two plants is an
-/// average of neither. Refused are a simulated run beside a logged one (the model of a
-/// robot is not fitted to a simulation of it), and two simulated runs whose
+/// average of neither. Refused are a simulated run beside one not marked simulated (the
+/// model of a robot is not fitted to a simulation of it), and two simulated runs whose
 /// `metrics.json` gives different plate truths (the nominal and the payload scenario).
+/// Only simulated runs' truths are compared: a real robot's experiment also writes
+/// `m_tp_true_lumped`, but there it is a reference taken from the configuration.
 fn check_one_plant(runs: &[Run]) -> Result<(), String> {
     let first = &runs[0];
     for run in &runs[1..] {
@@ -282,24 +284,32 @@ fn check_one_plant(runs: &[Run]) -> Result<(), String> {
                 (run, first)
             };
             return Err(format!(
-                "{} is a simulated run but {} is not (its metrics.json does not say so): identify runs of one plant together",
+                "{} is a run on the simulated plant but {} is not marked simulated (its metrics.json does not say so, or it has none): identify runs of one plant together",
                 sim.dir.display(),
                 real.dir.display()
             ));
         }
-        if let (Some(a), Some(b)) = (first.truth, run.truth) {
-            let differs = |x: f64, y: f64| (x - y).abs() > 1e-9 * x.abs().max(y.abs());
-            if differs(a.m_tp_kg, b.m_tp_kg) || differs(a.i_tp_kgm2, b.i_tp_kgm2) {
-                return Err(format!(
-                    "{} and {} were simulated on different plants (lumped plate m_tp {} / {} kg, I_tp {} / {} kg·m², from their metrics.json): identify runs of one plant together",
-                    first.dir.display(),
-                    run.dir.display(),
-                    a.m_tp_kg,
-                    b.m_tp_kg,
-                    a.i_tp_kgm2,
-                    b.i_tp_kgm2
-                ));
-            }
+    }
+    let with_truth: Vec<(&Run, telemetry::SimulatedTruth)> = runs
+        .iter()
+        .filter(|r| r.simulated)
+        .filter_map(|r| r.truth.map(|t| (r, t)))
+        .collect();
+    let Some(&(reference, a)) = with_truth.first() else {
+        return Ok(());
+    };
+    let differs = |x: f64, y: f64| (x - y).abs() > 1e-9 * x.abs().max(y.abs());
+    for &(run, b) in &with_truth[1..] {
+        if differs(a.m_tp_kg, b.m_tp_kg) || differs(a.i_tp_kgm2, b.i_tp_kgm2) {
+            return Err(format!(
+                "{} and {} were simulated on different plants (lumped plate m_tp {} / {} kg, I_tp {} / {} kg·m², from their metrics.json): identify runs of one plant together",
+                reference.dir.display(),
+                run.dir.display(),
+                a.m_tp_kg,
+                b.m_tp_kg,
+                a.i_tp_kgm2,
+                b.i_tp_kgm2
+            ));
         }
     }
     Ok(())
@@ -915,13 +925,40 @@ mod tests {
             simulated: false,
             truth: None,
             dir: PathBuf::from("/lab/run-7"),
-            ..rp
+            ..rp.clone()
         };
-        let e = identify(&kin, &settings, &[ra.clone(), logged]).expect_err("mixed");
+        let e = identify(&kin, &settings, &[ra.clone(), logged.clone()]).expect_err("mixed");
         assert!(
-            e.contains("is a simulated run but /lab/run-7 is not"),
+            e.contains("simulated plant but /lab/run-7 is not marked simulated"),
             "{e}"
         );
+        // Real-robot experiments carry a configured reference, not a truth: two of them
+        // with different references are not refused for it (only as too short here).
+        let reference = |m_tp_kg| {
+            Some(telemetry::SimulatedTruth {
+                m_tp_kg,
+                i_tp_kgm2: 0.0195,
+            })
+        };
+        let lab_a = Run {
+            truth: reference(1.8),
+            ..logged.clone()
+        };
+        let lab_b = Run {
+            truth: reference(2.8),
+            dir: PathBuf::from("/lab/run-8"),
+            ..logged
+        };
+        let e = identify(&kin, &settings, &[lab_a, lab_b]).expect_err("too short");
+        assert!(e.contains("too few samples"), "{e}");
+        // A first run without a truth does not hide two different plants after it.
+        let no_truth = Run {
+            truth: None,
+            ..ra.clone()
+        };
+        let e = identify(&kin, &settings, &[no_truth, ra.clone(), rp])
+            .expect_err("two plants after a run without truth");
+        assert!(e.contains("different plants"), "{e}");
         let e = identify(&kin, &settings, &[ra]).expect_err("too short");
         assert!(
             e.contains("too few samples") && e.contains(&a.display().to_string()),
