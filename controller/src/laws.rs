@@ -195,6 +195,13 @@ impl Controller {
         }
     }
 
+    /// Whether this law adds joint losses to its torque: the model has some, or the gain set
+    /// adapts them (both fixed at [`Controller::new`]). When false the laws are the paper's,
+    /// bit for bit.
+    pub fn uses_joint_losses(&self) -> bool {
+        self.model_has_losses || self.gains.adapt_joint_losses
+    }
+
     /// The joint-loss parameters in use (rows: joints; columns: Fc, Fv, a, b): the nominal
     /// model's, or their estimates when the gain set adapts them.
     pub fn joint_losses(&self) -> Matrix4<f64> {
@@ -277,7 +284,7 @@ impl Controller {
                 };
                 let rate =
                     (regressor.transpose() * signal).component_mul(&Vector2::from(plate_gain));
-                if gains.adapt_joint_losses || self.model_has_losses {
+                if self.uses_joint_losses() {
                     // Skipped entirely without losses: the paper's laws stay bit for bit.
                     let loss_regressor = dynamics::joint_loss_regressor(
                         &self.model.joint_losses,

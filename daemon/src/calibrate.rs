@@ -192,7 +192,8 @@ mod tests {
     use dualv_config::Config;
     use dualv_drivers::can::cia402::State;
     use dualv_drivers::can::{
-        BusError, CanBus, CanFrame, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, MemoryBus,
+        BusError, CanBus, CanBusConfig, CanFrame, CanMaster, EmulatedPlant, Emulator,
+        EmulatorConfig, MemoryBus,
     };
     use dualv_drivers::{AXES, Drive, DriveStatus};
 
@@ -247,12 +248,13 @@ mod tests {
 
     /// `run --drive can`'s check against the emulator (plate at O, encoder shift) over the
     /// in-memory bus; `then_enable` enables after a passed check, as the loop does.
-    fn run_check(shift: [i32; AXES], then_enable: bool) -> Checked {
+    /// The shipped CAN file, its bus settings for the in-memory bus (timeouts generous:
+    /// the tests share two CPUs, the bring-up paced at 1 ms), and the joints of the plate
+    /// at O.
+    fn shipped_can_setup() -> (Config, CanBusConfig, [f64; AXES]) {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/dual-v-can.toml");
         let cfg = Config::load(std::path::Path::new(path)).expect("shipped CAN file");
         let mut bus_cfg = bus_config(&cfg, Some("mem")).unwrap();
-        // Generous: the tests share two CPUs.
-        bus_cfg.sync_timeout = Duration::from_millis(50);
         bus_cfg.sdo_timeout = Duration::from_millis(500);
         bus_cfg.enable_timeout = Duration::from_secs(3);
         bus_cfg.bringup_period = Duration::from_millis(1);
@@ -261,6 +263,12 @@ mod tests {
             .inverse(&dualv_controller::Pose::zeros())
             .unwrap()
             .into();
+        (cfg, bus_cfg, q)
+    }
+
+    fn run_check(shift: [i32; AXES], then_enable: bool) -> Checked {
+        let (cfg, mut bus_cfg, q) = shipped_can_setup();
+        bus_cfg.sync_timeout = Duration::from_millis(50);
         let max_torque = Arc::new(Mutex::new(0.0));
         let mut ecfg = EmulatorConfig::from(&bus_cfg);
         ecfg.start_offset_increments = shift;
@@ -365,17 +373,7 @@ mod tests {
     /// and the loop must not leave them operational); one already down sends nothing.
     #[test]
     fn a_master_dropped_with_its_drives_up_stops_them() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/dual-v-can.toml");
-        let cfg = Config::load(std::path::Path::new(path)).expect("shipped CAN file");
-        let mut bus_cfg = bus_config(&cfg, Some("mem")).unwrap();
-        bus_cfg.sdo_timeout = Duration::from_millis(500);
-        bus_cfg.enable_timeout = Duration::from_secs(3);
-        bus_cfg.bringup_period = Duration::from_millis(1);
-        let q: [f64; AXES] = crate::setup::kinematics(&cfg)
-            .unwrap()
-            .inverse(&dualv_controller::Pose::zeros())
-            .unwrap()
-            .into();
+        let (_, bus_cfg, q) = shipped_can_setup();
         // An emulator on a fresh in-memory bus, and a master on the other end that
         // records what it sends.
         let start = || {

@@ -239,34 +239,29 @@ fn identify_refuses_unusable_and_mixed_runs_without_leaving_an_output_folder() {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         dualvd(&args)
     };
-    let out = identify(&[&nominal]);
-    assert!(
-        !out.status.success(),
-        "0.3 s of motion cannot be identified"
+    // Refused, naming what is wrong (every `expect` in the message), and no --out left.
+    let assert_refused = |runs: &[&Path], expect: &[&str]| {
+        let out = identify(runs);
+        assert!(!out.status.success(), "{runs:?} must be refused");
+        let err = stderr(&out);
+        for e in expect {
+            assert!(
+                err.contains(e),
+                "{runs:?}: stderr should mention `{e}`:\n{err}"
+            );
+        }
+        assert!(
+            !out_dir.exists(),
+            "a refused identify left {}",
+            out_dir.display()
+        );
+    };
+    // 0.3 s of motion cannot be identified.
+    assert_refused(
+        &[&nominal],
+        &["too few samples", &nominal.display().to_string()],
     );
-    assert!(
-        stderr(&out).contains("too few samples")
-            && stderr(&out).contains(&nominal.display().to_string()),
-        "{}",
-        stderr(&out)
-    );
-    assert!(
-        !out_dir.exists(),
-        "a refused identify left {}",
-        out_dir.display()
-    );
-    let out = identify(&[&nominal, &payload]);
-    assert!(!out.status.success(), "two plants");
-    assert!(
-        stderr(&out).contains("different plants"),
-        "{}",
-        stderr(&out)
-    );
-    assert!(
-        !out_dir.exists(),
-        "a refused identify left {}",
-        out_dir.display()
-    );
+    assert_refused(&[&nominal, &payload], &["different plants"]);
     let _ = std::fs::remove_dir_all(&nominal);
     let _ = std::fs::remove_dir_all(&payload);
 }

@@ -571,12 +571,10 @@ fn simulate_into(
         i_tp_hat_cycles: i_cycles.finish(),
         m_tp_true_lumped: m_true,
         i_tp_true_lumped: i_true,
-        joint_losses_final: (cfg.nominal_model().joint_losses.any()
-            || step.controller.gains().adapt_joint_losses)
-            .then(|| {
-                let hat = step.controller.joint_losses();
-                std::array::from_fn(|joint| std::array::from_fn(|term| hat[(joint, term)]))
-            }),
+        joint_losses_final: step.controller.uses_joint_losses().then(|| {
+            let hat = step.controller.joint_losses();
+            std::array::from_fn(|joint| std::array::from_fn(|term| hat[(joint, term)]))
+        }),
         joint_losses_true: cfg.plant_lumped_model(false).joint_losses.per_joint,
         rise_integral_final_nm: step.controller.rise_integral().amax(),
         rms_exy_first_cycles_mm: first_cycle.summary().rms_exy_m * 1e3,

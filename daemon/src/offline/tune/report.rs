@@ -49,10 +49,6 @@ fn num(v: f64) -> String {
     format!("{v:?}")
 }
 
-fn pair(p: [f64; 2]) -> String {
-    list(&p)
-}
-
 fn list(values: &[f64]) -> String {
     let items: Vec<String> = values.iter().map(|v| num(*v)).collect();
     format!("[{}]", items.join(", "))
@@ -70,11 +66,11 @@ pub fn gain_set_toml(name: &str, g: &GainSet, comment: &str) -> String {
         ("ks", num(g.ks)),
         ("alpha2", num(g.alpha2)),
         ("beta", num(g.beta)),
-        ("adapt_gain", pair(g.adapt_gain)),
-        ("adapt_gain_torque", pair(g.adapt_gain_torque)),
-        ("theta_hat_initial", pair(g.theta_hat_initial)),
-        ("theta_hat_min", pair(g.theta_hat_min)),
-        ("theta_hat_max", pair(g.theta_hat_max)),
+        ("adapt_gain", list(&g.adapt_gain)),
+        ("adapt_gain_torque", list(&g.adapt_gain_torque)),
+        ("theta_hat_initial", list(&g.theta_hat_initial)),
+        ("theta_hat_min", list(&g.theta_hat_min)),
+        ("theta_hat_max", list(&g.theta_hat_max)),
         ("project_theta_hat", g.project_theta_hat.to_string()),
         ("adapt_joint_losses", g.adapt_joint_losses.to_string()),
         ("adapt_gain_losses", list(&g.adapt_gain_losses)),
