@@ -23,23 +23,21 @@
 //! Every decoder accepts any id and any byte slice and returns a `Result`; none panics.
 //! Everything but `socket` is platform-independent.
 
-pub mod bus;
-pub mod busload;
 pub mod calibration;
-pub mod cia402;
-pub mod config;
-pub mod cycle;
-pub mod emcy;
 pub mod emulator;
-pub mod frame;
-pub mod heartbeat;
-pub mod identity;
 pub mod master;
-pub mod nmt;
-pub mod pdo;
-pub mod sdo;
+pub mod plan;
+pub mod protocol;
+pub mod transport;
+
+// The protocol, plan and transport modules under their old paths
+// (`dualv_drivers::can::cia402`, `can::config`, `can::bus`, ...): the grouping is for
+// the reader, the paths stay.
+pub use plan::{busload, config, cycle};
+pub use protocol::{cia402, emcy, frame, heartbeat, identity, nmt, pdo, sdo};
+pub use transport::bus;
 #[cfg(target_os = "linux")]
-pub mod socket;
+pub use transport::socket;
 
 #[cfg(test)]
 mod calibration_tests;

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::time::Duration;
 
-use super::frame::CanFrame;
+use crate::can::protocol::frame::CanFrame;
 
 /// `CAN_ERR_TX_TIMEOUT`: TX timeout (by netdevice driver).
 pub const CAN_ERR_TX_TIMEOUT: u32 = 0x0001;

@@ -18,7 +18,7 @@ use super::bus::{
     BusError, CAN_ERR_ACK, CAN_ERR_BUSERROR, CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_PROT,
     CAN_ERR_RESTARTED, CAN_ERR_TRX, CAN_ERR_TX_TIMEOUT, CanBus,
 };
-use super::frame::CanFrame;
+use crate::can::protocol::frame::CanFrame;
 
 /// Error classes the socket subscribes to (everything but lost arbitration, which is
 /// normal on a shared bus and can be frequent).

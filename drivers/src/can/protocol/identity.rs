@@ -3,7 +3,7 @@
 //! visible strings 0x1008 manufacturer device name, 0x1009 hardware version, 0x100A
 //! software version (read by segmented SDO upload). The master reads them at bring-up,
 //! compares them with an optional expected identity per axis, and exposes them
-//! ([`super::CanMaster::identities`]) for logs, `rt-stats.json` and experiment metadata.
+//! ([`crate::can::CanMaster::identities`]) for logs, `rt-stats.json` and experiment metadata.
 
 use std::fmt;
 

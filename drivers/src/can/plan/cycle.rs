@@ -21,9 +21,9 @@
 //! send every node's controlword at once, whether or not it changed.
 
 use super::config::ConfigError;
-use super::frame::{COB_RPDO_BASE, COB_TPDO_BASE};
-use super::pdo::{self, MappedObject, PdoKind, PdoMapping};
 use crate::AXES;
+use crate::can::protocol::frame::{COB_RPDO_BASE, COB_TPDO_BASE};
+use crate::can::protocol::pdo::{self, MappedObject, PdoKind, PdoMapping};
 
 /// The default broadcast COB-ID: 0x200, the RPDO1 id of node 0, which no node has (node
 /// ids are 1..=127), so it collides with nothing of the predefined connection set. It

@@ -7,10 +7,10 @@ use std::time::Duration;
 
 use super::busload::{BusLoad, CycleBits, CycleProfile};
 use super::cycle::CycleLayout;
-use super::frame::is_valid_node_id;
-use super::identity::ExpectedIdentity;
-use super::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
 use crate::AXES;
+use crate::can::protocol::frame::is_valid_node_id;
+use crate::can::protocol::identity::ExpectedIdentity;
+use crate::can::protocol::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
 
 /// One PDO of the configuration: the objects it maps, in order. The position in the
 /// configuration list is the PDO number (index 0 = RPDO1 / TPDO1).
