@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 use super::bus::{BusError, CanBus};
 use super::calibration::JointMap;
 use super::cia402::{self, EnableFailure, Sequencer, SequencerLimits, State, Step, Target};
-use super::config::{CanBusConfig, ConfigError, PdoLayout};
+use super::config::{CanBusConfig, PdoLayout};
 use super::cycle::{BroadcastLayout, CONTROLWORD_RPDO, ControlwordSchedule, CycleLayout};
 use super::emcy::{self, Emcy};
 use super::frame::{CanFrame, CobKind, rpdo_cob_id, sync_frame};
@@ -40,6 +40,7 @@ use super::heartbeat::{self, NmtState};
 use super::identity::{self, DriveIdentity};
 use super::nmt::{self, NmtCommand};
 use super::pdo::{self, PdoKind, PdoValues, SdoWrite, Signal};
+use super::plan::error::{CanConfigError, err};
 use super::sdo::{self, AbortCode, SdoData, SdoRequest, SdoResponse};
 use crate::drive::BringUpStep;
 use crate::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
@@ -341,7 +342,7 @@ pub struct CanMaster<B: CanBus> {
 impl<B: CanBus> CanMaster<B> {
     /// A master for the drives of `cfg` on `bus`. Validates the configuration; touches
     /// the bus only in [`Drive::enable`].
-    pub fn new(bus: B, cfg: CanBusConfig) -> Result<Self, ConfigError> {
+    pub fn new(bus: B, cfg: CanBusConfig) -> Result<Self, CanConfigError> {
         let layout = cfg.validate()?;
         let tpdo_mask = layout.tpdo_mask();
         let statusword_bit = layout
@@ -357,9 +358,11 @@ impl<B: CanBus> CanMaster<B> {
         let (broadcast, refresh) = match cfg.cycle_layout {
             CycleLayout::PerNode => (None, 1),
             CycleLayout::BroadcastTorque(p) => (
-                Some(BroadcastLayout::new(p).ok_or(ConfigError {
-                    field: "cycle_layout",
-                    message: "the broadcast torque does not fit one frame".to_owned(),
+                Some(BroadcastLayout::new(p).ok_or_else(|| {
+                    err(
+                        "cycle_layout",
+                        "the broadcast torque does not fit one frame",
+                    )
                 })?),
                 p.controlword_refresh_cycles,
             ),

@@ -47,7 +47,7 @@ mod tests;
 mod tests_broadcast;
 
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
-pub use config::{CanBusConfig, ConfigError, PdoConfig};
+pub use config::{CanBusConfig, PdoConfig};
 pub use cycle::{BroadcastTorque, CycleLayout};
 pub use emulator::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, FaultInjection};
 pub use frame::CanFrame;
@@ -57,5 +57,6 @@ pub use master::{
     SharedCanInfo,
 };
 pub use pdo::MappedObject;
+pub use plan::error::CanConfigError;
 #[cfg(target_os = "linux")]
 pub use socket::SocketCanBus;

@@ -2,11 +2,11 @@
 //! it), its validation, and the Dual-V defaults. Every ETEL-specific number (node ids,
 //! rated torque, encoder resolution, PDO layout) lives here, not in code.
 
-use std::fmt;
 use std::time::Duration;
 
 use super::busload::{BusLoad, CycleBits, CycleProfile};
 use super::cycle::CycleLayout;
+use super::error::{CanConfigError, err};
 use crate::AXES;
 use crate::can::protocol::frame::is_valid_node_id;
 use crate::can::protocol::identity::ExpectedIdentity;
@@ -112,30 +112,6 @@ pub struct CanBusConfig {
     pub expected_identity: [ExpectedIdentity; AXES],
 }
 
-/// A configuration value out of range.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigError {
-    /// The field (TOML key under `[can]`).
-    pub field: &'static str,
-    /// What is wrong and what is allowed.
-    pub message: String,
-}
-
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "can.{}: {}", self.field, self.message)
-    }
-}
-
-impl std::error::Error for ConfigError {}
-
-fn err(field: &'static str, message: impl Into<String>) -> ConfigError {
-    ConfigError {
-        field,
-        message: message.into(),
-    }
-}
-
 /// The compiled PDO layout: `Copy` fixed arrays, used by the master in the cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct PdoLayout {
@@ -193,7 +169,7 @@ fn compile(
     kind: PdoKind,
     field: &'static str,
     list: &[PdoConfig],
-) -> Result<[Option<PdoMapping>; 4], ConfigError> {
+) -> Result<[Option<PdoMapping>; 4], CanConfigError> {
     if list.len() > 4 {
         return Err(err(field, format!("{} PDOs, at most 4", list.len())));
     }
@@ -268,7 +244,7 @@ impl CanBusConfig {
     }
 
     /// Check every field; the message names the field and the allowed range.
-    pub fn validate(&self) -> Result<PdoLayout, ConfigError> {
+    pub fn validate(&self) -> Result<PdoLayout, CanConfigError> {
         if self.interface.is_empty() || self.interface.len() > 15 {
             return Err(err("interface", "must be 1..=15 characters (IFNAMSIZ)"));
         }
@@ -404,7 +380,7 @@ impl CanBusConfig {
 
     /// The bus time of a cycle in `layout` (the configured one or the other), with this
     /// configuration's TPDOs (and, per-node, its RPDOs).
-    pub fn cycle_profile_of(&self, layout: &CycleLayout) -> Result<CycleProfile, ConfigError> {
+    pub fn cycle_profile_of(&self, layout: &CycleLayout) -> Result<CycleProfile, CanConfigError> {
         let pdos = self.validate()?;
         let nodes = AXES as u32;
         let sizes = |list: &[Option<PdoMapping>; 4]| {
@@ -430,26 +406,26 @@ impl CanBusConfig {
     }
 
     /// The bus time of a cycle in the configured layout.
-    pub fn cycle_profile(&self) -> Result<CycleProfile, ConfigError> {
+    pub fn cycle_profile(&self) -> Result<CycleProfile, CanConfigError> {
         self.cycle_profile_of(&self.cycle_layout)
     }
 
     /// Bus time and load of the cyclic traffic at `rate_hz` in the configured layout
     /// (times: the steady-state cycle; loads: the mean over cycles).
-    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, CanConfigError> {
         Ok(self.cycle_profile()?.bus_load(rate_hz, self.bitrate_bps))
     }
 
     /// The highest control rate whose mean worst-case cyclic load stays within
     /// `max_bus_load` and whose busiest cycle fits in one period.
-    pub fn max_rate_hz(&self) -> Result<f64, ConfigError> {
+    pub fn max_rate_hz(&self) -> Result<f64, CanConfigError> {
         Ok(self
             .cycle_profile()?
             .max_rate_hz(self.bitrate_bps, self.max_bus_load))
     }
 
     /// Refuse a control rate whose worst-case load exceeds `max_bus_load`.
-    pub fn check_rate(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+    pub fn check_rate(&self, rate_hz: f64) -> Result<BusLoad, CanConfigError> {
         let l = self.bus_load_at(rate_hz)?;
         if l.worst_load > self.max_bus_load || rate_hz > self.max_rate_hz()? {
             return Err(err(

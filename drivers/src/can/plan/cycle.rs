@@ -20,7 +20,7 @@
 //! that the refreshes never bunch up (so up to 3 cycles later right after a common send). Safety-relevant sends (disable, a latched fault)
 //! send every node's controlword at once, whether or not it changed.
 
-use super::config::ConfigError;
+use super::error::{CanConfigError, err};
 use crate::AXES;
 use crate::can::protocol::frame::{COB_RPDO_BASE, COB_TPDO_BASE};
 use crate::can::protocol::pdo::{self, MappedObject, PdoKind, PdoMapping};
@@ -82,15 +82,11 @@ impl CycleLayout {
     }
 }
 
-fn err(field: &'static str, message: String) -> ConfigError {
-    ConfigError { field, message }
-}
-
 impl BroadcastTorque {
     /// Check the parameters against the node ids: the COB-ID must lie in the PDO range
     /// of the predefined connection set (0x181..=0x57F) and be no PDO COB-ID of a
     /// configured node; the refresh bound must let every node be refreshed in turn.
-    pub fn validate(&self, node_ids: &[u8; AXES]) -> Result<(), ConfigError> {
+    pub fn validate(&self, node_ids: &[u8; AXES]) -> Result<(), CanConfigError> {
         let id = self.cob_id;
         if !(0x181..=0x57F).contains(&id) {
             return Err(err(
