@@ -4,6 +4,9 @@
 //! are read with the master in its Ready phase (controlword *shutdown*, target torque 0
 //! whatever is asked, see [`CanMaster`]).
 //!
+//! The map itself, [`JointMap`], lives in `joints` under the master, which applies it
+//! every cycle; this module sits above the master (it samples through a [`CanMaster`]).
+//!
 //! Per axis `i` (`docs/can.md`, "Joint calibration"):
 //!
 //! - joint angle `q_i = s_i · n_i · 2π / N_i + o_i` with `n_i` the position actual value
@@ -25,74 +28,17 @@
 //! fixture at O), `o_i = IK_i(X) − s_i · n̄_i · 2π / N_i` with `n̄_i` the mean of the
 //! samples, IK in the configured working modes.
 
-use std::f64::consts::TAU;
 use std::fmt;
 use std::time::Duration;
 
 use dualv_controller::{Joints, Kinematics, KinematicsError, Pose};
 
-use super::bus::CanBus;
-use super::config::CanBusConfig;
+// Re-exported: the calibration speaks in this map, and `can::calibration::JointMap`
+// was its path before the map moved under the master.
+pub use super::joints::JointMap;
 use super::master::CanMaster;
+use super::transport::bus::CanBus;
 use crate::{AXES, Drive, DriveError, DriveStatus};
-
-/// The per-axis map between drive units and joint units (see the module documentation).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JointMap {
-    /// `s_i · 2π / N_i` (rad per increment, signed).
-    signed_rad_per_increment: [f64; AXES],
-    direction: [f64; AXES],
-    offset_rad: [f64; AXES],
-}
-
-impl JointMap {
-    /// The map of a configuration (`encoder_increments_per_rev`, `joint_direction`,
-    /// `joint_offset_rad`). A direction other than −1 counts as +1 (validation refuses it).
-    pub fn new(cfg: &CanBusConfig) -> Self {
-        let direction = cfg.joint_direction.map(|d| if d < 0 { -1.0 } else { 1.0 });
-        Self {
-            signed_rad_per_increment: std::array::from_fn(|i| {
-                direction[i] * TAU / f64::from(cfg.encoder_increments_per_rev[i].max(1))
-            }),
-            direction,
-            offset_rad: cfg.joint_offset_rad,
-        }
-    }
-
-    /// `s_i · n · 2π / N_i`: the angle without the offset (rad), for a (mean) count.
-    #[inline]
-    pub fn uncalibrated_rad(&self, axis: usize, counts: f64) -> f64 {
-        self.signed_rad_per_increment[axis] * counts
-    }
-
-    /// The joint angle (rad) of a position actual value.
-    #[inline]
-    pub fn position_rad(&self, axis: usize, counts: i32) -> f64 {
-        self.uncalibrated_rad(axis, f64::from(counts)) + self.offset_rad[axis]
-    }
-
-    /// The joint velocity (rad/s) of a velocity actual value (increments/s).
-    #[inline]
-    pub fn velocity_rad_s(&self, axis: usize, counts_per_s: i32) -> f64 {
-        self.uncalibrated_rad(axis, f64::from(counts_per_s))
-    }
-
-    /// The torque to command the drive of `axis` for a joint torque (N·m): `s_i · τ`.
-    #[inline]
-    pub fn drive_torque_nm(&self, axis: usize, joint_torque_nm: f64) -> f64 {
-        self.direction[axis] * joint_torque_nm
-    }
-
-    /// One increment of `axis` in rad.
-    pub fn rad_per_increment(&self, axis: usize) -> f64 {
-        self.signed_rad_per_increment[axis].abs()
-    }
-
-    /// The configured offsets (rad).
-    pub fn offsets_rad(&self) -> [f64; AXES] {
-        self.offset_rad
-    }
-}
 
 /// A single-axis correction above this (45°) is not a plausible offset error: that axis
 /// is not named as a suspect.
@@ -429,34 +375,11 @@ impl Calibration {
 #[allow(clippy::unwrap_used, clippy::needless_range_loop)]
 mod tests {
     use super::*;
+    use crate::can::config::CanBusConfig;
     use dualv_controller::Geometry;
 
     fn kin() -> Kinematics {
         Kinematics::new(&Geometry::dual_v_default()).unwrap()
-    }
-
-    #[test]
-    fn conversion_applies_direction_increments_and_offset() {
-        let mut cfg = CanBusConfig::dual_v_default();
-        cfg.encoder_increments_per_rev = [1 << 20, 4096, 1000, 360];
-        cfg.joint_direction = [1, -1, 1, -1];
-        cfg.joint_offset_rad = [0.0, 0.5, -1.0, 2.0];
-        let m = JointMap::new(&cfg);
-        // A quarter turn on each axis.
-        assert!((m.position_rad(0, 1 << 18) - TAU / 4.0).abs() < 1e-12);
-        assert!((m.position_rad(1, 1024) - (0.5 - TAU / 4.0)).abs() < 1e-12);
-        assert!((m.position_rad(2, 250) - (-1.0 + TAU / 4.0)).abs() < 1e-12);
-        assert!((m.position_rad(3, 90) - (2.0 - TAU / 4.0)).abs() < 1e-12);
-        // Counts 0 read the offset.
-        assert_eq!(m.position_rad(3, 0), 2.0);
-        // Velocity: direction and scale, no offset.
-        assert!((m.velocity_rad_s(1, 4096) + TAU).abs() < 1e-12);
-        assert!((m.velocity_rad_s(0, 0)).abs() < 1e-15);
-        // Torque: the sign of the axis.
-        assert_eq!(m.drive_torque_nm(0, 2.5), 2.5);
-        assert_eq!(m.drive_torque_nm(1, 2.5), -2.5);
-        assert_eq!(m.drive_torque_nm(3, -1.0), 1.0);
-        assert!((m.rad_per_increment(1) - TAU / 4096.0).abs() < 1e-15);
     }
 
     #[test]

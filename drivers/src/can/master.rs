@@ -30,7 +30,6 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use super::bus::{BusError, CanBus};
-use super::calibration::JointMap;
 use super::cia402::{self, EnableFailure, Sequencer, SequencerLimits, State, Step, Target};
 use super::config::{CanBusConfig, PdoLayout};
 use super::cycle::{BroadcastLayout, CONTROLWORD_RPDO, ControlwordSchedule, CycleLayout};
@@ -38,6 +37,7 @@ use super::emcy::{self, Emcy};
 use super::frame::{CanFrame, CobKind, rpdo_cob_id, sync_frame};
 use super::heartbeat::{self, NmtState};
 use super::identity::{self, DriveIdentity};
+use super::joints::JointMap;
 use super::nmt::{self, NmtCommand};
 use super::pdo::{self, PdoKind, PdoValues, SdoWrite, Signal};
 use super::plan::error::{CanConfigError, err};

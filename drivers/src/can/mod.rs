@@ -25,6 +25,7 @@
 
 pub mod calibration;
 pub mod emulator;
+pub mod joints;
 pub mod master;
 pub mod plan;
 pub mod protocol;

@@ -64,7 +64,7 @@ pub struct CanBusConfig {
     /// Encoder increments per joint revolution (position actual 0x6064 units), per axis.
     pub encoder_increments_per_rev: [u32; AXES],
     /// Joint angle (rad) at encoder count 0, per axis: `q = direction · counts · 2π /
-    /// increments + offset` (see [`super::calibration::JointMap`]).
+    /// increments + offset` (see [`crate::can::joints::JointMap`]).
     pub joint_offset_rad: [f64; AXES],
     /// +1 if the encoder counts up (and positive target torque turns) the way the joint
     /// angle increases, −1 if reversed. Applied to positions, velocities and torques.
