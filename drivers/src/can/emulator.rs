@@ -1337,7 +1337,7 @@ impl fmt::Display for EmulatorStats {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::can::tests::DoubleIntegrator;
+    use crate::can::master::tests::DoubleIntegrator;
     use proptest::prelude::*;
 
     fn emu() -> Emulator<DoubleIntegrator> {

@@ -40,13 +40,6 @@ pub use transport::bus;
 #[cfg(target_os = "linux")]
 pub use transport::socket;
 
-#[cfg(test)]
-mod calibration_tests;
-#[cfg(test)]
-mod tests;
-#[cfg(test)]
-mod tests_broadcast;
-
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
 pub use config::{CanBusConfig, PdoConfig};
 pub use cycle::{BroadcastTorque, CycleLayout};

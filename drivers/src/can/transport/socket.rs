@@ -177,7 +177,7 @@ impl CanBus for SocketCanBus {
 mod tests {
     use super::*;
     use crate::Drive;
-    use crate::can::tests::DoubleIntegrator;
+    use crate::can::master::tests::DoubleIntegrator;
     use crate::can::{CanBusConfig, CanMaster, Emulator, EmulatorConfig};
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,16 +1,16 @@
 //! The broadcast-torque cycle layout, master + emulator in one process over a
-//! `MemoryBus` (the rig of `tests.rs`): dummy mapping, each axis its own torque, frames
+//! `MemoryBus` (the rig of `tests/mod.rs`): dummy mapping, each axis its own torque, frames
 //! per cycle, the controlword schedule, fault resets.
 
 #![allow(clippy::unwrap_used)]
 
-use super::cia402::State;
-use super::config::CanBusConfig;
-use super::emulator::EmulatorConfig;
-use super::frame::{CanFrame, CobKind};
-use super::master::CanMaster;
-use super::sdo::{self, SdoRequest};
-use super::tests::{RecordingBus, Rig, rig_with, test_config};
+use super::{RecordingBus, Rig, rig_with, test_config};
+use crate::can::cia402::State;
+use crate::can::config::CanBusConfig;
+use crate::can::emulator::EmulatorConfig;
+use crate::can::frame::{CanFrame, CobKind};
+use crate::can::master::CanMaster;
+use crate::can::sdo::{self, SdoRequest};
 use crate::{AXES, Drive, DriveError, DriveStatus};
 
 fn period(m: &mut CanMaster<RecordingBus>, torque: f64) -> Result<(), DriveError> {
@@ -19,7 +19,7 @@ fn period(m: &mut CanMaster<RecordingBus>, torque: f64) -> Result<(), DriveError
 }
 
 fn broadcast_config(refresh_cycles: u32) -> CanBusConfig {
-    use super::cycle::{BroadcastTorque, CycleLayout, DEFAULT_BROADCAST_COB_ID};
+    use crate::can::cycle::{BroadcastTorque, CycleLayout, DEFAULT_BROADCAST_COB_ID};
     let mut c = test_config();
     c.cycle_layout = CycleLayout::BroadcastTorque(BroadcastTorque {
         cob_id: DEFAULT_BROADCAST_COB_ID,

@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use dualv_controller::{Geometry, Kinematics, Pose};
 
-use super::calibration::{self, JointMap};
-use super::cia402::State;
-use super::emulator::EmulatorConfig;
-use super::frame::{CanFrame, CobKind};
-use super::tests::{DoubleIntegrator, Rig, rig_with_plant, test_config};
+use super::{DoubleIntegrator, Rig, rig_with_plant, test_config};
+use crate::can::calibration::{self, JointMap};
+use crate::can::cia402::State;
+use crate::can::emulator::EmulatorConfig;
+use crate::can::frame::{CanFrame, CobKind};
 use crate::{AXES, Drive, DriveStatus};
 
 const TOL_M: f64 = 0.5e-3;
@@ -23,7 +23,7 @@ fn kin() -> Kinematics {
 }
 
 /// The emulated plate at rest at `pose`, the encoders shifted by `shift` increments.
-fn rig_at(pose: &Pose, cfg: super::config::CanBusConfig, shift: [i32; AXES]) -> Rig {
+fn rig_at(pose: &Pose, cfg: crate::can::config::CanBusConfig, shift: [i32; AXES]) -> Rig {
     let mut plant = DoubleIntegrator::new(0.002);
     plant.q = kin().inverse(pose).unwrap().into();
     let mut ecfg = EmulatorConfig::from(&cfg);
