@@ -117,15 +117,7 @@ impl<B: CanBus> CanMaster<B> {
                         if probed.iter().all(Option::is_none) || wait.is_zero() {
                             break;
                         }
-                        if let Some(f) = self.recv_one(wait).map_err(bus_error)?
-                            && let Some((axis, r)) = self.dispatch(&f, false)
-                        {
-                            if r.object() == Some((0x1000, 0)) && probed[axis].is_some() {
-                                probed[axis] = None;
-                            } else {
-                                self.counters.sdo_unexpected += 1;
-                            }
-                        }
+                        self.take_probe_answer(wait, &mut probed)?;
                     }
                 }
                 return Ok(());
@@ -165,16 +157,27 @@ impl<B: CanBus> CanMaster<B> {
                 }
             }
             let wait = (deadline - now).min(Duration::from_millis(10));
-            if let Some(f) = self.recv_one(wait).map_err(bus_error)?
-                && let Some((axis, r)) = self.dispatch(&f, false)
-            {
-                if r.object() == Some((0x1000, 0)) && probed[axis].is_some() {
-                    probed[axis] = None;
-                } else {
-                    self.counters.sdo_unexpected += 1;
-                }
+            self.take_probe_answer(wait, &mut probed)?;
+        }
+    }
+
+    /// Wait at most `wait` for one frame and handle it; an answer to an outstanding probe
+    /// (0x1000:00) clears it, any other SDO answer is counted unexpected.
+    fn take_probe_answer(
+        &mut self,
+        wait: Duration,
+        probed: &mut [Option<Instant>; AXES],
+    ) -> Result<(), DriveError> {
+        if let Some(f) = self.recv_one(wait).map_err(bus_error)?
+            && let Some((axis, r)) = self.dispatch(&f, false)
+        {
+            if r.object() == Some((0x1000, 0)) && probed[axis].is_some() {
+                probed[axis] = None;
+            } else {
+                self.counters.sdo_unexpected += 1;
             }
         }
+        Ok(())
     }
 
     /// 0x1018 (vendor id required; product, revision, serial optional) and 0x1008..0x100A
@@ -215,6 +218,15 @@ impl<B: CanBus> CanMaster<B> {
     /// 0x6061. Written only when the configuration asks: 0x1016:01 (heartbeat consumer,
     /// `heartbeat_consumer_ms` > 0), 0x6007 (`write_abort_connection_option`).
     fn configure_node(&mut self, axis: usize) -> Result<(), DriveError> {
+        self.configure_pdos(axis)?;
+        self.configure_drive_objects(axis)?;
+        self.check_drive_numbers(axis)
+    }
+
+    /// The communication and mapping objects of every RPDO and TPDO (CiA 301 §7.2.2:
+    /// disable, clear, map, count, transmission type, enable), in the layout's COB-IDs.
+    /// A refused mapping entry names the object that could not be mapped.
+    fn configure_pdos(&mut self, axis: usize) -> Result<(), DriveError> {
         use BringUpStep as S;
         let node = self.nodes[axis].node_id;
         let mut writes = Vec::with_capacity(16);
@@ -263,6 +275,14 @@ impl<B: CanBus> CanMaster<B> {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Mode 10 (CST, after 0x6502 bit 9 says the drive has it), the heartbeat producer
+    /// 0x1017, and what the configuration asks of the drive when the master goes silent:
+    /// the heartbeat consumer 0x1016:01 and the abort connection option 0x6007.
+    fn configure_drive_objects(&mut self, axis: usize) -> Result<(), DriveError> {
+        use BringUpStep as S;
         let w = |index, sub, data| SdoWrite { index, sub, data };
         // 0x6502 bit 9 before mode 10; a drive without 0x6502 is judged by 0x6061.
         if let Some(modes) = self.sdo_read_optional(axis, 0x6502, 0, S::ModeOfOperation)? {
@@ -310,6 +330,13 @@ impl<B: CanBus> CanMaster<B> {
                 "abort connection option (asked by can.write_abort_connection_option): writing",
             )?;
         }
+        Ok(())
+    }
+
+    /// The drive's own numbers read back: rated torque 0x6076 (the unit of every torque
+    /// command) and mode display 0x6061 (CST really taken).
+    fn check_drive_numbers(&mut self, axis: usize) -> Result<(), DriveError> {
+        use BringUpStep as S;
         let rated = self.sdo_read(axis, 0x6076, 0, S::RatedTorque)?.as_u32();
         if rated != self.cfg.rated_torque_mnm {
             let who = axis_list(&self.nodes, &[axis]);

@@ -102,80 +102,22 @@ impl<B: CanBus> CanMaster<B> {
                 }
             }
             if !faulted.is_empty() {
-                let codes: Vec<u16> = faulted.iter().map(|&a| self.fault_code_of(a)).collect();
-                let list = faulted
-                    .iter()
-                    .zip(&codes)
-                    .map(|(&a, c)| format!("{} error code 0x{c:04X}", axis_list(&self.nodes, &[a])))
-                    .collect::<Vec<_>>()
-                    .join(", ");
-                let (axis, code) = (faulted[0], codes[0]);
-                self.failure = Some(BringUpFailure {
-                    axis,
-                    node_id: self.nodes[axis].node_id,
-                    step: BringUpStep::StateMachine,
-                    object: Some((0x603F, 0)),
-                    abort: None,
-                    axes: faulted,
-                    message: format!("bring-up refused at StateMachine: drive fault on {list}"),
-                });
-                return Err(DriveError::DriveFault { axis, code });
+                return Err(self.refuse_faulted(faulted));
             }
             let now = Instant::now();
             let never: Vec<usize> = (0..AXES)
                 .filter(|&a| !self.nodes[a].ever_received)
                 .collect();
             if !never.is_empty() && now >= first_sync_deadline {
-                let message = format!(
-                    "bring-up refused at NmtStart: no TPDO after NMT start and SYNC within {} ms (can.first_sync_timeout_ms) from {}",
-                    self.cfg.first_sync_timeout.as_millis(),
-                    axis_list(&self.nodes, &never)
-                );
-                return Err(self.refuse(&never, BringUpStep::NmtStart, None, None, 0, message));
+                return Err(self.refuse_silent_after_start(&never));
             }
             let late = if now >= deadline && !all_done {
-                (0..AXES)
-                    .filter(|&a| {
-                        self.nodes[a].received & self.statusword_bit == 0
-                            || !matches!(
-                                (
-                                    target,
-                                    State::from_statusword(self.nodes[a].values.statusword)
-                                ),
-                                (Target::OperationEnabled, Some(State::OperationEnabled))
-                                    | (Target::ReadyToSwitchOn, Some(State::ReadyToSwitchOn))
-                            )
-                    })
-                    .collect()
+                self.not_at(target)
             } else {
                 stuck
             };
             if !late.is_empty() {
-                let list = late
-                    .iter()
-                    .map(|&a| {
-                        format!(
-                            "{} statusword 0x{:04X}",
-                            axis_list(&self.nodes, &[a]),
-                            self.nodes[a].values.statusword
-                        )
-                    })
-                    .collect::<Vec<_>>()
-                    .join(", ");
-                let axis = late[0];
-                let code = u32::from(self.nodes[axis].values.statusword);
-                let message = format!(
-                    "bring-up refused at StateMachine: not {target:?} within {} ms (can.enable_timeout_ms): {list}",
-                    self.cfg.enable_timeout.as_millis()
-                );
-                return Err(self.refuse(
-                    &late,
-                    BringUpStep::StateMachine,
-                    Some((0x6041, 0)),
-                    None,
-                    code,
-                    message,
-                ));
+                return Err(self.refuse_late(target, &late));
             }
             self.send_commands(&cws, &[0; AXES], false)
                 .map_err(bus_error)?;
@@ -184,6 +126,84 @@ impl<B: CanBus> CanMaster<B> {
             }
             std::thread::sleep(self.cfg.bringup_period);
         }
+    }
+
+    /// The axes whose statusword did not arrive this cycle or does not show `target`.
+    fn not_at(&self, target: Target) -> Vec<usize> {
+        (0..AXES)
+            .filter(|&a| {
+                self.nodes[a].received & self.statusword_bit == 0
+                    || !matches!(
+                        (
+                            target,
+                            State::from_statusword(self.nodes[a].values.statusword)
+                        ),
+                        (Target::OperationEnabled, Some(State::OperationEnabled))
+                            | (Target::ReadyToSwitchOn, Some(State::ReadyToSwitchOn))
+                    )
+            })
+            .collect()
+    }
+
+    /// The refusal for drives in fault during the sequence, each with its 0x603F code.
+    fn refuse_faulted(&mut self, faulted: Vec<usize>) -> DriveError {
+        let codes: Vec<u16> = faulted.iter().map(|&a| self.fault_code_of(a)).collect();
+        let list = faulted
+            .iter()
+            .zip(&codes)
+            .map(|(&a, c)| format!("{} error code 0x{c:04X}", axis_list(&self.nodes, &[a])))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let (axis, code) = (faulted[0], codes[0]);
+        self.failure = Some(BringUpFailure {
+            axis,
+            node_id: self.nodes[axis].node_id,
+            step: BringUpStep::StateMachine,
+            object: Some((0x603F, 0)),
+            abort: None,
+            axes: faulted,
+            message: format!("bring-up refused at StateMachine: drive fault on {list}"),
+        });
+        DriveError::DriveFault { axis, code }
+    }
+
+    /// The refusal for nodes that never answered a SYNC after NMT start.
+    fn refuse_silent_after_start(&mut self, never: &[usize]) -> DriveError {
+        let message = format!(
+            "bring-up refused at NmtStart: no TPDO after NMT start and SYNC within {} ms (can.first_sync_timeout_ms) from {}",
+            self.cfg.first_sync_timeout.as_millis(),
+            axis_list(&self.nodes, never)
+        );
+        self.refuse(never, BringUpStep::NmtStart, None, None, 0, message)
+    }
+
+    /// The refusal for drives not at `target` in time, each with its statusword.
+    fn refuse_late(&mut self, target: Target, late: &[usize]) -> DriveError {
+        let list = late
+            .iter()
+            .map(|&a| {
+                format!(
+                    "{} statusword 0x{:04X}",
+                    axis_list(&self.nodes, &[a]),
+                    self.nodes[a].values.statusword
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
+        let axis = late[0];
+        let code = u32::from(self.nodes[axis].values.statusword);
+        let message = format!(
+            "bring-up refused at StateMachine: not {target:?} within {} ms (can.enable_timeout_ms): {list}",
+            self.cfg.enable_timeout.as_millis()
+        );
+        self.refuse(
+            late,
+            BringUpStep::StateMachine,
+            Some((0x6041, 0)),
+            None,
+            code,
+            message,
+        )
     }
 
     /// The error code a faulted drive reports in 0x603F, else its last EMCY, else generic.

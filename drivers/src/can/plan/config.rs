@@ -243,8 +243,30 @@ impl CanBusConfig {
         }
     }
 
-    /// Check every field; the message names the field and the allowed range.
+    /// Check every field; the message names the field and the allowed range. The checks
+    /// run in this order and the first failure is returned.
     pub fn validate(&self) -> Result<PdoLayout, CanConfigError> {
+        self.validate_bus()?;
+        let layout = self.validate_pdos()?;
+        self.validate_joints()?;
+        self.validate_timing()?;
+        if let CycleLayout::BroadcastTorque(b) = &self.cycle_layout {
+            b.validate(&self.node_ids)?;
+        }
+        if self.abort_connection_option > 3 {
+            return Err(err(
+                "abort_connection_option",
+                format!(
+                    "{} outside -32768..=3 (0 none, 1 fault, 2 disable voltage, 3 quick stop)",
+                    self.abort_connection_option
+                ),
+            ));
+        }
+        Ok(layout)
+    }
+
+    /// The interface, the bitrate, the load limit and the node ids.
+    fn validate_bus(&self) -> Result<(), CanConfigError> {
         if self.interface.is_empty() || self.interface.len() > 15 {
             return Err(err("interface", "must be 1..=15 characters (IFNAMSIZ)"));
         }
@@ -277,6 +299,12 @@ impl CanBusConfig {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The PDO lists compiled, with controlword and target torque received and
+    /// statusword and position actual transmitted.
+    fn validate_pdos(&self) -> Result<PdoLayout, CanConfigError> {
         let layout = PdoLayout {
             rpdos: compile(PdoKind::Rpdo, "rpdos", &self.rpdos)?,
             tpdos: compile(PdoKind::Tpdo, "tpdos", &self.tpdos)?,
@@ -299,6 +327,11 @@ impl CanBusConfig {
                 ));
             }
         }
+        Ok(layout)
+    }
+
+    /// Encoder resolution, offsets, directions, rated torque and torque limit.
+    fn validate_joints(&self) -> Result<(), CanConfigError> {
         if self.encoder_increments_per_rev.contains(&0) {
             return Err(err("encoder_increments_per_rev", "must be at least 1"));
         }
@@ -324,6 +357,11 @@ impl CanBusConfig {
                 format!("{} must be finite and > 0", self.torque_limit_nm),
             ));
         }
+        Ok(())
+    }
+
+    /// The timeouts, the bounds in cycles and the heartbeat times.
+    fn validate_timing(&self) -> Result<(), CanConfigError> {
         for (field, d) in [
             ("sync_timeout", self.sync_timeout),
             ("boot_timeout", self.boot_timeout),
@@ -363,19 +401,7 @@ impl CanBusConfig {
                 ),
             ));
         }
-        if let CycleLayout::BroadcastTorque(b) = &self.cycle_layout {
-            b.validate(&self.node_ids)?;
-        }
-        if self.abort_connection_option > 3 {
-            return Err(err(
-                "abort_connection_option",
-                format!(
-                    "{} outside -32768..=3 (0 none, 1 fault, 2 disable voltage, 3 quick stop)",
-                    self.abort_connection_option
-                ),
-            ));
-        }
-        Ok(layout)
+        Ok(())
     }
 
     /// The bus time of a cycle in `layout` (the configured one or the other), with this
