@@ -182,7 +182,8 @@ pub fn parse_counts(text: &str) -> Result<[i32; dualv_drivers::AXES], String> {
         .map_err(|_| format!("--encoder-offset-counts expects four integers a,b,c,d, got `{text}`"))
 }
 
-#[cfg(test)]
+// Against emulated drives: the emulator feature (on by default) is needed.
+#[cfg(all(test, feature = "emulator"))]
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use std::sync::atomic::AtomicBool;

@@ -2,21 +2,26 @@
 //! --drive can`, and `dualvd emulate` (four EMULATED CiA 402 drives on the simulated
 //! plant, for vcan tests and for trying the fieldbus path without hardware).
 
-use std::io::BufRead;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use dualv_config::CycleLayoutName;
 use dualv_config::{CanSection, Config, PdoObject};
-use dualv_controller::Pose;
+use dualv_drivers::Drive;
 use dualv_drivers::can::{BroadcastTorque, CycleLayout};
 use dualv_drivers::can::{
-    CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, ExpectedIdentity,
-    FaultCommand, MappedObject, PdoConfig, SharedCanInfo, SocketCanBus,
+    CanBusConfig, CanMaster, ExpectedIdentity, MappedObject, PdoConfig, SharedCanInfo, SocketCanBus,
 };
-use dualv_drivers::{AXES, Drive, Plant};
+// What `dualvd emulate` alone needs.
+#[cfg(feature = "emulator")]
+use {
+    dualv_controller::Pose,
+    dualv_drivers::can::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand},
+    dualv_drivers::{AXES, Plant},
+    std::io::BufRead,
+    std::path::PathBuf,
+};
 
 use crate::rt::StopRequests;
 use crate::run_cmd::{RunOptions, run_on_drive};
@@ -391,11 +396,13 @@ pub fn serve_can(
 /// The simulated plant as the emulator's physics: one control period per SYNC. The
 /// emulated bus already delays the torque by one period (an RPDO acts at the next SYNC),
 /// so the plant's own actuation delay is set to zero here.
+#[cfg(feature = "emulator")]
 struct PlantForEmulator {
     plant: Plant,
     positions: [f64; AXES],
 }
 
+#[cfg(feature = "emulator")]
 impl EmulatedPlant for PlantForEmulator {
     fn apply_torque_and_step(&mut self, torque_nm: [f64; AXES]) {
         if self.plant.step(&torque_nm.into()).is_ok()
@@ -412,10 +419,8 @@ impl EmulatedPlant for PlantForEmulator {
     }
 }
 
-/// `dualvd emulate`: four EMULATED CiA 402 drives until SIGINT/SIGTERM. Faults are
-/// injected by writing lines (`emcy NODE CODE`, `silent NODE`, `resume NODE`, `bus-off`,
-/// `bus-on`) to the `control` FIFO.
 /// How the emulated drives differ from the configuration's nominal ones.
+#[cfg(feature = "emulator")]
 #[derive(Debug, Clone, Copy, Default)]
 pub struct EmulatedDrives {
     /// Added to every position actual value (an uncalibrated robot).
@@ -425,6 +430,10 @@ pub struct EmulatedDrives {
     pub heartbeat_producer_default_ms: u16,
 }
 
+/// `dualvd emulate`: four EMULATED CiA 402 drives until SIGINT/SIGTERM. Faults are
+/// injected by writing lines (`emcy NODE CODE`, `silent NODE`, `resume NODE`, `bus-off`,
+/// `bus-on`) to the `control` FIFO.
+#[cfg(feature = "emulator")]
 pub fn emulate(
     cfg: &Config,
     interface: &str,
@@ -505,6 +514,7 @@ pub fn emulate(
     Ok(())
 }
 
+#[cfg(feature = "emulator")]
 fn make_fifo(path: &std::path::Path) -> Result<(), String> {
     use std::os::unix::ffi::OsStrExt;
     if path.exists() {

@@ -755,7 +755,7 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
     } = command
     {
         let cfg = load_config(config.as_ref())?;
-        #[cfg(target_os = "linux")]
+        #[cfg(all(target_os = "linux", feature = "emulator"))]
         {
             dualvd::can_cmd::emulate(
                 &cfg,
@@ -773,7 +773,7 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
             )?;
             return Ok(0);
         }
-        #[cfg(not(target_os = "linux"))]
+        #[cfg(not(all(target_os = "linux", feature = "emulator")))]
         {
             let _ = (
                 cfg,
@@ -785,7 +785,11 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
                 heartbeat_default_ms,
                 stop,
             );
-            return Err("the CAN emulator needs Linux (SocketCAN)".into());
+            return Err(if cfg!(target_os = "linux") {
+                "this dualvd was built without the CAN emulator (cargo feature `emulator`)".into()
+            } else {
+                "the CAN emulator needs Linux (SocketCAN)".into()
+            });
         }
     }
     let Command::Run {

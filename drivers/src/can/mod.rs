@@ -24,6 +24,7 @@
 //! Everything but `socket` is platform-independent.
 
 pub mod calibration;
+#[cfg(feature = "emulator")]
 pub mod emulator;
 pub mod joints;
 pub mod master;
@@ -43,6 +44,7 @@ pub use transport::socket;
 pub use bus::{BusError, BusOffSwitch, CanBus, MemoryBus};
 pub use config::{CanBusConfig, PdoConfig};
 pub use cycle::{BroadcastTorque, CycleLayout};
+#[cfg(feature = "emulator")]
 pub use emulator::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand, FaultInjection};
 pub use frame::CanFrame;
 pub use identity::{DriveIdentity, ExpectedIdentity};
