@@ -545,3 +545,50 @@ mod claim_tests {
         super::claim_bus(&iface).expect("free again");
     }
 }
+
+/// The CAN defaults are written on both sides of `bus_config`: the config crate's schema
+/// defaults and its `CAN_EXAMPLE_TOML` on one, `dualv_drivers::can::defaults` (behind
+/// `CanBusConfig::dual_v_default`) on the other. Through the mapping the example must give
+/// the backend's defaults, key for key, so that neither side drifts alone.
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod default_tests {
+    use std::time::Duration;
+
+    use dualv_config::{CAN_EXAMPLE_TOML, Config, EMBEDDED_TOML};
+    use dualv_drivers::can::{BroadcastTorque, CanBusConfig, CycleLayout};
+
+    fn mapped(extra: &str) -> (Config, CanBusConfig) {
+        let text = format!(
+            "{}\n{CAN_EXAMPLE_TOML}{extra}",
+            EMBEDDED_TOML.replacen("rate_hz = 10000.0", "rate_hz = 500.0", 1)
+        );
+        let cfg = Config::from_str(&text, "CAN example").expect("the CAN example is valid");
+        let bus = super::bus_config(&cfg, None).expect("the CAN example maps");
+        (cfg, bus)
+    }
+
+    /// What `dual_v_default` says, with the two values the daemon does not take from
+    /// `[can]`: the torque limit (`limits.torque_nm`) and the SYNC → TPDO wait (60 % of
+    /// the period when `sync_timeout_us` is left at 0).
+    fn expected(cfg: &Config) -> CanBusConfig {
+        let mut e = CanBusConfig::dual_v_default();
+        e.torque_limit_nm = cfg.limits.torque_nm;
+        e.sync_timeout = Duration::from_secs_f64(0.6 / cfg.control.rate_hz);
+        e
+    }
+
+    #[test]
+    fn the_can_example_maps_to_the_backends_defaults() {
+        let (cfg, bus) = mapped("");
+        assert_eq!(bus, expected(&cfg));
+    }
+
+    #[test]
+    fn the_broadcast_layout_defaults_agree_too() {
+        let (cfg, bus) = mapped("cycle_layout = \"broadcast-torque\"\n");
+        let mut e = expected(&cfg);
+        e.cycle_layout = CycleLayout::BroadcastTorque(BroadcastTorque::default());
+        assert_eq!(bus, e);
+    }
+}

@@ -1,24 +1,17 @@
-//! CiA 402 drives over CANopen (CiA 301) on classic CAN: a pure protocol library, a thin
-//! transport layer, the master that implements [`crate::Drive`], and a drive emulator.
+//! CiA 402 drives over CANopen (CiA 301) on classic CAN: a pure protocol library, the
+//! plan (configuration and cycle layouts), a thin transport layer, the master that
+//! implements [`crate::Drive`], and a drive emulator. The layers, lowest first; each
+//! imports only from the rows before it:
 //!
 //! | module | what |
 //! |---|---|
-//! | [`frame`] | `CanFrame` (11-bit id, ≤ 8 bytes, `Copy`) and COB-ID helpers (CiA 301 §7.3.3) |
-//! | [`nmt`] | NMT module control (§7.2.8.3.1) |
-//! | [`heartbeat`] | heartbeat / boot-up (§7.2.8.3.2), 0x1016/0x1017 values |
-//! | [`emcy`] | emergency messages (§7.2.7) |
-//! | [`identity`] | 0x1018 identity, 0x1008–0x100A strings, the expected identity per axis |
-//! | [`sdo`] | expedited and segmented-upload SDO, the CiA 301 abort codes (§7.2.4.3) |
-//! | [`pdo`] | declarative PDO mappings, RPDO encoding, TPDO decoding, configuration order (§7.2.2) |
-//! | [`cia402`] | controlword, statusword, master sequencer, drive automaton (CiA 402-2 §7.3) |
-//! | [`busload`] | bus time per cycle and load at a rate, for both cycle layouts |
-//! | [`cycle`] | cycle layouts (per-node, broadcast-torque) and the controlword schedule |
-//! | [`config`] | `CanBusConfig` and its validation |
-//! | [`calibration`] | counts ↔ joint angles, the start-up encoder check, offsets at a known pose |
-//! | [`bus`] | the `CanBus` trait, error frames, the in-memory `MemoryBus` |
-//! | `socket` | SocketCAN (`socketcan` 4.x), Linux only |
-//! | [`master`] | `CanMaster`: bring-up, the cyclic read/write, counters |
-//! | [`emulator`] | four emulated drives (an emulator, for tests and vcan) |
+//! | [`protocol`] | one file per CiA service: [`frame`] (CiA 301 §7.3.3), [`nmt`] (§7.2.8.3.1), [`heartbeat`] (§7.2.8.3.2), [`emcy`] (§7.2.7), [`identity`] (0x1018, 0x1008–0x100A), [`sdo`] (§7.2.4.3), [`pdo`] (§7.2.2), [`cia402`] (CiA 402-2 §7.3) |
+//! | [`plan`] | [`config`] (`CanBusConfig`, its validation), [`cycle`] (per-node, broadcast-torque), [`busload`], [`defaults`] (every default once), `error` (`CanConfigError`) |
+//! | [`transport`] | [`bus`] (the `CanBus` trait, error frames, the in-memory `MemoryBus`), `socket` (SocketCAN, Linux only) |
+//! | [`joints`] | `JointMap`: counts ↔ rad, joint ↔ drive torque sign, per axis |
+//! | [`master`] | `CanMaster` by phase: bring-up, enable sequences, the cyclic exchange, the SDO client, counters, bring-up info |
+//! | [`calibration`] | above the master: the start-up encoder check, offsets at a known pose |
+//! | `emulator` | four emulated drives (an emulator, for tests and vcan), cargo feature `emulator` |
 //!
 //! Every decoder accepts any id and any byte slice and returns a `Result`; none panics.
 //! Everything but `socket` is platform-independent.
@@ -35,7 +28,7 @@ pub mod transport;
 // The protocol, plan and transport modules under their old paths
 // (`dualv_drivers::can::cia402`, `can::config`, `can::bus`, ...): the grouping is for
 // the reader, the paths stay.
-pub use plan::{busload, config, cycle};
+pub use plan::{busload, config, cycle, defaults};
 pub use protocol::{cia402, emcy, frame, heartbeat, identity, nmt, pdo, sdo};
 pub use transport::bus;
 #[cfg(target_os = "linux")]

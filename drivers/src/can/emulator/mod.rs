@@ -31,7 +31,7 @@
 //!   reads (their length in bits, u32) and may be mapped into RPDOs, whose receiver then
 //!   skips those bytes. An RPDO is taken by every node that has a valid RPDO with the
 //!   frame's COB-ID, so one frame can command several drives (the broadcast torque).
-//! - The CiA 402 automaton ([`DriveAutomaton`]), mode 10 (CST) only: target torque
+//! - The CiA 402 automaton ([`DriveAutomaton`](crate::can::cia402::DriveAutomaton)), mode 10 (CST) only: target torque
 //!   (per mille of 0x6076, clamped to 0x6072) is applied to an [`EmulatedPlant`] while the
 //!   drive is operation enabled in NMT operational, zero otherwise. The target torque is
 //!   in whole per mille of the rated torque (the drive's resolution: 0.127 N·m with the

@@ -6,6 +6,7 @@ use std::time::Duration;
 
 use super::busload::{BusLoad, CycleBits, CycleProfile};
 use super::cycle::CycleLayout;
+use super::defaults::*;
 use super::error::{CanConfigError, err};
 use crate::AXES;
 use crate::can::protocol::frame::is_valid_node_id;
@@ -200,45 +201,49 @@ fn compile(
 }
 
 impl CanBusConfig {
-    /// The Dual-V defaults: nodes 1..4 on `can0` at 1 Mbit/s, RPDO1 = controlword +
-    /// target torque (4 B), TPDO1 = statusword + position actual (6 B), TPDO2 = velocity
-    /// actual (configured but off), 2^20 increments/rev, rated torque 127 000 mN·m.
+    /// The Dual-V defaults ([`super::defaults`]): nodes 1..4 on `can0` at 1 Mbit/s,
+    /// RPDO1 = controlword + target torque (4 B), TPDO1 = statusword + position actual
+    /// (6 B), TPDO2 = velocity actual (configured but off), 2^20 increments/rev, rated
+    /// torque 127 000 mN·m.
     pub fn dual_v_default() -> Self {
+        let ms = |v: u32| Duration::from_millis(u64::from(v));
         Self {
-            interface: "can0".to_owned(),
-            bitrate_bps: 1_000_000,
-            max_bus_load: 0.6,
-            node_ids: [1, 2, 3, 4],
-            master_node_id: 0x7F,
-            rpdos: vec![PdoConfig::new(&[
-                MappedObject::CONTROLWORD,
-                MappedObject::TARGET_TORQUE,
-            ])],
-            tpdos: vec![
-                PdoConfig::new(&[MappedObject::STATUSWORD, MappedObject::POSITION_ACTUAL]),
-                PdoConfig::disabled(&[MappedObject::VELOCITY_ACTUAL]),
-            ],
+            interface: DEFAULT_INTERFACE.to_owned(),
+            bitrate_bps: DEFAULT_BITRATE_BPS,
+            max_bus_load: DEFAULT_MAX_BUS_LOAD_PERCENT / 100.0,
+            node_ids: DEFAULT_NODE_IDS,
+            master_node_id: DEFAULT_MASTER_NODE_ID,
+            rpdos: DEFAULT_RPDO.iter().map(|p| PdoConfig::new(p)).collect(),
+            tpdos: DEFAULT_TPDO
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    if i == 0 {
+                        PdoConfig::new(p)
+                    } else {
+                        PdoConfig::disabled(p)
+                    }
+                })
+                .collect(),
             cycle_layout: CycleLayout::PerNode,
-            encoder_increments_per_rev: [1 << 20; AXES],
-            joint_offset_rad: [0.0; AXES],
-            joint_direction: [1; AXES],
-            rated_torque_mnm: 127_000,
-            torque_limit_nm: 60.0,
-            sync_timeout: Duration::from_micros(800),
-            boot_timeout: Duration::from_secs(5),
-            // 500 ms: 100 ms was too short on a loaded host (a slow answer is not a dead
-            // node); the timeout costs time only when a node really does not answer.
-            sdo_timeout: Duration::from_millis(500),
-            enable_timeout: Duration::from_secs(2),
-            first_sync_timeout: Duration::from_secs(1),
-            bringup_period: Duration::from_millis(5),
-            enable_timeout_cycles: 1000,
-            pdo_timeout_cycles: 3,
-            heartbeat_producer_ms: 100,
-            heartbeat_consumer_ms: 300,
-            master_heartbeat_ms: 100,
-            abort_connection_option: 1,
-            write_abort_connection_option: true,
+            encoder_increments_per_rev: [DEFAULT_ENCODER_INCREMENTS_PER_REV; AXES],
+            joint_offset_rad: DEFAULT_JOINT_OFFSET_RAD,
+            joint_direction: DEFAULT_JOINT_DIRECTION,
+            rated_torque_mnm: DEFAULT_RATED_TORQUE_MNM,
+            torque_limit_nm: DEFAULT_TORQUE_LIMIT_NM,
+            sync_timeout: Duration::from_micros(u64::from(DEFAULT_SYNC_TIMEOUT_US)),
+            boot_timeout: ms(DEFAULT_BOOT_TIMEOUT_MS),
+            sdo_timeout: ms(DEFAULT_SDO_TIMEOUT_MS),
+            enable_timeout: ms(DEFAULT_ENABLE_TIMEOUT_MS),
+            first_sync_timeout: ms(DEFAULT_FIRST_SYNC_TIMEOUT_MS),
+            bringup_period: ms(DEFAULT_BRINGUP_PERIOD_MS),
+            enable_timeout_cycles: DEFAULT_ENABLE_TIMEOUT_CYCLES,
+            pdo_timeout_cycles: DEFAULT_PDO_TIMEOUT_CYCLES,
+            heartbeat_producer_ms: DEFAULT_HEARTBEAT_PRODUCER_MS,
+            heartbeat_consumer_ms: DEFAULT_HEARTBEAT_CONSUMER_MS,
+            master_heartbeat_ms: DEFAULT_MASTER_HEARTBEAT_MS,
+            abort_connection_option: DEFAULT_ABORT_CONNECTION_OPTION,
+            write_abort_connection_option: DEFAULT_WRITE_ABORT_CONNECTION_OPTION,
             expected_identity: Default::default(),
         }
     }

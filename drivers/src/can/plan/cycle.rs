@@ -25,12 +25,8 @@ use crate::AXES;
 use crate::can::protocol::frame::{COB_RPDO_BASE, COB_TPDO_BASE};
 use crate::can::protocol::pdo::{self, MappedObject, PdoKind, PdoMapping};
 
-/// The default broadcast COB-ID: 0x200, the RPDO1 id of node 0, which no node has (node
-/// ids are 1..=127), so it collides with nothing of the predefined connection set. It
-/// sorts after every TPDO1 (0x181..) and before the controlword RPDO2s (0x301..).
-pub const DEFAULT_BROADCAST_COB_ID: u16 = 0x200;
-/// Default bound, in cycles, between two sends of a node's controlword.
-pub const DEFAULT_CONTROLWORD_REFRESH_CYCLES: u32 = 100;
+// The defaults of the layout's parameters, under their old paths.
+pub use super::defaults::{DEFAULT_BROADCAST_COB_ID, DEFAULT_CONTROLWORD_REFRESH_CYCLES};
 /// The RPDO number of the broadcast torque.
 pub const BROADCAST_RPDO: u8 = 1;
 /// The RPDO number of the per-node controlword in the broadcast-torque layout.
