@@ -10,52 +10,25 @@
 
 use std::time::{Duration, Instant};
 
+use super::cyclic::bus_error;
 use super::info::axis_list;
 use super::sdo_client::SdoFailure;
-use super::{CanMaster, NodeRt, Phase, bus_error};
-use crate::can::protocol::cia402::{self, Target};
+use super::{CanMaster, NodeRt};
+use crate::can::protocol::cia402;
 use crate::can::protocol::heartbeat;
 use crate::can::protocol::identity::DriveIdentity;
-use crate::can::protocol::nmt::NmtCommand;
+use crate::can::protocol::nmt::{self, NmtCommand};
 use crate::can::protocol::pdo::{self, PdoKind, SdoWrite};
 use crate::can::protocol::sdo::{self, AbortCode, SdoData, SdoRequest};
 use crate::can::transport::bus::CanBus;
 use crate::drive::BringUpStep;
-use crate::{AXES, DriveError, DriveStatus};
+use crate::{AXES, DriveError};
 
 /// Bring-up listens this long for boot-up messages and heartbeats before it probes the
 /// silent nodes by SDO.
 const PROBE_AFTER: Duration = Duration::from_millis(100);
 
 impl<B: CanBus> CanMaster<B> {
-    /// [`Drive::bring_up`](crate::Drive::bring_up): the blocking part of `dualvd serve`'s start (before the loop): every node heard,
-    /// configured by SDO, NMT operational, then controlword shutdown until every
-    /// statusword says *ready to switch on* (torque off; never operation enabled).
-    pub(super) fn bring_up_blocking(&mut self) -> Result<(), DriveError> {
-        if let DriveStatus::Fault(e) = self.status {
-            return Err(e);
-        }
-        if !matches!(self.phase, Phase::Down) {
-            return Ok(());
-        }
-        let r = self
-            .bring_up_inner()
-            .and_then(|()| self.run_enable_sequence(Target::ReadyToSwitchOn));
-        self.note_outcome(r);
-        match r {
-            Ok(()) => {
-                self.settle_nodes();
-                self.phase = Phase::Ready;
-                self.status = DriveStatus::Disabled;
-            }
-            Err(e) => {
-                self.stop_after_refusal(e);
-            }
-        }
-        self.publish();
-        r
-    }
-
     /// Bring-up without the enable sequence: the nodes configured and NMT operational.
     pub(super) fn bring_up_inner(&mut self) -> Result<(), DriveError> {
         self.reset_runtime();
@@ -385,5 +358,9 @@ impl<B: CanBus> CanMaster<B> {
             (PdoKind::Rpdo, None) => (kind.default_cob_id(pdo, node), self.layout.rpdos[i]),
             (PdoKind::Tpdo, _) => (kind.default_cob_id(pdo, node), self.layout.tpdos[i]),
         }
+    }
+
+    pub(super) fn send_nmt(&mut self, cmd: NmtCommand, node: u8) -> Result<(), DriveError> {
+        self.bus.send(&nmt::encode(cmd, node)).map_err(bus_error)
     }
 }

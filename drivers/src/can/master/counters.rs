@@ -106,4 +106,12 @@ impl<B: CanBus> CanMaster<B> {
     pub fn shared_counters(&self) -> SharedBusCounters {
         self.shared.clone()
     }
+
+    /// Publish the counters to the shared handle (after every cycle and phase change).
+    pub(super) fn publish(&mut self) {
+        let (extended, remote) = self.bus.ignored_frames();
+        self.counters.extended_frames = extended;
+        self.counters.remote_frames = remote;
+        self.shared.publish(&self.counters);
+    }
 }

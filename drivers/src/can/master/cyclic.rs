@@ -1,24 +1,27 @@
 //! The cyclic exchange of one control period (CiA 301 §7.2.5 synchronous PDOs, CiA 402
 //! CST mode): [`Drive::read`](crate::Drive::read) drains what is queued, sends SYNC,
 //! collects this cycle's TPDOs (bounded by `sync_timeout`), judges statuswords, EMCY,
-//! heartbeats and silence; [`Drive::write`](crate::Drive::write) sends the RPDOs (or the
-//! broadcast torque and the controlwords the schedule says). Every received frame goes
-//! through [`CanMaster::dispatch`], here too for the SDO client and bring-up.
+//! heartbeats and silence, and steps a running controlword sequence (`serve`'s enable and
+//! fault reset, started in `enable`) by one state; [`Drive::write`](crate::Drive::write)
+//! sends the RPDOs (or the broadcast torque and the controlwords the schedule says).
+//! Every received frame goes through [`CanMaster::dispatch`], here too for the SDO client
+//! and bring-up.
 //!
 //! Nothing here allocates, locks or blocks beyond the bounded receive: fixed arrays,
 //! `Copy` frames and errors, plain counters.
 
 use std::time::{Duration, Instant};
 
-use super::{CanMaster, Phase, bus_error, fault_codes};
+use super::{CanMaster, Phase, fault_codes};
 use crate::can::plan::cycle::CONTROLWORD_RPDO;
-use crate::can::protocol::cia402::{self, State, Target};
+use crate::can::protocol::cia402::{self, EnableFailure, State, Step, Target};
 use crate::can::protocol::emcy;
 use crate::can::protocol::frame::{CanFrame, CobKind, rpdo_cob_id, sync_frame};
 use crate::can::protocol::heartbeat::{self, NmtState};
 use crate::can::protocol::pdo;
 use crate::can::protocol::sdo::{self, SdoResponse};
 use crate::can::transport::bus::{BusError, CanBus};
+use crate::drive::BringUpStep;
 use crate::{AXES, DriveError, DriveStatus, JointFeedback};
 
 /// Frames drained before SYNC per cycle at most (bounds the work under a flood).
@@ -430,4 +433,108 @@ impl<B: CanBus> CanMaster<B> {
         self.publish();
         e
     }
+
+    pub(super) fn settle_nodes(&mut self) {
+        for n in &mut self.nodes {
+            n.missed = 0;
+            n.emcy_event = None;
+            n.heartbeat_event = false;
+        }
+    }
+
+    /// The fault a failed sequencer step stands for (no SDO: real-time safe).
+    fn sequence_failure(&self, axis: usize, failure: EnableFailure) -> DriveError {
+        match failure {
+            EnableFailure::Fault { .. } => DriveError::DriveFault {
+                axis,
+                code: self.nodes[axis]
+                    .last_emcy
+                    .map_or(fault_codes::GENERIC, |e| e.code),
+            },
+            EnableFailure::Timeout { statusword, .. } => DriveError::BringUp {
+                axis,
+                step: BringUpStep::StateMachine,
+                code: u32::from(statusword),
+            },
+        }
+    }
+
+    /// One step of a non-blocking sequence with this cycle's statuswords (from `read`).
+    fn step_sequence(&mut self) -> Result<(), DriveError> {
+        let Phase::Stepping {
+            target,
+            mut seqs,
+            mut cws,
+            periods,
+        } = self.phase
+        else {
+            return Ok(());
+        };
+        let mut done = [false; AXES];
+        for axis in 0..AXES {
+            if self.nodes[axis].received & self.statusword_bit == 0 {
+                continue;
+            }
+            match seqs[axis].step(self.nodes[axis].values.statusword) {
+                Step::Send(cw) => cws[axis] = cw,
+                Step::Done(cw) => {
+                    cws[axis] = cw;
+                    done[axis] = true;
+                }
+                Step::Failed(f) => return Err(self.sequence_failure(axis, f)),
+            }
+        }
+        let all_done = done.iter().all(|&d| d);
+        let periods = periods.saturating_add(1);
+        if all_done {
+            self.settle_nodes();
+            self.phase = match target {
+                Target::OperationEnabled => Phase::Enabled,
+                _ => Phase::Ready,
+            };
+            self.status = if matches!(self.phase, Phase::Enabled) {
+                DriveStatus::Enabled
+            } else {
+                DriveStatus::Disabled
+            };
+            return Ok(());
+        }
+        if periods > self.cfg.enable_timeout_cycles {
+            let axis = done.iter().position(|&d| !d).unwrap_or(0);
+            let n = &self.nodes[axis];
+            return Err(if n.ever_received {
+                DriveError::BringUp {
+                    axis,
+                    step: BringUpStep::StateMachine,
+                    code: u32::from(n.values.statusword),
+                }
+            } else {
+                DriveError::NoResponse {
+                    axis,
+                    missed_cycles: periods,
+                    also: done
+                        .iter()
+                        .enumerate()
+                        .filter(|(a, d)| !**d && self.nodes[*a].ever_received == n.ever_received)
+                        .fold(0, |m, (a, _)| m | (1 << a)),
+                }
+            });
+        }
+        self.phase = Phase::Stepping {
+            target,
+            seqs,
+            cws,
+            periods,
+        };
+        Ok(())
+    }
+
+    fn axis_of(&self, node: u8) -> Option<usize> {
+        self.nodes.iter().position(|n| n.node_id == node)
+    }
+}
+
+/// A bus error as the drive reports it.
+pub(super) fn bus_error(e: BusError) -> DriveError {
+    DriveError::Bus { code: e.code() }
 }

@@ -1,23 +1,25 @@
 //! The controlword sequences of CiA 402-2 §7.3 (the PDS state machine) and the stop.
 //!
-//! - Blocking, before the loop: [`Drive::enable`](crate::Drive::enable) (bring-up if
-//!   needed, then 0x06 → 0x07 → 0x0F over the PDOs until *operation enabled*), the
-//!   bring-up's sequence to *ready to switch on*, and [`Drive::fault_reset`]
-//!   (crate::Drive::fault_reset) by SDO (rising edge of controlword bit 7).
+//! - Blocking, before the loop: [`Drive::enable`](crate::Drive::enable) (the bring-up of
+//!   `bring_up` if needed, then 0x06 → 0x07 → 0x0F over the PDOs until *operation
+//!   enabled*), [`Drive::bring_up`](crate::Drive::bring_up) (the bring-up, then 0x06 until
+//!   *ready to switch on*), and [`Drive::fault_reset`](crate::Drive::fault_reset) by SDO
+//!   (rising edge of controlword bit 7).
 //! - Non-blocking, inside the loop (`dualvd serve`): `request_enable` and
-//!   `request_fault_reset` start a sequence that `read` steps once per period, bounded by
-//!   `enable_timeout_cycles`.
+//!   `request_fault_reset` start a sequence that `read` (in `cyclic`) steps once per
+//!   period, bounded by `enable_timeout_cycles`; `request_disable` ends one.
 //! - The stop ([`Drive::disable`](crate::Drive::disable), and `Drop`): zero torque with
 //!   controlword *disable voltage* and a SYNC, twice, then NMT stop.
 
 use std::time::Instant;
 
+use super::cyclic::bus_error;
 use super::info::axis_list;
-use super::{BringUpFailure, CanMaster, Phase, bus_error, fault_codes};
+use super::{BringUpFailure, CanMaster, Phase, fault_codes};
 use crate::can::protocol::cia402::{
     self, EnableFailure, Sequencer, SequencerLimits, State, Step, Target,
 };
-use crate::can::protocol::nmt::{self, NmtCommand};
+use crate::can::protocol::nmt::NmtCommand;
 use crate::can::protocol::pdo::SdoWrite;
 use crate::can::protocol::sdo::{SdoData, SdoRequest};
 use crate::can::transport::bus::CanBus;
@@ -30,7 +32,7 @@ impl<B: CanBus> CanMaster<B> {
     /// type 1, 0x6060 = 10 CST, 0x1017, 0x1016, 0x6007; read back 0x6076 and 0x6061 and
     /// check them); NMT start; controlwords 0x06 → 0x07 → 0x0F until every statusword
     /// says operation enabled. Faults are not reset here: a drive in fault gives
-    /// `DriveFault` (call [`Drive::fault_reset`]). On failure the drives are disabled.
+    /// `DriveFault` (call [`Drive::fault_reset`](crate::Drive::fault_reset)). On failure the drives are disabled.
     pub(super) fn enable_blocking(&mut self) -> Result<(), DriveError> {
         if let DriveStatus::Fault(e) = self.status {
             return Err(e);
@@ -68,7 +70,7 @@ impl<B: CanBus> CanMaster<B> {
     /// `bringup_period`, bounded by `enable_timeout`; every node must have answered a
     /// SYNC with its TPDOs within `first_sync_timeout` (blocking: before the loop only).
     /// Every faulted, silent or stuck axis is named in the refusal.
-    pub(super) fn run_enable_sequence(&mut self, target: Target) -> Result<(), DriveError> {
+    fn run_enable_sequence(&mut self, target: Target) -> Result<(), DriveError> {
         let per_state =
             self.cfg.enable_timeout.as_nanos() / self.cfg.bringup_period.as_nanos().max(1);
         let limits = SequencerLimits {
@@ -222,103 +224,8 @@ impl<B: CanBus> CanMaster<B> {
         }
     }
 
-    pub(super) fn settle_nodes(&mut self) {
-        for n in &mut self.nodes {
-            n.missed = 0;
-            n.emcy_event = None;
-            n.heartbeat_event = false;
-        }
-    }
-
-    /// The fault a failed sequencer step stands for (no SDO: real-time safe).
-    fn sequence_failure(&self, axis: usize, failure: EnableFailure) -> DriveError {
-        match failure {
-            EnableFailure::Fault { .. } => DriveError::DriveFault {
-                axis,
-                code: self.nodes[axis]
-                    .last_emcy
-                    .map_or(fault_codes::GENERIC, |e| e.code),
-            },
-            EnableFailure::Timeout { statusword, .. } => DriveError::BringUp {
-                axis,
-                step: BringUpStep::StateMachine,
-                code: u32::from(statusword),
-            },
-        }
-    }
-
-    /// One step of a non-blocking sequence with this cycle's statuswords (from `read`).
-    pub(super) fn step_sequence(&mut self) -> Result<(), DriveError> {
-        let Phase::Stepping {
-            target,
-            mut seqs,
-            mut cws,
-            periods,
-        } = self.phase
-        else {
-            return Ok(());
-        };
-        let mut done = [false; AXES];
-        for axis in 0..AXES {
-            if self.nodes[axis].received & self.statusword_bit == 0 {
-                continue;
-            }
-            match seqs[axis].step(self.nodes[axis].values.statusword) {
-                Step::Send(cw) => cws[axis] = cw,
-                Step::Done(cw) => {
-                    cws[axis] = cw;
-                    done[axis] = true;
-                }
-                Step::Failed(f) => return Err(self.sequence_failure(axis, f)),
-            }
-        }
-        let all_done = done.iter().all(|&d| d);
-        let periods = periods.saturating_add(1);
-        if all_done {
-            self.settle_nodes();
-            self.phase = match target {
-                Target::OperationEnabled => Phase::Enabled,
-                _ => Phase::Ready,
-            };
-            self.status = if matches!(self.phase, Phase::Enabled) {
-                DriveStatus::Enabled
-            } else {
-                DriveStatus::Disabled
-            };
-            return Ok(());
-        }
-        if periods > self.cfg.enable_timeout_cycles {
-            let axis = done.iter().position(|&d| !d).unwrap_or(0);
-            let n = &self.nodes[axis];
-            return Err(if n.ever_received {
-                DriveError::BringUp {
-                    axis,
-                    step: BringUpStep::StateMachine,
-                    code: u32::from(n.values.statusword),
-                }
-            } else {
-                DriveError::NoResponse {
-                    axis,
-                    missed_cycles: periods,
-                    also: done
-                        .iter()
-                        .enumerate()
-                        .filter(|(a, d)| !**d && self.nodes[*a].ever_received == n.ever_received)
-                        .fold(0, |m, (a, _)| m | (1 << a)),
-                }
-            });
-        }
-        self.phase = Phase::Stepping {
-            target,
-            seqs,
-            cws,
-            periods,
-        };
-        Ok(())
-    }
-
     /// Start the controlwords switch on → enable operation over the PDOs, one step per
-    /// `read` (no SDO, no wait). Needs [`Drive::bring_up`] first.
+    /// `read` (no SDO, no wait). Needs [`Drive::bring_up`](crate::Drive::bring_up) first.
     pub(super) fn start_enable(&mut self) -> Result<(), DriveError> {
         if let DriveStatus::Fault(e) = self.status {
             return Err(e);
@@ -483,7 +390,7 @@ impl<B: CanBus> CanMaster<B> {
     /// A refused bring-up or enable: the drives stopped; a drive fault or a bus error is
     /// latched as the status, any other refusal (identity, configuration, a node that
     /// stayed silent or stuck) leaves the master disabled, to be brought up again.
-    pub(super) fn stop_after_refusal(&mut self, e: DriveError) {
+    fn stop_after_refusal(&mut self, e: DriveError) {
         let _ = self.stop_drives();
         if matches!(e, DriveError::DriveFault { .. } | DriveError::Bus { .. }) {
             self.status = DriveStatus::Fault(e);
@@ -513,7 +420,31 @@ impl<B: CanBus> CanMaster<B> {
         first
     }
 
-    pub(super) fn send_nmt(&mut self, cmd: NmtCommand, node: u8) -> Result<(), DriveError> {
-        self.bus.send(&nmt::encode(cmd, node)).map_err(bus_error)
+    /// [`Drive::bring_up`](crate::Drive::bring_up): the blocking part of `dualvd serve`'s start (before the loop): every node heard,
+    /// configured by SDO, NMT operational, then controlword shutdown until every
+    /// statusword says *ready to switch on* (torque off; never operation enabled).
+    pub(super) fn bring_up_blocking(&mut self) -> Result<(), DriveError> {
+        if let DriveStatus::Fault(e) = self.status {
+            return Err(e);
+        }
+        if !matches!(self.phase, Phase::Down) {
+            return Ok(());
+        }
+        let r = self
+            .bring_up_inner()
+            .and_then(|()| self.run_enable_sequence(Target::ReadyToSwitchOn));
+        self.note_outcome(r);
+        match r {
+            Ok(()) => {
+                self.settle_nodes();
+                self.phase = Phase::Ready;
+                self.status = DriveStatus::Disabled;
+            }
+            Err(e) => {
+                self.stop_after_refusal(e);
+            }
+        }
+        self.publish();
+        r
     }
 }

@@ -7,8 +7,7 @@
 use std::fmt;
 use std::sync::{Arc, Mutex, PoisonError};
 
-use super::sdo_client::SdoFailure;
-use super::{CanMaster, NodeRt, bus_error};
+use super::{CanMaster, NodeRt};
 use crate::can::protocol::cia402::State;
 use crate::can::protocol::emcy::Emcy;
 use crate::can::protocol::heartbeat::NmtState;
@@ -162,48 +161,6 @@ impl<B: CanBus> CanMaster<B> {
             message,
         });
         DriveError::BringUp { axis, step, code }
-    }
-
-    /// The refusal for a failed SDO transfer of `index:sub` (`what` says what it is).
-    pub(super) fn sdo_refusal(
-        &mut self,
-        axis: usize,
-        step: BringUpStep,
-        (index, sub): (u16, u8),
-        what: &str,
-        e: SdoFailure,
-    ) -> DriveError {
-        let who = axis_list(&self.nodes, &[axis]);
-        match e {
-            SdoFailure::Abort(code) => {
-                let message = format!(
-                    "bring-up refused at {step:?}: {who}: {what} 0x{index:04X}:{sub:02X}: SDO abort {code}"
-                );
-                self.refuse(
-                    &[axis],
-                    step,
-                    Some((index, sub)),
-                    Some(code),
-                    code.0,
-                    message,
-                )
-            }
-            SdoFailure::Bus(b) => {
-                let err = bus_error(b);
-                self.failure = Some(BringUpFailure {
-                    axis,
-                    node_id: self.nodes[axis].node_id,
-                    step,
-                    object: Some((index, sub)),
-                    abort: None,
-                    axes: vec![axis],
-                    message: format!(
-                        "bring-up refused at {step:?}: {who}: {what} 0x{index:04X}:{sub:02X}: {err}"
-                    ),
-                });
-                err
-            }
-        }
     }
 
     /// Keep the explanation of a bring-up outcome: none after success; after a failure

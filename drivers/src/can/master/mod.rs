@@ -30,12 +30,15 @@
 //! | file | phase |
 //! |---|---|
 //! | `mod.rs` | the type, its construction, the [`Drive`] lifecycle as one table of entry points, `Drop` |
-//! | `bring_up` | blocking bring-up: nodes heard, identities, SDO configuration, NMT start |
-//! | `enable` | the CiA 402 controlword sequences (blocking and per period), fault reset, the stop |
-//! | `cyclic` | one period: drain, SYNC, TPDOs, judgement, RPDOs; frame dispatch |
-//! | `sdo_client` | SDO transfers (expedited, segmented upload, abort) |
-//! | `counters` | [`BusCounters`] and their lock-free publication |
+//! | `enable` | the blocking entry points (enable, bring-up to ready, fault reset), the starts of the per-period sequences, the stop |
+//! | `bring_up` | the blocking bring-up: nodes heard, identities, SDO configuration, NMT start |
+//! | `sdo_client` | SDO transfers (expedited, segmented upload, abort) and their refusals |
+//! | `cyclic` | one period: drain, SYNC, TPDOs, judgement, a sequence's step, RPDOs; frame dispatch |
 //! | `info` | identities, [`BringUpFailure`], [`NodeDiagnostics`], [`SharedCanInfo`] |
+//! | `counters` | [`BusCounters`] and their lock-free publication |
+//!
+//! Calls go down this table only: a file calls into the files below it, never above
+//! (`mod.rs` defines the type the others extend).
 
 use std::time::Instant;
 
@@ -48,7 +51,7 @@ use super::protocol::emcy::Emcy;
 use super::protocol::heartbeat::NmtState;
 use super::protocol::identity::DriveIdentity;
 use super::protocol::pdo::{PdoValues, Signal};
-use super::transport::bus::{BusError, CanBus};
+use super::transport::bus::CanBus;
 use crate::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 
 mod bring_up;
@@ -226,17 +229,6 @@ impl<B: CanBus> CanMaster<B> {
     pub fn bus_mut(&mut self) -> &mut B {
         &mut self.bus
     }
-
-    fn axis_of(&self, node: u8) -> Option<usize> {
-        self.nodes.iter().position(|n| n.node_id == node)
-    }
-
-    fn publish(&mut self) {
-        let (extended, remote) = self.bus.ignored_frames();
-        self.counters.extended_frames = extended;
-        self.counters.remote_frames = remote;
-        self.shared.publish(&self.counters);
-    }
 }
 
 /// A master dropped with its drives up (brought up, stepping, enabled, or NMT started and
@@ -250,10 +242,6 @@ impl<B: CanBus> Drop for CanMaster<B> {
             let _ = self.stop_drives();
         }
     }
-}
-
-fn bus_error(e: BusError) -> DriveError {
-    DriveError::Bus { code: e.code() }
 }
 
 impl<B: CanBus + Send> Drive for CanMaster<B> {

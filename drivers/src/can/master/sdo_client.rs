@@ -9,7 +9,9 @@
 
 use std::time::Instant;
 
-use super::CanMaster;
+use super::cyclic::bus_error;
+use super::info::axis_list;
+use super::{BringUpFailure, CanMaster};
 use crate::DriveError;
 use crate::can::protocol::identity;
 use crate::can::protocol::pdo::SdoWrite;
@@ -282,6 +284,48 @@ impl<B: CanBus> CanMaster<B> {
                 .to_owned()),
             Err(SdoFailure::Abort(c)) if is_absent(c) => Ok(identity::UNKNOWN.to_owned()),
             Err(e) => Err(self.sdo_refusal(axis, BringUpStep::Identity, (index, 0), what, e)),
+        }
+    }
+
+    /// The refusal for a failed SDO transfer of `index:sub` (`what` says what it is).
+    pub(super) fn sdo_refusal(
+        &mut self,
+        axis: usize,
+        step: BringUpStep,
+        (index, sub): (u16, u8),
+        what: &str,
+        e: SdoFailure,
+    ) -> DriveError {
+        let who = axis_list(&self.nodes, &[axis]);
+        match e {
+            SdoFailure::Abort(code) => {
+                let message = format!(
+                    "bring-up refused at {step:?}: {who}: {what} 0x{index:04X}:{sub:02X}: SDO abort {code}"
+                );
+                self.refuse(
+                    &[axis],
+                    step,
+                    Some((index, sub)),
+                    Some(code),
+                    code.0,
+                    message,
+                )
+            }
+            SdoFailure::Bus(b) => {
+                let err = bus_error(b);
+                self.failure = Some(BringUpFailure {
+                    axis,
+                    node_id: self.nodes[axis].node_id,
+                    step,
+                    object: Some((index, sub)),
+                    abort: None,
+                    axes: vec![axis],
+                    message: format!(
+                        "bring-up refused at {step:?}: {who}: {what} 0x{index:04X}:{sub:02X}: {err}"
+                    ),
+                });
+                err
+            }
         }
     }
 }
