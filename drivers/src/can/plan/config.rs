@@ -231,7 +231,7 @@ impl CanBusConfig {
             joint_direction: DEFAULT_JOINT_DIRECTION,
             rated_torque_mnm: DEFAULT_RATED_TORQUE_MNM,
             torque_limit_nm: DEFAULT_TORQUE_LIMIT_NM,
-            sync_timeout: Duration::from_micros(u64::from(DEFAULT_SYNC_TIMEOUT_US)),
+            sync_timeout: Duration::from_micros(u64::from(DEFAULT_SYNC_WAIT_US)),
             boot_timeout: ms(DEFAULT_BOOT_TIMEOUT_MS),
             sdo_timeout: ms(DEFAULT_SDO_TIMEOUT_MS),
             enable_timeout: ms(DEFAULT_ENABLE_TIMEOUT_MS),

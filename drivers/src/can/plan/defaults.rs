@@ -68,13 +68,15 @@ pub const DEFAULT_BROADCAST_COB_ID: u16 = 0x200;
 /// many cycles (0.1 s at 1 kHz, below the drives' 0.3 s heartbeat-consumer time).
 pub const DEFAULT_CONTROLWORD_REFRESH_CYCLES: u32 = 100;
 
-// No `[can]` key: the daemon takes the torque limit from `limits.torque_nm`, the SYNC →
-// TPDO wait from `sync_timeout_us` (0: 60 % of the control period), and keeps the rest.
+// Not `[can]` defaults: the daemon takes the torque limit from `limits.torque_nm` and the
+// SYNC → TPDO wait from `sync_timeout_us` (default 0: 60 % of the control period), and
+// keeps the rest, which have no key.
 
 /// The torque clamp (N·m) of a configuration built without the daemon.
 pub const DEFAULT_TORQUE_LIMIT_NM: f64 = 60.0;
-/// The SYNC → TPDO wait (µs) of a configuration built without the daemon.
-pub const DEFAULT_SYNC_TIMEOUT_US: u32 = 800;
+/// The SYNC → TPDO wait (µs) of a configuration built without the daemon (tests,
+/// benchmarks). Not the default of `sync_timeout_us`, which is 0 = 60 % of the period.
+pub const DEFAULT_SYNC_WAIT_US: u32 = 800;
 /// Period of the bring-up cycles (SYNC + controlword) of the enable sequence (ms).
 pub const DEFAULT_BRINGUP_PERIOD_MS: u32 = 5;
 /// Bound, in control periods, of the sequences run inside the control loop.
