@@ -2,21 +2,26 @@
 //! --drive can`, and `dualvd emulate` (four EMULATED CiA 402 drives on the simulated
 //! plant, for vcan tests and for trying the fieldbus path without hardware).
 
-use std::io::BufRead;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use dualv_config::CycleLayoutName;
 use dualv_config::{CanSection, Config, PdoObject};
-use dualv_controller::Pose;
+use dualv_drivers::Drive;
 use dualv_drivers::can::{BroadcastTorque, CycleLayout};
 use dualv_drivers::can::{
-    CanBusConfig, CanMaster, EmulatedPlant, Emulator, EmulatorConfig, ExpectedIdentity,
-    FaultCommand, MappedObject, PdoConfig, SharedCanInfo, SocketCanBus,
+    CanBusConfig, CanMaster, ExpectedIdentity, MappedObject, PdoConfig, SharedCanInfo, SocketCanBus,
 };
-use dualv_drivers::{AXES, Drive, Plant};
+// What `dualvd emulate` alone needs.
+#[cfg(feature = "emulator")]
+use {
+    dualv_controller::Pose,
+    dualv_drivers::can::{EmulatedPlant, Emulator, EmulatorConfig, FaultCommand},
+    dualv_drivers::{AXES, Plant},
+    std::io::BufRead,
+    std::path::PathBuf,
+};
 
 use crate::rt::StopRequests;
 use crate::run_cmd::{RunOptions, run_on_drive};
@@ -391,11 +396,13 @@ pub fn serve_can(
 /// The simulated plant as the emulator's physics: one control period per SYNC. The
 /// emulated bus already delays the torque by one period (an RPDO acts at the next SYNC),
 /// so the plant's own actuation delay is set to zero here.
+#[cfg(feature = "emulator")]
 struct PlantForEmulator {
     plant: Plant,
     positions: [f64; AXES],
 }
 
+#[cfg(feature = "emulator")]
 impl EmulatedPlant for PlantForEmulator {
     fn apply_torque_and_step(&mut self, torque_nm: [f64; AXES]) {
         if self.plant.step(&torque_nm.into()).is_ok()
@@ -412,10 +419,8 @@ impl EmulatedPlant for PlantForEmulator {
     }
 }
 
-/// `dualvd emulate`: four EMULATED CiA 402 drives until SIGINT/SIGTERM. Faults are
-/// injected by writing lines (`emcy NODE CODE`, `silent NODE`, `resume NODE`, `bus-off`,
-/// `bus-on`) to the `control` FIFO.
 /// How the emulated drives differ from the configuration's nominal ones.
+#[cfg(feature = "emulator")]
 #[derive(Debug, Clone, Copy, Default)]
 pub struct EmulatedDrives {
     /// Added to every position actual value (an uncalibrated robot).
@@ -425,6 +430,10 @@ pub struct EmulatedDrives {
     pub heartbeat_producer_default_ms: u16,
 }
 
+/// `dualvd emulate`: four EMULATED CiA 402 drives until SIGINT/SIGTERM. Faults are
+/// injected by writing lines (`emcy NODE CODE`, `silent NODE`, `resume NODE`, `bus-off`,
+/// `bus-on`) to the `control` FIFO.
+#[cfg(feature = "emulator")]
 pub fn emulate(
     cfg: &Config,
     interface: &str,
@@ -505,6 +514,7 @@ pub fn emulate(
     Ok(())
 }
 
+#[cfg(feature = "emulator")]
 fn make_fifo(path: &std::path::Path) -> Result<(), String> {
     use std::os::unix::ffi::OsStrExt;
     if path.exists() {
@@ -533,5 +543,52 @@ mod claim_tests {
         assert!(e.contains("one daemon per bus"), "{e}");
         drop(first);
         super::claim_bus(&iface).expect("free again");
+    }
+}
+
+/// The CAN defaults are written on both sides of `bus_config`: the config crate's schema
+/// defaults and its `CAN_EXAMPLE_TOML` on one, `dualv_drivers::can::defaults` (behind
+/// `CanBusConfig::dual_v_default`) on the other. Through the mapping the example must give
+/// the backend's defaults, key for key, so that neither side drifts alone.
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod default_tests {
+    use std::time::Duration;
+
+    use dualv_config::{CAN_EXAMPLE_TOML, Config, EMBEDDED_TOML};
+    use dualv_drivers::can::{BroadcastTorque, CanBusConfig, CycleLayout};
+
+    fn mapped(extra: &str) -> (Config, CanBusConfig) {
+        let text = format!(
+            "{}\n{CAN_EXAMPLE_TOML}{extra}",
+            EMBEDDED_TOML.replacen("rate_hz = 10000.0", "rate_hz = 500.0", 1)
+        );
+        let cfg = Config::from_str(&text, "CAN example").expect("the CAN example is valid");
+        let bus = super::bus_config(&cfg, None).expect("the CAN example maps");
+        (cfg, bus)
+    }
+
+    /// What `dual_v_default` says, with the two values the daemon does not take from
+    /// `[can]`: the torque limit (`limits.torque_nm`) and the SYNC → TPDO wait (60 % of
+    /// the period when `sync_timeout_us` is left at 0).
+    fn expected(cfg: &Config) -> CanBusConfig {
+        let mut e = CanBusConfig::dual_v_default();
+        e.torque_limit_nm = cfg.limits.torque_nm;
+        e.sync_timeout = Duration::from_secs_f64(0.6 / cfg.control.rate_hz);
+        e
+    }
+
+    #[test]
+    fn the_can_example_maps_to_the_backends_defaults() {
+        let (cfg, bus) = mapped("");
+        assert_eq!(bus, expected(&cfg));
+    }
+
+    #[test]
+    fn the_broadcast_layout_defaults_agree_too() {
+        let (cfg, bus) = mapped("cycle_layout = \"broadcast-torque\"\n");
+        let mut e = expected(&cfg);
+        e.cycle_layout = CycleLayout::BroadcastTorque(BroadcastTorque::default());
+        assert_eq!(bus, e);
     }
 }

@@ -20,17 +20,13 @@
 //! that the refreshes never bunch up (so up to 3 cycles later right after a common send). Safety-relevant sends (disable, a latched fault)
 //! send every node's controlword at once, whether or not it changed.
 
-use super::config::ConfigError;
-use super::frame::{COB_RPDO_BASE, COB_TPDO_BASE};
-use super::pdo::{self, MappedObject, PdoKind, PdoMapping};
+use super::error::{CanConfigError, err};
 use crate::AXES;
+use crate::can::protocol::frame::{COB_RPDO_BASE, COB_TPDO_BASE};
+use crate::can::protocol::pdo::{self, MappedObject, PdoKind, PdoMapping};
 
-/// The default broadcast COB-ID: 0x200, the RPDO1 id of node 0, which no node has (node
-/// ids are 1..=127), so it collides with nothing of the predefined connection set. It
-/// sorts after every TPDO1 (0x181..) and before the controlword RPDO2s (0x301..).
-pub const DEFAULT_BROADCAST_COB_ID: u16 = 0x200;
-/// Default bound, in cycles, between two sends of a node's controlword.
-pub const DEFAULT_CONTROLWORD_REFRESH_CYCLES: u32 = 100;
+// The defaults of the layout's parameters, under their old paths.
+pub use super::defaults::{DEFAULT_BROADCAST_COB_ID, DEFAULT_CONTROLWORD_REFRESH_CYCLES};
 /// The RPDO number of the broadcast torque.
 pub const BROADCAST_RPDO: u8 = 1;
 /// The RPDO number of the per-node controlword in the broadcast-torque layout.
@@ -82,15 +78,11 @@ impl CycleLayout {
     }
 }
 
-fn err(field: &'static str, message: String) -> ConfigError {
-    ConfigError { field, message }
-}
-
 impl BroadcastTorque {
     /// Check the parameters against the node ids: the COB-ID must lie in the PDO range
     /// of the predefined connection set (0x181..=0x57F) and be no PDO COB-ID of a
     /// configured node; the refresh bound must let every node be refreshed in turn.
-    pub fn validate(&self, node_ids: &[u8; AXES]) -> Result<(), ConfigError> {
+    pub fn validate(&self, node_ids: &[u8; AXES]) -> Result<(), CanConfigError> {
         let id = self.cob_id;
         if !(0x181..=0x57F).contains(&id) {
             return Err(err(

@@ -2,15 +2,16 @@
 //! it), its validation, and the Dual-V defaults. Every ETEL-specific number (node ids,
 //! rated torque, encoder resolution, PDO layout) lives here, not in code.
 
-use std::fmt;
 use std::time::Duration;
 
 use super::busload::{BusLoad, CycleBits, CycleProfile};
 use super::cycle::CycleLayout;
-use super::frame::is_valid_node_id;
-use super::identity::ExpectedIdentity;
-use super::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
+use super::defaults::*;
+use super::error::{CanConfigError, err};
 use crate::AXES;
+use crate::can::protocol::frame::is_valid_node_id;
+use crate::can::protocol::identity::ExpectedIdentity;
+use crate::can::protocol::pdo::{MappedObject, PdoKind, PdoMapping, Signal, SignalSet};
 
 /// One PDO of the configuration: the objects it maps, in order. The position in the
 /// configuration list is the PDO number (index 0 = RPDO1 / TPDO1).
@@ -64,7 +65,7 @@ pub struct CanBusConfig {
     /// Encoder increments per joint revolution (position actual 0x6064 units), per axis.
     pub encoder_increments_per_rev: [u32; AXES],
     /// Joint angle (rad) at encoder count 0, per axis: `q = direction · counts · 2π /
-    /// increments + offset` (see [`super::calibration::JointMap`]).
+    /// increments + offset` (see [`crate::can::joints::JointMap`]).
     pub joint_offset_rad: [f64; AXES],
     /// +1 if the encoder counts up (and positive target torque turns) the way the joint
     /// angle increases, −1 if reversed. Applied to positions, velocities and torques.
@@ -110,30 +111,6 @@ pub struct CanBusConfig {
     pub write_abort_connection_option: bool,
     /// Identity each axis's drive must report (empty: not checked).
     pub expected_identity: [ExpectedIdentity; AXES],
-}
-
-/// A configuration value out of range.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ConfigError {
-    /// The field (TOML key under `[can]`).
-    pub field: &'static str,
-    /// What is wrong and what is allowed.
-    pub message: String,
-}
-
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "can.{}: {}", self.field, self.message)
-    }
-}
-
-impl std::error::Error for ConfigError {}
-
-fn err(field: &'static str, message: impl Into<String>) -> ConfigError {
-    ConfigError {
-        field,
-        message: message.into(),
-    }
 }
 
 /// The compiled PDO layout: `Copy` fixed arrays, used by the master in the cycle.
@@ -193,7 +170,7 @@ fn compile(
     kind: PdoKind,
     field: &'static str,
     list: &[PdoConfig],
-) -> Result<[Option<PdoMapping>; 4], ConfigError> {
+) -> Result<[Option<PdoMapping>; 4], CanConfigError> {
     if list.len() > 4 {
         return Err(err(field, format!("{} PDOs, at most 4", list.len())));
     }
@@ -224,51 +201,77 @@ fn compile(
 }
 
 impl CanBusConfig {
-    /// The Dual-V defaults: nodes 1..4 on `can0` at 1 Mbit/s, RPDO1 = controlword +
-    /// target torque (4 B), TPDO1 = statusword + position actual (6 B), TPDO2 = velocity
-    /// actual (configured but off), 2^20 increments/rev, rated torque 127 000 mN·m.
+    /// The Dual-V defaults ([`super::defaults`]): nodes 1..4 on `can0` at 1 Mbit/s,
+    /// RPDO1 = controlword + target torque (4 B), TPDO1 = statusword + position actual
+    /// (6 B), TPDO2 = velocity actual (configured but off), 2^20 increments/rev, rated
+    /// torque 127 000 mN·m.
     pub fn dual_v_default() -> Self {
+        let ms = |v: u32| Duration::from_millis(u64::from(v));
         Self {
-            interface: "can0".to_owned(),
-            bitrate_bps: 1_000_000,
-            max_bus_load: 0.6,
-            node_ids: [1, 2, 3, 4],
-            master_node_id: 0x7F,
-            rpdos: vec![PdoConfig::new(&[
-                MappedObject::CONTROLWORD,
-                MappedObject::TARGET_TORQUE,
-            ])],
-            tpdos: vec![
-                PdoConfig::new(&[MappedObject::STATUSWORD, MappedObject::POSITION_ACTUAL]),
-                PdoConfig::disabled(&[MappedObject::VELOCITY_ACTUAL]),
-            ],
+            interface: DEFAULT_INTERFACE.to_owned(),
+            bitrate_bps: DEFAULT_BITRATE_BPS,
+            max_bus_load: DEFAULT_MAX_BUS_LOAD_PERCENT / 100.0,
+            node_ids: DEFAULT_NODE_IDS,
+            master_node_id: DEFAULT_MASTER_NODE_ID,
+            rpdos: DEFAULT_RPDO.iter().map(|p| PdoConfig::new(p)).collect(),
+            tpdos: DEFAULT_TPDO
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    if i == 0 {
+                        PdoConfig::new(p)
+                    } else {
+                        PdoConfig::disabled(p)
+                    }
+                })
+                .collect(),
             cycle_layout: CycleLayout::PerNode,
-            encoder_increments_per_rev: [1 << 20; AXES],
-            joint_offset_rad: [0.0; AXES],
-            joint_direction: [1; AXES],
-            rated_torque_mnm: 127_000,
-            torque_limit_nm: 60.0,
-            sync_timeout: Duration::from_micros(800),
-            boot_timeout: Duration::from_secs(5),
-            // 500 ms: 100 ms was too short on a loaded host (a slow answer is not a dead
-            // node); the timeout costs time only when a node really does not answer.
-            sdo_timeout: Duration::from_millis(500),
-            enable_timeout: Duration::from_secs(2),
-            first_sync_timeout: Duration::from_secs(1),
-            bringup_period: Duration::from_millis(5),
-            enable_timeout_cycles: 1000,
-            pdo_timeout_cycles: 3,
-            heartbeat_producer_ms: 100,
-            heartbeat_consumer_ms: 300,
-            master_heartbeat_ms: 100,
-            abort_connection_option: 1,
-            write_abort_connection_option: true,
+            encoder_increments_per_rev: [DEFAULT_ENCODER_INCREMENTS_PER_REV; AXES],
+            joint_offset_rad: DEFAULT_JOINT_OFFSET_RAD,
+            joint_direction: DEFAULT_JOINT_DIRECTION,
+            rated_torque_mnm: DEFAULT_RATED_TORQUE_MNM,
+            torque_limit_nm: DEFAULT_TORQUE_LIMIT_NM,
+            sync_timeout: Duration::from_micros(u64::from(DEFAULT_SYNC_WAIT_US)),
+            boot_timeout: ms(DEFAULT_BOOT_TIMEOUT_MS),
+            sdo_timeout: ms(DEFAULT_SDO_TIMEOUT_MS),
+            enable_timeout: ms(DEFAULT_ENABLE_TIMEOUT_MS),
+            first_sync_timeout: ms(DEFAULT_FIRST_SYNC_TIMEOUT_MS),
+            bringup_period: ms(DEFAULT_BRINGUP_PERIOD_MS),
+            enable_timeout_cycles: DEFAULT_ENABLE_TIMEOUT_CYCLES,
+            pdo_timeout_cycles: DEFAULT_PDO_TIMEOUT_CYCLES,
+            heartbeat_producer_ms: DEFAULT_HEARTBEAT_PRODUCER_MS,
+            heartbeat_consumer_ms: DEFAULT_HEARTBEAT_CONSUMER_MS,
+            master_heartbeat_ms: DEFAULT_MASTER_HEARTBEAT_MS,
+            abort_connection_option: DEFAULT_ABORT_CONNECTION_OPTION,
+            write_abort_connection_option: DEFAULT_WRITE_ABORT_CONNECTION_OPTION,
             expected_identity: Default::default(),
         }
     }
 
-    /// Check every field; the message names the field and the allowed range.
-    pub fn validate(&self) -> Result<PdoLayout, ConfigError> {
+    /// Check every field; the message names the field and the allowed range. The checks
+    /// run in this order and the first failure is returned.
+    pub fn validate(&self) -> Result<PdoLayout, CanConfigError> {
+        self.validate_bus()?;
+        let layout = self.validate_pdos()?;
+        self.validate_joints()?;
+        self.validate_timing()?;
+        if let CycleLayout::BroadcastTorque(b) = &self.cycle_layout {
+            b.validate(&self.node_ids)?;
+        }
+        if self.abort_connection_option > 3 {
+            return Err(err(
+                "abort_connection_option",
+                format!(
+                    "{} outside -32768..=3 (0 none, 1 fault, 2 disable voltage, 3 quick stop)",
+                    self.abort_connection_option
+                ),
+            ));
+        }
+        Ok(layout)
+    }
+
+    /// The interface, the bitrate, the load limit and the node ids.
+    fn validate_bus(&self) -> Result<(), CanConfigError> {
         if self.interface.is_empty() || self.interface.len() > 15 {
             return Err(err("interface", "must be 1..=15 characters (IFNAMSIZ)"));
         }
@@ -301,6 +304,12 @@ impl CanBusConfig {
                 ),
             ));
         }
+        Ok(())
+    }
+
+    /// The PDO lists compiled, with controlword and target torque received and
+    /// statusword and position actual transmitted.
+    fn validate_pdos(&self) -> Result<PdoLayout, CanConfigError> {
         let layout = PdoLayout {
             rpdos: compile(PdoKind::Rpdo, "rpdos", &self.rpdos)?,
             tpdos: compile(PdoKind::Tpdo, "tpdos", &self.tpdos)?,
@@ -323,6 +332,11 @@ impl CanBusConfig {
                 ));
             }
         }
+        Ok(layout)
+    }
+
+    /// Encoder resolution, offsets, directions, rated torque and torque limit.
+    fn validate_joints(&self) -> Result<(), CanConfigError> {
         if self.encoder_increments_per_rev.contains(&0) {
             return Err(err("encoder_increments_per_rev", "must be at least 1"));
         }
@@ -348,6 +362,11 @@ impl CanBusConfig {
                 format!("{} must be finite and > 0", self.torque_limit_nm),
             ));
         }
+        Ok(())
+    }
+
+    /// The timeouts, the bounds in cycles and the heartbeat times.
+    fn validate_timing(&self) -> Result<(), CanConfigError> {
         for (field, d) in [
             ("sync_timeout", self.sync_timeout),
             ("boot_timeout", self.boot_timeout),
@@ -387,24 +406,12 @@ impl CanBusConfig {
                 ),
             ));
         }
-        if let CycleLayout::BroadcastTorque(b) = &self.cycle_layout {
-            b.validate(&self.node_ids)?;
-        }
-        if self.abort_connection_option > 3 {
-            return Err(err(
-                "abort_connection_option",
-                format!(
-                    "{} outside -32768..=3 (0 none, 1 fault, 2 disable voltage, 3 quick stop)",
-                    self.abort_connection_option
-                ),
-            ));
-        }
-        Ok(layout)
+        Ok(())
     }
 
     /// The bus time of a cycle in `layout` (the configured one or the other), with this
     /// configuration's TPDOs (and, per-node, its RPDOs).
-    pub fn cycle_profile_of(&self, layout: &CycleLayout) -> Result<CycleProfile, ConfigError> {
+    pub fn cycle_profile_of(&self, layout: &CycleLayout) -> Result<CycleProfile, CanConfigError> {
         let pdos = self.validate()?;
         let nodes = AXES as u32;
         let sizes = |list: &[Option<PdoMapping>; 4]| {
@@ -430,26 +437,26 @@ impl CanBusConfig {
     }
 
     /// The bus time of a cycle in the configured layout.
-    pub fn cycle_profile(&self) -> Result<CycleProfile, ConfigError> {
+    pub fn cycle_profile(&self) -> Result<CycleProfile, CanConfigError> {
         self.cycle_profile_of(&self.cycle_layout)
     }
 
     /// Bus time and load of the cyclic traffic at `rate_hz` in the configured layout
     /// (times: the steady-state cycle; loads: the mean over cycles).
-    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+    pub fn bus_load_at(&self, rate_hz: f64) -> Result<BusLoad, CanConfigError> {
         Ok(self.cycle_profile()?.bus_load(rate_hz, self.bitrate_bps))
     }
 
     /// The highest control rate whose mean worst-case cyclic load stays within
     /// `max_bus_load` and whose busiest cycle fits in one period.
-    pub fn max_rate_hz(&self) -> Result<f64, ConfigError> {
+    pub fn max_rate_hz(&self) -> Result<f64, CanConfigError> {
         Ok(self
             .cycle_profile()?
             .max_rate_hz(self.bitrate_bps, self.max_bus_load))
     }
 
     /// Refuse a control rate whose worst-case load exceeds `max_bus_load`.
-    pub fn check_rate(&self, rate_hz: f64) -> Result<BusLoad, ConfigError> {
+    pub fn check_rate(&self, rate_hz: f64) -> Result<BusLoad, CanConfigError> {
         let l = self.bus_load_at(rate_hz)?;
         if l.worst_load > self.max_bus_load || rate_hz > self.max_rate_hz()? {
             return Err(err(
