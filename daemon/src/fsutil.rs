@@ -195,6 +195,11 @@ pub struct OutputLock {
 impl OutputLock {
     /// Takes the lock on `dir` (which must exist) or says who holds it.
     pub fn acquire(dir: &Path) -> Result<Self, String> {
+        Self::acquire_for(dir, "--out")
+    }
+
+    /// [`acquire`](Self::acquire), the refusal naming the option `flag` that chose `dir`.
+    pub fn acquire_for(dir: &Path, flag: &str) -> Result<Self, String> {
         let path = dir.join(LOCK_FILE);
         let mut file = OpenOptions::new()
             .read(true)
@@ -213,7 +218,7 @@ impl OutputLock {
             let holder = holder.trim();
             return Err(if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
                 format!(
-                    "another dualvd is writing to {} ({}): choose another --out, or wait for it to finish",
+                    "another dualvd is writing to {} ({}): choose another {flag}, or wait for it to finish",
                     dir.display(),
                     if holder.is_empty() {
                         "holder unknown".to_string()

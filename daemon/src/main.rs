@@ -345,10 +345,15 @@ enum CtlCmd {
     /// A quintic move from the held pose to X_M Y_M THETA_DEG.
     #[command(allow_negative_numbers = true)]
     MoveTo {
+        #[arg(value_parser = finite_f64)]
         x_m: f64,
+        #[arg(value_parser = finite_f64)]
         y_m: f64,
+        #[arg(value_parser = finite_f64)]
         theta_deg: f64,
-        #[arg(long)]
+        /// Seconds, in [0.05, 60] (the range of trajectory.move_duration_s; default: the
+        /// approach speeds of [realtime]).
+        #[arg(long, value_parser = finite_f64)]
         duration: Option<f64>,
     },
     /// One experiment: approach, trajectory, back to Holding; recorded in its own folder.
@@ -359,7 +364,8 @@ enum CtlCmd {
         gains: Option<String>,
         #[arg(long)]
         cycles: Option<u32>,
-        /// A TOML file with a [trajectory] section (default: the configuration's).
+        /// A TOML file with a [trajectory] section (default: the configuration's). `ctl`
+        /// reads it and sends its text (at most 32 KiB); the daemon opens no path.
         #[arg(long)]
         trajectory: Option<PathBuf>,
     },
@@ -371,6 +377,16 @@ enum CtlCmd {
     FaultReset,
     /// The recorded experiments.
     Runs,
+}
+
+/// A number that must be finite (`nan`, `inf` are refused by `ctl` itself, naming the
+/// argument, rather than sent as JSON `null`).
+fn finite_f64(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err("not a finite number".into()),
+        Err(e) => Err(format!("not a number ({e})")),
+    }
 }
 
 fn ctl(socket: &std::path::Path, json: bool, command: CtlCmd) -> ExitCode {

@@ -1,10 +1,11 @@
 //! The service's control cycle allocates nothing, commands included: `ServiceWork` on the
 //! loopback drive under the real periodic loop, with a counting global allocator, while
 //! the command side (on this test's thread) queues enable, move-to, runs with a law
-//! switch and a trajectory file, stop, disable, estop, fault-reset, and a controlled
-//! shutdown ends the loop in the middle of a run. Taking each command from the queue,
-//! switching mode, publishing the status and sending the records all happen on the
-//! counted thread.
+//! switch and a trajectory text, disable, fault-reset, a move-to superseded by an estop
+//! taken after it was sent, raises stop and estop on the stop line (estop from Holding
+//! and in the middle of a run), and a controlled shutdown ends the loop in the middle of
+//! a run. Taking each stop and command, switching mode, publishing the status and
+//! sending the records all happen on the counted thread.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -17,9 +18,11 @@ use dualvd::rt::{
     self, CycleContext, CycleOutcome, CycleWork, LoopExit, RtMode, RtThreadInfo, StopRequests,
     Telemetry,
 };
+use dualvd::service::commands::JobCtx;
 use dualvd::service::experiments::{RollingLimits, spawn_recorder};
 use dualvd::service::plan::Mode;
 use dualvd::service::protocol::Request;
+use dualvd::service::stopline::StopStamp;
 use dualvd::service::work::ServiceWork;
 use dualvd::service::{ServeOptions, prepare};
 use dualvd::setup::{self, Scenario};
@@ -144,12 +147,7 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
     let run =
         rt::start_periodic(&prepared.rt, work, Telemetry::none(), stop.clone()).expect("loop");
 
-    let traj = dir.join("short.toml");
-    std::fs::write(
-        &traj,
-        "[trajectory]\nmove_duration_s = 0.4\ncycles = 1\nsequence = [\"O\", \"A\", \"O\"]\n[trajectory.waypoints]\nO = [0.0, 0.0, 0.0]\nA = [0.01, 0.02, 5.0]\n",
-    )
-    .expect("trajectory");
+    let traj = "[trajectory]\nmove_duration_s = 0.4\ncycles = 1\nsequence = [\"O\", \"A\", \"O\"]\n[trajectory.waypoints]\nO = [0.0, 0.0, 0.0]\nA = [0.01, 0.02, 5.0]\n";
     let wait = |mode: Mode| {
         let t0 = Instant::now();
         while side.snapshot().mode != mode {
@@ -165,7 +163,8 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
         law: Some(law.into()),
         gains: None,
         cycles: None,
-        trajectory: Some(traj.display().to_string()),
+        trajectory_toml: Some(traj.to_owned()),
+        trajectory_name: Some("short.toml".into()),
     };
     let mut submitted = 0u64;
     ok(Request::Enable);
@@ -182,12 +181,12 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
     ok(run_with("rise"));
     submitted += 1;
     wait(Mode::Holding);
-    // Another law: a controller switch on the control thread; stopped halfway.
+    // Another law: a controller switch on the control thread; stopped halfway (the
+    // stop line, not the queue).
     ok(run_with("rise-adaptive-torque"));
     submitted += 1;
     std::thread::sleep(Duration::from_millis(300));
     ok(Request::Stop);
-    submitted += 1;
     wait(Mode::Holding);
     ok(Request::Disable);
     submitted += 1;
@@ -196,8 +195,34 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
     ok(Request::Estop);
     ok(Request::FaultReset);
     ok(Request::Enable);
-    submitted += 4;
+    submitted += 3;
     wait(Mode::Holding);
+    // An estop in the middle of a run, through the stop line.
+    ok(run_with("rise"));
+    submitted += 1;
+    std::thread::sleep(Duration::from_millis(200));
+    ok(Request::Estop);
+    ok(Request::FaultReset);
+    ok(Request::Enable);
+    submitted += 2;
+    wait(Mode::Holding);
+    // A move-to sent before the last estop (its stamp): the control thread drops it.
+    let stale = side.handle_job(
+        &Request::MoveTo {
+            x_m: 0.0,
+            y_m: 0.0,
+            theta_deg: 0.0,
+            duration_s: Some(0.3),
+        },
+        &JobCtx {
+            stamp: StopStamp::default(),
+            cancelled: None,
+        },
+    );
+    submitted += 1;
+    let (_, why) = stale.expect_err("superseded");
+    assert!(why.contains("dropped"), "{why}");
+    assert_eq!(side.snapshot().mode, Mode::Holding, "nothing moved");
     ok(run_with("rise-adaptive-torque"));
     submitted += 1;
     std::thread::sleep(Duration::from_millis(200));
@@ -212,6 +237,8 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
     );
     assert!(work.cycles >= 10_000, "{} cycles", work.cycles);
     assert_eq!(snapshot.last_seq, submitted, "every command was taken");
+    assert_eq!(snapshot.estop_taken.seq, 2, "both estops were taken");
+    assert_eq!(snapshot.stop_taken.seq, 1, "the stop was taken");
     assert_eq!(work.inner.mode(), Mode::Idle, "a controlled stop to Idle");
     assert_eq!(
         COUNTED.load(Ordering::Relaxed),
@@ -220,6 +247,6 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
         work.cycles
     );
     assert!(report.errors.is_empty(), "{:?}", report.errors);
-    assert!(report.experiments_finished >= 3, "{report:?}");
+    assert!(report.experiments_finished >= 4, "{report:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

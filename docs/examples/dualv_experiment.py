@@ -60,9 +60,14 @@ def main():
     try:
         if client.status()["state"] == "idle":
             client.call("enable")
-        trajectory = os.path.abspath(args.trajectory) if args.trajectory else None
-        run = client.call("run", law=args.law, gains=args.gains,
-                          cycles=args.cycles, trajectory=trajectory)
+        # The daemon opens no file for a client: send the trajectory's text.
+        text = name = None
+        if args.trajectory:
+            with open(args.trajectory, encoding="utf-8") as f:
+                text = f.read()
+            name = os.path.basename(args.trajectory)
+        run = client.call("run", law=args.law, gains=args.gains, cycles=args.cycles,
+                          trajectory_toml=text, trajectory_name=name)
         print("experiment %s started (%.1f s), folder %s"
               % (run["experiment"], run["duration_s"], run["path"]))
         deadline = time.monotonic() + args.timeout

@@ -19,6 +19,11 @@ pub fn prepare_output_dir(dir: &Path) -> Result<(), String> {
 
 /// [`prepare_output_dir`], then take the folder's [`OutputLock`] (one writer per folder).
 pub fn claim_output_dir(dir: &Path) -> Result<OutputLock, String> {
+    claim_output_dir_for(dir, "--out")
+}
+
+/// [`claim_output_dir`] for a folder given by the option `flag` (named in the refusal).
+pub fn claim_output_dir_for(dir: &Path, flag: &str) -> Result<OutputLock, String> {
     prepare_output_dir(dir)?;
-    OutputLock::acquire(dir)
+    OutputLock::acquire_for(dir, flag)
 }

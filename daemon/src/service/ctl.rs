@@ -1,15 +1,20 @@
 //! `dualvd ctl`: the client of the control socket. Human-readable output by default,
 //! `--json` prints the daemon's reply object on one line. Exit status: 0 done, 2 refused
 //! (or a bad request), 1 no daemon (not running, no permission, no answer).
+//!
+//! `run --trajectory FILE` reads the file here, as the user running `ctl`, and sends its
+//! text: the daemon opens no path for a client. A closed stdout (`status --watch | head`)
+//! ends `ctl` quietly; nothing here panics on output.
 
-use std::io::{self, BufRead, BufReader, Write};
+use std::io::{self, BufRead, BufReader, Read, Write};
+use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use super::protocol::PROTOCOL_VERSION;
+use super::protocol::{MAX_LINE_BYTES, MAX_TRAJECTORY_BYTES, PROTOCOL_VERSION};
 
 /// Exit status: success.
 pub const EXIT_OK: u8 = 0;
@@ -45,12 +50,92 @@ pub enum CtlCommand {
     Runs,
 }
 
+/// What kind of file `t` is, for a refusal.
+fn file_kind(t: &std::fs::FileType) -> &'static str {
+    if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_char_device() {
+        "a character device"
+    } else if t.is_block_device() {
+        "a block device"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "not a regular file"
+    }
+}
+
+/// A trajectory file for `run --trajectory`, read as this user: `(name, text)`. Only a
+/// regular file of at most [`MAX_TRAJECTORY_BYTES`] of UTF-8 text: a FIFO, a device or
+/// a directory is refused before anything is read (opened with `O_NONBLOCK`, so a FIFO
+/// without a writer does not block, and checked again with `fstat` once open).
+pub fn read_trajectory(path: &Path) -> Result<(String, String), String> {
+    let shown = path.display();
+    let refuse_kind = |t: &std::fs::FileType| {
+        format!(
+            "{shown}: is {}, not a regular file: --trajectory takes a TOML file with a [trajectory] section",
+            file_kind(t)
+        )
+    };
+    let too_big = |n: u64| {
+        format!(
+            "{shown}: {n} bytes, above the {MAX_TRAJECTORY_BYTES}-byte limit of a trajectory file (a 64-waypoint trajectory is about 3 kB)"
+        )
+    };
+    // Before opening: a device is not even opened.
+    let meta = std::fs::metadata(path)
+        .map_err(|e| format!("{shown}: cannot read the trajectory file: {e}"))?;
+    if !meta.file_type().is_file() {
+        return Err(refuse_kind(&meta.file_type()));
+    }
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK | libc::O_NOCTTY | libc::O_CLOEXEC)
+        .open(path)
+        .map_err(|e| format!("{shown}: cannot open the trajectory file: {e}"))?;
+    // Again on what was opened (the path may have been replaced in between).
+    let meta = file
+        .metadata()
+        .map_err(|e| format!("{shown}: cannot read the trajectory file: {e}"))?;
+    if !meta.file_type().is_file() {
+        return Err(refuse_kind(&meta.file_type()));
+    }
+    if meta.len() > MAX_TRAJECTORY_BYTES as u64 {
+        return Err(too_big(meta.len()));
+    }
+    let mut bytes = Vec::new();
+    file.take(MAX_TRAJECTORY_BYTES as u64 + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("{shown}: cannot read the trajectory file: {e}"))?;
+    if bytes.len() > MAX_TRAJECTORY_BYTES {
+        return Err(too_big(bytes.len() as u64));
+    }
+    let text = String::from_utf8(bytes).map_err(|e| {
+        format!(
+            "{shown}: not UTF-8 text (byte {}): a trajectory file is TOML",
+            e.utf8_error().valid_up_to()
+        )
+    })?;
+    let name = path
+        .file_name()
+        .map(|n| {
+            n.to_string_lossy()
+                .chars()
+                .map(|c| if c.is_control() { '?' } else { c })
+                .collect()
+        })
+        .unwrap_or_else(|| "trajectory.toml".to_owned());
+    Ok((name, text))
+}
+
 impl CtlCommand {
-    /// The request object (a relative trajectory path is made absolute: the daemon does
-    /// not share the client's working directory).
-    pub fn request(&self) -> Value {
+    /// The request object; `run --trajectory FILE` reads the file (its text goes in the
+    /// request). `Err` names the file or the argument, and nothing is sent.
+    pub fn request(&self) -> Result<Value, String> {
         let simple = |cmd: &str| json!({"v": PROTOCOL_VERSION, "cmd": cmd});
-        match self {
+        Ok(match self {
             CtlCommand::Status { .. } => simple("status"),
             CtlCommand::Enable => simple("enable"),
             CtlCommand::Disable => simple("disable"),
@@ -87,13 +172,21 @@ impl CtlCommand {
                 if let Some(c) = cycles {
                     r["cycles"] = json!(c);
                 }
-                if let Some(t) = trajectory {
-                    let abs = std::path::absolute(t).unwrap_or_else(|_| t.clone());
-                    r["trajectory"] = json!(abs.display().to_string());
+                if let Some(path) = trajectory {
+                    let (name, text) = read_trajectory(path)?;
+                    r["trajectory_toml"] = json!(text);
+                    r["trajectory_name"] = json!(name);
+                    let encoded = serde_json::to_vec(&r).map_or(0, |v| v.len());
+                    if encoded > MAX_LINE_BYTES {
+                        return Err(format!(
+                            "{}: {encoded} bytes once encoded in the request, above the protocol's {MAX_LINE_BYTES}-byte line",
+                            path.display()
+                        ));
+                    }
                 }
                 r
             }
-        }
+        })
     }
 }
 
@@ -302,46 +395,127 @@ fn human(reply: &Value) -> String {
     }
 }
 
+/// Exit status of a refusal: `unavailable` is "no daemon" (1), the rest 2.
+fn refusal_status(reply: &Value) -> u8 {
+    if reply["error"] == "unavailable" {
+        EXIT_NO_DAEMON
+    } else {
+        EXIT_REFUSED
+    }
+}
+
+/// A diagnostic line on stderr (never a panic, even with stderr closed).
+fn say(message: std::fmt::Arguments) {
+    let _ = writeln!(io::stderr(), "dualvd ctl: {message}");
+}
+
+/// What one reply prints on stdout (`Err`: stdout is closed or broken).
+fn show(reply: &Value, json_output: bool, watch: bool) -> io::Result<()> {
+    let mut out = io::stdout().lock();
+    if json_output {
+        writeln!(out, "{reply}")?;
+    } else if reply["ok"] == true {
+        if watch {
+            // Clear the screen and go home, as `watch` does.
+            write!(out, "\x1b[2J\x1b[H")?;
+        }
+        write!(out, "{}", human(reply))?;
+    }
+    out.flush()
+}
+
 /// Run one `dualvd ctl` invocation; returns the exit status.
 pub fn run(socket: &Path, json_output: bool, command: &CtlCommand) -> u8 {
-    let request_value = command.request();
+    let request_value = match command.request() {
+        Ok(v) => v,
+        Err(message) => {
+            say(format_args!("{message}"));
+            return EXIT_REFUSED;
+        }
+    };
     let watch = matches!(command, CtlCommand::Status { watch: true });
     loop {
         let reply = match request(socket, &request_value) {
             Ok(r) => r,
             Err(NoDaemon(message)) => {
-                eprintln!("dualvd ctl: {message}");
+                say(format_args!("{message}"));
                 return EXIT_NO_DAEMON;
             }
         };
         let ok = reply["ok"] == true;
-        if json_output {
-            println!("{reply}");
-        } else if ok {
-            if watch {
-                // Clear the screen and go home, as `watch` does.
-                print!("\x1b[2J\x1b[H");
-            }
-            print!("{}", human(&reply));
-        } else {
-            eprintln!(
-                "dualvd ctl: {} {}: {}",
+        if !ok && !json_output {
+            say(format_args!(
+                "{} {}: {}",
                 reply["cmd"].as_str().unwrap_or("?"),
                 reply["error"].as_str().unwrap_or("error"),
                 reply["message"].as_str().unwrap_or("?")
-            );
+            ));
         }
-        let _ = io::stdout().flush();
-        if !ok {
-            return if reply["error"] == "unavailable" {
-                EXIT_NO_DAEMON
-            } else {
-                EXIT_REFUSED
-            };
+        let status = if ok { EXIT_OK } else { refusal_status(&reply) };
+        if let Err(e) = show(&reply, json_output, watch) {
+            // `| head` closed the pipe: nobody reads on; the command itself was answered.
+            if e.kind() != io::ErrorKind::BrokenPipe {
+                say(format_args!("cannot write the reply: {e}"));
+            }
+            return status;
         }
-        if !watch {
-            return EXIT_OK;
+        if !ok || !watch {
+            return status;
         }
         std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tmpdir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("dualv-ctl-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).expect("dir");
+        d
+    }
+
+    #[test]
+    fn only_a_small_regular_file_is_read_as_a_trajectory() {
+        let d = tmpdir("traj");
+        let ok = d.join("short.toml");
+        std::fs::write(&ok, "[trajectory]\n").expect("file");
+        let (name, text) = read_trajectory(&ok).expect("regular file");
+        assert_eq!(
+            (name.as_str(), text.as_str()),
+            ("short.toml", "[trajectory]\n")
+        );
+        let fifo = d.join("t.fifo");
+        let c = std::ffi::CString::new(fifo.as_os_str().as_encoded_bytes()).expect("path");
+        // SAFETY: a valid C string.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let big = d.join("big.toml");
+        std::fs::write(&big, vec![b'#'; MAX_TRAJECTORY_BYTES + 1]).expect("file");
+        for (path, words) in [
+            (fifo.as_path(), "a FIFO"),
+            (Path::new("/dev/zero"), "a character device"),
+            (d.as_path(), "a directory"),
+            (big.as_path(), "limit"),
+        ] {
+            let e = read_trajectory(path).expect_err("refused");
+            assert!(
+                e.starts_with(&path.display().to_string()) && e.contains(words),
+                "{e}"
+            );
+        }
+        let request = CtlCommand::Run {
+            law: None,
+            gains: None,
+            cycles: None,
+            trajectory: Some(ok.clone()),
+        }
+        .request()
+        .expect("request");
+        assert_eq!(request["trajectory_toml"], "[trajectory]\n");
+        assert_eq!(request["trajectory_name"], "short.toml");
+        assert!(request.get("trajectory").is_none(), "no path is sent");
+        let _ = std::fs::remove_dir_all(&d);
     }
 }

@@ -3,13 +3,17 @@
 //! the Unix socket (`docs/service.md`, `docs/control-protocol.md`).
 //!
 //! Threads: the control thread (SCHED_FIFO, [`work::ServiceWork`]), the command thread
-//! and one thread per client ([`socket`], SCHED_OTHER), the recorder ([`experiments`],
-//! SCHED_OTHER), and the supervisor of `rt` (sd_notify READY once the loop runs, STATUS =
-//! the state, WATCHDOG while the loop's heartbeat advances). Commands go to the control
-//! thread through a bounded wait-free SPSC queue of `Copy` commands ([`plan::Command`]);
-//! the status comes back through a triple buffer ([`triple`]); the telemetry through the
-//! SPSC record ring to the recorder.
+//! (one `poll` loop over every connection, [`connections`]) and the command worker
+//! ([`worker`]), both SCHED_OTHER, the recorder ([`experiments`], SCHED_OTHER), and the
+//! supervisor of `rt` (sd_notify READY once the loop runs, STATUS = the state, WATCHDOG
+//! while the loop's heartbeat advances). `estop` and `stop` reach the control thread
+//! through the stop line ([`stopline`], two atomic counters it reads first every
+//! period); other commands through a bounded wait-free SPSC queue of `Copy` commands
+//! ([`plan::Command`]); the status comes back through a triple buffer ([`triple`]); the
+//! telemetry through the SPSC record ring to the recorder.
 
+pub mod commands;
+pub mod connections;
 pub mod ctl;
 pub mod experiments;
 pub mod plan;
@@ -17,9 +21,12 @@ pub mod protocol;
 pub mod report;
 pub mod socket;
 pub mod status;
+pub mod stopline;
+pub mod strict_json;
 pub mod triple;
 pub mod validate;
 pub mod work;
+pub mod worker;
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -29,12 +36,12 @@ use dualv_controller::{LawKind, Pose};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use crate::control::ControlStep;
-use crate::offline::files::claim_output_dir;
+use crate::offline::files::claim_output_dir_for;
 use crate::rt::{self, RtConfig, StopRequests, Telemetry, telemetry_ring};
 use crate::setup::{self, Scenario};
+use commands::{CommandSide, Queue};
 use experiments::{Registry, RollingLimits};
 use plan::law_code;
-use socket::{CommandSide, Queue};
 use status::Snapshot;
 use validate::Validator;
 use work::{ServiceWork, WorkSettings};
@@ -95,7 +102,7 @@ pub fn prepare<D: Drive + 'static>(
         );
     }
     let (law, gains) = setup::stable_law_and_gains(cfg, opts.law, opts.gains.as_deref())?;
-    let lock = claim_output_dir(&opts.state_dir)?;
+    let lock = claim_output_dir_for(&opts.state_dir, "--state-dir")?;
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let limits = setup::safety_limits(cfg);
@@ -120,7 +127,16 @@ pub fn prepare<D: Drive + 'static>(
         workspace_max: limits.workspace_max,
         gains_index,
     };
-    let mut work = ServiceWork::new(drive, step, settings, consumer, writer, record_tx);
+    let stops = Arc::new(stopline::StopLine::default());
+    let mut work = ServiceWork::new(
+        drive,
+        step,
+        settings,
+        consumer,
+        Arc::clone(&stops),
+        writer,
+        record_tx,
+    );
     if cycle_time {
         work.use_cycle_time();
     }
@@ -140,6 +156,7 @@ pub fn prepare<D: Drive + 'static>(
             seq: 0,
             next_experiment: 0,
         }),
+        stops,
         live: std::sync::OnceLock::new(),
     });
     // A brake then a torque ramp, with a wide margin (a safety net: the work ends the

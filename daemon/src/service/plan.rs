@@ -218,11 +218,13 @@ impl Command {
     }
 }
 
-/// A queued command with its sequence number.
+/// A queued command with its sequence number, and the stop requests made before its
+/// request arrived (a later stop the control thread has taken supersedes it).
 #[derive(Debug, Clone, Copy)]
 pub struct Envelope {
     pub seq: u64,
     pub command: Command,
+    pub stamp: super::stopline::StopStamp,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -276,6 +278,9 @@ pub enum Ack {
     Stale,
     /// The drives refused (`enable`, `fault-reset`): the service is in Fault.
     DriveFailed,
+    /// Dropped: an `estop` (any command) or a `stop` (a motion command) that arrived
+    /// after this command's request was taken first (`stopline`).
+    Superseded,
 }
 
 /// Which modes allow which command. `Err` carries the words of the refusal.

@@ -3,6 +3,10 @@
 //! carries the protocol version `v`; an optional `id` is echoed in the reply. A reply
 //! always has `v`, `ok`, `cmd`; a refusal has `error` (`refused`, `bad-request`,
 //! `unavailable`) and `message`.
+//!
+//! Strict: a key twice in an object is a bad request (serde_json alone keeps the last
+//! one silently: `{"cmd":"status","cmd":"estop"}` would estop), unknown fields are bad
+//! requests, and a bad-request reply names the `cmd` once it was recognised.
 
 use serde::Deserialize;
 use serde_json::{Value, json};
@@ -13,6 +17,11 @@ pub const PROTOCOL_VERSION: u64 = 1;
 /// Longest request line accepted (bytes, newline included); a longer one is answered
 /// with `bad-request` and the connection is closed.
 pub const MAX_LINE_BYTES: usize = 64 * 1024;
+
+/// Largest trajectory text a `run` may carry in `trajectory_toml` (bytes): half the line
+/// limit, leaving room for the JSON escaping of its newlines and quotes (a 64-waypoint
+/// trajectory is about 3 kB). `dualvd ctl run --trajectory FILE` refuses a larger file.
+pub const MAX_TRAJECTORY_BYTES: usize = 32 * 1024;
 
 /// A request, after the envelope (`v`, `id`) is taken off.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -36,9 +45,13 @@ pub enum Request {
         gains: Option<String>,
         #[serde(default)]
         cycles: Option<u32>,
-        /// Path of a TOML file with a `[trajectory]` section, as the daemon sees it.
+        /// The text of a TOML file with a `[trajectory]` section (the client reads the
+        /// file; the daemon opens no path for a client).
         #[serde(default)]
-        trajectory: Option<String>,
+        trajectory_toml: Option<String>,
+        /// The file's name, for the messages and `command.json`.
+        #[serde(default)]
+        trajectory_name: Option<String>,
     },
     Stop,
     Estop,
@@ -84,24 +97,67 @@ impl ErrorKind {
     }
 }
 
+/// Every command name, as `cmd` spells it.
+pub const COMMANDS: [&str; 10] = [
+    "status",
+    "enable",
+    "disable",
+    "hold",
+    "move-to",
+    "run",
+    "stop",
+    "estop",
+    "fault-reset",
+    "runs",
+];
+
+/// The fields each command allows besides `v`, `id` and `cmd`.
+fn fields_of(cmd: &str) -> &'static [&'static str] {
+    match cmd {
+        "move-to" => &["x_m", "y_m", "theta_deg", "duration_s"],
+        "run" => &[
+            "law",
+            "gains",
+            "cycles",
+            "trajectory_toml",
+            "trajectory_name",
+        ],
+        _ => &[],
+    }
+}
+
 /// A parsed line: the request and its `id`, or the error reply to send.
 pub fn parse_line(line: &[u8]) -> Result<(Request, Value), Value> {
-    let bad = |id: &Value, message: String| error_reply("?", id, ErrorKind::BadRequest, &message);
+    let bad = |cmd: &str, id: &Value, message: String| {
+        error_reply(cmd, id, ErrorKind::BadRequest, &message)
+    };
     let text = std::str::from_utf8(line)
-        .map_err(|_| bad(&Value::Null, "the request is not UTF-8".into()))?;
-    let mut value: Value = serde_json::from_str(text.trim())
-        .map_err(|e| bad(&Value::Null, format!("the request is not JSON: {e}")))?;
+        .map_err(|_| bad("?", &Value::Null, "the request is not UTF-8".into()))?;
+    let mut value = super::strict_json::from_str(text.trim()).map_err(|e| {
+        bad(
+            "?",
+            &Value::Null,
+            format!("the request is not valid JSON: {e}"),
+        )
+    })?;
     let Some(object) = value.as_object_mut() else {
         return Err(bad(
+            "?",
             &Value::Null,
             "the request must be a JSON object".into(),
         ));
     };
     let id = object.remove("id").unwrap_or(Value::Null);
+    let cmd = object
+        .get("cmd")
+        .and_then(Value::as_str)
+        .and_then(|c| COMMANDS.iter().find(|k| **k == c).copied());
+    let name = cmd.unwrap_or("?");
     match object.remove("v") {
         Some(v) if v.as_u64() == Some(PROTOCOL_VERSION) => {}
         Some(v) => {
             return Err(bad(
+                name,
                 &id,
                 format!(
                     "protocol version {v} is not supported; this daemon speaks v = {PROTOCOL_VERSION}"
@@ -110,25 +166,38 @@ pub fn parse_line(line: &[u8]) -> Result<(Request, Value), Value> {
         }
         None => {
             return Err(bad(
+                name,
                 &id,
                 format!("the request has no protocol version: add \"v\": {PROTOCOL_VERSION}"),
             ));
         }
     }
-    // serde ignores unknown fields of unit variants in an internally tagged enum: check.
-    let allowed: &[&str] = match object.get("cmd").and_then(Value::as_str) {
-        Some("move-to") => &["cmd", "x_m", "y_m", "theta_deg", "duration_s"],
-        Some("run") => &["cmd", "law", "gains", "cycles", "trajectory"],
-        _ => &["cmd"],
-    };
-    if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
-        return Err(bad(
-            &id,
-            format!("invalid request: unknown field `{extra}`, expected one of {allowed:?}"),
-        ));
+    if let Some(cmd) = cmd {
+        if cmd == "run" && object.contains_key("trajectory") {
+            return Err(bad(
+                name,
+                &id,
+                "`trajectory` (a path) is not accepted: the daemon opens no file for a client; send the file's text in `trajectory_toml` and its name in `trajectory_name` (`dualvd ctl run --trajectory FILE` does)".into(),
+            ));
+        }
+        // serde ignores unknown fields of unit variants in an internally tagged enum: check.
+        let allowed = fields_of(cmd);
+        if let Some(extra) = object
+            .keys()
+            .find(|k| k.as_str() != "cmd" && !allowed.contains(&k.as_str()))
+        {
+            return Err(bad(
+                name,
+                &id,
+                format!(
+                    "invalid request: unknown field `{}`, expected one of {allowed:?}",
+                    super::strict_json::shorten(extra)
+                ),
+            ));
+        }
     }
-    let request: Request =
-        serde_json::from_value(value).map_err(|e| bad(&id, format!("invalid request: {e}")))?;
+    let request: Request = serde_json::from_value(value)
+        .map_err(|e| bad(name, &id, format!("invalid request: {e}")))?;
     Ok((request, id))
 }
 
@@ -201,5 +270,60 @@ mod tests {
             assert_eq!(e["ok"], false);
             assert_eq!(e["error"], "bad-request", "{e}");
         }
+    }
+
+    #[test]
+    fn duplicate_keys_are_a_bad_request_not_the_last_one_wins() {
+        let e = parse_line(br#"{"v":1,"cmd":"status","cmd":"estop"}"#).expect_err("refused");
+        assert_eq!(e["error"], "bad-request", "{e}");
+        let m = e["message"].as_str().expect("message");
+        assert!(m.contains("duplicate key `cmd`"), "{m}");
+        let e = parse_line(br#"{"v":1,"v":1,"cmd":"estop"}"#).expect_err("refused");
+        assert_eq!(e["error"], "bad-request", "{e}");
+    }
+
+    #[test]
+    fn bad_requests_name_the_command_once_it_is_recognised() {
+        for (line, cmd) in [
+            (
+                &br#"{"v":1,"cmd":"move-to","x_m":"a","y_m":0,"theta_deg":0}"#[..],
+                "move-to",
+            ),
+            (br#"{"v":1,"cmd":"move-to","x_m":0}"#, "move-to"),
+            (br#"{"v":1,"cmd":"enable","force":true}"#, "enable"),
+            (br#"{"v":2,"cmd":"estop"}"#, "estop"),
+            (br#"{"cmd":"run"}"#, "run"),
+            (br#"{"v":1,"cmd":"fly"}"#, "?"),
+            (b"garbage", "?"),
+        ] {
+            let e = parse_line(line).expect_err("refused");
+            assert_eq!(e["error"], "bad-request", "{e}");
+            assert_eq!(e["cmd"], cmd, "{e}");
+        }
+    }
+
+    #[test]
+    fn a_run_carries_the_trajectory_text_never_a_path() {
+        let (r, _) = parse_line(
+            br#"{"v":1,"cmd":"run","trajectory_toml":"[trajectory]\n","trajectory_name":"t.toml"}"#,
+        )
+        .expect("valid");
+        assert!(matches!(
+            r,
+            Request::Run {
+                trajectory_toml: Some(_),
+                trajectory_name: Some(_),
+                ..
+            }
+        ));
+        let e =
+            parse_line(br#"{"v":1,"cmd":"run","trajectory":"/etc/shadow"}"#).expect_err("a path");
+        assert_eq!(e["error"], "bad-request");
+        assert_eq!(e["cmd"], "run");
+        let m = e["message"].as_str().expect("message");
+        assert!(
+            m.contains("trajectory_toml") && m.contains("opens no file"),
+            "{m}"
+        );
     }
 }

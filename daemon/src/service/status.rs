@@ -4,6 +4,7 @@
 use dualv_controller::CriteriaSummary;
 
 use super::plan::{Ack, Mode, ServiceFault};
+use super::stopline::StopTaken;
 use crate::control::TelemetryRecord;
 
 /// The state of the service as of one period. `Copy`, fixed size.
@@ -36,6 +37,10 @@ pub struct Snapshot {
     pub last_seq: u64,
     pub last_ack: Ack,
     pub last_ack_cycle: u64,
+    /// The latest `estop` and `stop` requests of the stop line the control thread took,
+    /// with the cycle that took them (`stopline`).
+    pub estop_taken: StopTaken,
+    pub stop_taken: StopTaken,
     /// Cycle statistics since start.
     pub overruns: u64,
     pub skipped_periods: u64,

@@ -8,10 +8,19 @@
 //! `check-config` would print for that path. The gain set of a `run` is checked with
 //! [`Config::check_gain_stability`] at the configured rate.
 
-use std::path::Path;
-
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose, QuinticMove, Trajectory};
+
+/// The range of `move-to --duration` (s): that of `trajectory.move_duration_s`, because
+/// a move is checked as a one-move trajectory (every millisecond of it), so the check,
+/// its message, `ctl`'s help and the protocol's document say the same.
+pub const MOVE_DURATION_MIN_S: f64 = 0.05;
+pub const MOVE_DURATION_MAX_S: f64 = 60.0;
+
+/// The words of that range, for messages and help.
+pub fn move_duration_range() -> String {
+    format!("--duration must be in [{MOVE_DURATION_MIN_S}, {MOVE_DURATION_MAX_S}] s")
+}
 
 /// The configuration the service runs, kept for re-validation.
 #[derive(Debug, Clone)]
@@ -35,6 +44,28 @@ fn first_error(e: &dualv_config::ConfigErrors, located: bool) -> String {
     }
 }
 
+/// A TOML syntax error as `origin:line:col: TOML syntax error: message`. The toml crate's
+/// own `Display` quotes the offending line with a caret: a refusal never repeats the
+/// text it was sent.
+fn syntax_error(origin: &str, text: &str, e: &toml::de::Error) -> String {
+    match e.span() {
+        Some(span) => {
+            let before = &text.as_bytes()[..span.start.min(text.len())];
+            let line = before.iter().filter(|b| **b == b'\n').count() + 1;
+            let line_start = before
+                .iter()
+                .rposition(|b| *b == b'\n')
+                .map_or(0, |i| i + 1);
+            let col = String::from_utf8_lossy(&before[line_start..])
+                .chars()
+                .count()
+                + 1;
+            format!("{origin}:{line}:{col}: TOML syntax error: {}", e.message())
+        }
+        None => format!("{origin}: TOML syntax error: {}", e.message()),
+    }
+}
+
 impl Validator {
     /// `text` is the configuration's TOML (the file, or the embedded default).
     pub fn new(cfg: Config, text: &str) -> Result<Self, String> {
@@ -54,9 +85,7 @@ impl Validator {
     }
 
     fn check_section(&self, text: &str, origin: &str, located: bool) -> Result<Config, String> {
-        let table: toml::Table = text
-            .parse()
-            .map_err(|e| format!("{origin}: TOML syntax error: {e}"))?;
+        let table: toml::Table = text.parse().map_err(|e| syntax_error(origin, text, &e))?;
         if let Some(other) = table.keys().find(|k| *k != "trajectory") {
             return Err(format!(
                 "{origin}: `{other}`: a trajectory file holds only a [trajectory] section (with [trajectory.waypoints])"
@@ -128,12 +157,8 @@ impl Validator {
             ));
         }
         let duration_s = match duration_s {
-            Some(d) if d > 0.0 && d.is_finite() && d <= 3600.0 => d,
-            Some(d) => {
-                return Err(format!(
-                    "move-to: --duration must be in (0, 3600] s, got {d}"
-                ));
-            }
+            Some(d) if (MOVE_DURATION_MIN_S..=MOVE_DURATION_MAX_S).contains(&d) => d,
+            Some(d) => return Err(format!("move-to: {}, got {d}", move_duration_range())),
             None => self.approach_duration(&from, &to),
         };
         self.check_move(&from, &to, duration_s, "move-to")?;
@@ -144,27 +169,19 @@ impl Validator {
         })
     }
 
-    /// The trajectory of a `run` (the file's, checked, or the configuration's), its
-    /// `cycles`, and the file's text.
-    pub fn run_trajectory(
-        &self,
-        file: Option<&Path>,
-    ) -> Result<(Trajectory, u32, Option<String>), String> {
-        match file {
+    /// The trajectory of a `run` and its `cycles`: the text the client sent (`(name,
+    /// text)`, checked; the daemon opens no file for a client), or the configuration's.
+    pub fn run_trajectory(&self, sent: Option<(&str, &str)>) -> Result<(Trajectory, u32), String> {
+        match sent {
             None => Ok((
                 self.cfg.trajectory().map_err(|e| e.to_string())?,
                 self.cfg.trajectory.cycles,
-                None,
             )),
-            Some(path) => {
-                let origin = path.display().to_string();
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| format!("{origin}: cannot read the trajectory file: {e}"))?;
-                let cfg = self.check_trajectory_text(&text, &origin)?;
+            Some((name, text)) => {
+                let cfg = self.check_trajectory_text(text, name)?;
                 Ok((
                     cfg.trajectory().map_err(|e| e.to_string())?,
                     cfg.trajectory.cycles,
-                    Some(text),
                 ))
             }
         }
@@ -212,6 +229,34 @@ mod tests {
             .plan_move(here, Pose::new(0.0, 0.0, 0.0), Some(-1.0))
             .expect_err("negative duration");
         assert!(e.contains("duration"), "{e}");
+    }
+
+    #[test]
+    fn the_duration_range_is_the_one_the_path_check_accepts() {
+        let v = validator();
+        let here = Pose::new(0.0, 0.0, 0.0);
+        let near = Pose::new(0.001, 0.0, 0.0);
+        for d in [MOVE_DURATION_MIN_S, MOVE_DURATION_MAX_S] {
+            v.plan_move(here, near, Some(d))
+                .unwrap_or_else(|e| panic!("{d} s is in range: {e}"));
+        }
+        for d in [0.0, 0.049, 60.01, 3600.0, f64::NAN, f64::INFINITY] {
+            let e = v.plan_move(here, near, Some(d)).expect_err("out of range");
+            assert!(e.contains("--duration must be in [0.05, 60] s"), "{d}: {e}");
+            assert!(!e.contains("trajectory.move_duration_s"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_syntax_error_gives_its_position_never_the_text() {
+        let v = validator();
+        let text = "[trajectory]\nsecret: hunter2 = 1\n";
+        let e = v.check_trajectory_text(text, "t.toml").expect_err("syntax");
+        assert!(
+            e.starts_with("t.toml:2:") && e.contains(": TOML syntax error: "),
+            "{e}"
+        );
+        assert!(!e.contains("hunter2") && !e.contains('^'), "{e}");
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! The service's control cycle: [`ServiceWork`], the [`CycleWork`] of `dualvd serve`.
 //!
-//! Every period: take at most one command from the queue (at the period boundary), read
+//! Every period: take the stop line's requests (estop first, then stop: [`StopLine`],
+//! atomics only), then at most one command from the queue (at the period boundary), read
 //! the drives, then by mode — `Idle`/`Fault`: FK and the checks for the status, zero torque
 //! written, drives left disabled; `Holding`/`Moving`/`Running`/`Stopping`: the reference of
 //! the mode, the shared [`ControlStep`] (checks, law, clamp), the drives written — publish
@@ -19,9 +20,11 @@ use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove, Ref
 use dualv_drivers::{AXES, Drive, DriveError, Transition};
 
 use super::plan::{
-    Ack, Brake, Command, Effect, Envelope, Mode, RunPlan, ServiceFault, allowed, law_code,
+    Ack, Brake, Command, CommandKind, Effect, Envelope, Mode, RunPlan, ServiceFault, allowed,
+    law_code,
 };
 use super::status::{ExperimentEnd, Outcome, ServiceRecord, Snapshot};
+use super::stopline::{StopKind, StopLine, StopTaken, superseded};
 use super::triple::Writer;
 use crate::control::sequencer::RunState;
 use crate::control::{ControlStep, FaultReason, TelemetryRecord};
@@ -129,6 +132,8 @@ pub struct ServiceWork<D: Drive> {
     /// A fault reset is stepping in the drives (Fault until it is done).
     resetting: bool,
     commands: rtrb::Consumer<Envelope>,
+    /// `estop` and `stop`: never behind the queue (`stopline`).
+    stops: std::sync::Arc<StopLine>,
     status: Writer<Snapshot>,
     recorder: TelemetryProducer<ServiceRecord>,
     snap: Snapshot,
@@ -155,6 +160,7 @@ impl<D: Drive> ServiceWork<D> {
         step: ControlStep,
         settings: WorkSettings,
         commands: rtrb::Consumer<Envelope>,
+        stops: std::sync::Arc<StopLine>,
         status: Writer<Snapshot>,
         recorder: TelemetryProducer<ServiceRecord>,
     ) -> Self {
@@ -185,6 +191,7 @@ impl<D: Drive> ServiceWork<D> {
             enable_taken: 0,
             resetting: false,
             commands,
+            stops,
             status,
             recorder,
             snap,
@@ -372,12 +379,54 @@ impl<D: Drive> ServiceWork<D> {
         }
     }
 
+    /// The stop line, first thing in the period: an `estop` requested since the last one
+    /// taken faults now (whatever the queue holds), then a `stop` brakes. Two loads when
+    /// nothing is asked.
+    fn take_stops(&mut self, t: f64, cycle: u64) {
+        let estop = self.stops.requested(StopKind::Estop);
+        if estop > self.snap.estop_taken.seq {
+            let ack = match allowed(CommandKind::Estop, self.mode) {
+                Ok(Effect::Act) => {
+                    self.enter_fault(ServiceFault::EmergencyStop, cycle);
+                    Ack::Taken
+                }
+                Ok(Effect::NoOp) => Ack::NoOp,
+                Err(_) => Ack::WrongState(self.mode),
+            };
+            self.snap.estop_taken = StopTaken {
+                seq: estop,
+                cycle,
+                ack,
+            };
+        }
+        let stop = self.stops.requested(StopKind::Stop);
+        if stop > self.snap.stop_taken.seq {
+            // During a controlled shutdown the motion is already braking to its end.
+            let ack = match allowed(CommandKind::Stop, self.mode) {
+                Ok(Effect::Act) if !self.exiting => self.act(Command::Stop, t, cycle),
+                Ok(_) => Ack::NoOp,
+                Err(_) => Ack::WrongState(self.mode),
+            };
+            self.snap.stop_taken = StopTaken {
+                seq: stop,
+                cycle,
+                ack,
+            };
+        }
+    }
+
     /// One command, at the start of the period.
     fn take(&mut self, env: Envelope, t: f64, cycle: u64) {
-        let ack = match allowed(env.command.kind(), self.mode) {
-            Err(_) => Ack::WrongState(self.mode),
-            Ok(Effect::NoOp) => Ack::NoOp,
-            Ok(Effect::Act) => self.act(env.command, t, cycle),
+        let moves = env.command.planned_from().is_some();
+        let (estop, stop) = (&self.snap.estop_taken, &self.snap.stop_taken);
+        let ack = if superseded(env.stamp, moves, estop, stop) {
+            Ack::Superseded
+        } else {
+            match allowed(env.command.kind(), self.mode) {
+                Err(_) => Ack::WrongState(self.mode),
+                Ok(Effect::NoOp) => Ack::NoOp,
+                Ok(Effect::Act) => self.act(env.command, t, cycle),
+            }
         };
         self.snap.last_seq = env.seq;
         self.snap.last_ack = ack;
@@ -707,6 +756,8 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
             ..TelemetryRecord::default()
         };
 
+        // Before the signals and the queue: nothing delays an estop or a stop.
+        self.take_stops(t, ctx.cycle);
         if ctx.stop_requests >= 2 {
             // A second signal: zero torque at once, and out.
             self.torque_off();
