@@ -5,166 +5,19 @@
 //! experiment is a controlled stop with a complete folder, and the kernel refuses a user
 //! outside the socket's group. Behaviour only: no wall-clock threshold is asserted.
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+mod serve_harness;
+use serve_harness::{Daemon, col, csv, raw, torque};
+
 /// Largest torque step (N·m, any axis) at a bumpless mode or law switch (docs/service.md).
 const SWITCH_STEP_BOUND_NM: f64 = 0.1;
-
-struct Daemon {
-    child: Option<Child>,
-    dir: PathBuf,
-    socket: PathBuf,
-    state: PathBuf,
-}
-
-impl Daemon {
-    fn start(name: &str, extra: &[&str]) -> Self {
-        let dir = std::env::temp_dir().join(format!("dualv-serve-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("dir");
-        let socket = dir.join("control.sock");
-        let state = dir.join("state");
-        let mut args = vec![
-            "serve".to_owned(),
-            "--no-rt".into(),
-            "--socket".into(),
-            socket.display().to_string(),
-            "--state-dir".into(),
-            state.display().to_string(),
-        ];
-        args.extend(extra.iter().map(|s| (*s).to_owned()));
-        let child = Command::new(env!("CARGO_BIN_EXE_dualvd"))
-            .args(&args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("dualvd serve starts");
-        let d = Self {
-            child: Some(child),
-            dir,
-            socket,
-            state,
-        };
-        let t0 = Instant::now();
-        while d.try_status().is_none() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(60),
-                "the socket never answered"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        d
-    }
-
-    fn ctl(&self, args: &[&str]) -> (i32, Value, String) {
-        let out = Command::new(env!("CARGO_BIN_EXE_dualvd"))
-            .arg("ctl")
-            .arg("--socket")
-            .arg(&self.socket)
-            .arg("--json")
-            .args(args)
-            .output()
-            .expect("ctl runs");
-        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-        let value = serde_json::from_str(stdout.trim()).unwrap_or(Value::Null);
-        (
-            out.status.code().unwrap_or(-1),
-            value,
-            format!("{stdout}{}", String::from_utf8_lossy(&out.stderr)),
-        )
-    }
-
-    fn try_status(&self) -> Option<Value> {
-        let mut s = UnixStream::connect(&self.socket).ok()?;
-        s.write_all(b"{\"v\":1,\"cmd\":\"status\"}\n").ok()?;
-        let mut line = String::new();
-        BufReader::new(&s).read_line(&mut line).ok()?;
-        let v: Value = serde_json::from_str(&line).ok()?;
-        Some(v["status"].clone())
-    }
-
-    fn status(&self) -> Value {
-        self.try_status().expect("status answers")
-    }
-
-    fn wait_state(&self, state: &str, timeout_s: u64) -> Value {
-        let t0 = Instant::now();
-        loop {
-            let s = self.status();
-            if s["state"] == state {
-                return s;
-            }
-            assert!(
-                t0.elapsed() < Duration::from_secs(timeout_s),
-                "never reached {state}: {s}"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn terminate(&mut self) -> Output {
-        let child = self.child.take().expect("running");
-        let killed = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status()
-            .expect("kill");
-        assert!(killed.success());
-        child.wait_with_output().expect("waits")
-    }
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
-
-fn torque(s: &Value) -> Vec<f64> {
-    s["torque_nm"]
-        .as_array()
-        .expect("torque_nm")
-        .iter()
-        .map(|v| v.as_f64().expect("number"))
-        .collect()
-}
-
-/// One raw line, its reply (or `None` if the daemon closed the connection).
-fn raw(socket: &Path, bytes: &[u8]) -> Option<Value> {
-    let mut s = UnixStream::connect(socket).expect("connect");
-    let _ = s.write_all(bytes);
-    let mut line = String::new();
-    BufReader::new(&s).read_line(&mut line).ok()?;
-    serde_json::from_str(&line).ok()
-}
-
-fn csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(str::to_owned)
-        .collect();
-    let rows = lines
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.parse::<f64>().expect("number"))
-                .collect::<Vec<f64>>()
-        })
-        .collect();
-    (header, rows)
-}
 
 /// The experiment's telemetry.mcap: finished, one message per CSV row on each channel,
 /// from `serve`.
@@ -187,13 +40,6 @@ fn assert_mcap_matches(folder: &Path, rows: usize) {
     let md = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).expect("metadata");
     assert_eq!(md.metadata["source"], "serve");
     assert_eq!(md.metadata["simulated"], "true");
-}
-
-fn col(header: &[String], name: &str) -> usize {
-    header
-        .iter()
-        .position(|h| h == name)
-        .unwrap_or_else(|| panic!("column {name}"))
 }
 
 /// The shipped configuration plus a gain set that is unstable at 10 kHz.
