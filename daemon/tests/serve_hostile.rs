@@ -124,8 +124,6 @@ fn estop_gets_through_80_hostile_clients_and_the_largest_validation_within_one_p
     let (reply, latency) = timed(&d.socket, b"{\"v\":1,\"cmd\":\"estop\"}\n");
     let answered = Instant::now();
     let s = d.status();
-    let open = s["socket"]["connections"].as_u64().expect("connections");
-    assert!(open >= 81, "the 80 hostile clients were connected: {s}");
     assert_eq!(reply["ok"], true, "estop answered: {reply}");
     assert_eq!(reply["state"], "fault", "{reply}");
     let queued = reply["queued_at_cycle"].as_u64().expect("queued");
@@ -134,6 +132,8 @@ fn estop_gets_through_80_hostile_clients_and_the_largest_validation_within_one_p
         taken >= queued && taken - queued <= 1,
         "estop taken within one period: queued at {queued}, taken at {taken}"
     );
+    let open = s["socket"]["connections"].as_u64().expect("connections");
+    assert!(open >= 81, "the 80 hostile clients were connected: {s}");
     eprintln!(
         "estop under 80 hostile clients + validation: reply {:.2} ms, taken {} period(s) after the request line",
         latency.as_secs_f64() * 1e3,
@@ -275,10 +275,12 @@ fn a_command_whose_client_has_gone_is_not_executed() {
     std::thread::sleep(Duration::from_millis(500));
     ctl.kill().expect("kill ctl");
     let _ = ctl.wait();
-    // The worker takes jobs in order: once `runs` is answered, the run's job is over.
+    // Commands are validated one at a time: once this `enable` (a no-op while holding)
+    // is answered, the run's validation is over.
+    let _ = d.ctl(&["enable"]);
     let (code, reply, text) = d.ctl(&["runs"]);
     assert_eq!(code, 0, "{text}");
-    assert_eq!(reply["runs"], json!([]), "{reply}");
+    assert_eq!(reply["runs"], json!([]), "no experiment: {reply}");
     assert_eq!(runs_folders(&d), 0, "no experiment folder");
     let s = d.status();
     assert_eq!(s["state"], "holding", "{s}");

@@ -448,7 +448,7 @@ impl CommandSide {
                     .map_or_else(|| "no detail".to_owned(), |f| f.to_string())
             ))),
             Ack::Superseded => Err(refused(format!(
-                "`{kind}` dropped: an estop or stop sent after it was taken first (state {}); nothing was done, send it again if still wanted",
+                "`{kind}` dropped: an estop or stop sent after it reached the control loop first (state {}); nothing was done, send it again if still wanted",
                 snap.mode.as_str()
             ))),
         }
