@@ -10,7 +10,9 @@ zero torque in the last telemetry record, and the fault record kept.
 Categories: bad command lines, signals at random times (SIGTERM, SIGINT, SIGHUP,
 SIGQUIT, two SIGTERMs, SIGTERM during a SIGSTOP freeze, SIGUSR1), injected faults, a
 full disk (a 1 MiB tmpfs, needs root: reported as not run otherwise), a file-size limit,
-two runs into one folder, SIGKILL (rows of the crash file whole), and the configuration
+two runs into one folder, SIGKILL (rows of the crash file whole), `serve`'s control
+socket under hostile clients (estop under 80 slow/idle connections and a long
+validation, deadlines, hang-ups, special files, strict protocol), and the configuration
 mutation fuzzer (config/tests/fuzz_mutations.rs, run through cargo with
 DUALV_CAMPAIGN_OUT) when it exists.
 
@@ -47,6 +49,7 @@ class Campaign:
         self.hangs = 0
         self.lost_fault_records = 0
         self.counter = 0
+        self.notes = []  # measured lines printed under the table
 
     def folder(self, tag):
         self.counter += 1
@@ -335,6 +338,278 @@ def config_fuzz(c, summary_path=None):
     return summary
 
 
+# ---------------------------------------------------------------------------------------
+# Control socket under hostile clients (issue 18, items 1, 2 and 6): `serve` on the mock
+# drive. Self-contained: only `Campaign` (record, start, finish, check_panic, notes) and
+# the helpers above are used. Categories: "control socket: estop under attack",
+# "control socket: deadlines and hang-ups", "control socket: files and strictness".
+# ---------------------------------------------------------------------------------------
+
+SOCKET_TRIALS = 3  # estop-under-attack repetitions
+SOCKET_IDLE, SOCKET_SLOW = 16, 64
+
+
+def largest_trajectory():
+    """The largest trajectory `run` accepts: 64 sequence entries, one cycle of ~600 s."""
+    import math
+    moves = 63
+    lines = ["[trajectory]", f"move_duration_s = {599.99 / moves!r}", "cycles = 1",
+             "sequence = [" + ", ".join(f'"W{k}"' for k in range(moves)) + ', "W0"]', "",
+             "[trajectory.waypoints]"]
+    for k in range(moves):
+        a = k * 2 * math.pi / moves
+        lines.append(f"W{k} = [{0.02 * math.cos(a):.6f}, {0.02 * math.sin(a):.6f}, "
+                     f"{5.0 * math.sin(2 * a):.4f}]")
+    return "\n".join(lines) + "\n"
+
+
+class Serve:
+    """`dualvd serve --no-rt` on its own socket and state folder."""
+
+    def __init__(self, c, tag):
+        self.c, self.dir = c, c.folder(tag)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.sock, self.state = self.dir / "control.sock", self.dir / "state"
+        self.proc = c.start(["serve", "--no-rt", "--socket", str(self.sock),
+                             "--state-dir", str(self.state)])
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60:
+            try:
+                self.call({"v": 1, "cmd": "status"})
+                return
+            except (OSError, ValueError):
+                time.sleep(0.05)
+        raise RuntimeError("serve never answered")
+
+    def connect(self):
+        import socket as _socket
+        s = _socket.socket(_socket.AF_UNIX, _socket.SOCK_STREAM)
+        s.connect(str(self.sock))
+        return s
+
+    def call(self, request, timeout=60):
+        line = request if isinstance(request, bytes) else json.dumps(request).encode() + b"\n"
+        s = self.connect()
+        s.settimeout(timeout)
+        try:
+            s.sendall(line)
+            f = s.makefile("rb")
+            return json.loads(f.readline())
+        finally:
+            s.close()
+
+    def ctl(self, *args, timeout=30):
+        r = subprocess.run([self.c.binary, "ctl", "--socket", str(self.sock), "--json", *args],
+                           capture_output=True, text=True, timeout=timeout)
+        try:
+            reply = json.loads(r.stdout.strip() or "null")
+        except ValueError:
+            reply = None
+        return r.returncode, reply, r.stdout + r.stderr
+
+    def stop(self):
+        self.proc.send_signal(signal.SIGTERM)
+        return self.c.finish(self.proc)
+
+
+def socket_estop_attack_trial(c, k):
+    """16 idle + 64 slow clients + the largest validation; estop taken within a period."""
+    import threading
+    cat = "control socket: estop under attack"
+    srv = Serve(c, f"sock-estop-{k}")
+    try:
+        code, _, text = srv.ctl("enable")
+        idle = [srv.connect() for _ in range(SOCKET_IDLE)]
+        slow = [srv.connect() for _ in range(SOCKET_SLOW)]
+        dripping = threading.Event()
+        dripping.set()
+
+        def drip():
+            while dripping.is_set():
+                for s in slow:
+                    try:
+                        s.send(b" ", 0x40)  # MSG_DONTWAIT
+                    except OSError:
+                        pass
+                time.sleep(1.0)
+
+        dripper = threading.Thread(target=drip, daemon=True)
+        dripper.start()
+        run = {}
+
+        def validate():
+            t0 = time.monotonic()
+            run["reply"] = srv.call({"v": 1, "cmd": "run", "trajectory_toml": largest_trajectory(),
+                                     "trajectory_name": "largest.toml"})
+            run["s"], run["done"] = time.monotonic() - t0, time.monotonic()
+
+        runner = threading.Thread(target=validate, daemon=True)
+        runner.start()
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        reply = srv.call({"v": 1, "cmd": "estop"}, timeout=30)
+        latency_ms, answered = (time.monotonic() - t0) * 1e3, time.monotonic()
+        status = srv.call({"v": 1, "cmd": "status"})["status"]
+        runner.join(60)
+        dripping.clear()
+        for s in idle + slow:
+            s.close()
+        queued, taken = reply.get("queued_at_cycle"), reply.get("taken_at_cycle")
+        delta = None if queued is None or taken is None else taken - queued
+        code, out, hung = srv.stop()
+        first = None
+        rolling = srv.state / "telemetry" / "rolling.csv"
+        if rolling.exists():
+            header, body = rows(rolling)
+            for r in body:
+                if int(float(r[header.index("fault")])) == 9:
+                    first = int(float(r[header.index("cycle")]))
+                    break
+        dropped = "dropped" in (run.get("reply") or {}).get("message", "")
+        ok = (reply.get("ok") is True and delta is not None and 0 <= delta <= 1 and first == taken
+              and status["socket"]["connections"] >= SOCKET_IDLE + SOCKET_SLOW
+              and dropped and run.get("done", 0) > answered and not hung and code == 0
+              and c.check_panic(out))
+        c.record(cat, ok, f"estop reply {latency_ms:.1f} ms, taken {delta} period(s) after the line "
+                          f"(telemetry: cycle {first}), {status['socket']['connections']} connections open, "
+                          f"validation {run.get('s', float('nan')):.2f} s, run {'dropped' if dropped else 'NOT dropped'}")
+        c.notes.append(f"- estop under {SOCKET_IDLE} idle + {SOCKET_SLOW} slow clients and a validation of "
+                       f"the largest legal trajectory (trial {k + 1}): reply **{latency_ms:.1f} ms**, taken "
+                       f"**{delta}** period(s) after its line; that validation took {run.get('s', float('nan')):.2f} s")
+    except Exception as e:  # a trial never takes the campaign down
+        c.record(cat, False, f"trial {k}: {e!r}")
+        if srv.proc.poll() is None:
+            srv.proc.kill()
+            c.finish(srv.proc)
+
+
+def socket_deadline_trials(c):
+    """A byte a second, an idle connection: closed by the 5 s total deadline; a run whose
+    client was killed is not executed."""
+    import socket as _socket
+    cat = "control socket: deadlines and hang-ups"
+    srv = Serve(c, "sock-deadline")
+    try:
+        for drip in (True, False):
+            s = srv.connect()
+            s.settimeout(0.2)
+            t0, closed, said = time.monotonic(), None, b""
+            last = 0.0
+            while time.monotonic() - t0 < 30 and closed is None:
+                if drip and time.monotonic() - last >= 1.0:
+                    last = time.monotonic()
+                    try:
+                        s.send(b" ")
+                    except OSError:
+                        drip = False
+                try:
+                    got = s.recv(512)
+                    if not got:
+                        closed = time.monotonic() - t0
+                    said += got
+                except _socket.timeout:
+                    pass
+                except OSError:
+                    closed = time.monotonic() - t0
+            s.close()
+            kind = "one byte a second" if last else "idle"
+            c.record(cat, closed is not None and b"within 5 s" in said,
+                     f"{kind} client closed after {closed if closed is None else round(closed, 2)} s")
+        srv.ctl("enable")
+        big = srv.dir / "largest.toml"
+        big.write_text(largest_trajectory())
+        ctl = subprocess.Popen([c.binary, "ctl", "--socket", str(srv.sock), "run", "--trajectory",
+                                str(big)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(0.5)
+        ctl.kill()
+        ctl.wait()
+        code, reply, _ = srv.ctl("runs")
+        folders = list((srv.state / "runs").glob("*")) if (srv.state / "runs").exists() else []
+        state = srv.call({"v": 1, "cmd": "status"})["status"]["state"]
+        code, out, hung = srv.stop()
+        ok = (reply is not None and reply.get("runs") == [] and not folders and state == "holding"
+              and "dropped `run`" in out and not hung and c.check_panic(out))
+        c.record(cat, ok, f"run whose ctl was killed: {len(folders)} folder(s), state {state}")
+    except Exception as e:
+        c.record(cat, False, repr(e))
+        if srv.proc.poll() is None:
+            srv.proc.kill()
+            c.finish(srv.proc)
+
+
+def socket_files_and_strict_trials(c):
+    """ctl refuses special files before sending; the daemon takes no path, quotes no text;
+    duplicate keys, non-finite numbers, `status --watch | head -1`."""
+    import socket as _socket
+    cat = "control socket: files and strictness"
+    d = c.folder("sock-files")
+    d.mkdir(parents=True, exist_ok=True)
+    fifo, big = d / "t.fifo", d / "big.toml"
+    os.mkfifo(fifo)
+    big.write_bytes(b"#" * (40 * 1024))
+    for f, words, label in ((fifo, "a FIFO", "a FIFO"),
+                            (Path("/dev/zero"), "a character device", "/dev/zero"),
+                            (d, "a directory", "a directory"),
+                            (big, "32768-byte limit", "a 40 KiB file")):
+        silent = d / "silent.sock"
+        if silent.exists():
+            silent.unlink()
+        lst = _socket.socket(_socket.AF_UNIX, _socket.SOCK_STREAM)
+        lst.bind(str(silent))
+        lst.listen(4)
+        lst.setblocking(False)
+        r = subprocess.run([c.binary, "ctl", "--socket", str(silent), "run", "--trajectory", str(f)],
+                           capture_output=True, text=True, timeout=30)
+        try:
+            lst.accept()
+            sent = True
+        except BlockingIOError:
+            sent = False
+        lst.close()
+        ok = r.returncode == 2 and str(f) in r.stderr and words in r.stderr and not sent
+        c.record(cat, ok, f"ctl run --trajectory <{label}>: exit {r.returncode}, "
+                          f"{'SENT' if sent else 'nothing sent'}")
+    srv = Serve(c, "sock-strict")
+    try:
+        srv.ctl("enable")
+        r = srv.call(b'{"v":1,"cmd":"run","trajectory":"/etc/passwd"}\n')
+        c.record(cat, r.get("error") == "bad-request" and "trajectory_toml" in r.get("message", ""),
+                 f"a trajectory path in a request -> {r.get('error')}")
+        secret = d / "secret.toml"
+        secret.write_text("root:$6$saltsalt$hashhash:19000:0:99999:7:::\n")
+        code, reply, text = srv.ctl("run", "--trajectory", str(secret))
+        c.record(cat, code == 2 and "$6$" not in text and "saltsalt" not in text,
+                 f"a file whose first line is a password hash -> exit {code}, text not quoted")
+        r = srv.call(b'{"v":1,"cmd":"status","cmd":"estop"}\n')
+        state = srv.call({"v": 1, "cmd": "status"})["status"]["state"]
+        c.record(cat, r.get("error") == "bad-request" and state == "holding",
+                 f"duplicate keys status/estop -> {r.get('error')}, state {state}")
+        code, _, text = srv.ctl("move-to", "nan", "0", "0")
+        c.record(cat, code == 2 and "X_M" in text and "not a finite number" in text,
+                 f"move-to nan -> exit {code}")
+        w = subprocess.Popen(f"'{c.binary}' ctl --socket '{srv.sock}' status --watch | head -1",
+                             shell=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        out, err = w.communicate(timeout=30)
+        c.record(cat, w.returncode == 0 and "panicked" not in err,
+                 f"status --watch | head -1 -> exit {w.returncode}, {'panic' if 'panicked' in err else 'quiet'}")
+        code, out, hung = srv.stop()
+        c.record(cat, code == 0 and not hung and c.check_panic(out), f"serve after the trials -> exit {code}")
+    except Exception as e:
+        c.record(cat, False, repr(e))
+        if srv.proc.poll() is None:
+            srv.proc.kill()
+            c.finish(srv.proc)
+
+
+def socket_trials(c):
+    for k in range(SOCKET_TRIALS):
+        socket_estop_attack_trial(c, k)
+    socket_deadline_trials(c)
+    socket_files_and_strict_trials(c)
+
+# --- end of the control socket block ---------------------------------------------------
+
+
 def write_report(c, args, fuzz, elapsed_s):
     categories = list(c.results.items())
     total = sum(len(v) for _, v in categories) - (1 if fuzz else 0) + (fuzz or {}).get("trials", 0)
@@ -363,6 +638,7 @@ def write_report(c, args, fuzz, elapsed_s):
         f"- panics (other than the injected one): **{c.panics}**",
         f"- hangs (a trial over its {TRIAL_TIMEOUT_S} s limit): **{c.hangs}**",
         f"- fault trials whose last telemetry row was not the fault with zero torque: **{c.lost_fault_records}**",
+        *c.notes,
         "",
     ]
     if fuzz and fuzz.get("by_kind"):
@@ -382,7 +658,12 @@ def write_report(c, args, fuzz, elapsed_s):
               " the folder or the fallback place; no `telemetry.csv`, no `.partial` left.",
               "- *concurrent runs*: a second `run`/`simulate` into a busy folder exits 2 and changes nothing.",
               "- *SIGKILL*: the crash file `.telemetry.csv.partial` is kept with whole rows only.",
-              "- *configuration mutations*: `config/tests/fuzz_mutations.rs`, no panic, every error named.", ""]
+              "- *configuration mutations*: `config/tests/fuzz_mutations.rs`, no panic, every error named.",
+              "- *control socket*: `serve` under 16 idle + 64 slow clients and the largest validation answers"
+              " `estop` taken ≤ 1 period after its line (the rolling log's first estop row is that cycle) and"
+              " drops the run; idle and 1-byte/s clients are closed by the 5 s deadline; a run whose `ctl` was"
+              " killed is not executed; `ctl` refuses FIFOs, devices, directories and big files before sending;"
+              " no path, no quoted text, no duplicate keys, no NaN; `status --watch | head -1` quiet.", ""]
     failures = [(n, d) for n, res in categories for ok, d in res if not ok]
     if failures:
         lines += ["Failed trials:", ""] + [f"- {n}: {d}" for n, d in failures] + [""]
@@ -427,6 +708,7 @@ def main():
         file_size_limit_trial(c)
         concurrent_trial(c)
         sigkill_trial(c, rng)
+        socket_trials(c)
         fuzz = config_fuzz(c, args.config_fuzz_json)
         ok = write_report(c, args, fuzz, time.monotonic() - t0)
     finally:
