@@ -273,6 +273,16 @@ pub fn serve_prepared<D: Drive + 'static>(
             return Err(e.to_string());
         }
     };
+    // The first status a client reads is a period's (the encoders read, the checks run),
+    // not the initial snapshot: connections wait in the listen backlog until the loop
+    // has run once (as READY=1 does), bounded in case the loop never runs.
+    let t0 = std::time::Instant::now();
+    while side.snapshot().cycle == 0
+        && !run.is_finished()
+        && t0.elapsed() < std::time::Duration::from_secs(5)
+    {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
     let commands = match socket::spawn_listener(listener, opts.socket.clone(), Arc::clone(&side)) {
         Ok(c) => Some(c),
         Err(e) => {
