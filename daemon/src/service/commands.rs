@@ -110,6 +110,16 @@ impl CommandSide {
         }
     }
 
+    /// The latest snapshot, or `None` while the worker holds the reader (the command
+    /// thread never waits for it: it keeps the one it read last).
+    pub fn try_snapshot(&self) -> Option<Snapshot> {
+        match self.status.try_lock() {
+            Ok(mut r) => Some(r.read()),
+            Err(std::sync::TryLockError::Poisoned(p)) => Some(p.into_inner().read()),
+            Err(std::sync::TryLockError::WouldBlock) => None,
+        }
+    }
+
     fn gains_name(&self, index: u8) -> String {
         self.validator
             .cfg

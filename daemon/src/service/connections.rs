@@ -23,6 +23,9 @@
 //!
 //! This thread does not log (a slow journal must not hold it), except the first failure
 //! of an episode of failing `accept`s; what it did is counted in the status's `socket`.
+//! It never waits for the status reader's lock (shared with the worker): it keeps the
+//! last snapshot it read. The `status` reply takes the experiment registry's lock and
+//! the live stream's statistics lock, each held elsewhere only for a copy.
 
 use std::collections::VecDeque;
 use std::io::{self, Read, Write};
@@ -256,6 +259,9 @@ struct Env {
     side: Arc<CommandSide>,
     jobs: SyncSender<Job>,
     stats: SocketStats,
+    /// The latest status snapshot this thread could read (it never waits for the
+    /// reader's lock, which the worker takes too).
+    snap: Snapshot,
 }
 
 fn reply_value(cmd: &str, id: &Value, reply: Reply) -> Value {
@@ -266,16 +272,26 @@ fn reply_value(cmd: &str, id: &Value, reply: Reply) -> Value {
 }
 
 impl Env {
-    fn status_reply(&self, id: &Value) -> Value {
-        let mut status = self.side.status_json(&self.side.snapshot());
+    /// The snapshot now, or the last one read if the worker holds the reader.
+    fn refresh(&mut self) -> Snapshot {
+        if let Some(s) = self.side.try_snapshot() {
+            self.snap = s;
+        }
+        self.snap
+    }
+
+    fn status_reply(&mut self, id: &Value) -> Value {
+        let snap = self.refresh();
+        let mut status = self.side.status_json(&snap);
         status["socket"] = self.stats.json();
         ok_reply("status", id, json!({ "status": status }))
     }
 
     /// A stop onto the line, now: the snapshot's cycle first, then the request, so that
-    /// `taken_at_cycle >= queued_at_cycle`.
+    /// `taken_at_cycle >= queued_at_cycle` (an older snapshot, if the worker holds the
+    /// reader, can only make the reported delay longer, never shorter).
     fn fire(&mut self, kind: StopKind, id: Value) -> Pending {
-        let queued_at = self.side.snapshot().cycle;
+        let queued_at = self.refresh().cycle;
         let seq = self.side.stops.request(kind);
         self.stats.stops_requested += 1;
         Pending::Stop {
@@ -533,6 +549,7 @@ impl EventLoop {
             accept_pause_until: None,
             accept_failing: false,
             env: Env {
+                snap: side.snapshot(),
                 side,
                 jobs,
                 stats: SocketStats::default(),
@@ -649,7 +666,7 @@ impl EventLoop {
     }
 
     fn service_all(&mut self) {
-        let snap = self.env.side.snapshot();
+        let snap = self.env.refresh();
         let now = Instant::now();
         for slot in 0..self.conns.len() {
             let Some(origin) = self.origin(slot) else {
