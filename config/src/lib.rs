@@ -28,6 +28,7 @@ mod convert;
 mod error;
 mod parse;
 mod ranges;
+mod region;
 mod schema;
 mod semantics;
 mod source;
@@ -40,6 +41,10 @@ pub use parse::{MAX_FILE_BYTES, MAX_REPORTED_ERRORS};
 pub use ranges::{
     MAX_CYCLE_S, MAX_GAIN_SETS, MAX_SEQUENCE_ENTRIES, MAX_TELEMETRY_RING_CAPACITY, MAX_WAYPOINTS,
     PDO_MAX_BYTES, PDO_MAX_COUNT,
+};
+pub use region::{
+    PoseInertias, PoseStability, REGION_GRID, RegionRow, RegionSurvey, StableRegion,
+    WorkspaceMargin,
 };
 // Every default of the configuration (`dualv_config::defaults::DEFAULT_SDO_TIMEOUT_MS`);
 // the ones also at the crate root were exported there before the module existed.

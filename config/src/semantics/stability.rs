@@ -5,7 +5,7 @@ use dualv_controller::kinematics::Kinematics;
 use dualv_controller::stability::{self, LinearFeedback, StabilityReport};
 use dualv_controller::{Gains, LawKind, Pose};
 
-use super::{GainStability, INERTIA_SAMPLE_PERIOD_S, RINGING_DAMPING_RATIO, theta_of};
+use super::{GainStability, INERTIA_SAMPLE_PERIOD_S, RINGING_DAMPING_RATIO};
 use crate::error::{ConfigError, ErrorKind};
 use crate::schema::Config;
 use crate::source::join_key;
@@ -23,7 +23,6 @@ impl Config {
                 format!("unusable geometry: {e}"),
             )
         })?;
-        let models = [self.nominal_model(), self.plant_lumped_model(true)];
         let mut poses = vec![Pose::zeros()];
         if let Ok(moves) = self.moves() {
             let mut seen: Vec<(Pose, Pose)> = Vec::new();
@@ -36,15 +35,12 @@ impl Config {
                 poses.extend((0..=n).map(|k| m.sample(k as f64 * INERTIA_SAMPLE_PERIOD_S).pose));
             }
         }
+        // One function classifies a pose for this check and for the stable region.
         let (mut lo, mut hi) = (f64::INFINITY, 0.0_f64);
-        for (i, model) in models.iter().enumerate() {
-            for pose in &poses {
-                if let Ok(j) = stability::modal_inertias(&kin, model, pose, &theta_of(model)) {
-                    if i == 0 {
-                        lo = lo.min(j[0]);
-                    }
-                    hi = hi.max(j[2]);
-                }
+        for pose in &poses {
+            if let Some(j) = self.pose_inertias(&kin, pose) {
+                lo = lo.min(j.low_kgm2);
+                hi = hi.max(j.high_kgm2);
             }
         }
         if !(lo.is_finite() && hi > 0.0) {
