@@ -58,6 +58,10 @@ pub fn run(path: Option<&Path>) -> ExitCode {
 pub fn check(path: Option<&Path>) -> Result<String, String> {
     let (cfg, report) = Config::load_or_default(path).map_err(|e| error_text(&e))?;
     let mut errors = host_errors(&cfg);
+    // `serve` does not start without a box for its targets.
+    if let Err(e) = cfg.workspace_margin() {
+        errors.push(e);
+    }
     // The CAN bus-load check needs the backend's frame layout (Linux only).
     #[cfg(target_os = "linux")]
     if let Err(e) = crate::can_cmd::bus_load_summary(&cfg) {
@@ -648,6 +652,9 @@ pub fn summary_with_screen(
             "      computed-torque {}",
             loop_text(&s.computed_torque)
         ));
+    }
+    for l in crate::service::targets::check_config_lines(cfg) {
+        line(l);
     }
     match &cfg.can {
         Some(can) => {

@@ -369,6 +369,12 @@ enum CtlCmd {
     Estop,
     /// Leave Fault, to Idle (never to motion).
     FaultReset,
+    /// Bring a plate just outside the workspace box back in: reset, enable, hold, a slow
+    /// move into the box, Holding. Without --confirm it only says what it would do.
+    Recover {
+        #[arg(long)]
+        confirm: bool,
+    },
     /// The recorded experiments.
     Runs,
 }
@@ -405,6 +411,7 @@ fn ctl(socket: &std::path::Path, json: bool, command: CtlCmd) -> ExitCode {
         CtlCmd::Stop => C::Stop,
         CtlCmd::Estop => C::Estop,
         CtlCmd::FaultReset => C::FaultReset,
+        CtlCmd::Recover { confirm } => C::Recover { confirm },
         CtlCmd::Runs => C::Runs,
     };
     ExitCode::from(dualvd::service::ctl::run(socket, json, &command))

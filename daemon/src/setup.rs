@@ -88,6 +88,7 @@ pub fn safety_limits(cfg: &Config) -> SafetyLimits {
         ],
         following_error_rad: l.following_error_rad,
         encoder_consistency_m: l.encoder_consistency_m,
+        corridor: None,
     }
 }
 

@@ -1,8 +1,9 @@
 //! The service's control cycle allocates nothing, commands included: `ServiceWork` on the
 //! loopback drive under the real periodic loop, with a counting global allocator, while
-//! the command side (on this test's thread) queues enable, move-to, runs with a law
-//! switch and a trajectory file, stop, disable, estop, fault-reset, and a controlled
-//! shutdown ends the loop in the middle of a run. Taking each command from the queue,
+//! the command side (on this test's thread) queues a recovery of a plate that starts
+//! outside the workspace box (reset, enable, hold, move through the corridor), enable,
+//! move-to, runs with a law switch and a trajectory file, stop, disable, estop,
+//! fault-reset, and a controlled shutdown ends the loop in the middle of a run. Taking each command from the queue,
 //! switching mode, publishing the status and sending the records all happen on the
 //! counted thread.
 
@@ -108,7 +109,8 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
         socket: dir.join("unused.sock"),
         state_dir: dir.join("state"),
         no_rt: true,
-        mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
+        // 0.4 mm outside the box: Fault from the first period, then `recover`.
+        mock_start_pose: dualv_controller::Pose::new(0.005, -0.0804, 0.05),
         rolling: RollingLimits::default(),
         cycle_time: false,
     };
@@ -168,14 +170,19 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
         trajectory: Some(traj.display().to_string()),
     };
     let mut submitted = 0u64;
-    ok(Request::Enable);
+    wait(Mode::Fault);
+    ok(Request::Recover { confirm: true });
     submitted += 1;
-    wait(Mode::Holding);
+    let t0 = Instant::now();
+    while side.snapshot().recovering || side.snapshot().mode != Mode::Holding {
+        assert!(t0.elapsed() < Duration::from_secs(120), "never recovered");
+        std::thread::sleep(Duration::from_millis(5));
+    }
     ok(Request::MoveTo {
         x_m: 0.0,
         y_m: 0.0,
         theta_deg: 0.0,
-        duration_s: Some(0.3),
+        duration_s: Some(1.0),
     });
     submitted += 1;
     wait(Mode::Holding);

@@ -19,6 +19,43 @@ pub struct SafetyLimits {
     pub following_error_rad: f64,
     /// | |P1P2| − d | (m): the redundant-encoder consistency check.
     pub encoder_consistency_m: f64,
+    /// Poses outside the box the pose check accepts too: only while `recover` brings the
+    /// plate back in (`None` otherwise).
+    pub corridor: Option<Corridor>,
+}
+
+/// The straight corridor of a `recover`: the poses within `half_width` (per axis) of the
+/// segment from `from` (outside the box) to `to` (inside it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Corridor {
+    pub from: Pose,
+    pub to: Pose,
+    /// Per axis x (m), y (m), θ (rad); all > 0.
+    pub half_width: [f64; 3],
+}
+
+impl Corridor {
+    /// Whether `pose` lies in the corridor: the closest point of the segment in
+    /// coordinates scaled by the half widths, then every axis within one half width of it
+    /// (a subset of the exact per-axis tube, never more).
+    pub fn contains(&self, pose: &Pose) -> bool {
+        let w = &self.half_width;
+        // Not `*v <= 0.0`: a NaN width must refuse too.
+        if !w.iter().all(|v| *v > 0.0) {
+            return false;
+        }
+        let scaled = |v: Pose| Pose::new(v.x / w[0], v.y / w[1], v.z / w[2]);
+        let d = scaled(self.to - self.from);
+        let r = scaled(pose - self.from);
+        let len2 = d.norm_squared();
+        let s = if len2 > 0.0 {
+            (r.dot(&d) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        // A NaN pose compares false: never inside.
+        (r - d * s).amax() <= 1.0
+    }
 }
 
 /// Why the robot went to `Fault`. `Copy`, so recording it allocates nothing.
@@ -128,7 +165,11 @@ impl SafetyLimits {
         if residual_m.abs() > self.encoder_consistency_m {
             return Err(FaultReason::EncoderConsistency { residual_m });
         }
-        if (0..3).any(|i| pose[i] < self.workspace_min[i] || pose[i] > self.workspace_max[i]) {
+        // A NaN coordinate is outside.
+        let inside =
+            (0..3).all(|i| pose[i] >= self.workspace_min[i] && pose[i] <= self.workspace_max[i]);
+        let outside = !inside;
+        if outside && !self.corridor.is_some_and(|c| c.contains(pose)) {
             return Err(FaultReason::Workspace {
                 pose: [pose.x, pose.y, pose.z],
             });
@@ -154,5 +195,62 @@ impl SafetyLimits {
             });
         }
         Ok(torque.map(|t| t.clamp(-self.torque_nm, self.torque_nm)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> SafetyLimits {
+        SafetyLimits {
+            torque_nm: 127.0,
+            joint_min_rad: [-1.0; 4],
+            joint_max_rad: [1.0; 4],
+            workspace_min: [-0.06, -0.08, -0.5],
+            workspace_max: [0.06, 0.08, 0.5],
+            following_error_rad: 0.035,
+            encoder_consistency_m: 5e-4,
+            corridor: None,
+        }
+    }
+
+    #[test]
+    fn the_pose_check_accepts_the_corridor_and_nothing_else_outside_the_box() {
+        let mut l = limits();
+        let out = Pose::new(0.0, -0.0805, 0.0);
+        assert!(matches!(
+            l.check_pose(&out, 0.0),
+            Err(FaultReason::Workspace { .. })
+        ));
+        assert!(
+            l.check_pose(&Pose::new(0.0, f64::NAN, 0.0), 0.0).is_err(),
+            "NaN is outside"
+        );
+        let corridor = Corridor {
+            from: out,
+            to: Pose::new(0.0, -0.0725, 0.0),
+            half_width: [0.02, 0.0075, 0.05],
+        };
+        l.corridor = Some(corridor);
+        assert!(l.check_pose(&out, 0.0).is_ok());
+        // Along the segment, and within the half widths around it.
+        assert!(l.check_pose(&Pose::new(0.019, -0.085, 0.04), 0.0).is_ok());
+        // Beyond the half widths, or past the start along the segment's line.
+        for p in [
+            Pose::new(0.021, -0.081, 0.0),
+            Pose::new(0.0, -0.0885, 0.0),
+            Pose::new(0.0, -0.081, 0.051),
+            Pose::new(0.0, f64::NAN, 0.0),
+        ] {
+            assert!(!corridor.contains(&p), "{p:?}");
+            assert!(l.check_pose(&p, 0.0).is_err(), "{p:?}");
+        }
+        // Inside the box the corridor changes nothing; the encoder check still applies.
+        assert!(l.check_pose(&Pose::zeros(), 0.0).is_ok());
+        assert!(matches!(
+            l.check_pose(&out, 1e-3),
+            Err(FaultReason::EncoderConsistency { .. })
+        ));
     }
 }

@@ -43,6 +43,9 @@ pub enum CtlCommand {
     Estop,
     FaultReset,
     Runs,
+    Recover {
+        confirm: bool,
+    },
 }
 
 impl CtlCommand {
@@ -59,6 +62,13 @@ impl CtlCommand {
             CtlCommand::Estop => simple("estop"),
             CtlCommand::FaultReset => simple("fault-reset"),
             CtlCommand::Runs => simple("runs"),
+            CtlCommand::Recover { confirm } => {
+                let mut r = simple("recover");
+                if *confirm {
+                    r["confirm"] = json!(true);
+                }
+                r
+            }
             CtlCommand::MoveTo {
                 x_m,
                 y_m,
@@ -171,18 +181,28 @@ pub fn status_text(s: &Value) -> String {
             } else {
                 ""
             }
-        ),
+        ) + if s["recovering"] == true {
+            "  [recovering: the workspace check accepts the corridor into the box]"
+        } else {
+            ""
+        },
     );
     line(
         "fault",
         match &s["fault"] {
             Value::Null => "none".into(),
-            f => format!(
-                "{} (code {}, cycle {}); `dualvd ctl fault-reset` to go Idle",
-                f["reason"].as_str().unwrap_or("?"),
-                f["code"],
-                f["cycle"]
-            ),
+            f => {
+                format!(
+                    "{} (code {}, cycle {}); `dualvd ctl fault-reset` to go Idle",
+                    f["reason"].as_str().unwrap_or("?"),
+                    f["code"],
+                    f["cycle"]
+                ) + &f["detail"]
+                    .as_str()
+                    .filter(|d| *d != f["reason"].as_str().unwrap_or(""))
+                    .map(|d| format!("\n{:<11}{d}", ""))
+                    .unwrap_or_default()
+            }
         },
     );
     line("pose", pose_text(&s["pose"]));
@@ -237,6 +257,39 @@ pub fn status_text(s: &Value) -> String {
             c["telemetry_dropped"]
         ),
     );
+    let t = &s["targets"];
+    if t.is_object() {
+        let r = |k: &str, digits: usize| {
+            format!(
+                "[{}, {}]",
+                num(&t["box"][k][0], digits),
+                num(&t["box"][k][1], digits)
+            )
+        };
+        line(
+            "targets",
+            format!(
+                "x {} mm, y {} mm, θ {}° (the box shrunk by {} mm, {} mm, {}°)",
+                r("x_mm", 2),
+                r("y_mm", 2),
+                r("theta_deg", 2),
+                num(&t["margin"]["x_mm"], 2),
+                num(&t["margin"]["y_mm"], 2),
+                num(&t["margin"]["theta_deg"], 2)
+            ),
+        );
+        let g = &t["stable_region"];
+        line(
+            "stable",
+            format!(
+                "gains {} ({} loop) at {} Hz: {}",
+                g["gains"].as_str().unwrap_or("?"),
+                g["loop"].as_str().unwrap_or("?"),
+                num(&g["rate_hz"], 0),
+                g["text"].as_str().unwrap_or("?")
+            ),
+        );
+    }
     line("plant", s["plant"].as_str().unwrap_or("?").to_owned());
     out
 }

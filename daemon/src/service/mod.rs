@@ -14,9 +14,11 @@ pub mod ctl;
 pub mod experiments;
 pub mod plan;
 pub mod protocol;
+pub mod recover;
 pub mod report;
 pub mod socket;
 pub mod status;
+pub mod targets;
 pub mod triple;
 pub mod validate;
 pub mod work;
@@ -112,12 +114,15 @@ pub fn prepare<D: Drive + 'static>(
     let (record_tx, record_rx) =
         telemetry_ring(cfg.realtime.telemetry_ring_capacity.max(1024) as usize);
     let rt_cfg = &cfg.realtime;
+    let validator = Validator::new(cfg.clone(), config_text)?;
+    // A brake ends in the box targets must lie in (docs/service.md, "Targets").
+    let targets_box = &validator.targets.margin;
     let settings = WorkSettings {
         rate_hz,
         stop_ramp_s: rt_cfg.stop_ramp_s,
         telemetry_every: rt_cfg.telemetry_every,
-        workspace_min: limits.workspace_min,
-        workspace_max: limits.workspace_max,
+        workspace_min: targets_box.min,
+        workspace_max: targets_box.max,
         gains_index,
     };
     let mut work = ServiceWork::new(drive, step, settings, consumer, writer, record_tx);
@@ -126,7 +131,7 @@ pub fn prepare<D: Drive + 'static>(
     }
     let registry: Registry = Arc::new(Mutex::new(Default::default()));
     let side = Arc::new(CommandSide {
-        validator: Validator::new(cfg.clone(), config_text)?,
+        validator,
         config_text: config_text.to_owned(),
         state_dir: opts.state_dir.clone(),
         scenario: scenario.to_owned(),

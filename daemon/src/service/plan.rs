@@ -6,6 +6,7 @@
 use dualv_controller::{CartesianSample, Controller, LawKind, Pose, QuinticMove, Trajectory};
 
 use crate::control::FaultReason;
+use crate::control::safety::Corridor;
 use crate::control::sequencer::RunState;
 
 /// Most waypoints a trajectory of `run` may have (one cycle, first and last included).
@@ -192,6 +193,21 @@ pub enum Command {
     /// A quintic from the held pose (`from` must equal it) to `to`.
     MoveTo(QuinticMove),
     Run(RunPlan),
+    /// `recover`: from Idle or Fault (or Holding after a recovery a `stop` interrupted),
+    /// reset, enable, hold, and move at low speed into the box through the corridor.
+    Recover(RecoverPlan),
+}
+
+/// A confirmed `recover` (`docs/service.md`, "The way back into the box").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecoverPlan {
+    /// From the measured pose (outside the shrunk box) to the target (inside it); the
+    /// pose check accepts the corridor until the plate holds at the target.
+    pub corridor: Corridor,
+    /// Peak speeds of the move (quintic, `QuinticMove::duration_for_speed`).
+    pub speed_m_s: f64,
+    pub speed_rad_s: f64,
+    pub min_duration_s: f64,
 }
 
 impl Command {
@@ -205,6 +221,7 @@ impl Command {
             Command::FaultReset => CommandKind::FaultReset,
             Command::MoveTo(_) => CommandKind::MoveTo,
             Command::Run(_) => CommandKind::Run,
+            Command::Recover(_) => CommandKind::Recover,
         }
     }
 
@@ -235,6 +252,7 @@ pub enum CommandKind {
     FaultReset,
     MoveTo,
     Run,
+    Recover,
 }
 
 impl CommandKind {
@@ -248,6 +266,7 @@ impl CommandKind {
             CommandKind::FaultReset => "fault-reset",
             CommandKind::MoveTo => "move-to",
             CommandKind::Run => "run",
+            CommandKind::Recover => "recover",
         }
     }
 }
@@ -287,6 +306,11 @@ pub fn allowed(kind: CommandKind, mode: Mode) -> Result<Effect, &'static str> {
         (K::Estop, _) => Ok(Effect::Act),
         (K::FaultReset, M::Fault) => Ok(Effect::Act),
         (K::FaultReset, _) => Err("there is no fault to reset"),
+        // From Holding only after an interrupted recovery (the control thread checks).
+        (K::Recover, M::Idle | M::Fault | M::Holding) => Ok(Effect::Act),
+        (K::Recover, _) => Err(
+            "it brings the plate back into the box from Idle or Fault; the robot is moving or enabling: `stop` first",
+        ),
         (_, M::Fault) => Err("the service is in Fault: `fault-reset` first (it goes to Idle)"),
         (K::Enable, M::Idle) => Ok(Effect::Act),
         (K::Enable, M::Holding | M::Enabling) => Ok(Effect::NoOp),
@@ -322,13 +346,16 @@ pub struct Brake {
 }
 
 impl Brake {
-    /// From `now` to rest at `now.pose + v T / 2 + a T² / 12`, clamped into `[lo, hi]`.
+    /// From `now` to rest at `now.pose + v T / 2 + a T² / 12`, clamped into `[lo, hi]`
+    /// (the service passes the box targets must lie in), or no further out than where
+    /// it starts when it starts outside: a stop never ends beyond a target's box, and
+    /// never pulls the plate across the margin either.
     pub fn new(now: &CartesianSample, duration_s: f64, lo: &[f64; 3], hi: &[f64; 3]) -> Self {
         let t = duration_s.max(1e-6);
         let (p0, v0, a0) = (now.pose, now.velocity * t, now.acceleration * (t * t));
         let mut to = p0 + v0 * 0.5 + a0 * (1.0 / 12.0);
         for i in 0..3 {
-            to[i] = to[i].clamp(lo[i], hi[i]);
+            to[i] = to[i].clamp(lo[i].min(p0[i]), hi[i].max(p0[i]));
         }
         let d = to - p0;
         Self {
@@ -402,6 +429,33 @@ mod tests {
     }
 
     #[test]
+    fn a_brake_ends_inside_the_box_or_no_further_out_than_it_starts() {
+        let (lo, hi) = ([-0.03, -0.07, -0.4], [0.03, 0.07, 0.4]);
+        // Toward the face at speed: the rest pose is clamped onto it.
+        let now = CartesianSample {
+            pose: Pose::new(0.0, 0.068, 0.0),
+            velocity: Pose::new(0.0, 0.02, 0.0),
+            acceleration: Pose::zeros(),
+        };
+        assert_eq!(Brake::new(&now, 0.5, &lo, &hi).to.y, 0.07);
+        // Starting beyond the face (a recovery, a pose held in the margin), moving
+        // inward: it brakes where it would, not onto the face.
+        let now = CartesianSample {
+            pose: Pose::new(0.0, 0.075, 0.0),
+            velocity: Pose::new(0.0, -0.002, 0.0),
+            acceleration: Pose::zeros(),
+        };
+        let b = Brake::new(&now, 0.5, &lo, &hi);
+        assert!((b.to.y - 0.0745).abs() < 1e-12, "{}", b.to.y);
+        // Beyond the face and moving outward: it stops there, no further out.
+        let now = CartesianSample {
+            velocity: Pose::new(0.0, 0.002, 0.0),
+            ..now
+        };
+        assert_eq!(Brake::new(&now, 0.5, &lo, &hi).to.y, 0.075);
+    }
+
+    #[test]
     fn a_fixed_trajectory_samples_like_the_trajectory() {
         let poses = vec![
             Pose::zeros(),
@@ -433,5 +487,8 @@ mod tests {
         assert_eq!(allowed(K::FaultReset, Mode::Fault), Ok(Effect::Act));
         assert!(allowed(K::FaultReset, Mode::Holding).is_err());
         assert_eq!(allowed(K::Stop, Mode::Running), Ok(Effect::Act));
+        assert_eq!(allowed(K::Recover, Mode::Fault), Ok(Effect::Act));
+        assert_eq!(allowed(K::Recover, Mode::Idle), Ok(Effect::Act));
+        assert!(allowed(K::Recover, Mode::Moving).is_err());
     }
 }

@@ -44,6 +44,12 @@ pub enum Request {
     Estop,
     FaultReset,
     Runs,
+    /// Back into the box from a pose just outside it (`docs/service.md`); without
+    /// `confirm` it is refused with what it would do.
+    Recover {
+        #[serde(default)]
+        confirm: bool,
+    },
 }
 
 impl Request {
@@ -59,6 +65,7 @@ impl Request {
             Request::Estop => "estop",
             Request::FaultReset => "fault-reset",
             Request::Runs => "runs",
+            Request::Recover { .. } => "recover",
         }
     }
 }
@@ -119,6 +126,7 @@ pub fn parse_line(line: &[u8]) -> Result<(Request, Value), Value> {
     let allowed: &[&str] = match object.get("cmd").and_then(Value::as_str) {
         Some("move-to") => &["cmd", "x_m", "y_m", "theta_deg", "duration_s"],
         Some("run") => &["cmd", "law", "gains", "cycles", "trajectory"],
+        Some("recover") => &["cmd", "confirm"],
         _ => &["cmd"],
     };
     if let Some(extra) = object.keys().find(|k| !allowed.contains(&k.as_str())) {
@@ -178,6 +186,15 @@ mod tests {
             }
         );
         assert_eq!(id, json!(7));
+        assert_eq!(
+            parse_line(br#"{"v":1,"cmd":"recover","confirm":true}"#).map(|r| r.0),
+            Ok(Request::Recover { confirm: true })
+        );
+        assert_eq!(
+            parse_line(br#"{"v":1,"cmd":"recover"}"#).map(|r| r.0),
+            Ok(Request::Recover { confirm: false })
+        );
+        assert!(parse_line(br#"{"v":1,"cmd":"recover","confirm":"yes"}"#).is_err());
         assert!(matches!(
             parse_line(br#"{"v":1,"cmd":"run","cycles":2}"#),
             Ok((

@@ -102,7 +102,7 @@ impl CommandSide {
         }
     }
 
-    fn gains_name(&self, index: u8) -> String {
+    pub(super) fn gains_name(&self, index: u8) -> String {
         self.validator
             .cfg
             .gains
@@ -130,7 +130,10 @@ impl CommandSide {
         json!({
             "state": s.mode.as_str(),
             "phase": if s.mode == Mode::Running { Value::from(if s.approaching { "approach" } else { "trajectory" }) } else { Value::Null },
-            "fault": s.fault.map(|f| json!({"code": f.code(), "reason": f.to_string(), "cycle": s.fault_cycle})),
+            "fault": s.fault.map(|f| json!({"code": f.code(), "reason": f.to_string(), "cycle": s.fault_cycle, "detail": match f {
+                super::plan::ServiceFault::Safety(r) => Value::from(self.validator.targets.explain_check(&self.validator.cfg, &r)),
+                super::plan::ServiceFault::EmergencyStop => Value::Null,
+            }})),
             "pose": if s.pose_valid { pose_json(&s.pose) } else { Value::Null },
             "desired_pose": if active { pose_json(&s.pose_desired) } else { Value::Null },
             "tracking_error": if active { json!({"exy_mm": e[0].hypot(e[1]) * 1e3, "etheta_deg": e[2].to_degrees()}) } else { Value::Null },
@@ -166,6 +169,8 @@ impl CommandSide {
             "plant": self.plant,
             "shutting_down": s.shutting_down,
             "drive": {"enable_periods": s.enable_periods, "resetting": s.resetting},
+            "recovering": s.recovering,
+            "targets": self.validator.targets.status_json(&self.gains_name(s.gains_index), law_from_code(s.law)),
             "live": self.live.get().and_then(|l| serde_json::to_value(l.snapshot()).ok()),
         })
     }
@@ -190,9 +195,11 @@ impl CommandSide {
                 let mut queue = self.lock_queue()?;
                 let snap = self.check_state(CommandKind::MoveTo)?;
                 let to = Pose::new(*x_m, *y_m, theta_deg.to_radians());
+                let running = (law_from_code(snap.law), self.gains_name(snap.gains_index));
                 let quintic = self
                     .validator
-                    .plan_move(pose_of(&snap.hold_pose), to, *duration_s)
+                    .for_controller(running.0, &running.1)
+                    .and_then(|v| v.plan_move(pose_of(&snap.hold_pose), to, *duration_s))
                     .map_err(refused)?;
                 let mut reply = self.submit(&mut queue, Command::MoveTo(quintic))?;
                 reply["duration_s"] = json!(quintic.duration_s);
@@ -211,10 +218,13 @@ impl CommandSide {
                 *cycles,
                 trajectory.as_deref(),
             ),
+            Request::Recover { confirm } => self.recover(*confirm),
         }
     }
 
-    fn lock_queue(&self) -> Result<std::sync::MutexGuard<'_, Queue>, (ErrorKind, String)> {
+    pub(super) fn lock_queue(
+        &self,
+    ) -> Result<std::sync::MutexGuard<'_, Queue>, (ErrorKind, String)> {
         self.queue.lock().map_err(|_| {
             (
                 ErrorKind::Unavailable,
@@ -224,10 +234,16 @@ impl CommandSide {
     }
 
     /// The state check against the current snapshot.
-    fn check_state(&self, kind: CommandKind) -> Result<Snapshot, (ErrorKind, String)> {
+    pub(super) fn check_state(&self, kind: CommandKind) -> Result<Snapshot, (ErrorKind, String)> {
         let snap = self.snapshot();
         if snap.shutting_down {
             return Err(refused("the daemon is shutting down (controlled stop)"));
+        }
+        if snap.recovering && matches!(kind, CommandKind::MoveTo | CommandKind::Run) {
+            return Err(refused(format!(
+                "`{}` refused: a `recover` is bringing the plate back into the box (interrupted outside it: `recover --confirm` goes on)",
+                kind.name()
+            )));
         }
         match allowed(kind, snap.mode) {
             Ok(_) => Ok(snap),
@@ -252,7 +268,7 @@ impl CommandSide {
     }
 
     /// Queue a checked command and wait until the control thread has taken it.
-    fn submit(&self, queue: &mut Queue, command: Command) -> Reply {
+    pub(super) fn submit(&self, queue: &mut Queue, command: Command) -> Reply {
         queue.seq += 1;
         let seq = queue.seq;
         let queued_at = self.snapshot().cycle;
@@ -292,11 +308,11 @@ impl CommandSide {
                 s = self.snapshot();
             }
             if s.mode == Mode::Fault {
-                return Err(refused(format!(
-                    "`{}`: the drives did not get there; the service is in Fault ({})",
+                return Err(refused(self.validator.targets.transition_refusal(
+                    &self.validator.cfg,
                     command.kind().name(),
-                    s.fault
-                        .map_or_else(|| "no detail".to_owned(), |f| f.to_string())
+                    s.fault,
+                    s.resetting,
                 )));
             }
             s
@@ -359,17 +375,19 @@ impl CommandSide {
             None => self.gains_name(snap.gains_index),
         };
         self.validator.check_gains(&gains, law).map_err(refused)?;
+        // Every check below for the law and gain set that will run the experiment.
+        let v = self
+            .validator
+            .for_controller(law, &gains)
+            .map_err(refused)?;
         let gains_index = crate::setup::gain_set_index(cfg, &gains);
         let (trajectory_path, (traj, file_cycles, file_text)) = match trajectory {
             Some(p) => {
                 let path = PathBuf::from(p);
-                let t = self
-                    .validator
-                    .run_trajectory(Some(&path))
-                    .map_err(refused)?;
+                let t = v.run_trajectory(Some(&path)).map_err(refused)?;
                 (Some(path), t)
             }
-            None => (None, self.validator.run_trajectory(None).map_err(refused)?),
+            None => (None, v.run_trajectory(None).map_err(refused)?),
         };
         let cycles = match cycles {
             None => file_cycles,
@@ -378,15 +396,20 @@ impl CommandSide {
         };
         let fixed = FixedTrajectory::new(&traj, cycles).map_err(refused)?;
         let from = pose_of(&snap.hold_pose);
-        let approach_s = self.validator.approach_duration(&from, &fixed.start());
-        self.validator
-            .check_move(
-                &from,
-                &fixed.start(),
-                approach_s,
-                "run (approach from the held pose)",
-            )
-            .map_err(refused)?;
+        let approach_s = v.approach_duration(&from, &fixed.start());
+        let approach = dualv_controller::QuinticMove {
+            from,
+            to: fixed.start(),
+            duration_s: approach_s,
+        };
+        v.check_run_targets(&approach, &traj).map_err(refused)?;
+        v.check_move(
+            &from,
+            &fixed.start(),
+            approach_s,
+            "run (approach from the held pose)",
+        )
+        .map_err(refused)?;
         let rate_hz = cfg.control.rate_hz;
         let controller = setup::controller(cfg, law, &gains, rate_hz).map_err(refused)?;
         let total = (fixed.duration_s() * rate_hz).round() as u64;

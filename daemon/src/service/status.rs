@@ -57,6 +57,8 @@ pub struct Snapshot {
     pub shutting_down: bool,
     /// A fault reset is stepping in the drives (the mode stays Fault until it is done).
     pub resetting: bool,
+    /// A `recover` is in progress: the pose check accepts its corridor.
+    pub recovering: bool,
     /// Periods from taking the last `enable` to the drives in operation enabled (the
     /// period Holding began counts; 1 for the mock).
     pub enable_periods: u32,

@@ -7,11 +7,19 @@
 //! stability of the selected gain set), so a command is refused with the first error
 //! `check-config` would print for that path. The gain set of a `run` is checked with
 //! [`Config::check_gain_stability`] at the configured rate.
+//!
+//! Before that, the service's own rules ([`Targets`]): targets and waypoints inside the
+//! box shrunk by the margin, paths inside the stable region of the gain set and law that
+//! will run them. The configuration validated again has that gain set and law selected
+//! ([`Validator::for_controller`]), so both speak of the same loop.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose, QuinticMove, Trajectory};
+
+use super::targets::Targets;
 
 /// The configuration the service runs, kept for re-validation.
 #[derive(Debug, Clone)]
@@ -19,6 +27,27 @@ pub struct Validator {
     pub cfg: Config,
     /// The configuration's TOML without its `[trajectory]` section.
     rest: String,
+    /// The margin and the stable regions (computed once, shared by every clone).
+    pub targets: Arc<Targets>,
+    /// The law and gain set the checks are for (`control.law`, `control.gains` in `rest`).
+    law: LawKind,
+    gains: String,
+}
+
+/// `text` (TOML) with `edit` applied.
+fn edited(text: &str, edit: impl FnOnce(&mut toml::Table)) -> Result<String, String> {
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("cannot re-read the configuration: {e}"))?;
+    edit(&mut table);
+    toml::to_string(&table).map_err(|e| format!("cannot re-write the configuration: {e}"))
+}
+
+/// Sets `section.key = value` (the section exists in a validated configuration).
+fn set(table: &mut toml::Table, section: &str, key: &str, value: toml::Value) {
+    if let Some(t) = table.get_mut(section).and_then(toml::Value::as_table_mut) {
+        t.insert(key.to_owned(), value);
+    }
 }
 
 fn deg(p: &Pose) -> [f64; 3] {
@@ -44,7 +73,61 @@ impl Validator {
         table.remove("trajectory");
         let rest = toml::to_string(&table)
             .map_err(|e| format!("cannot re-write the configuration: {e}"))?;
-        Ok(Self { cfg, rest })
+        let targets = Arc::new(Targets::new(&cfg)?);
+        let law = cfg.law().map_err(|e| e.to_string())?;
+        let gains = cfg.control.gains.clone();
+        Ok(Self {
+            cfg,
+            rest,
+            targets,
+            law,
+            gains,
+        })
+    }
+
+    /// The same checks for another law and gain set: the one the command will run with
+    /// (the running controller's for `move-to`, the requested one for `run`).
+    pub fn for_controller(&self, law: LawKind, gains: &str) -> Result<Validator, String> {
+        if law == self.law && gains == self.gains {
+            return Ok(self.clone());
+        }
+        let rest = edited(&self.rest, |t| {
+            set(t, "control", "law", toml::Value::from(law.name()));
+            set(t, "control", "gains", toml::Value::from(gains));
+        })?;
+        Ok(Self {
+            rest,
+            law,
+            gains: gains.to_owned(),
+            ..self.clone()
+        })
+    }
+
+    /// The same checks with the workspace box widened to `[lo, hi]` (m, m, rad): for the
+    /// path of a `recover`, which starts outside the box.
+    pub fn with_box(&self, lo: &[f64; 3], hi: &[f64; 3]) -> Result<Validator, String> {
+        let rest = edited(&self.rest, |t| {
+            for (i, key) in ["workspace_x_m", "workspace_y_m", "workspace_theta_deg"]
+                .iter()
+                .enumerate()
+            {
+                let (a, b) = if i == 2 {
+                    (lo[i].to_degrees(), hi[i].to_degrees())
+                } else {
+                    (lo[i], hi[i])
+                };
+                set(t, "limits", key, toml::Value::from(vec![a, b]));
+            }
+        })?;
+        Ok(Self {
+            rest,
+            ..self.clone()
+        })
+    }
+
+    /// The law and gain set these checks are for.
+    pub fn controller(&self) -> (LawKind, &str) {
+        (self.law, &self.gains)
     }
 
     /// Validate a `[trajectory]` section (`origin` names it in the messages) in place of
@@ -127,6 +210,7 @@ impl Validator {
                 l.workspace_theta_rad[1].to_degrees()
             ));
         }
+        self.targets.check_target("move-to: the target", &to)?;
         let duration_s = match duration_s {
             Some(d) if d > 0.0 && d.is_finite() && d <= 3600.0 => d,
             Some(d) => {
@@ -136,12 +220,15 @@ impl Validator {
             }
             None => self.approach_duration(&from, &to),
         };
-        self.check_move(&from, &to, duration_s, "move-to")?;
-        Ok(QuinticMove {
+        let quintic = QuinticMove {
             from,
             to,
             duration_s,
-        })
+        };
+        self.targets
+            .check_path(&self.cfg, "move-to", &quintic, &self.gains, self.law)?;
+        self.check_move(&from, &to, duration_s, "move-to")?;
+        Ok(quintic)
     }
 
     /// The trajectory of a `run` (the file's, checked, or the configuration's), its
@@ -168,6 +255,17 @@ impl Validator {
                 ))
             }
         }
+    }
+
+    /// A run's waypoints in the box targets must lie in, its approach and moves in the
+    /// stable region of this law and gain set.
+    pub fn check_run_targets(
+        &self,
+        approach: &QuinticMove,
+        trajectory: &Trajectory,
+    ) -> Result<(), String> {
+        self.targets
+            .check_run(&self.cfg, approach, trajectory, &self.gains, self.law)
     }
 
     /// The gain set's linearised loop at the configured rate (same message as
@@ -212,6 +310,48 @@ mod tests {
             .plan_move(here, Pose::new(0.0, 0.0, 0.0), Some(-1.0))
             .expect_err("negative duration");
         assert!(e.contains("duration"), "{e}");
+    }
+
+    #[test]
+    fn run_waypoints_in_the_margin_and_moves_outside_the_region_are_refused() {
+        let v = validator();
+        let at_rest = QuinticMove {
+            from: Pose::zeros(),
+            to: Pose::zeros(),
+            duration_s: 0.2,
+        };
+        let out_and_back = |p: Pose| {
+            Trajectory::new(vec![Pose::zeros(), p, Pose::zeros()], 1.0, 1).expect("trajectory")
+        };
+        let e = v
+            .check_run_targets(&at_rest, &out_and_back(Pose::new(0.05, 0.0, 0.0)))
+            .expect_err("x = 50 mm is within the margin of the 60 mm face");
+        assert!(
+            e.contains("run: waypoint 2 of the sequence") && e.contains("limits.workspace_x_m[1]"),
+            "{e}"
+        );
+        let e = v
+            .check_run_targets(
+                &at_rest,
+                &out_and_back(Pose::new(0.02, 0.072, (-25f64).to_radians())),
+            )
+            .expect_err("outside soft's region");
+        assert!(
+            e.contains("run: move 1 of the sequence: the target")
+                && e.contains("outside the region where gain set `soft` is stable"),
+            "{e}"
+        );
+        // Another gain set, stable there: the same run passes.
+        v.for_controller(LawKind::Rise, "tuned")
+            .expect("tuned")
+            .check_run_targets(
+                &at_rest,
+                &out_and_back(Pose::new(0.02, 0.072, (-25f64).to_radians())),
+            )
+            .expect("tuned is stable over the whole box");
+        let own = v.cfg.trajectory().expect("the configuration's");
+        v.check_run_targets(&at_rest, &own)
+            .expect("the shipped trajectory lies inside the box targets must lie in");
     }
 
     #[test]

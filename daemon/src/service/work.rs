@@ -27,6 +27,8 @@ use crate::control::sequencer::RunState;
 use crate::control::{ControlStep, FaultReason, TelemetryRecord};
 use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, TelemetryProducer, monotonic_ns};
 
+mod recovery;
+
 /// Settings of the cycle.
 #[derive(Debug, Clone, Copy)]
 pub struct WorkSettings {
@@ -35,7 +37,8 @@ pub struct WorkSettings {
     pub stop_ramp_s: f64,
     /// One CSV row every N periods.
     pub telemetry_every: u32,
-    /// Workspace box, for clamping the brake's rest pose.
+    /// The box targets lie in (the workspace box shrunk by the margin), for clamping the
+    /// brake's rest pose.
     pub workspace_min: [f64; 3],
     pub workspace_max: [f64; 3],
     pub gains_index: u8,
@@ -128,6 +131,8 @@ pub struct ServiceWork<D: Drive> {
     enable_taken: u64,
     /// A fault reset is stepping in the drives (Fault until it is done).
     resetting: bool,
+    /// A `recover` in progress (its corridor is in `step.limits` meanwhile).
+    recovery: Option<recovery::Recovery>,
     commands: rtrb::Consumer<Envelope>,
     status: Writer<Snapshot>,
     recorder: TelemetryProducer<ServiceRecord>,
@@ -184,6 +189,7 @@ impl<D: Drive> ServiceWork<D> {
             exiting: false,
             enable_taken: 0,
             resetting: false,
+            recovery: None,
             commands,
             status,
             recorder,
@@ -243,6 +249,7 @@ impl<D: Drive> ServiceWork<D> {
         self.stopping = None;
         self.capture_hold = false;
         self.resetting = false;
+        self.end_recovery();
         self.fault = Some((reason, cycle));
         let outcome = match reason {
             ServiceFault::EmergencyStop => Outcome::EmergencyStop,
@@ -261,6 +268,7 @@ impl<D: Drive> ServiceWork<D> {
         }
         let _ = self.drive.write(&[0.0; AXES]);
         let _ = self.drive.request_disable();
+        self.end_recovery();
         self.last_torque = Joints::zeros();
         self.motion = Motion::None;
         self.stopping = None;
@@ -390,6 +398,10 @@ impl<D: Drive> ServiceWork<D> {
         {
             return Ack::Stale;
         }
+        // A recovery braked outside the box: only `recover` moves on from there.
+        if self.recovery.is_some() && command.planned_from().is_some() {
+            return Ack::WrongState(self.mode);
+        }
         match command {
             // Non-blocking: the drive steps toward operation enabled in the following
             // periods (`poll_drive`); the mock is there at once.
@@ -471,6 +483,7 @@ impl<D: Drive> ServiceWork<D> {
                 self.mode = Mode::Running;
                 Ack::Taken
             }
+            Command::Recover(plan) => self.act_recover(plan, t, cycle),
         }
     }
 
@@ -643,6 +656,7 @@ impl<D: Drive> ServiceWork<D> {
         s.hold_pose = self.hold.into();
         s.approaching = record.state == RunState::Approach as u8;
         s.resetting = self.resetting;
+        s.recovering = self.recovery.is_some();
         s.telemetry_dropped = self.recorder.dropped();
         let compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
         s.compute_last_us = compute_us;
@@ -735,6 +749,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
             }
         };
         self.poll_drive(ctx.cycle);
+        self.advance_recovery(t, ctx.cycle);
         let mut exit = false;
         match feedback {
             None => {
