@@ -10,7 +10,8 @@ zero torque in the last telemetry record, and the fault record kept.
 Categories: bad command lines, signals at random times (SIGTERM, SIGINT, SIGHUP,
 SIGQUIT, two SIGTERMs, SIGTERM during a SIGSTOP freeze, SIGUSR1), injected faults, a
 full disk (a 1 MiB tmpfs, needs root: reported as not run otherwise), a file-size limit,
-two runs into one folder, SIGKILL (rows of the crash file whole), and the configuration
+two runs into one folder, SIGKILL (rows of the crash file whole), face targets and
+`recover` on `serve` (a validated target never faults; the way back into the box), and the configuration
 mutation fuzzer (config/tests/fuzz_mutations.rs, run through cargo with
 DUALV_CAMPAIGN_OUT) when it exists.
 
@@ -305,6 +306,130 @@ def sigkill_trial(c, rng):
              f"crash file {'kept' if partial.exists() else 'MISSING'}, rows {'whole' if whole else 'TRUNCATED'}")
 
 
+# ---- Targets and the way back into the box (serve on the mock) ----------------------
+# A validated target never faults; a plate outside the box is said so by fault-reset and
+# brought back by a confirmed `recover` (docs/service.md, "Targets").
+
+class Serve:
+    """`dualvd serve --drive mock --no-rt` in its own folder, and `ctl --json` on it."""
+
+    def __init__(self, c, tag, extra=()):
+        self.c = c
+        self.dir = c.folder(tag)
+        self.dir.mkdir(parents=True)
+        self.sock = self.dir / "control.sock"
+        self.proc = c.start(["serve", "--drive", "mock", "--no-rt", "--socket", str(self.sock),
+                             "--state-dir", str(self.dir / "state"), *extra])
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30 and self.status() is None:
+            time.sleep(0.05)
+
+    def ctl(self, *args, timeout=30):
+        r = subprocess.run([self.c.binary, "ctl", "--socket", str(self.sock), "--json", *args],
+                           capture_output=True, text=True, timeout=timeout)
+        try:
+            return r.returncode, json.loads(r.stdout)
+        except json.JSONDecodeError:
+            return r.returncode, {"message": r.stdout + r.stderr}
+
+    def status(self):
+        if not self.sock.exists():
+            return None
+        code, reply = self.ctl("status")
+        return reply.get("status") if code == 0 else None
+
+    def wait(self, state, limit_s=60):
+        """The status once `state` is reached with no recovery in progress (None: never)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < limit_s:
+            s = self.status()
+            if s and s["state"] == state and not s.get("recovering"):
+                return s
+            if s and s["state"] == "fault" and state != "fault":
+                return None
+            time.sleep(0.05)
+        return None
+
+    def stop(self):
+        self.proc.send_signal(signal.SIGTERM)
+        code, text, hung = self.c.finish(self.proc)
+        return code == 0 and not hung and self.c.check_panic(text)
+
+
+def face_target_trials(c):
+    """Face targets refused with the margin; targets just inside reached without a fault."""
+    srv = Serve(c, "faces")
+    try:
+        if srv.wait("idle") is None or srv.ctl("enable")[0] != 0 or srv.wait("holding") is None:
+            c.record("face targets", False, "serve did not come up Holding")
+            return
+        box = srv.status()["targets"]["box"]
+        for x, y, t in [(0, -0.08, 0), (0.06, 0, 0), (-0.06, 0, 0), (0, 0, 30), (0, 0, -30)]:
+            code, reply = srv.ctl("move-to", str(x), str(y), str(t))
+            m = reply.get("message", "")
+            ok = code == 2 and "limits.following_error_deg" in m and "margin" in m
+            c.record("face targets", ok, f"move-to {x} {y} {t}° on a face -> exit {code}"
+                     f"{', margin named' if ok else ': ' + m[:120]}")
+        inside = [(0, box["y_mm"][0] + 0.1, 0), (box["x_mm"][1] - 0.1, 0, 0), (box["x_mm"][0] + 0.1, 0, 0),
+                  (0, 0, box["theta_deg"][1] - 0.01), (0, 0, box["theta_deg"][0] + 0.01)]
+        for x_mm, y_mm, t in inside:
+            args = [f"{x_mm / 1e3:.6f}", f"{y_mm / 1e3:.6f}", f"{t:.4f}", "--duration", "1"]
+            code, reply = srv.ctl("move-to", *args)
+            s = srv.wait("holding") if code == 0 else None
+            time.sleep(0.3)
+            after = srv.status() or {}
+            ok = code == 0 and s is not None and after.get("state") == "holding" and after.get("fault") is None
+            c.record("face targets", ok, f"move-to ({x_mm:.2f} mm, {y_mm:.2f} mm, {t:.2f}°) just inside"
+                     f" -> {'held, no fault' if ok else after.get('fault') or reply.get('message', '')[:120]}")
+    finally:
+        c.record("face targets", srv.stop(), "SIGTERM after the face trials exits 0")
+
+
+def recover_trials(c):
+    """fault-reset names the face; recover refused unconfirmed, brings the plate back confirmed."""
+    srv = Serve(c, "recover", ["--mock-start-pose", "0,-0.0805,0"])
+    try:
+        s = srv.wait("fault")
+        c.record("recover", s is not None and s["fault"]["code"] == 3,
+                 f"start 0.5 mm outside -> {s['fault']['reason'] if s else 'no fault'}")
+        code, reply = srv.ctl("fault-reset")
+        m = reply.get("message", "")
+        ok = code == 2 and "outside the workspace box" in m and "did not get there" not in m
+        c.record("recover", ok, f"fault-reset -> exit {code}{', names the face' if ok else ': ' + m[:120]}")
+        seq = (srv.status() or {}).get("last_command", {}).get("seq")
+        code, reply = srv.ctl("recover")
+        s = srv.status() or {}
+        ok = (code == 2 and "not confirmed" in reply.get("message", "") and s.get("state") == "fault"
+              and s.get("last_command", {}).get("seq") == seq)
+        c.record("recover", ok, f"recover without --confirm -> exit {code}, state {s.get('state')}, nothing queued")
+        t0 = time.monotonic()
+        code, reply = srv.ctl("recover", "--confirm")
+        s = srv.wait("holding") if code == 0 else None
+        wall = time.monotonic() - t0
+        box = (s or {}).get("targets", {}).get("box", {})
+        inside = s is not None and box and box["y_mm"][0] - 0.5 <= s["pose"]["y_m"] * 1e3
+        ok = code == 0 and inside and s["fault"] is None
+        c.record("recover", ok, f"recover --confirm -> {'holding inside the box' if ok else reply.get('message', '')[:120]}"
+                 f" after {wall:.1f} s (wall)")
+        time.sleep(0.5)
+        s = srv.status() or {}
+        c.record("recover", s.get("state") == "holding" and s.get("fault") is None,
+                 f"0.5 s later: {s.get('state')}, the normal limits")
+    finally:
+        c.record("recover", srv.stop(), "SIGTERM after the recovery exits 0")
+    far = Serve(c, "recover-far", ["--mock-start-pose", "0,-0.086,0"])
+    try:
+        far.wait("fault")
+        code, reply = far.ctl("recover", "--confirm")
+        s = far.status() or {}
+        ok = code == 2 and "further out than `recover`" in reply.get("message", "") and s.get("state") == "fault"
+        c.record("recover", ok, f"recover --confirm 6 mm outside -> exit {code}, state {s.get('state')}")
+    finally:
+        far.stop()
+
+# ---- end of targets and the way back ------------------------------------------------
+
+
 def config_fuzz(c, summary_path=None):
     if summary_path:
         # The summary the fuzzer left during the test command's `cargo test --workspace`.
@@ -382,6 +507,10 @@ def write_report(c, args, fuzz, elapsed_s):
               " the folder or the fallback place; no `telemetry.csv`, no `.partial` left.",
               "- *concurrent runs*: a second `run`/`simulate` into a busy folder exits 2 and changes nothing.",
               "- *SIGKILL*: the crash file `.telemetry.csv.partial` is kept with whole rows only.",
+              "- *face targets*: `serve` refuses `move-to` onto each face of the workspace box naming the margin"
+              " (`limits.following_error_deg`), and targets 0.1 mm / 0.01° inside the shrunk box end Holding, no fault.",
+              "- *recover*: a plate started 0.5 mm outside: `fault-reset` names the face, `recover` without"
+              " `--confirm` changes nothing, with it the plate holds inside the box; 6 mm outside it is refused.",
               "- *configuration mutations*: `config/tests/fuzz_mutations.rs`, no panic, every error named.", ""]
     failures = [(n, d) for n, res in categories for ok, d in res if not ok]
     if failures:
@@ -427,6 +556,8 @@ def main():
         file_size_limit_trial(c)
         concurrent_trial(c)
         sigkill_trial(c, rng)
+        face_target_trials(c)
+        recover_trials(c)
         fuzz = config_fuzz(c, args.config_fuzz_json)
         ok = write_report(c, args, fuzz, time.monotonic() - t0)
     finally:
