@@ -454,12 +454,13 @@ pub fn check_config_lines(cfg: &Config) -> Vec<String> {
     }
     if let Some(r) = t.regions.first() {
         out.push(format!(
-            "stable region at {} Hz, {} period(s) of actuation delay, on a {} × {} × {} grid of the workspace box (the per-pose check of `serve`):",
+            "stable region at {} Hz, {} period(s) of actuation delay, on a {} × {} × {} grid of the workspace box ({}) (the per-pose check of `serve`):",
             r.rate_hz,
             r.delay_periods,
             r.x_m.len(),
             r.y_m.len(),
-            r.theta_rad.len()
+            r.theta_rad.len(),
+            grid_steps(r)
         ));
     }
     for r in &t.regions {
@@ -502,18 +503,24 @@ fn inertia_text(r: &StableRegion) -> String {
     }
 }
 
+/// "10 mm × 2 mm × 5°".
+fn grid_steps(r: &StableRegion) -> String {
+    let step = |v: &[f64]| if v.len() > 1 { v[1] - v[0] } else { 0.0 };
+    format!(
+        "{:.3} mm × {:.3} mm × {:.3}°",
+        step(&r.x_m) * 1e3,
+        step(&r.y_m) * 1e3,
+        step(&r.theta_rad).to_degrees()
+    )
+    .replace(".000", "")
+}
+
 /// The region in one line: the inertias, the share of the grid, the y band per θ.
 pub fn region_text(r: &StableRegion) -> String {
     let (n, all) = r.count();
-    let grid = format!(
-        "{} × {} × {} grid of the workspace box",
-        r.x_m.len(),
-        r.y_m.len(),
-        r.theta_rad.len()
-    );
     if n == all {
         return format!(
-            "stable for {}: the whole box ({n} of {all} poses of a {grid})",
+            "stable for {}: the whole box ({n} of {all} grid poses)",
             inertia_text(r)
         );
     }
@@ -541,7 +548,7 @@ pub fn region_text(r: &StableRegion) -> String {
         })
         .collect();
     format!(
-        "stable for {}: {n} of {all} poses of a {grid}; every x stable for {}",
+        "stable for {}: {n} of {all} grid poses; every x stable for {}",
         inertia_text(r),
         bands.join(", ")
     )
