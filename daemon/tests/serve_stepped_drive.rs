@@ -1,8 +1,9 @@
 //! The service on a drive whose enable and fault reset take periods (as CiA 402 drives
 //! over CAN do): `enable` goes through Enabling with torque off to Holding, an enable
 //! the drive gives up on is a Fault (and the reply says so), a fault reset keeps the
-//! service in Fault until the drive is done and then ends Idle, never enabled. The
-//! loopback plant underneath; the stepping is the wrapper's.
+//! service in Fault until the drive is done and then ends Idle, never enabled; a
+//! `recover` waits for both with the torque off before it moves. The loopback plant
+//! underneath; the stepping is the wrapper's.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
@@ -263,6 +264,121 @@ fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_
         knobs.torque_while_off.load(Ordering::Relaxed),
         0,
         "the service never asked for torque from a drive that was not enabled"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn recover_waits_for_a_reset_and_an_enable_that_take_periods_with_the_torque_off() {
+    let cfg = Config::embedded_default();
+    let dir = std::env::temp_dir().join(format!("dualv-stepped-recover-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    // 0.5 mm below the face near the base: Fault from the first period.
+    let start = dualv_controller::Pose::new(0.0, -0.0805, 0.0);
+    let opts = ServeOptions {
+        law: None,
+        gains: None,
+        scenario: Scenario::Nominal,
+        socket: dir.join("unused.sock"),
+        state_dir: dir.join("state"),
+        no_rt: true,
+        mock_start_pose: start,
+        rolling: RollingLimits::default(),
+        cycle_time: false,
+    };
+    let kin = setup::kinematics(&cfg).expect("kinematics");
+    let params = setup::plant_params(&cfg, opts.scenario);
+    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
+    let plant = Plant::new(kin, params, cfg.control.rate_hz, start).expect("plant");
+    let knobs = Arc::new(Knobs::default());
+    let steps = (cfg.control.rate_hz * 0.3) as u32;
+    knobs.steps.store(steps, Ordering::Relaxed);
+    let drive = Stepped {
+        inner: LoopbackDrive::new(plant),
+        knobs: Arc::clone(&knobs),
+        pending: Pending::None,
+        failed: None,
+    };
+    let mut prepared = prepare(
+        &cfg,
+        dualv_config::EMBEDDED_TOML,
+        &opts,
+        drive,
+        "nominal",
+        "simulated (stepped loopback drive)",
+        truth,
+    )
+    .expect("prepared");
+    prepared.rt.thread.mode = RtMode::BestEffort;
+    let recorder = spawn_recorder(
+        &opts.state_dir,
+        prepared.registry,
+        prepared.recorder_rx,
+        opts.rolling,
+    )
+    .expect("recorder");
+    let side = prepared.side;
+    let stop = StopRequests::new();
+    let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
+        .expect("loop");
+    let t0 = Instant::now();
+    while side.snapshot().mode != Mode::Fault {
+        assert!(t0.elapsed() < Duration::from_secs(60), "never Fault");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    // Everything the control thread goes through while the drives step, seen from here.
+    let watcher = {
+        let side = Arc::clone(&side);
+        std::thread::spawn(move || {
+            let (mut resetting, mut enabling, mut torque_off) = (false, false, true);
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_secs(30) {
+                let s = side.snapshot();
+                if s.recovering && s.mode == Mode::Fault && s.resetting {
+                    resetting = true;
+                }
+                if s.recovering && s.mode == Mode::Enabling {
+                    enabling = true;
+                    torque_off &= s.tau_nm == [0.0; AXES];
+                }
+                if s.mode == Mode::Moving {
+                    break;
+                }
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            (resetting, enabling, torque_off)
+        })
+    };
+    let reply = side
+        .handle(&Request::Recover { confirm: true })
+        .unwrap_or_else(|e| panic!("recover refused: {e:?}"));
+    assert_eq!(
+        reply["state"], "moving",
+        "the reply waits for the move: {reply}"
+    );
+    let (resetting, enabling, torque_off) = watcher.join().expect("watcher");
+    assert!(resetting, "Fault, resetting, with the corridor accepted");
+    assert!(enabling && torque_off, "Enabling with the torque off");
+    let t0 = Instant::now();
+    loop {
+        let s = side.snapshot();
+        if s.mode == Mode::Holding && !s.recovering {
+            assert!(s.fault.is_none());
+            assert!(s.pose[1] >= -0.08, "back inside the box: {:?}", s.pose);
+            break;
+        }
+        assert!(s.mode != Mode::Fault, "faulted: {:?}", s.fault);
+        assert!(t0.elapsed() < Duration::from_secs(60), "never Holding");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    stop.request();
+    let _ = run.wait().expect("loop ends");
+    let _ = recorder.stop();
+    assert_eq!(
+        knobs.torque_while_off.load(Ordering::Relaxed),
+        0,
+        "no torque asked of a drive that was not enabled"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
