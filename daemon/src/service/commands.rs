@@ -120,7 +120,7 @@ impl CommandSide {
         }
     }
 
-    fn gains_name(&self, index: u8) -> String {
+    pub(super) fn gains_name(&self, index: u8) -> String {
         self.validator
             .cfg
             .gains
@@ -148,7 +148,10 @@ impl CommandSide {
         json!({
             "state": s.mode.as_str(),
             "phase": if s.mode == Mode::Running { Value::from(if s.approaching { "approach" } else { "trajectory" }) } else { Value::Null },
-            "fault": s.fault.map(|f| json!({"code": f.code(), "reason": f.to_string(), "cycle": s.fault_cycle})),
+            "fault": s.fault.map(|f| json!({"code": f.code(), "reason": f.to_string(), "cycle": s.fault_cycle, "detail": match f {
+                super::plan::ServiceFault::Safety(r) => Value::from(self.validator.targets.explain_check(&self.validator.cfg, &r)),
+                super::plan::ServiceFault::EmergencyStop => Value::Null,
+            }})),
             "pose": if s.pose_valid { pose_json(&s.pose) } else { Value::Null },
             "desired_pose": if active { pose_json(&s.pose_desired) } else { Value::Null },
             "tracking_error": if active { json!({"exy_mm": e[0].hypot(e[1]) * 1e3, "etheta_deg": e[2].to_degrees()}) } else { Value::Null },
@@ -188,6 +191,8 @@ impl CommandSide {
             "plant": self.plant,
             "shutting_down": s.shutting_down,
             "drive": {"enable_periods": s.enable_periods, "resetting": s.resetting},
+            "recovering": s.recovering,
+            "targets": self.validator.targets.status_json(&self.gains_name(s.gains_index), law_from_code(s.law)),
             "live": self.live.get().and_then(|l| serde_json::to_value(l.snapshot()).ok()),
         })
     }
@@ -223,9 +228,11 @@ impl CommandSide {
                 let mut queue = self.lock_queue()?;
                 let snap = self.check_state(CommandKind::MoveTo)?;
                 let to = Pose::new(*x_m, *y_m, theta_deg.to_radians());
+                let running = (law_from_code(snap.law), self.gains_name(snap.gains_index));
                 let quintic = self
                     .validator
-                    .plan_move(pose_of(&snap.hold_pose), to, *duration_s)
+                    .for_controller(running.0, &running.1)
+                    .and_then(|v| v.plan_move(pose_of(&snap.hold_pose), to, *duration_s))
                     .map_err(refused)?;
                 let mut reply = self.submit(&mut queue, Command::MoveTo(quintic), ctx)?;
                 reply["duration_s"] = json!(quintic.duration_s);
@@ -257,6 +264,7 @@ impl CommandSide {
                 };
                 self.run(request, args, ctx)
             }
+            Request::Recover { confirm } => self.recover(*confirm, ctx),
         }
     }
 
@@ -333,7 +341,9 @@ impl CommandSide {
         }
     }
 
-    fn lock_queue(&self) -> Result<std::sync::MutexGuard<'_, Queue>, (ErrorKind, String)> {
+    pub(super) fn lock_queue(
+        &self,
+    ) -> Result<std::sync::MutexGuard<'_, Queue>, (ErrorKind, String)> {
         self.queue.lock().map_err(|_| {
             (
                 ErrorKind::Unavailable,
@@ -343,10 +353,16 @@ impl CommandSide {
     }
 
     /// The state check against the current snapshot.
-    fn check_state(&self, kind: CommandKind) -> Result<Snapshot, (ErrorKind, String)> {
+    pub(super) fn check_state(&self, kind: CommandKind) -> Result<Snapshot, (ErrorKind, String)> {
         let snap = self.snapshot();
         if snap.shutting_down {
             return Err(refused("the daemon is shutting down (controlled stop)"));
+        }
+        if snap.recovering && matches!(kind, CommandKind::MoveTo | CommandKind::Run) {
+            return Err(refused(format!(
+                "`{}` refused: a `recover` is bringing the plate back into the box (interrupted outside it: `recover --confirm` goes on)",
+                kind.name()
+            )));
         }
         match allowed(kind, snap.mode) {
             Ok(_) => Ok(snap),
@@ -372,7 +388,7 @@ impl CommandSide {
 
     /// Queue a checked command and wait until the control thread has taken it. A job
     /// whose client has gone is dropped here, right before the push.
-    fn submit(&self, queue: &mut Queue, command: Command, ctx: &JobCtx) -> Reply {
+    pub(super) fn submit(&self, queue: &mut Queue, command: Command, ctx: &JobCtx) -> Reply {
         ctx.check()?;
         queue.seq += 1;
         let seq = queue.seq;
@@ -418,11 +434,11 @@ impl CommandSide {
                 s = self.snapshot();
             }
             if s.mode == Mode::Fault {
-                return Err(refused(format!(
-                    "`{}`: the drives did not get there; the service is in Fault ({})",
+                return Err(refused(self.validator.targets.transition_refusal(
+                    &self.validator.cfg,
                     command.kind().name(),
-                    s.fault
-                        .map_or_else(|| "no detail".to_owned(), |f| f.to_string())
+                    s.fault,
+                    s.resetting,
                 )));
             }
             s
@@ -519,9 +535,14 @@ impl CommandSide {
             None => self.gains_name(snap.gains_index),
         };
         self.validator.check_gains(&gains, law).map_err(refused)?;
+        // Every check below for the law and gain set that will run the experiment.
+        let v = self
+            .validator
+            .for_controller(law, &gains)
+            .map_err(refused)?;
         let gains_index = crate::setup::gain_set_index(cfg, &gains);
         let source = args.trajectory.as_ref().map(|t| (t.name.as_str(), t.text));
-        let (traj, file_cycles) = self.validator.run_trajectory(source).map_err(refused)?;
+        let (traj, file_cycles) = v.run_trajectory(source).map_err(refused)?;
         let cycles = match args.cycles {
             None => file_cycles,
             Some(n) if (1..=1_000_000).contains(&n) => n,
@@ -529,15 +550,20 @@ impl CommandSide {
         };
         let fixed = FixedTrajectory::new(&traj, cycles).map_err(refused)?;
         let from = pose_of(&snap.hold_pose);
-        let approach_s = self.validator.approach_duration(&from, &fixed.start());
-        self.validator
-            .check_move(
-                &from,
-                &fixed.start(),
-                approach_s,
-                "run (approach from the held pose)",
-            )
-            .map_err(refused)?;
+        let approach_s = v.approach_duration(&from, &fixed.start());
+        let approach = dualv_controller::QuinticMove {
+            from,
+            to: fixed.start(),
+            duration_s: approach_s,
+        };
+        v.check_run_targets(&approach, &traj).map_err(refused)?;
+        v.check_move(
+            &from,
+            &fixed.start(),
+            approach_s,
+            "run (approach from the held pose)",
+        )
+        .map_err(refused)?;
         let rate_hz = cfg.control.rate_hz;
         let controller = setup::controller(cfg, law, &gains, rate_hz).map_err(refused)?;
         let total = (fixed.duration_s() * rate_hz).round() as u64;
@@ -551,11 +577,7 @@ impl CommandSide {
             cycles,
             traj,
             fixed,
-            approach: dualv_controller::QuinticMove {
-                from,
-                to: fixed.start(),
-                duration_s: approach_s,
-            },
+            approach,
             controller,
             total,
             window,

@@ -57,6 +57,12 @@ pub enum Request {
     Estop,
     FaultReset,
     Runs,
+    /// Back into the box from a pose just outside it (`docs/service.md`); without
+    /// `confirm` it is refused with what it would do.
+    Recover {
+        #[serde(default)]
+        confirm: bool,
+    },
 }
 
 impl Request {
@@ -72,6 +78,7 @@ impl Request {
             Request::Estop => "estop",
             Request::FaultReset => "fault-reset",
             Request::Runs => "runs",
+            Request::Recover { .. } => "recover",
         }
     }
 }
@@ -98,7 +105,7 @@ impl ErrorKind {
 }
 
 /// Every command name, as `cmd` spells it.
-pub const COMMANDS: [&str; 10] = [
+pub const COMMANDS: [&str; 11] = [
     "status",
     "enable",
     "disable",
@@ -109,12 +116,14 @@ pub const COMMANDS: [&str; 10] = [
     "estop",
     "fault-reset",
     "runs",
+    "recover",
 ];
 
 /// The fields each command allows besides `v`, `id` and `cmd`.
 fn fields_of(cmd: &str) -> &'static [&'static str] {
     match cmd {
         "move-to" => &["x_m", "y_m", "theta_deg", "duration_s"],
+        "recover" => &["confirm"],
         "run" => &[
             "law",
             "gains",
@@ -247,6 +256,15 @@ mod tests {
             }
         );
         assert_eq!(id, json!(7));
+        assert_eq!(
+            parse_line(br#"{"v":1,"cmd":"recover","confirm":true}"#).map(|r| r.0),
+            Ok(Request::Recover { confirm: true })
+        );
+        assert_eq!(
+            parse_line(br#"{"v":1,"cmd":"recover"}"#).map(|r| r.0),
+            Ok(Request::Recover { confirm: false })
+        );
+        assert!(parse_line(br#"{"v":1,"cmd":"recover","confirm":"yes"}"#).is_err());
         assert!(matches!(
             parse_line(br#"{"v":1,"cmd":"run","cycles":2}"#),
             Ok((
