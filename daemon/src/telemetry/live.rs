@@ -1197,7 +1197,13 @@ mod tests {
 
     #[test]
     fn a_client_that_never_reads_does_not_hold_up_the_others() {
-        let server = LiveServer::start(&cfg(4, 8), ctx()).expect("start");
+        // A backlog for the whole test (50 records x 5 channels): with 8, a client thread
+        // not run for two records (4 ms) lost messages, the fast client's as much as the
+        // slow one's: on a loaded 2-core host, 3 runs in 20 once other socket tests ran
+        // beside it (even ones without a server). The slow client never fills its queue
+        // either way: the kernel's socket buffers take its 250 messages (a queue's drops
+        // are tested in `drop_oldest_counts_per_client`).
+        let server = LiveServer::start(&cfg(4, 256), ctx()).expect("start");
         let addr = server.local_addr();
         let stats = server.stats();
         let mut feed = server.feed();
@@ -1232,16 +1238,21 @@ mod tests {
                 match fast.read() {
                     Ok(Message::Binary(b)) => frames.push(b.to_vec()),
                     Ok(_) => {}
-                    Err(e) => panic!("fast client: {e} after {} frames", frames.len()),
+                    Err(e) => {
+                        return Err(format!("fast client: {e} after {} frames", frames.len()));
+                    }
                 }
             }
-            frames
+            Ok(frames)
         });
         for k in 0..total {
             feed.record(&rec(k, k as f64 * 0.01), 0);
             std::thread::sleep(Duration::from_millis(2));
         }
-        let frames = reader.join().expect("reader");
+        let frames = reader
+            .join()
+            .expect("reader")
+            .unwrap_or_else(|e| panic!("{e}; the stream's statistics: {:?}", stats.snapshot()));
         for f in &frames {
             assert_eq!(f[0], OP_MESSAGE_DATA);
             let sub = u32::from_le_bytes(f[1..5].try_into().expect("4"));
