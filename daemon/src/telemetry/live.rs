@@ -13,9 +13,11 @@
 //!   [`channels::encode`]) and pushes the payload (shared, `Arc`) into the queue of every
 //!   client subscribed to it. A queue holds at most `client_backlog` messages; when full the
 //!   oldest is dropped and counted for that client only;
-//! - the **accept thread** does the WebSocket handshakes (bounded by timeouts): the client
-//!   must ask for `foxglove.websocket.v1` (else HTTP 400); beyond `max_clients` it gets HTTP
-//!   503 with the reason;
+//! - the **accept thread** does the WebSocket handshakes, all at once on non-blocking
+//!   sockets ([`handshake`]): each has a total deadline from its accept and none waits for
+//!   another, so silent or trickling connections delay nobody; the client must ask for
+//!   `foxglove.websocket.v1` (else HTTP 400); beyond `max_clients` it gets HTTP 503 with
+//!   the reason;
 //! - one **thread per client** on a non-blocking socket: reads `subscribe`/`unsubscribe`
 //!   (anything else gets a `status` warning, "dualvd's live stream is read-only", and is
 //!   ignored: nothing a client sends reaches the control loop), and writes its queue into
@@ -36,10 +38,16 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use dualv_config::LiveSection;
 use serde::Serialize;
 use serde_json::{Value, json};
-use tungstenite::handshake::server::{ErrorResponse, Request, Response};
+use tungstenite::handshake::server::ErrorResponse;
 use tungstenite::protocol::frame::coding::CloseCode;
 use tungstenite::protocol::{CloseFrame, WebSocket, WebSocketConfig};
 use tungstenite::{Error as WsError, Message};
+
+mod accept;
+mod handshake;
+
+use accept::accept_loop;
+use handshake::{HANDSHAKE_DEADLINE, MAX_PENDING_HANDSHAKES};
 
 use super::RecordTap;
 use super::channels::{self, CHANNELS, Channel, RunContext};
@@ -64,8 +72,6 @@ pub const OP_MESSAGE_DATA: u8 = 0x01;
 const FEED_CAPACITY: usize = 1024;
 /// Messages a client thread hands the socket at a time (only when the previous batch left).
 const WRITE_BATCH: usize = 64;
-/// Handshake read/write timeout: a silent TCP client cannot hold the accept thread longer.
-const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(2);
 /// How long finishing waits for queued messages and the close handshake, per client.
 const CLOSE_GRACE: Duration = Duration::from_millis(500);
 /// How long [`LiveFeed::finish`] waits for all threads.
@@ -192,8 +198,16 @@ pub struct LiveStats {
     pub max_concurrent: u64,
     /// Refused at the handshake because `max_clients` were connected (HTTP 503).
     pub refused: u64,
-    /// Handshakes that failed otherwise (no `foxglove.websocket.v1`, not WebSocket, timeout).
+    /// Handshakes that failed otherwise (no `foxglove.websocket.v1`, not WebSocket, the
+    /// peer gone, past the deadline, dropped at the cap).
     pub rejected: u64,
+    /// Of `rejected`: not finished within the handshake deadline (2 s from accept).
+    pub handshakes_timed_out: u64,
+    /// Of `rejected`: dropped unfinished at the cap of pending handshakes (64), the oldest
+    /// first, to make room for a newer connection.
+    pub handshakes_evicted: u64,
+    /// Handshakes in flight now.
+    pub handshakes_pending: u64,
     /// Records the decimation kept and the broadcaster received.
     pub records_streamed: u64,
     /// Records the broadcaster could not take (its channel full): lost for every client.
@@ -254,6 +268,9 @@ struct Counters {
     max_concurrent: AtomicU64,
     refused: AtomicU64,
     rejected: AtomicU64,
+    timed_out: AtomicU64,
+    evicted: AtomicU64,
+    pending: AtomicU64,
     streamed: AtomicU64,
     feed_dropped: AtomicU64,
     sent: AtomicU64,
@@ -332,6 +349,9 @@ impl Shared {
             max_concurrent: c.max_concurrent.load(Ordering::Relaxed),
             refused: c.refused.load(Ordering::Relaxed),
             rejected: c.rejected.load(Ordering::Relaxed),
+            handshakes_timed_out: c.timed_out.load(Ordering::Relaxed),
+            handshakes_evicted: c.evicted.load(Ordering::Relaxed),
+            handshakes_pending: c.pending.load(Ordering::Relaxed),
             records_streamed: c.streamed.load(Ordering::Relaxed),
             feed_dropped: c.feed_dropped.load(Ordering::Relaxed),
             messages_sent: c.sent.load(Ordering::Relaxed),
@@ -482,11 +502,15 @@ impl LiveServer {
         }
         let s = self.shared.snapshot();
         tracing::info!(
-            "live telemetry ended: {} clients served (at most {} at once, {} refused at max_clients, {} handshakes rejected), {} records streamed, {} messages sent, {} dropped for slow clients, {} records dropped by the feed",
+            "live telemetry ended: {} clients served (at most {} at once, {} refused at max_clients, {} handshakes rejected: {} past the {} s deadline, {} dropped at the cap of {} pending), {} records streamed, {} messages sent, {} dropped for slow clients, {} records dropped by the feed",
             s.clients_served,
             s.max_concurrent,
             s.refused,
             s.rejected,
+            s.handshakes_timed_out,
+            HANDSHAKE_DEADLINE.as_secs_f64(),
+            s.handshakes_evicted,
+            MAX_PENDING_HANDSHAKES,
             s.records_streamed,
             s.messages_sent,
             s.client_dropped,
@@ -612,25 +636,6 @@ fn broadcast_loop(shared: &Shared, rx: &Receiver<Fed>) {
     }
 }
 
-fn accept_loop(shared: &Arc<Shared>, listener: &TcpListener) {
-    let mut n = 0u64;
-    while !shared.stop.load(Ordering::Acquire) {
-        match listener.accept() {
-            Ok((stream, addr)) => {
-                n += 1;
-                handshake(shared, stream, addr, n);
-            }
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            Err(e) => {
-                tracing::warn!("live telemetry: accept: {e}");
-                std::thread::sleep(Duration::from_millis(100));
-            }
-        }
-    }
-}
-
 fn error_response(status: u16, reason: String) -> ErrorResponse {
     let mut r = ErrorResponse::new(Some(reason));
     *r.status_mut() = tungstenite::http::StatusCode::from_u16(status)
@@ -647,70 +652,8 @@ fn ws_config() -> WebSocketConfig {
         .max_frame_size(Some(1 << 20))
 }
 
-fn handshake(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr, n: u64) {
-    let setup = stream
-        .set_nonblocking(false)
-        .and_then(|()| stream.set_read_timeout(Some(HANDSHAKE_TIMEOUT)))
-        .and_then(|()| stream.set_write_timeout(Some(HANDSHAKE_TIMEOUT)));
-    if let Err(e) = setup {
-        tracing::warn!("live telemetry: {addr}: {e}");
-        return;
-    }
-    let _ = stream.set_nodelay(true);
-    bound_send_buffer(&stream);
-    let max = shared.cfg.max_clients as usize;
-    let refused_full = std::cell::Cell::new(false);
-    let callback = |req: &Request, mut resp: Response| -> Result<Response, ErrorResponse> {
-        let offered = req
-            .headers()
-            .get_all("Sec-WebSocket-Protocol")
-            .iter()
-            .filter_map(|v| v.to_str().ok())
-            .flat_map(|v| v.split(','))
-            .map(str::trim)
-            .collect::<Vec<_>>();
-        let Some(chosen) = SUBPROTOCOLS.iter().find(|p| offered.contains(p)) else {
-            return Err(error_response(
-                400,
-                format!(
-                    "dualvd's live stream speaks the WebSocket subprotocol {SUBPROTOCOL} (or {SUBPROTOCOL_SDK}) only: ask for it (Sec-WebSocket-Protocol)\n"
-                ),
-            ));
-        };
-        if shared.clients().len() >= max {
-            refused_full.set(true);
-            return Err(error_response(
-                503,
-                format!(
-                    "dualvd's live stream already has its {max} clients (telemetry.live.max_clients): try again later\n"
-                ),
-            ));
-        }
-        resp.headers_mut().insert(
-            "Sec-WebSocket-Protocol",
-            tungstenite::http::HeaderValue::from_static(chosen),
-        );
-        Ok(resp)
-    };
-    let ws = match tungstenite::accept_hdr_with_config(stream, callback, Some(ws_config())) {
-        Ok(ws) => ws,
-        Err(e) => {
-            if refused_full.get() {
-                shared.n.refused.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(
-                    "live telemetry: {addr} refused: {max} clients already connected (telemetry.live.max_clients)"
-                );
-            } else {
-                shared.n.rejected.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!("live telemetry: {addr}: handshake failed: {e}");
-            }
-            return;
-        }
-    };
-    if let Err(e) = ws.get_ref().set_nonblocking(true) {
-        tracing::warn!("live telemetry: {addr}: {e}");
-        return;
-    }
+/// A completed handshake: the client thread takes the socket over (non-blocking already).
+fn client_connected(shared: &Arc<Shared>, ws: WebSocket<TcpStream>, addr: SocketAddr, n: u64) {
     let client = Arc::new(Client {
         addr,
         connected_at_s: shared.started.elapsed().as_secs_f64(),
@@ -1047,7 +990,7 @@ mod tests {
     use std::net::TcpStream;
     use tungstenite::client::IntoClientRequest;
 
-    fn cfg(max_clients: u32, backlog: u32) -> LiveSection {
+    pub(super) fn cfg(max_clients: u32, backlog: u32) -> LiveSection {
         LiveSection {
             enabled: true,
             address: "127.0.0.1:0".into(),
@@ -1057,7 +1000,7 @@ mod tests {
         }
     }
 
-    fn ctx() -> RunContext {
+    pub(super) fn ctx() -> RunContext {
         RunContext {
             source: "run",
             simulated: true,
@@ -1126,7 +1069,7 @@ mod tests {
         );
     }
 
-    fn read_json(ws: &mut Ws) -> Value {
+    pub(super) fn read_json<S: io::Read + io::Write>(ws: &mut WebSocket<S>) -> Value {
         match ws.read().expect("read") {
             Message::Text(t) => serde_json::from_str(t.as_str()).expect("json"),
             other => panic!("expected text, got {other:?}"),
@@ -1143,7 +1086,7 @@ mod tests {
         .expect("subscribe");
     }
 
-    fn wait_for(mut f: impl FnMut() -> bool) {
+    pub(super) fn wait_for(mut f: impl FnMut() -> bool) {
         let t0 = Instant::now();
         while !f() {
             assert!(t0.elapsed() < Duration::from_secs(5), "timed out");
