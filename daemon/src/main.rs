@@ -597,6 +597,10 @@ fn simulate(command: Command) -> Result<(), String> {
         cfg.control.rate_hz
     );
     let mut taps = dualvd::telemetry::Taps::new();
+    if live {
+        // As `run` does: the stream's address, its clients' connects and ends, on stderr.
+        dualvd::rt::logging::init_logging("info");
+    }
     if live
         && let Some(server) = dualvd::telemetry::live::start_if_enabled(
             &cfg,
