@@ -10,9 +10,9 @@ zero torque in the last telemetry record, and the fault record kept.
 Categories: bad command lines, signals at random times (SIGTERM, SIGINT, SIGHUP,
 SIGQUIT, two SIGTERMs, SIGTERM during a SIGSTOP freeze, SIGUSR1), injected faults, a
 full disk (a 1 MiB tmpfs, needs root: reported as not run otherwise), a file-size limit,
-two runs into one folder, SIGKILL (rows of the crash file whole), and the configuration
-mutation fuzzer (config/tests/fuzz_mutations.rs, run through cargo with
-DUALV_CAMPAIGN_OUT) when it exists.
+two runs into one folder, SIGKILL (rows of the crash file whole), stalled handshakes on
+the live stream, and the configuration mutation fuzzer (config/tests/fuzz_mutations.rs,
+run through cargo with DUALV_CAMPAIGN_OUT) when it exists.
 
 Usage: scripts/reliability-campaign.py [--bin target/release/dualvd] [--seed N]
        [--trials-per-signal N] [--out docs/reliability.md] [--json bench/reliability.json]
@@ -21,15 +21,19 @@ Exit status 0 when every trial passed, 1 otherwise (the table says which).
 """
 
 import argparse
+import base64
 import csv
 import json
 import os
 import random
+import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -305,6 +309,215 @@ def sigkill_trial(c, rng):
              f"crash file {'kept' if partial.exists() else 'MISSING'}, rows {'whole' if whole else 'TRUNCATED'}")
 
 
+# ---- live stream: hostile handshakes (issue 18, item 7) --------------------------------
+# Stalled WebSocket handshakes against the live stream of `simulate --live --paced` (the
+# simulated time kept to the wall clock, so the stream lasts as long on a loaded host):
+# silent TCP connections and a client that sends one HTTP header line per second must
+# neither delay a real viewer nor outlive the handshake deadline (docs/telemetry.md).
+
+LIVE_HANDSHAKE_DEADLINE_S = 2.0  # daemon/src/telemetry/live/handshake.rs
+LIVE_SILENT = 3
+LIVE_VIEWER_MS = []  # the viewer's time to serverInfo per trial, for the report
+
+
+def live_free_port():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def live_config(path, port, max_clients):
+    text = (REPO / "config" / "dual-v.toml").read_text()
+    section = (f'[telemetry.live]\nenabled = true\naddress = "127.0.0.1:{port}"\n'
+               f"rate_hz = 200\nmax_clients = {max_clients}\nclient_backlog = 1024\n\n")
+    new, n = re.subn(r"\[telemetry\.live\][^\[]*", section, text, count=1)
+    Path(path).write_text(new if n else text + "\n" + section)
+
+
+def live_wait_listening(port, proc, limit_s=30):
+    """Waits for the port without opening a WebSocket-less connection (that would count
+    as a failed handshake): /proc/net/tcp lists the listening socket."""
+    want = f":{port:04X} "
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit_s and proc.poll() is None:
+        for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+            try:
+                with open(table) as f:
+                    if any(want in line and line.split()[3] == "0A" for line in f):
+                        return True
+            except OSError:
+                pass
+        time.sleep(0.02)
+    return False
+
+
+def live_is_open(sock):
+    """True while the server has not closed `sock` (nothing to read, no EOF)."""
+    timeout = sock.gettimeout()
+    try:
+        sock.settimeout(0.0)  # a socket with a timeout would wait in recv
+        return len(sock.recv(1, socket.MSG_PEEK)) > 0
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+    finally:
+        try:
+            sock.settimeout(timeout)
+        except OSError:
+            pass
+
+
+def live_viewer(port, limit_s):
+    """A minimal Foxglove viewer (RFC 6455 by hand): the upgrade, then the first frame.
+    Returns (seconds to serverInfo or None, what happened, the socket or None)."""
+    t0 = time.monotonic()
+    try:
+        s = socket.create_connection(("127.0.0.1", port), timeout=limit_s)
+        key = base64.b64encode(os.urandom(16)).decode()
+        s.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
+                   f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                   "Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n").encode())
+        buf = b""
+        while b"\r\n\r\n" not in buf:
+            chunk = s.recv(4096)
+            if not chunk:
+                return None, "closed during the handshake", None
+            buf += chunk
+        head, rest = buf.split(b"\r\n\r\n", 1)
+        if not head.startswith(b"HTTP/1.1 101"):
+            return None, head.split(b"\r\n")[0].decode(errors="replace"), None
+
+        def need(n):
+            nonlocal rest
+            while len(rest) < n:
+                chunk = s.recv(65536)
+                if not chunk:
+                    raise ConnectionError("closed before serverInfo")
+                rest += chunk
+            out, rest = rest[:n], rest[n:]
+            return out
+
+        b0, b1 = need(2)
+        n = b1 & 0x7F
+        if n == 126:
+            n = int.from_bytes(need(2), "big")
+        elif n == 127:
+            n = int.from_bytes(need(8), "big")
+        msg = json.loads(need(n)) if b0 & 0x0F == 1 else {}
+        if msg.get("op") != "serverInfo":
+            return None, f"first message {msg.get('op')!r}", None
+        return time.monotonic() - t0, "serverInfo", s
+    except (OSError, ValueError) as e:
+        return None, f"{type(e).__name__}: {e}", None
+
+
+def live_trickler(port, proc, stop, out):
+    """One HTTP header line per second, never the blank line that ends the request."""
+    s = socket.create_connection(("127.0.0.1", port), timeout=5)
+    out["sock"] = s
+    out["t0"] = time.monotonic()
+    lines = [b"GET / HTTP/1.1\r\n"] + [f"X-Slow-{k}: {k}\r\n".encode() for k in range(60)]
+    try:
+        for line in lines:
+            if stop.is_set():
+                break
+            s.sendall(line)
+            out["sent"] = out.get("sent", 0) + 1
+            if stop.wait(1.0):
+                break
+            if not live_is_open(s):
+                break
+    except OSError:
+        pass
+    if not live_is_open(s):
+        out["closed_after_s"] = time.monotonic() - out["t0"]
+        out["closed_while_running"] = proc.poll() is None
+
+
+def live_stalled_handshakes_trial(c, trickle):
+    """3 silent connections (and, with `trickle`, one header line per second), then a
+    viewer: it gets serverInfo while every stalled one is still open, each stalled one is
+    closed by the server while the simulation still goes on, and the log says so, one line
+    each, as it says where to connect and the viewer's connect."""
+    what = f"{LIVE_SILENT} silent" + (" + 1 header/s" if trickle else "")
+    d = c.folder("live-stalled")
+    d.mkdir(parents=True, exist_ok=True)
+    port = live_free_port()
+    cfg = d / "live.toml"
+    live_config(cfg, port, max_clients=2)
+    proc = c.start(["simulate", "--live", "--paced", "--duration", "8", "--config", str(cfg),
+                    "--out", str(d / "sim")])
+    silent, stop, trick, viewer, took = [], threading.Event(), {}, None, None
+    try:
+        if not live_wait_listening(port, proc):
+            c.finish(proc)
+            c.record("live stream", False, f"{what}: the stream never listened")
+            return
+        silent = [socket.create_connection(("127.0.0.1", port), timeout=5) for _ in range(LIVE_SILENT)]
+        silent_t0 = time.monotonic()
+        th = threading.Thread(target=live_trickler, args=(port, proc, stop, trick), daemon=True)
+        if trickle:
+            th.start()
+        time.sleep(0.3)  # the stalled ones are in (and the trickler has sent a line)
+        took, how, viewer = live_viewer(port, limit_s=15)
+        stalled = list(silent) + ([trick["sock"]] if trick.get("sock") else [])
+        stalled_open = sum(live_is_open(s) for s in stalled)
+        # Every stalled one is dropped at its deadline (hang guard: 15 s).
+        t_guard = time.monotonic() + 15
+        while time.monotonic() < t_guard and any(live_is_open(s) for s in silent):
+            time.sleep(0.02)
+        silent_closed_s = None if any(live_is_open(s) for s in silent) else time.monotonic() - silent_t0
+        silent_closed_while_running = proc.poll() is None
+        if trickle:
+            th.join(timeout=15)
+        if viewer:
+            viewer.close()
+        code, text, hung = c.finish(proc)
+        timed_out = text.count("handshake not finished within")
+        said_where = f"ws://127.0.0.1:{port}" in text
+        viewer_logged = text.count(" connected (1 now)")
+        n_stalled = LIVE_SILENT + (1 if trickle else 0)
+        trickler_ok = not trickle or (trick.get("closed_after_s") is not None
+                                      and trick.get("closed_while_running", False))
+        ok = (took is not None and stalled_open == n_stalled
+              and silent_closed_s is not None and silent_closed_while_running and trickler_ok
+              and silent_closed_s >= LIVE_HANDSHAKE_DEADLINE_S - 0.05  # not before it
+              and not hung and code == 0 and c.check_panic(text)
+              and said_where and viewer_logged == 1 and timed_out == n_stalled)
+        ms = f"{took * 1000:.0f} ms" if took is not None else f"NONE ({how})"
+        closed = "never" if silent_closed_s is None else f"{silent_closed_s:.2f} s"
+        detail = (f"{what}: viewer serverInfo in {ms} with {stalled_open} of {n_stalled} stalled still"
+                  f" open; silent ones closed by {closed}")
+        if trickle:
+            t = trick.get("closed_after_s")
+            detail += (f", trickler at {'never' if t is None else f'{t:.2f} s'} after"
+                       f" {trick.get('sent', 0)} lines")
+        detail += (f"; logged: the address {'yes' if said_where else 'NO'}, {viewer_logged} connect,"
+                   f" {timed_out} handshakes past the deadline; exit {code}")
+    except OSError as e:
+        ok, detail = False, f"{what}: {type(e).__name__}: {e}"
+    finally:
+        stop.set()
+        for s in silent:
+            s.close()
+        if trick.get("sock"):
+            trick["sock"].close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    LIVE_VIEWER_MS.append((what, None if took is None else round(took * 1000, 1)))
+    c.record("live stream", ok, detail)
+
+
+def live_stream_trials(c, trials=2):
+    for _ in range(trials):
+        live_stalled_handshakes_trial(c, trickle=False)
+        live_stalled_handshakes_trial(c, trickle=True)
+# ---- end of live stream block -----------------------------------------------------------
+
 def config_fuzz(c, summary_path=None):
     if summary_path:
         # The summary the fuzzer left during the test command's `cargo test --workspace`.
@@ -365,6 +578,10 @@ def write_report(c, args, fuzz, elapsed_s):
         f"- fault trials whose last telemetry row was not the fault with zero torque: **{c.lost_fault_records}**",
         "",
     ]
+    if LIVE_VIEWER_MS:
+        lines += ["Live stream, the viewer's time to `serverInfo` with the stalled handshakes open: "
+                  + ", ".join(f"{w}: {'NONE' if ms is None else f'{ms:.0f} ms'}" for w, ms in LIVE_VIEWER_MS)
+                  + ".", ""]
     if fuzz and fuzz.get("by_kind"):
         lines += ["Configuration mutations by kind:", "", "| mutation | trials | accepted | refused | panics |",
                   "|---|---|---|---|---|"]
@@ -382,6 +599,11 @@ def write_report(c, args, fuzz, elapsed_s):
               " the folder or the fallback place; no `telemetry.csv`, no `.partial` left.",
               "- *concurrent runs*: a second `run`/`simulate` into a busy folder exits 2 and changes nothing.",
               "- *SIGKILL*: the crash file `.telemetry.csv.partial` is kept with whole rows only.",
+              "- *live stream*: during `simulate --live --paced`, 3 TCP connections that send nothing"
+              " (and, every other trial, one that sends an HTTP header line per second): a WebSocket"
+              " viewer gets `serverInfo` while every stalled one is still open, the server closes each"
+              " stalled one (2 s handshake deadline) while the simulation goes on, the log has the"
+              " `ws://` address, the viewer's connect and one line per stalled handshake, exit 0.",
               "- *configuration mutations*: `config/tests/fuzz_mutations.rs`, no panic, every error named.", ""]
     failures = [(n, d) for n, res in categories for ok, d in res if not ok]
     if failures:
@@ -427,6 +649,7 @@ def main():
         file_size_limit_trial(c)
         concurrent_trial(c)
         sigkill_trial(c, rng)
+        live_stream_trials(c)
         fuzz = config_fuzz(c, args.config_fuzz_json)
         ok = write_report(c, args, fuzz, time.monotonic() - t0)
     finally:
