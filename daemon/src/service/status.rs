@@ -4,8 +4,17 @@
 use dualv_controller::CriteriaSummary;
 
 use super::plan::{Ack, Mode, ServiceFault};
-use super::stopline::StopTaken;
 use crate::control::TelemetryRecord;
+
+/// What the control thread did with the latest request of one kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StopTaken {
+    /// The request sequence taken (0: none yet).
+    pub seq: u64,
+    /// The cycle (`CycleContext::cycle`) of the period that took it.
+    pub cycle: u64,
+    pub ack: Ack,
+}
 
 /// The state of the service as of one period. `Copy`, fixed size.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

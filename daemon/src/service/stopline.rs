@@ -6,7 +6,7 @@
 //! every period, before it looks at the command queue. A counter above the last sequence
 //! the control thread took means "a request is waiting": the control thread takes the
 //! latest (several requests in one period are one stop) and publishes, in the status
-//! snapshot, the sequence and the cycle at which it took each kind ([`StopTaken`]). The
+//! snapshot, the sequence and the cycle at which it took each kind (`status::StopTaken`). The
 //! reply to a request is sent once the snapshot shows its sequence taken.
 //!
 //! Commands carry a [`StopStamp`], the counters at the moment their request line was
@@ -16,8 +16,6 @@
 //! still being validated.
 
 use std::sync::atomic::{AtomicU64, Ordering};
-
-use super::plan::Ack;
 
 /// Which stop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,16 +49,6 @@ pub struct StopStamp {
     pub stops: u64,
 }
 
-/// What the control thread did with the latest request of one kind.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct StopTaken {
-    /// The request sequence taken (0: none yet).
-    pub seq: u64,
-    /// The cycle (`CycleContext::cycle`) of the period that took it.
-    pub cycle: u64,
-    pub ack: Ack,
-}
-
 impl StopLine {
     fn counter(&self, kind: StopKind) -> &AtomicU64 {
         match kind {
@@ -89,11 +77,11 @@ impl StopLine {
     }
 }
 
-/// Whether a command stamped `stamp` must be dropped, given the latest stops taken.
-/// `moves`: the command starts a motion (`move-to`, `run`).
+/// Whether a command stamped `stamp` must be dropped, given the sequences of the latest
+/// estop and stop taken. `moves`: the command starts a motion (`move-to`, `run`).
 #[inline]
-pub fn superseded(stamp: StopStamp, moves: bool, estop: &StopTaken, stop: &StopTaken) -> bool {
-    stamp.estops < estop.seq || (moves && stamp.stops < stop.seq)
+pub fn superseded(stamp: StopStamp, moves: bool, estop_taken: u64, stop_taken: u64) -> bool {
+    stamp.estops < estop_taken || (moves && stamp.stops < stop_taken)
 }
 
 #[cfg(test)]
@@ -116,24 +104,14 @@ mod tests {
                 stops: 2
             }
         );
-        let none = StopTaken::default();
-        let estop = StopTaken {
-            seq: 1,
-            cycle: 10,
-            ack: Ack::Taken,
-        };
-        let stop = StopTaken {
-            seq: 2,
-            cycle: 10,
-            ack: Ack::Taken,
-        };
+        let (none, estop, stop) = (0, 1, 2);
         // Sent before the estop: dropped, motion or not.
-        assert!(superseded(before, false, &estop, &none));
-        assert!(superseded(before, true, &estop, &none));
+        assert!(superseded(before, false, estop, none));
+        assert!(superseded(before, true, estop, none));
         // Sent before a stop: only motion is dropped.
-        assert!(superseded(before, true, &none, &stop));
-        assert!(!superseded(before, false, &none, &stop));
+        assert!(superseded(before, true, none, stop));
+        assert!(!superseded(before, false, none, stop));
         // Sent after both: kept.
-        assert!(!superseded(after, true, &estop, &stop));
+        assert!(!superseded(after, true, estop, stop));
     }
 }

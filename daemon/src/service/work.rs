@@ -23,8 +23,9 @@ use super::plan::{
     Ack, Brake, Command, CommandKind, Effect, Envelope, Mode, RunPlan, ServiceFault, allowed,
     law_code,
 };
+use super::status::StopTaken;
 use super::status::{ExperimentEnd, Outcome, ServiceRecord, Snapshot};
-use super::stopline::{StopKind, StopLine, StopTaken, superseded};
+use super::stopline::{StopKind, StopLine, superseded};
 use super::triple::Writer;
 use crate::control::sequencer::RunState;
 use crate::control::{ControlStep, FaultReason, TelemetryRecord};
@@ -426,7 +427,7 @@ impl<D: Drive> ServiceWork<D> {
     /// One command, at the start of the period.
     fn take(&mut self, env: Envelope, t: f64, cycle: u64) {
         let moves = env.command.planned_from().is_some();
-        let (estop, stop) = (&self.snap.estop_taken, &self.snap.stop_taken);
+        let (estop, stop) = (self.snap.estop_taken.seq, self.snap.stop_taken.seq);
         let ack = if superseded(env.stamp, moves, estop, stop) {
             Ack::Superseded
         } else {
