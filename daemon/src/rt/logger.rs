@@ -1,17 +1,21 @@
 //! The logger thread: drains the telemetry ring into a file through a caller-supplied
-//! formatter. The file is written as `.<name>.partial` next to its final path and renamed
-//! only after the last record is written, flushed and fsync'ed, so the final path never
-//! holds a half-written file. What can go wrong, and what it leaves:
+//! formatter. The file is a [`StreamFile`] (shared with `serve`'s recorder): written as
+//! `.<name>.partial` next to its final path and renamed only after the last record is
+//! written, flushed and fsync'ed, so the final path never holds a half-written file. What
+//! can go wrong, and what it leaves:
 //!
 //! - **a crash** (SIGKILL, power loss) leaves the `.partial` behind, for post-mortems; its
 //!   rows are whole (each record is formatted into a line buffer first and handed to the
-//!   file's buffer in one piece, so a flush never splits a row). The next run into the same
-//!   folder renames it to `<stem>.interrupted-<unix time>.<ext>` instead of overwriting it;
-//! - **a write error** (full disk, I/O error): logged at once with the path, the records
-//!   after it are counted as `discarded_after_error` (still passed to the formatter with a
-//!   sink, so that a formatter that reports faults to the log keeps doing so), and, under
-//!   [`TelemetryErrorPolicy::Stop`], a controlled stop is requested; at the end what was
-//!   written is kept as `<stem>.incomplete.<ext>`;
+//!   file in one piece), and it holds every row up to the last flush: the buffer is
+//!   handed to the kernel every [`FLUSH_INTERVAL`] (50 ms), the taps (the MCAP file) are
+//!   flushed every [`TAP_FLUSH_INTERVAL`]. The next run into the same folder renames it to
+//!   `<stem>.interrupted-<unix time>.<ext>` instead of overwriting it;
+//! - **a write error** (full disk, I/O error): logged once with the path, the records
+//!   from the ones buffered at the error on are counted as `discarded_after_error` (still
+//!   passed to the formatter's taps, so that a formatter that reports faults to the log
+//!   keeps doing so), and, under [`TelemetryErrorPolicy::Stop`], a controlled stop is
+//!   requested; at the end what was written — whole rows, exactly `written` of them — is
+//!   kept as `<stem>.incomplete.<ext>`;
 //! - **a control thread that panicked** ([`LogEnd::Incomplete`]): the same
 //!   `<stem>.incomplete.<ext>`;
 //! - **a run that never started** ([`LogEnd::Abandon`]): the temporary file is removed;
@@ -24,8 +28,7 @@
 //! The thread is SCHED_OTHER with a small stack; it polls the ring (sleeping
 //! `idle_sleep` when it is empty), so the control thread never has to wake it.
 
-use std::fs::File;
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
@@ -37,8 +40,9 @@ use serde::{Deserialize, Serialize};
 use super::RtError;
 use super::ring::TelemetryConsumer;
 use super::signals::StopRequests;
+use super::stream_file::{FLUSH_INTERVAL, StreamFile, TAP_FLUSH_INTERVAL, Wrote};
 use super::thread::{SMALL_STACK, spawn_helper};
-use crate::fsutil::{create_exclusive, keep_earlier_partial, partial_path, sync_dir};
+use crate::fsutil::partial_path;
 
 /// Turns records into bytes.
 pub trait RecordFormatter<R>: Send {
@@ -58,6 +62,9 @@ pub trait RecordFormatter<R>: Send {
     fn finish(&mut self, _end: LogEnd) -> Vec<String> {
         Vec::new()
     }
+    /// Hand what the taps hold to the kernel (an MCAP recording closes its chunk), called
+    /// every [`TAP_FLUSH_INTERVAL`]. Default: nothing.
+    fn flush(&mut self) {}
 }
 
 /// A closure as a [`RecordFormatter`] (no header).
@@ -254,13 +261,12 @@ where
     R: Copy + Send + 'static,
     F: RecordFormatter<R> + 'static,
 {
-    let tmp = partial_path(&cfg.path);
     let io_err = |path: &Path, source| RtError::Io {
         path: path.to_path_buf(),
         source,
     };
-    keep_earlier_partial(&cfg.path).map_err(|e| io_err(&tmp, e))?;
-    let file = create_exclusive(&tmp).map_err(|e| io_err(&tmp, e))?;
+    let mut file = StreamFile::create(&cfg.path, cfg.buffer)
+        .map_err(|e| io_err(&partial_path(&cfg.path), e))?;
     let stop = Arc::new(AtomicBool::new(false));
     let end = Arc::new(AtomicU8::new(LogEnd::Complete as u8));
     let written = Arc::new(AtomicU64::new(0));
@@ -268,36 +274,36 @@ where
     let path = cfg.path.clone();
     let finish_timeout = cfg.finish_timeout;
     let join = spawn_helper("dualv-logger", SMALL_STACK, move || {
-        let mut w = BufWriter::with_capacity(cfg.buffer, file);
         let mut line: Vec<u8> = Vec::with_capacity(1024);
-        let mut error: Option<String> = None;
-        let fail = |e: io::Error, error: &mut Option<String>| {
-            if error.is_none() {
-                let m = format!("cannot write {}: {e}", tmp.display());
-                tracing::error!(
-                    "telemetry: {m}; {}",
-                    match cfg.on_error {
-                        TelemetryErrorPolicy::Stop =>
-                            "requesting a controlled stop (realtime.on_telemetry_error = \"stop\")",
-                        TelemetryErrorPolicy::Continue =>
-                            "the run goes on without telemetry (realtime.on_telemetry_error = \"continue\")",
-                    }
-                );
-                if cfg.on_error == TelemetryErrorPolicy::Stop
-                    && let Some(s) = &cfg.stop
-                {
-                    s.request_controlled();
+        // The file's first error, once: log it and apply the policy.
+        let on_first_error = |m: &str| {
+            tracing::error!(
+                "telemetry: {m}; {}",
+                match cfg.on_error {
+                    TelemetryErrorPolicy::Stop =>
+                        "requesting a controlled stop (realtime.on_telemetry_error = \"stop\")",
+                    TelemetryErrorPolicy::Continue =>
+                        "the run goes on without telemetry (realtime.on_telemetry_error = \"continue\")",
                 }
-                *error = Some(m);
+            );
+            if cfg.on_error == TelemetryErrorPolicy::Stop
+                && let Some(s) = &cfg.stop
+            {
+                s.request_controlled();
             }
         };
-        if let Err(e) = fmt.header(&mut line).and_then(|()| w.write_all(&line)) {
-            fail(e, &mut error);
+        let check = |w: Wrote| {
+            if let Wrote::FirstError(m) = w {
+                on_first_error(&m);
+            }
+        };
+        match fmt.header(&mut line) {
+            Ok(()) => check(file.header(&line)),
+            Err(e) => check(file.lose_row(&e)),
         }
-        let mut n_written = 0u64;
-        let mut discarded = 0u64;
         let mut reported_drops = 0u64;
         let mut next_drop_warning = Instant::now();
+        let mut last_tap_flush = Instant::now();
         loop {
             // Read the flag before draining: whatever was pushed before it was set is drained.
             // An abandoned ring alone does not end the thread: only `stop` says how the file
@@ -309,20 +315,21 @@ where
                 line.clear();
                 let formatted = fmt.record(&r, &mut line);
                 fmt.tap(&r, rx.dropped());
-                if error.is_some() {
-                    discarded += 1;
-                    continue;
-                }
-                // One whole row per write into the buffer: a flush never splits a row.
-                match formatted.and_then(|()| w.write_all(&line)) {
-                    Ok(()) => n_written += 1,
-                    Err(e) => {
-                        fail(e, &mut error);
-                        discarded += 1;
-                    }
+                // One whole row per call: a flush never splits a row.
+                check(match formatted {
+                    Ok(()) => file.row(&line),
+                    Err(e) => file.lose_row(&e),
+                });
+                if n.is_multiple_of(256) {
+                    check(file.flush_if_older(FLUSH_INTERVAL));
                 }
             }
-            written2.store(n_written, Ordering::Relaxed);
+            check(file.flush_if_older(FLUSH_INTERVAL));
+            if last_tap_flush.elapsed() >= TAP_FLUSH_INTERVAL {
+                fmt.flush();
+                last_tap_flush = Instant::now();
+            }
+            written2.store(file.rows_accepted(), Ordering::Relaxed);
             let dropped = rx.dropped();
             if dropped > reported_drops && Instant::now() >= next_drop_warning {
                 tracing::warn!(
@@ -344,62 +351,28 @@ where
             1 => LogEnd::Incomplete,
             _ => LogEnd::Abandon,
         };
-        let mut report = LoggerReport {
-            path: cfg.path.clone(),
-            final_path: None,
-            complete: false,
-            written: n_written,
-            discarded_after_error: discarded,
-            dropped: rx.dropped(),
-            error: None,
-            timed_out: false,
-            tap_problems: Vec::new(),
-        };
+        let dropped = rx.dropped();
         // The taps end as the file does, whatever becomes of the file.
-        report.tap_problems = fmt.finish(end);
-        for p in &report.tap_problems {
+        let tap_problems = fmt.finish(end);
+        for p in &tap_problems {
             tracing::error!("telemetry: {p}");
         }
-        if end == LogEnd::Abandon {
-            drop(w);
-            let _ = std::fs::remove_file(&tmp);
-            return report;
+        let had_error = file.error().is_some();
+        let ended = file.finish(end);
+        if !had_error && let Some(e) = &ended.error {
+            on_first_error(e);
         }
-        // Keep whatever reached the file, flushed and on disk, whatever else happened.
-        let flushed = w
-            .into_inner()
-            .map_err(|e| e.into_error())
-            .and_then(|f: File| f.sync_all());
-        if let Err(e) = flushed {
-            fail(e, &mut error);
+        LoggerReport {
+            path: cfg.path.clone(),
+            final_path: ended.final_path,
+            complete: ended.complete,
+            written: ended.rows_written,
+            discarded_after_error: ended.rows_lost,
+            dropped,
+            error: ended.error,
+            timed_out: false,
+            tap_problems,
         }
-        let complete = end == LogEnd::Complete && error.is_none();
-        let target = if complete {
-            cfg.path.clone()
-        } else {
-            incomplete_path(&cfg.path)
-        };
-        match std::fs::rename(&tmp, &target) {
-            Ok(()) => {
-                if let Some(dir) = cfg.path.parent() {
-                    sync_dir(dir);
-                }
-                report.final_path = Some(target);
-                report.complete = complete;
-            }
-            Err(e) => {
-                let m = format!(
-                    "cannot rename {} to {}: {e}",
-                    tmp.display(),
-                    target.display()
-                );
-                tracing::error!("telemetry: {m}");
-                error.get_or_insert(m);
-                report.final_path = Some(tmp.clone());
-            }
-        }
-        report.error = error;
-        report
     })?;
     Ok(LoggerHandle {
         stop,

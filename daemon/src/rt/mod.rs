@@ -37,6 +37,7 @@ pub mod privileges;
 pub mod ring;
 pub mod signals;
 pub mod stats;
+pub mod stream_file;
 pub mod supervisor;
 pub mod thread;
 

@@ -119,6 +119,12 @@ impl<W: io::Write + io::Seek> ChannelWriter<W> {
         Ok(())
     }
 
+    /// Closes the chunk being written and flushes the sink: everything so far can be read
+    /// (by a linear reader, or after `mcap recover`) even if the process dies next.
+    pub fn flush(&mut self) -> mcap::McapResult<()> {
+        self.writer.flush()
+    }
+
     /// Writes the summary and the footer; gives the sink back.
     pub fn finish(mut self) -> mcap::McapResult<W> {
         self.writer.finish()?;
@@ -178,6 +184,14 @@ pub fn unix_now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// An MCAP error with the I/O error under it ("I/O error …: No space left on device").
+fn with_cause(e: &mcap::McapError) -> String {
+    match std::error::Error::source(e) {
+        Some(cause) => format!("{e}: {cause}"),
+        None => e.to_string(),
+    }
+}
+
 /// The MCAP recording of one run, as a [`RecordTap`].
 pub struct McapRecording {
     final_path: PathBuf,
@@ -186,6 +200,8 @@ pub struct McapRecording {
     ctx: RunContext,
     error: Option<String>,
     records: u64,
+    lost: u64,
+    finished_at: Option<PathBuf>,
     remove_on_drop: bool,
 }
 
@@ -228,6 +244,8 @@ impl McapRecording {
             ctx,
             error: None,
             records: 0,
+            lost: 0,
+            finished_at: None,
             remove_on_drop: false,
         })
     }
@@ -262,6 +280,21 @@ impl McapRecording {
     /// Records written so far.
     pub fn records(&self) -> u64 {
         self.records
+    }
+
+    /// Records handed over after the first write error (not written).
+    pub fn records_lost(&self) -> u64 {
+        self.lost
+    }
+
+    /// The first write error, naming the file.
+    pub fn error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
+
+    /// Where [`finish`](RecordTap::finish) put the file (`None` before it, or abandoned).
+    pub fn final_path(&self) -> Option<&Path> {
+        self.finished_at.as_deref()
     }
 
     /// The temporary file being written.
@@ -312,6 +345,7 @@ impl McapRecording {
                 if let Some(dir) = target.parent() {
                     sync_dir(dir);
                 }
+                self.finished_at = Some(target.clone());
                 if let Some(e) = &self.error {
                     problems.push(format!(
                         "MCAP recording incomplete: {e}; {} records written, kept as {}",
@@ -320,15 +354,18 @@ impl McapRecording {
                     ));
                 }
             }
-            Err(e) => problems.push(format!(
-                "cannot rename {} to {}: {e}{}",
-                self.partial.display(),
-                target.display(),
-                self.error
-                    .as_ref()
-                    .map(|e| format!(" (after: {e})"))
-                    .unwrap_or_default()
-            )),
+            Err(e) => {
+                self.finished_at = Some(self.partial.clone());
+                problems.push(format!(
+                    "cannot rename {} to {}: {e}{}",
+                    self.partial.display(),
+                    target.display(),
+                    self.error
+                        .as_ref()
+                        .map(|e| format!(" (after: {e})"))
+                        .unwrap_or_default()
+                ));
+            }
         }
         problems
     }
@@ -337,6 +374,7 @@ impl McapRecording {
 impl RecordTap for McapRecording {
     fn record(&mut self, record: &TelemetryRecord, telemetry_dropped: u64) {
         if self.error.is_some() {
+            self.lost += 1;
             return;
         }
         let Some(w) = self.writer.as_mut() else {
@@ -345,7 +383,12 @@ impl RecordTap for McapRecording {
         match w.write(record, &self.ctx, telemetry_dropped) {
             Ok(()) => self.records += 1,
             Err(e) => {
-                let m = format!("cannot write {}: {e}", self.partial.display());
+                self.lost += 1;
+                let m = format!(
+                    "cannot write {}: {}",
+                    self.partial.display(),
+                    with_cause(&e)
+                );
                 self.fail(m);
             }
         }
@@ -353,6 +396,22 @@ impl RecordTap for McapRecording {
 
     fn finish(&mut self, end: LogEnd) -> Vec<String> {
         self.finish_file(end)
+    }
+
+    fn flush(&mut self) {
+        if self.error.is_some() {
+            return;
+        }
+        if let Some(w) = self.writer.as_mut()
+            && let Err(e) = w.flush()
+        {
+            let m = format!(
+                "cannot write {}: {}",
+                self.partial.display(),
+                with_cause(&e)
+            );
+            self.fail(m);
+        }
     }
 }
 

@@ -23,6 +23,9 @@ pub trait RecordTap: Send {
     /// The writer is finishing (`end` says how: complete, incomplete, abandoned). Returns
     /// the problems to report (e.g. "cannot finish telemetry.mcap: …"); empty when fine.
     fn finish(&mut self, end: LogEnd) -> Vec<String>;
+    /// Hand what is buffered to the kernel, as far as the format allows (an MCAP
+    /// recording closes its chunk), so that a kill loses little. Default: nothing.
+    fn flush(&mut self) {}
 }
 
 /// The taps of one writer.
@@ -51,6 +54,13 @@ impl Taps {
     pub fn record(&mut self, record: &TelemetryRecord, telemetry_dropped: u64) {
         for t in &mut self.0 {
             t.record(record, telemetry_dropped);
+        }
+    }
+
+    /// Flushes every tap ([`RecordTap::flush`]).
+    pub fn flush(&mut self) {
+        for t in &mut self.0 {
+            t.flush();
         }
     }
 
@@ -94,5 +104,9 @@ impl<F: RecordFormatter<TelemetryRecord>> RecordFormatter<TelemetryRecord> for T
         let mut p = self.inner.finish(end);
         p.extend(self.taps.finish(end));
         p
+    }
+    fn flush(&mut self) {
+        self.inner.flush();
+        self.taps.flush();
     }
 }
