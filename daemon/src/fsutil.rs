@@ -168,6 +168,74 @@ pub fn write_atomic(path: &Path, contents: &[u8]) -> io::Result<()> {
     f.commit()
 }
 
+/// Disk space set aside for the small files that must be written at the end even when
+/// the disk has filled meanwhile (an experiment's `metrics.json`, the session's
+/// `rt-stats.json`): a file of zeros, created when there is room, removed by
+/// [`Reserve::release`] just before those files are written into the space it held.
+/// Works wherever a write allocates its blocks (tmpfs; ext4 reserves delayed-allocation
+/// blocks at `write(2)`). Dropped, it is removed too; a crash leaves it (the next start
+/// removes it).
+#[derive(Debug)]
+pub struct Reserve {
+    path: Option<PathBuf>,
+}
+
+impl Reserve {
+    /// `bytes` of zeros at `path` (created exclusively; a leftover is replaced).
+    pub fn create(path: &Path, bytes: usize) -> io::Result<Self> {
+        let mut f = create_exclusive(path)?;
+        let block = [0u8; 8192];
+        let mut left = bytes;
+        let written = (|| {
+            while left > 0 {
+                let n = left.min(block.len());
+                f.write_all(&block[..n])?;
+                left -= n;
+            }
+            f.sync_all()
+        })();
+        if let Err(e) = written {
+            let _ = fs::remove_file(path);
+            return Err(e);
+        }
+        Ok(Self {
+            path: Some(path.to_owned()),
+        })
+    }
+
+    /// Gives the space back (removes the file).
+    pub fn release(mut self) {
+        if let Some(p) = self.path.take() {
+            let _ = fs::remove_file(p);
+        }
+    }
+}
+
+impl Drop for Reserve {
+    fn drop(&mut self) {
+        if let Some(p) = self.path.take() {
+            let _ = fs::remove_file(p);
+        }
+    }
+}
+
+/// Bytes free for an unprivileged writer on the file system holding `path`.
+pub fn free_bytes(path: &Path) -> io::Result<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
+        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "path with a NUL byte"))?;
+    // SAFETY: `c` is a valid NUL-terminated path; `st` is plain data statvfs fills in.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    if rc != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    // The field types differ between platforms (u32 or u64).
+    #[allow(clippy::unnecessary_cast)]
+    let free = st.f_bavail as u64 * st.f_frsize as u64;
+    Ok(free)
+}
+
 /// fsync of a directory (after a rename into it); errors ignored (not all filesystems allow it).
 pub fn sync_dir(dir: &Path) {
     let dir = if dir.as_os_str().is_empty() {
