@@ -238,6 +238,21 @@ pub fn status_text(s: &Value) -> String {
         ),
     );
     line("plant", s["plant"].as_str().unwrap_or("?").to_owned());
+    let rec = &s["recording"];
+    if let Some(problems) = rec["problems"].as_array().filter(|p| !p.is_empty()) {
+        for p in problems {
+            line("RECORDING", p.as_str().unwrap_or("?").to_owned());
+        }
+    }
+    if let Some(name) = rec["last_experiment"]["name"].as_str() {
+        line(
+            "last run",
+            format!(
+                "{name}: {}",
+                rec["last_experiment"]["outcome"].as_str().unwrap_or("?")
+            ),
+        );
+    }
     out
 }
 
@@ -246,17 +261,15 @@ fn runs_text(runs: &Value) -> String {
         return "no experiments recorded yet\n".into();
     };
     let mut out = format!(
-        "{:<52} {:<11} {:>9} {:>12} {:>14} {:>12}\n",
+        "{:<52} {:<16} {:>9} {:>12} {:>14} {:>12}\n",
         "experiment", "outcome", "run s", "RMS_exy mm", "RMS_eθ deg", "E N·m"
     );
     for r in list {
-        let outcome = if r["complete"] == true {
-            r["outcome"].as_str().unwrap_or("?").to_owned()
-        } else {
-            "incomplete".to_owned()
-        };
+        // docs/service.md: the motion's end, recording-failed, interrupted, in-progress
+        // (metrics.json not committed yet) or no-metrics.
+        let outcome = r["outcome"].as_str().unwrap_or("?").to_owned();
         out.push_str(&format!(
-            "{:<52} {:<11} {:>9} {:>12} {:>14} {:>12}\n",
+            "{:<52} {:<16} {:>9} {:>12} {:>14} {:>12}\n",
             r["name"].as_str().unwrap_or("?"),
             outcome,
             num(&r["duration_s"], 1),

@@ -1,32 +1,36 @@
-//! Experiments on disk and the recorder thread.
+//! Experiments on disk: the folders, what `ctl runs` and the status say about them, the
+//! space an experiment needs, and `metrics.json`.
 //!
 //! Each `run` gets a folder `STATE_DIR/runs/<UTC time>-<law>-<gains>/` (created by the
-//! command thread before the command is queued, with `command.json` and `config.toml`);
-//! the recorder thread (SCHED_OTHER) drains the control thread's record ring into that
-//! folder's `telemetry.csv` while the experiment runs and, at its end, writes
-//! `metrics.json` (criteria (18)–(20), the fields of `simulate`'s) and `timing.json`. Every
-//! file is written as `.partial`, fsync'ed and renamed. Between experiments the records
-//! go to a size-capped rolling log, `STATE_DIR/telemetry/rolling.csv` plus at most
-//! `segments` older `rolling.N.csv`, each at most `segment_bytes`.
+//! command thread before the command is queued, with `command.json` and `config.toml`,
+//! and only if the state disk has room for the experiment: [`check_free_space`]). The
+//! recorder thread ([`super::recorder`]) streams its `telemetry.csv` and `telemetry.mcap`
+//! and writes `metrics.json` and `timing.json` at its end. A folder a killed daemon left
+//! unfinished is finished as `interrupted` at the next start ([`super::recovery`]).
+//!
+//! Outcome words (`metrics.json`'s `outcome`, `ctl runs`): the motion's own end —
+//! `completed`, `stopped`, `shutdown`, `estop`, `fault` — unless the evidence is not
+//! whole: `recording-failed` (the daemon ran to the end but a file could not be fully
+//! written; `motion_outcome` keeps the motion's end, `recording` says what was lost) or
+//! `interrupted` (the daemon ended before the experiment did). Without a readable
+//! `metrics.json`, `ctl runs` says `in-progress` (the recorder has not committed it yet)
+//! or `no-metrics` (nothing will: the file is missing or unreadable).
 
 use std::collections::HashMap;
-use std::fs::{self, File};
-use std::io::{self, BufWriter, Write};
+use std::fs;
+use std::io;
+use std::ops::{Deref, DerefMut};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde_json::{Value, json};
 
-use super::status::{ExperimentEnd, ServiceRecord};
-use crate::control::TelemetryRecord;
-use crate::offline::files::{AtomicFile, write_atomic};
-use crate::rt::histogram::LatencyHistogram;
-use crate::rt::thread::{SMALL_STACK, spawn_helper};
-use crate::rt::{LogEnd, RtError, TelemetryConsumer};
-use crate::telemetry::{McapRecording, RunContext, Taps};
+use super::status::ExperimentEnd;
+
+pub use super::recorder::{
+    RecorderHandle, RecorderReport, RollingLimits, spawn_recorder, spawn_recorder_tapped,
+};
 
 /// What the recorder needs to know about an experiment (registered before it starts).
 #[derive(Debug, Clone)]
@@ -49,25 +53,57 @@ pub struct ExperimentInfo {
     pub mcap_metadata: std::collections::BTreeMap<String, String>,
 }
 
-/// Experiment number → its folder and description.
-pub type Registry = Arc<Mutex<HashMap<u32, ExperimentInfo>>>;
-
-/// Rolling log limits.
-#[derive(Debug, Clone, Copy)]
-pub struct RollingLimits {
-    pub segment_bytes: u64,
-    /// Older segments kept besides the current one.
-    pub segments: u32,
+/// The experiments registered with the recorder (number → folder and description), and
+/// what the recorder says about them. Derefs to the map, which is what the command
+/// thread registers runs in.
+#[derive(Debug, Default)]
+pub struct Experiments {
+    map: HashMap<u32, ExperimentInfo>,
+    /// Written by the recorder only, read by `status`.
+    pub recording: RecordingView,
 }
 
-impl Default for RollingLimits {
-    /// 16 MiB segments, 3 old ones: at most 64 MiB.
-    fn default() -> Self {
-        Self {
-            segment_bytes: 16 << 20,
-            segments: 3,
-        }
+impl Deref for Experiments {
+    type Target = HashMap<u32, ExperimentInfo>;
+    fn deref(&self) -> &Self::Target {
+        &self.map
     }
+}
+
+impl DerefMut for Experiments {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.map
+    }
+}
+
+/// Shared by the command thread and the recorder (both slow threads; the recorder holds
+/// the lock only to copy a few fields, never across I/O).
+pub type Registry = Arc<Mutex<Experiments>>;
+
+/// The recorder's side of the status.
+#[derive(Debug, Clone, Default)]
+pub struct RecordingView {
+    /// The experiment whose files are open: from its first record until its
+    /// `metrics.json` is committed (after the control thread has ended it).
+    pub writing: Option<String>,
+    /// Failure episodes in progress, one line each (the file, the first error, rows lost).
+    pub problems: Vec<String>,
+    /// The last experiment whose files are committed ([`experiment_summary`]): this
+    /// session's, or at start the newest folder on disk.
+    pub last: Option<Value>,
+}
+
+/// The `recording` object of `status`.
+pub fn recording_status(registry: &Registry) -> Value {
+    let view = match registry.lock() {
+        Ok(r) => r.recording.clone(),
+        Err(p) => p.into_inner().recording.clone(),
+    };
+    json!({
+        "experiment": view.writing,
+        "problems": view.problems,
+        "last_experiment": view.last,
+    })
 }
 
 /// `YYYY-MM-DDTHH-MM-SSZ` (UTC; colons would need quoting in shells and are not allowed
@@ -118,8 +154,9 @@ pub fn create_experiment_dir(
     Err(io::Error::other("too many experiments with the same name"))
 }
 
-/// One line of `dualvd ctl runs`.
-pub fn list_runs(state_dir: &Path) -> Vec<Value> {
+/// One entry per folder of `STATE_DIR/runs` for `dualvd ctl runs` (oldest first), each
+/// with an outcome word (module documentation).
+pub fn list_runs(state_dir: &Path, registry: &Registry) -> Vec<Value> {
     let mut out = Vec::new();
     let Ok(entries) = fs::read_dir(state_dir.join("runs")) else {
         return out;
@@ -130,16 +167,18 @@ pub fn list_runs(state_dir: &Path) -> Vec<Value> {
         .filter(|p| p.is_dir())
         .collect();
     dirs.sort();
+    let in_progress: Vec<PathBuf> = match registry.lock() {
+        Ok(r) => r.values().map(|i| i.dir.clone()).collect(),
+        Err(p) => p.into_inner().values().map(|i| i.dir.clone()).collect(),
+    };
     for dir in dirs {
         let name = dir
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let metrics: Option<Value> = fs::read(dir.join("metrics.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok());
+        let metrics = read_metrics(&dir);
         out.push(match metrics {
-            Some(m) => json!({
+            Ok(m) => json!({
                 "name": name,
                 "path": dir.display().to_string(),
                 "complete": true,
@@ -150,396 +189,193 @@ pub fn list_runs(state_dir: &Path) -> Vec<Value> {
                 "rms_exy_mm": m["rms_exy_mm"],
                 "rms_etheta_deg": m["rms_etheta_deg"],
                 "energy_nm": m["energy_nm"],
+                "rows_lost": m["recording"]["telemetry_csv"]["rows_lost"],
             }),
-            None => json!({
+            Err(why) => json!({
                 "name": name,
                 "path": dir.display().to_string(),
                 "complete": false,
+                "outcome": if in_progress.contains(&dir) { "in-progress" } else { "no-metrics" },
+                "problem": why,
             }),
         });
     }
     out
 }
 
-fn csv_header() -> Vec<u8> {
-    let mut v = Vec::new();
-    let _ = TelemetryRecord::write_header(&mut v, true);
-    v
+/// A folder's `metrics.json`, or why it cannot be read (naming the file).
+pub fn read_metrics(dir: &Path) -> Result<Value, String> {
+    let path = dir.join("metrics.json");
+    let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-/// The size-capped rolling log of the records between experiments.
-struct Rolling {
-    dir: PathBuf,
-    limits: RollingLimits,
-    file: Option<BufWriter<File>>,
-    bytes: u64,
+/// The summary of an experiment the status shows as `last_experiment`.
+pub fn experiment_summary(dir: &Path, metrics: &Value, committed: bool) -> Value {
+    json!({
+        "name": metrics["name"],
+        "path": dir.display().to_string(),
+        "outcome": metrics["outcome"],
+        "motion_outcome": metrics["motion_outcome"],
+        "recording": metrics["recording"],
+        "metrics_committed": committed,
+    })
 }
 
-impl Rolling {
-    fn path(&self, k: u32) -> PathBuf {
-        if k == 0 {
-            self.dir.join("rolling.csv")
-        } else {
-            self.dir.join(format!("rolling.{k}.csv"))
-        }
-    }
+// ---------------------------------------------------------------------------------------
+// The space an experiment needs
 
-    fn open(&mut self) -> io::Result<()> {
-        let path = self.path(0);
-        let mut f = fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)?;
-        let len = f.metadata()?.len();
-        if len == 0 {
-            f.write_all(&csv_header())?;
-        }
-        self.bytes = f.metadata()?.len();
-        self.file = Some(BufWriter::with_capacity(64 * 1024, f));
-        Ok(())
-    }
+/// CSV bytes per record, an upper bound: the longest row measured on mock runs at the
+/// default configuration (the row of a moving plate at 10 kHz, docs/service.md) rounded
+/// up.
+pub const CSV_BYTES_PER_RECORD: u64 = 330;
+/// MCAP bytes per record (five JSON messages, zstd level 1, one chunk per flush),
+/// measured on mock runs and rounded up (docs/service.md).
+pub const MCAP_BYTES_PER_RECORD: u64 = 420;
+/// The folder's other files (command.json, config.toml, trajectory.toml, metrics.json,
+/// timing.json and the reserve for the last two), bytes, an upper bound.
+pub const FIXED_BYTES_PER_EXPERIMENT: u64 = 512 * 1024;
+/// Space set aside in each experiment folder for `metrics.json` and `timing.json`
+/// ([`crate::fsutil::Reserve`]), bytes.
+pub const METRICS_RESERVE_BYTES: usize = 64 * 1024;
 
-    fn rotate(&mut self) -> io::Result<()> {
-        if let Some(mut f) = self.file.take() {
-            f.flush()?;
-        }
-        if self.limits.segments == 0 {
-            let _ = fs::remove_file(self.path(0));
-        } else {
-            let _ = fs::remove_file(self.path(self.limits.segments));
-            for k in (0..self.limits.segments).rev() {
-                let from = self.path(k);
-                if from.exists() {
-                    fs::rename(&from, self.path(k + 1))?;
-                }
-            }
-        }
-        self.open()
-    }
+/// What an experiment is expected to write.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpaceEstimate {
+    /// Records: `duration_s × rate_hz / telemetry_every`, plus one per period of a stop
+    /// (`stop_ramp_s × rate_hz`: a stop is recorded at every period).
+    pub records: u64,
+    /// `records × (CSV + MCAP bytes per record) + the folder's other files`.
+    pub bytes: u64,
+}
 
-    fn write(&mut self, r: &TelemetryRecord) -> io::Result<()> {
-        if self.file.is_none() {
-            self.open()?;
-        }
-        let mut line = Vec::with_capacity(320);
-        r.write_csv(&mut line, true)?;
-        if self.bytes + line.len() as u64 > self.limits.segment_bytes {
-            self.rotate()?;
-        }
-        if let Some(f) = self.file.as_mut() {
-            f.write_all(&line)?;
-            self.bytes += line.len() as u64;
-        }
-        Ok(())
-    }
-
-    fn flush(&mut self) {
-        if let Some(f) = self.file.as_mut() {
-            let _ = f.flush();
-        }
+/// The expected size of an experiment of `duration_s` (approach and trajectory).
+pub fn expected_size(
+    duration_s: f64,
+    rate_hz: f64,
+    telemetry_every: u32,
+    stop_ramp_s: f64,
+) -> SpaceEstimate {
+    let every = f64::from(telemetry_every.max(1));
+    let rows = (duration_s.max(0.0) * rate_hz / every).ceil();
+    let stop = (stop_ramp_s.max(0.0) * rate_hz).ceil();
+    let records = (rows + stop).min(u64::MAX as f64 / 1e4) as u64;
+    let per = CSV_BYTES_PER_RECORD + MCAP_BYTES_PER_RECORD;
+    SpaceEstimate {
+        records,
+        bytes: records
+            .saturating_mul(per)
+            .saturating_add(FIXED_BYTES_PER_EXPERIMENT),
     }
 }
 
-/// The experiment whose telemetry is being written.
-struct Open {
-    id: u32,
-    info: ExperimentInfo,
-    telemetry: AtomicFile,
-    /// telemetry.mcap and any other tap: every row of telemetry.csv goes to them too.
-    taps: Taps,
-    rows: u64,
-    wake: LatencyHistogram,
-    compute: LatencyHistogram,
-    started: Instant,
-    started_utc: String,
-    dropped_at_start: u64,
+/// Refuses an experiment the state disk has no room for, saying how much it needs and
+/// how that was computed. A disk whose free space cannot be read is not a refusal (the
+/// recorder still keeps what it can).
+pub fn check_free_space(
+    state_dir: &Path,
+    duration_s: f64,
+    rate_hz: f64,
+    telemetry_every: u32,
+    stop_ramp_s: f64,
+) -> Result<SpaceEstimate, String> {
+    let need = expected_size(duration_s, rate_hz, telemetry_every, stop_ramp_s);
+    let free = match crate::fsutil::free_bytes(state_dir) {
+        Ok(f) => f,
+        Err(e) => {
+            tracing::warn!(
+                "cannot read the free space of {}: {e}; the experiment is not checked against it",
+                state_dir.display()
+            );
+            return Ok(need);
+        }
+    };
+    if free >= need.bytes {
+        return Ok(need);
+    }
+    let mb = |b: u64| b as f64 / 1e6;
+    Err(format!(
+        "not enough free space on the state disk for this experiment: {:.1} MB free under {}, \
+         {:.1} MB expected = {} records × {} B ({} B CSV + {} B MCAP per record) + {} kB of \
+         other files, records = {duration_s:.1} s × {rate_hz} Hz / telemetry_every {telemetry_every} \
+         + a stop recorded at every period ({stop_ramp_s} s × {rate_hz} Hz); free some space \
+         (old runs/ folders) or shorten the run (--cycles)",
+        mb(free),
+        state_dir.display(),
+        mb(need.bytes),
+        need.records,
+        CSV_BYTES_PER_RECORD + MCAP_BYTES_PER_RECORD,
+        CSV_BYTES_PER_RECORD,
+        MCAP_BYTES_PER_RECORD,
+        FIXED_BYTES_PER_EXPERIMENT / 1024,
+    ))
 }
 
-/// A running recorder.
-#[derive(Debug)]
-pub struct RecorderHandle {
-    stop: Arc<AtomicBool>,
-    join: JoinHandle<RecorderReport>,
+// ---------------------------------------------------------------------------------------
+// metrics.json
+
+/// What became of one of an experiment's telemetry files.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FileOutcome {
+    /// Its name in the folder (`telemetry.csv`, `telemetry.incomplete.csv`…), `None` when
+    /// it could not be created.
+    pub file: Option<String>,
+    /// Rows (CSV) or records (MCAP) in the file.
+    pub written: u64,
+    /// Handed to the recorder but not in the file.
+    pub lost: u64,
+    /// The first error, naming the file.
+    pub error: Option<String>,
 }
 
-/// What the recorder did.
-#[derive(Debug, Clone, Default)]
-pub struct RecorderReport {
-    pub experiments_finished: u64,
-    pub rolling_rows: u64,
-    pub errors: Vec<String>,
+impl FileOutcome {
+    fn failed(&self) -> bool {
+        self.error.is_some() || self.lost > 0
+    }
 }
 
-impl RecorderHandle {
-    /// Drain what is left, finish the files, end the thread.
-    pub fn stop(self) -> RecorderReport {
-        self.stop.store(true, Ordering::Release);
-        self.join.thread().unpark();
-        self.join.join().unwrap_or_else(|_| RecorderReport {
-            errors: vec!["the recorder thread panicked".into()],
-            ..RecorderReport::default()
+/// What became of an experiment's telemetry.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RecordingOutcome {
+    pub csv: FileOutcome,
+    /// `None`: no MCAP recording was started.
+    pub mcap: Option<FileOutcome>,
+}
+
+impl RecordingOutcome {
+    /// Something the experiment produced is not on disk.
+    pub fn failed(&self) -> bool {
+        self.csv.failed() || self.mcap.as_ref().is_some_and(FileOutcome::failed)
+    }
+
+    /// `metrics.json`'s `recording` object.
+    pub fn json(&self) -> Value {
+        json!({
+            "telemetry_csv": {
+                "file": self.csv.file,
+                "rows_written": self.csv.written,
+                "rows_lost": self.csv.lost,
+                "first_error": self.csv.error,
+            },
+            "telemetry_mcap": self.mcap.as_ref().map(|m| json!({
+                "file": m.file,
+                "records_written": m.written,
+                "records_lost": m.lost,
+                "first_error": m.error,
+            })),
         })
     }
 }
 
-/// Starts the recorder thread on the consumer end of the control thread's record ring.
-pub fn spawn_recorder(
-    state_dir: &Path,
-    registry: Registry,
-    rx: TelemetryConsumer<ServiceRecord>,
-    limits: RollingLimits,
-) -> Result<RecorderHandle, RtError> {
-    spawn_recorder_tapped(state_dir, registry, rx, limits, Taps::new())
-}
-
-/// [`spawn_recorder`] that also hands every CSV record (experiments and idle) to `taps`
-/// (the live stream), finished when the recorder stops.
-pub fn spawn_recorder_tapped(
-    state_dir: &Path,
-    registry: Registry,
-    mut rx: TelemetryConsumer<ServiceRecord>,
-    limits: RollingLimits,
-    mut taps: Taps,
-) -> Result<RecorderHandle, RtError> {
-    let dir = state_dir.join("telemetry");
-    fs::create_dir_all(&dir).map_err(|source| RtError::Io {
-        path: dir.clone(),
-        source,
-    })?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = Arc::clone(&stop);
-    let join = spawn_helper("dualv-recorder", SMALL_STACK, move || {
-        let mut rec = Recorder {
-            rolling: Rolling {
-                dir,
-                limits,
-                file: None,
-                bytes: 0,
-            },
-            registry,
-            open: None,
-            report: RecorderReport::default(),
-            last_fault: 0,
-        };
-        let mut last_flush = Instant::now();
-        loop {
-            let stopping = stop2.load(Ordering::Acquire) || rx.is_abandoned();
-            let mut n = 0usize;
-            while let Some(r) = rx.pop() {
-                n += 1;
-                rec.handle(&r, rx.dropped());
-                if let ServiceRecord::Cycle {
-                    record, csv: true, ..
-                } = &r
-                {
-                    taps.record(record, rx.dropped());
-                }
-            }
-            if last_flush.elapsed() > Duration::from_secs(1) {
-                rec.rolling.flush();
-                last_flush = Instant::now();
-            }
-            if stopping {
-                break;
-            }
-            if n == 0 {
-                std::thread::park_timeout(Duration::from_millis(2));
-            }
-        }
-        rec.finish_interrupted();
-        rec.rolling.flush();
-        rec.report.errors.extend(taps.finish(LogEnd::Complete));
-        rec.report
-    })?;
-    Ok(RecorderHandle { stop, join })
-}
-
-struct Recorder {
-    rolling: Rolling,
-    registry: Registry,
-    open: Option<Open>,
-    report: RecorderReport,
-    /// Fault code of the last record (a new fault is logged once).
-    last_fault: u8,
-}
-
-impl Recorder {
-    fn error(&mut self, what: String) {
-        tracing::error!("{what}");
-        self.report.errors.push(what);
-    }
-
-    fn handle(&mut self, r: &ServiceRecord, dropped: u64) {
-        match r {
-            ServiceRecord::Cycle {
-                record,
-                experiment,
-                csv,
-            } => {
-                let new_fault = record.fault != 0 && record.fault != self.last_fault;
-                self.last_fault = record.fault;
-                if new_fault {
-                    tracing::error!(
-                        cycle = record.cycle,
-                        code = record.fault,
-                        "FAULT recorded in telemetry: torque zero, drives disabled"
-                    );
-                }
-                if *experiment == 0 {
-                    if *csv {
-                        if let Err(e) = self.rolling.write(record) {
-                            self.error(format!("rolling telemetry log: {e}"));
-                        } else {
-                            self.report.rolling_rows += 1;
-                        }
-                    }
-                    return;
-                }
-                if self.open.as_ref().is_none_or(|o| o.id != *experiment) {
-                    self.finish_interrupted();
-                    self.open_experiment(*experiment, dropped, record.t_s);
-                }
-                if let Some(o) = self.open.as_mut() {
-                    o.wake
-                        .record((f64::from(record.wake_latency_us) * 1e3) as i64);
-                    o.compute
-                        .record((f64::from(record.compute_us) * 1e3) as i64);
-                    if *csv {
-                        o.taps.record(record, dropped);
-                        if let Err(e) = record.write_csv(o.telemetry.writer(), true) {
-                            let msg = format!("{}: telemetry.csv: {e}", o.info.dir.display());
-                            self.error(msg);
-                        } else {
-                            o.rows += 1;
-                        }
-                    }
-                }
-            }
-            ServiceRecord::End(end) => {
-                if self.open.as_ref().is_none_or(|o| o.id != end.experiment) {
-                    // An experiment that ended before any record reached us.
-                    self.finish_interrupted();
-                    self.open_experiment(end.experiment, dropped, 0.0);
-                }
-                if let Some(o) = self.open.take() {
-                    self.finish(o, Some(end), dropped);
-                }
-            }
-        }
-    }
-
-    /// `t_s`: the time of the experiment's first record (anchors the MCAP log times).
-    fn open_experiment(&mut self, id: u32, dropped: u64, t_s: f64) {
-        let info = match self.registry.lock() {
-            Ok(m) => m.get(&id).cloned(),
-            Err(_) => None,
-        };
-        let Some(info) = info else {
-            self.error(format!(
-                "experiment {id} is not registered: its records are lost"
-            ));
-            return;
-        };
-        let path = info.dir.join("telemetry.csv");
-        match AtomicFile::create(&path) {
-            Ok(mut telemetry) => {
-                if let Err(e) = TelemetryRecord::write_header(telemetry.writer(), true) {
-                    self.error(format!("{}: {e}", path.display()));
-                }
-                let mut taps = Taps::new();
-                let offset_ns = if t_s.is_finite() && t_s > 0.0 {
-                    (t_s * 1e9) as u64
-                } else {
-                    0
-                };
-                let ctx = RunContext {
-                    source: "serve",
-                    simulated: info.plant.starts_with("simulated"),
-                    gain_sets: info.gain_sets.clone(),
-                    start_unix_ns: crate::telemetry::mcap_file::unix_now_ns()
-                        .saturating_sub(offset_ns),
-                };
-                if let Some(e) = McapRecording::create_into(
-                    &mut taps,
-                    &info.dir.join("telemetry.mcap"),
-                    ctx,
-                    info.mcap_metadata.clone(),
-                ) {
-                    self.error(format!("{}: {e}", info.dir.display()));
-                }
-                self.open = Some(Open {
-                    id,
-                    info,
-                    telemetry,
-                    taps,
-                    rows: 0,
-                    wake: LatencyHistogram::new(),
-                    compute: LatencyHistogram::new(),
-                    started: Instant::now(),
-                    started_utc: utc_stamp(SystemTime::now()),
-                    dropped_at_start: dropped,
-                });
-            }
-            Err(e) => self.error(format!("cannot create {}: {e}", path.display())),
-        }
-    }
-
-    /// An experiment whose end never came (the process is stopping): keep what there is.
-    fn finish_interrupted(&mut self) {
-        if let Some(o) = self.open.take() {
-            self.finish(o, None, 0);
-        }
-    }
-
-    fn finish(&mut self, mut o: Open, end: Option<&ExperimentEnd>, dropped: u64) {
-        let dir = o.info.dir.clone();
-        // As telemetry.csv: finished under its name also when the experiment's end never
-        // came (the process is stopping; metrics.json says `interrupted`): it holds every
-        // record that was drained.
-        for p in o.taps.finish(LogEnd::Complete) {
-            self.error(format!("{}: {p}", dir.display()));
-        }
-        let wall_s = o.started.elapsed().as_secs_f64();
-        let rows = o.rows;
-        if let Err(e) = o.telemetry.commit() {
-            self.error(format!("{}: telemetry.csv: {e}", dir.display()));
-        }
-        let timing = json!({
-            "rate_hz": o.info.rate_hz,
-            "periods": end.map(|e| e.periods),
-            "wake_latency_us": o.wake.summary(),
-            "compute_us": o.compute.summary(),
-            "telemetry_rows": rows,
-            "telemetry_every": o.info.telemetry_every,
-            "records_dropped": dropped.saturating_sub(o.dropped_at_start),
-        });
-        let metrics = metrics_json(&o.info, end, wall_s, &o.started_utc);
-        for (name, value) in [("timing.json", timing), ("metrics.json", metrics)] {
-            let bytes = serde_json::to_vec_pretty(&value).unwrap_or_default();
-            if let Err(e) = write_atomic(&dir.join(name), &bytes) {
-                self.error(format!("{}: {name}: {e}", dir.display()));
-            }
-        }
-        crate::fsutil::sync_dir(&dir);
-        if let Ok(mut m) = self.registry.lock() {
-            m.remove(&o.id);
-        }
-        self.report.experiments_finished += 1;
-        tracing::info!(
-            "experiment {} finished ({}): {}",
-            o.info.name,
-            end.map_or("interrupted", |e| e.outcome.as_str()),
-            dir.display()
-        );
-    }
-}
-
-/// `metrics.json`: `simulate`'s fields plus the outcome of the experiment.
-fn metrics_json(
+/// `metrics.json`: `simulate`'s fields, the outcome (module documentation) and what was
+/// recorded. `end: None`: the experiment's end never came (the recorder is stopping).
+/// Criteria over no trajectory sample (stopped during the approach) are `null`, not 0.
+pub fn metrics_json(
     info: &ExperimentInfo,
     end: Option<&ExperimentEnd>,
     wall_s: f64,
     started: &str,
+    recording: &RecordingOutcome,
 ) -> Value {
     let Some(e) = end else {
         return json!({
@@ -550,6 +386,8 @@ fn metrics_json(
             "outcome": "interrupted",
             "plant": info.plant,
             "started_utc": started,
+            "recorded": true,
+            "recording": recording.json(),
         });
     };
     let mm = |m: f64| m * 1e3;
@@ -560,6 +398,9 @@ fn metrics_json(
             json!(mm(s.rms_exy_m))
         }
     };
+    let any = e.all.samples > 0;
+    let criterion = |v: f64| if any { json!(v) } else { Value::Null };
+    let motion = e.outcome.as_str();
     json!({
         "name": info.name,
         "law": info.law,
@@ -569,12 +410,12 @@ fn metrics_json(
         "rate_hz": info.rate_hz,
         "samples": e.all.samples,
         "telemetry_every": info.telemetry_every,
-        "rms_exy_mm": mm(e.all.rms_exy_m),
-        "rms_etheta_deg": e.all.rms_etheta_rad.to_degrees(),
-        "energy_nm": e.all.energy_nm,
+        "rms_exy_mm": criterion(mm(e.all.rms_exy_m)),
+        "rms_etheta_deg": criterion(e.all.rms_etheta_rad.to_degrees()),
+        "energy_nm": criterion(e.all.energy_nm),
         "energy_summed_at_hz": info.rate_hz,
-        "mean_abs_torque_nm": e.all.mean_abs_torque_nm,
-        "peak_abs_torque_nm": e.all.peak_abs_torque_nm,
+        "mean_abs_torque_nm": criterion(e.all.mean_abs_torque_nm),
+        "peak_abs_torque_nm": criterion(e.all.peak_abs_torque_nm),
         "m_tp_hat_final": e.theta_hat[0],
         "i_tp_hat_final": e.theta_hat[1],
         "m_tp_true_lumped": info.m_tp_true,
@@ -585,17 +426,20 @@ fn metrics_json(
         "wall_s": wall_s,
         "realtime_factor": if wall_s > 0.0 { e.periods as f64 / info.rate_hz / wall_s } else { 0.0 },
         "plant": info.plant,
-        "outcome": e.outcome.as_str(),
+        "outcome": if recording.failed() { "recording-failed" } else { motion },
+        "motion_outcome": motion,
         "fault": e.fault.map(|f| f.to_string()),
         "periods": e.periods,
         "started_utc": started,
         "recorded": true,
+        "recording": recording.json(),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
 
     #[test]
     fn utc_stamps() {
@@ -605,36 +449,93 @@ mod tests {
     }
 
     #[test]
-    fn the_rolling_log_stays_under_its_cap() {
-        let dir = std::env::temp_dir().join(format!("dualv-rolling-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        fs::create_dir_all(&dir).expect("dir");
-        let mut r = Rolling {
-            dir: dir.clone(),
-            limits: RollingLimits {
-                segment_bytes: 4096,
-                segments: 2,
+    fn the_expected_size_follows_the_stated_formula() {
+        // 45 s at 10 kHz, one row every 10 periods, a 0.5 s stop at every period.
+        let e = expected_size(45.0, 10_000.0, 10, 0.5);
+        assert_eq!(e.records, 45_000 + 5_000);
+        assert_eq!(
+            e.bytes,
+            50_000 * (CSV_BYTES_PER_RECORD + MCAP_BYTES_PER_RECORD) + FIXED_BYTES_PER_EXPERIMENT
+        );
+        assert!(
+            (30e6..45e6).contains(&(e.bytes as f64)),
+            "a 45 s run is about 35 MB: {}",
+            e.bytes
+        );
+        assert_eq!(expected_size(f64::NAN, 10_000.0, 0, -1.0).records, 0);
+    }
+
+    #[test]
+    fn an_experiment_the_disk_cannot_hold_is_refused_with_the_formula() {
+        // 10⁷ s of telemetry is more than any disk here.
+        let e =
+            check_free_space(&std::env::temp_dir(), 1e7, 10_000.0, 10, 0.5).expect_err("refused");
+        for part in [
+            "not enough free space",
+            "MB free",
+            "records",
+            "telemetry_every 10",
+            "--cycles",
+        ] {
+            assert!(e.contains(part), "{part}: {e}");
+        }
+        assert!(check_free_space(&std::env::temp_dir(), 0.001, 10_000.0, 10, 0.0).is_ok());
+    }
+
+    #[test]
+    fn runs_give_each_kind_of_unfinished_folder_its_own_word() {
+        let state = std::env::temp_dir().join(format!("dualv-runs-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&state);
+        for (name, metrics) in [
+            ("a-done", Some(json!({"outcome": "completed"}))),
+            (
+                "b-failed",
+                Some(
+                    json!({"outcome": "recording-failed", "recording": {"telemetry_csv": {"rows_lost": 7}}}),
+                ),
+            ),
+            ("c-running", None),
+            ("d-orphan", None),
+        ] {
+            let d = state.join("runs").join(name);
+            fs::create_dir_all(&d).expect("dir");
+            if let Some(m) = metrics {
+                fs::write(d.join("metrics.json"), m.to_string()).expect("metrics");
+            }
+        }
+        let registry: Registry = Arc::default();
+        registry.lock().expect("lock").insert(
+            1,
+            ExperimentInfo {
+                name: "c-running".into(),
+                dir: state.join("runs").join("c-running"),
+                law: "rise".into(),
+                gains: "soft".into(),
+                scenario: "nominal".into(),
+                rate_hz: 10_000.0,
+                telemetry_every: 10,
+                m_tp_true: f64::NAN,
+                i_tp_true: f64::NAN,
+                plant: "robot",
+                gain_sets: Vec::new(),
+                mcap_metadata: Default::default(),
             },
-            file: None,
-            bytes: 0,
-        };
-        for i in 0..1000 {
-            r.write(&TelemetryRecord {
-                cycle: i,
-                ..TelemetryRecord::default()
-            })
-            .expect("write");
-        }
-        r.flush();
-        let mut total = 0;
-        let mut files = 0;
-        for e in fs::read_dir(&dir).expect("read") {
-            let e = e.expect("entry");
-            total += e.metadata().expect("meta").len();
-            files += 1;
-        }
-        assert_eq!(files, 3, "current + 2 old segments");
-        assert!(total <= 3 * 4096, "{total} bytes");
-        let _ = fs::remove_dir_all(&dir);
+        );
+        let runs = list_runs(&state, &registry);
+        let words: Vec<&str> = runs
+            .iter()
+            .map(|r| r["outcome"].as_str().unwrap_or("?"))
+            .collect();
+        assert_eq!(
+            words,
+            ["completed", "recording-failed", "in-progress", "no-metrics"]
+        );
+        assert_eq!(runs[1]["rows_lost"], 7);
+        assert!(
+            runs[3]["problem"]
+                .as_str()
+                .is_some_and(|p| p.contains("metrics.json"))
+        );
+        let _ = fs::remove_dir_all(&state);
     }
 }

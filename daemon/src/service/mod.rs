@@ -14,6 +14,8 @@ pub mod ctl;
 pub mod experiments;
 pub mod plan;
 pub mod protocol;
+pub mod recorder;
+pub mod recovery;
 pub mod report;
 pub mod socket;
 pub mod status;
@@ -196,7 +198,16 @@ pub fn serve_mock(
     serve_prepared(prepared, opts, stop)
 }
 
+/// Space set aside in the state folder for `rt-stats.json` (written at exit, when the
+/// disk may have filled meanwhile), bytes.
+const RT_STATS_RESERVE_BYTES: usize = 256 * 1024;
+
 /// Start the recorder, the socket, the loop and the command thread; wait for the end.
+///
+/// Exit status: 0 after a clean stop; [`crate::run_cmd::EXIT_FAULT`] when the control
+/// thread panicked; [`crate::run_cmd::EXIT_INCOMPLETE`] (4) when evidence was lost — an
+/// experiment's or the rolling log's telemetry, a `metrics.json`, `rt-stats.json` — or the
+/// stop was cut short by its timeout.
 pub fn serve_prepared<D: Drive + 'static>(
     prepared: Prepared<D>,
     opts: &ServeOptions,
@@ -210,6 +221,23 @@ pub fn serve_prepared<D: Drive + 'static>(
         registry,
         lock: _lock,
     } = prepared;
+    // Folders a killed daemon left: finished as interrupted before anything new starts.
+    let recovered = recovery::finish_leftovers(&opts.state_dir);
+    if let Ok(mut r) = registry.lock() {
+        r.recording.last = recovered.last;
+    }
+    let rt_stats_reserve = crate::fsutil::Reserve::create(
+        &opts.state_dir.join(".rt-stats.reserve"),
+        RT_STATS_RESERVE_BYTES,
+    )
+    .map_err(|e| {
+        tracing::warn!(
+            "cannot set {} kB aside for rt-stats.json in {}: {e}",
+            RT_STATS_RESERVE_BYTES / 1024,
+            opts.state_dir.display()
+        )
+    })
+    .ok();
     // The live stream, fed by the recorder thread with every logged record, idle included.
     let cfg = &side.validator.cfg;
     // The stream is not the robot's safety nor its record: a stream that cannot listen
@@ -248,12 +276,42 @@ pub fn serve_prepared<D: Drive + 'static>(
             return Err(e);
         }
     };
-    let run = match rt::start_periodic(&rt, work, Telemetry::none(), stop) {
+    let mut run = match rt::start_periodic(&rt, work, Telemetry::none(), stop) {
         Ok(r) => r,
         Err(e) => {
             let _ = std::fs::remove_file(&opts.socket);
             recorder.stop();
             return Err(e.to_string());
+        }
+    };
+    // Once the control thread has ended, before rt-stats.json is written: the recorder
+    // drains the last records and closes its files, then the reserve makes room for
+    // rt-stats.json, which lists the recorder's problems.
+    let recorder = Arc::new(Mutex::new(Some(recorder)));
+    let report_slot: Arc<Mutex<Option<experiments::RecorderReport>>> = Arc::default();
+    {
+        let (recorder, slot) = (Arc::clone(&recorder), Arc::clone(&report_slot));
+        run.add_stats_hook(Box::new(move |stats| {
+            let taken = recorder.lock().ok().and_then(|mut r| r.take());
+            if let Some(h) = taken {
+                let report = h.stop();
+                stats.problems.extend(report.errors.lines());
+                if let Ok(mut s) = slot.lock() {
+                    *s = Some(report);
+                }
+            }
+            if let Some(r) = rt_stats_reserve {
+                r.release();
+            }
+        }));
+    }
+    let stop_recorder = move || -> experiments::RecorderReport {
+        let from_hook = report_slot.lock().ok().and_then(|mut s| s.take());
+        let left = recorder.lock().ok().and_then(|mut r| r.take());
+        match (from_hook, left) {
+            (Some(r), _) => r,
+            (None, Some(h)) => h.stop(),
+            (None, None) => experiments::RecorderReport::default(),
         }
     };
     let commands = match socket::spawn_listener(listener, opts.socket.clone(), Arc::clone(&side)) {
@@ -272,20 +330,26 @@ pub fn serve_prepared<D: Drive + 'static>(
     if let Some(c) = commands {
         c.stop();
     }
-    let mut output = output.map_err(|e| e.to_string())?;
+    let mut output = match output {
+        Ok(o) => o,
+        Err(e) => {
+            let _ = stop_recorder();
+            return Err(e.to_string());
+        }
+    };
     let Some(work) = output.work.take() else {
-        let report = recorder.stop();
+        let report = stop_recorder();
         let m = "FAULT: the control thread panicked; zero torque was written and the drives disabled by the drop guard";
         tracing::error!("{m}");
         println!("{m}");
-        for e in &report.errors {
+        for e in report.errors.lines() {
             eprintln!("dualvd: recorder error: {e}");
         }
         return Ok(crate::run_cmd::EXIT_FAULT);
     };
     let final_state = work.mode();
     drop(work);
-    let report = recorder.stop();
+    let report = stop_recorder();
     println!("{}", output.stats.summary_line());
     println!(
         "dualvd serve ended {} ({} experiment(s) recorded, {} rolling-log rows this session)",
@@ -293,8 +357,41 @@ pub fn serve_prepared<D: Drive + 'static>(
         report.experiments_finished,
         report.rolling_rows
     );
-    for e in &report.errors {
+    for e in report.errors.lines() {
         eprintln!("dualvd: recorder error: {e}");
+    }
+    let stats_lost = output.stats_path.is_none()
+        || output
+            .stats_path
+            .as_deref()
+            .is_some_and(|p| p.parent() != Some(opts.state_dir.as_path()));
+    if stats_lost {
+        let m = match &output.stats_path {
+            Some(p) => format!(
+                "rt-stats.json could not be written into {} (full disk?): it is at {}",
+                opts.state_dir.display(),
+                p.display()
+            ),
+            None => {
+                "rt-stats.json could not be written anywhere: the statistics went to stderr".into()
+            }
+        };
+        tracing::error!("{m}");
+        eprintln!("dualvd: {m}");
+    }
+    if report.evidence_lost()
+        || stats_lost
+        || !output.problems.is_empty()
+        || output.exit == rt::LoopExit::StopTimeout
+    {
+        eprintln!(
+            "dualvd: serve exits {} (evidence incomplete: {} experiment(s) with telemetry lost, {} rolling-log rows lost, {} recorder error(s); see the log and runs/*/metrics.json)",
+            crate::run_cmd::EXIT_INCOMPLETE,
+            report.recordings_failed,
+            report.rolling_rows_lost,
+            report.errors.total()
+        );
+        return Ok(crate::run_cmd::EXIT_INCOMPLETE);
     }
     Ok(0)
 }

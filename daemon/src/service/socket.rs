@@ -167,6 +167,7 @@ impl CommandSide {
             "shutting_down": s.shutting_down,
             "drive": {"enable_periods": s.enable_periods, "resetting": s.resetting},
             "live": self.live.get().and_then(|l| serde_json::to_value(l.snapshot()).ok()),
+            "recording": experiments::recording_status(&self.registry),
         })
     }
 
@@ -174,7 +175,9 @@ impl CommandSide {
     pub fn handle(&self, request: &Request) -> Reply {
         match request {
             Request::Status => Ok(json!({"status": self.status_json(&self.snapshot())})),
-            Request::Runs => Ok(json!({"runs": experiments::list_runs(&self.state_dir)})),
+            Request::Runs => Ok(json!({
+                "runs": experiments::list_runs(&self.state_dir, &self.registry)
+            })),
             Request::Enable => self.simple(Command::Enable),
             Request::Disable => self.simple(Command::Disable),
             Request::Hold => self.simple(Command::Hold),
@@ -394,6 +397,14 @@ impl CommandSide {
             .min(total / 2)
             .max(1);
 
+        experiments::check_free_space(
+            &self.state_dir,
+            approach_s + fixed.duration_s(),
+            rate_hz,
+            cfg.realtime.telemetry_every,
+            cfg.realtime.stop_ramp_s,
+        )
+        .map_err(refused)?;
         queue.next_experiment += 1;
         let id = queue.next_experiment;
         let (name, dir) = experiments::create_experiment_dir(&self.state_dir, law.name(), &gains)
