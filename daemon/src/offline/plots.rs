@@ -22,6 +22,12 @@ use plotters::style::{FontStyle, register_font};
 
 use crate::control::TelemetryRecord;
 
+mod many;
+pub use many::{
+    Dash, Marker, SeriesStyle, error_magnification, errors_compared, estimates_compared,
+    path_compared, path_error_zoom, series_style, torques_side_by_side,
+};
+
 /// One line family on a figure: a control law's run.
 #[derive(Debug, Clone)]
 pub struct PlotSeries<'a> {

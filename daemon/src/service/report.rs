@@ -14,12 +14,41 @@ use crate::control::sequencer::RunState;
 use crate::offline::files::write_atomic;
 use crate::offline::plots::{self, PlotSeries, PlotTruth};
 
-/// The records of a folder's `telemetry.csv`, either form (`simulate`'s columns or the
-/// real-time loop's, with `cycle` and `state`), by column name. For a recorded
-/// experiment only the trajectory rows (state Running) are kept, so that it lines up
-/// with a simulated run; times start at zero at the first row kept.
+/// The telemetry file of a folder and what it is: `telemetry.csv`, else what a failed or
+/// interrupted recording kept (`telemetry.incomplete.csv`, the newest
+/// `telemetry.interrupted-*.csv`), labelled so.
+pub fn telemetry_file(dir: &Path) -> Option<(PathBuf, &'static str)> {
+    let whole = dir.join("telemetry.csv");
+    if whole.is_file() {
+        return Some((whole, ""));
+    }
+    let incomplete = dir.join("telemetry.incomplete.csv");
+    if incomplete.is_file() {
+        return Some((incomplete, "incomplete telemetry"));
+    }
+    let mut interrupted: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("telemetry.interrupted-") && n.ends_with(".csv"))
+        })
+        .collect();
+    interrupted.sort();
+    interrupted.pop().map(|p| (p, "interrupted telemetry"))
+}
+
+/// The records of a folder's telemetry ([`telemetry_file`]), either form (`simulate`'s
+/// columns or the real-time loop's, with `cycle` and `state`), by column name. For a
+/// recorded experiment only the trajectory rows (state Running) are kept, so that it
+/// lines up with a simulated run; times start at zero at the first row kept. A last row
+/// cut short (a killed recording) is left out.
 pub fn read_telemetry(dir: &Path) -> Result<Vec<TelemetryRecord>, String> {
-    let path = dir.join("telemetry.csv");
+    let path = telemetry_file(dir)
+        .map(|(p, _)| p)
+        .unwrap_or_else(|| dir.join("telemetry.csv"));
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines
@@ -43,7 +72,12 @@ pub fn read_telemetry(dir: &Path) -> Result<Vec<TelemetryRecord>, String> {
     let theta = [col("m_tp_hat"), col("i_tp_hat")];
     let state = col("state");
     let mut records = Vec::new();
-    for (n, line) in lines.enumerate() {
+    let whole_rows = if text.ends_with('\n') {
+        usize::MAX
+    } else {
+        text.lines().count().saturating_sub(2)
+    };
+    for (n, line) in lines.enumerate().take(whole_rows) {
         let v: Vec<f64> = line
             .split(',')
             .map(|x| x.parse::<f64>())
@@ -84,7 +118,10 @@ fn label(dir: &Path, m: &Value) -> String {
     } else {
         "simulated"
     };
-    format!("{name} ({kind})")
+    match telemetry_file(dir).map(|(_, what)| what) {
+        Some(what) if !what.is_empty() => format!("{name} ({kind}, {what})"),
+        _ => format!("{name} ({kind})"),
+    }
 }
 
 /// (title, file) per figure drawn, and a note per folder that has no figures.
@@ -123,43 +160,55 @@ fn figures(rows: &[(PathBuf, Value)], out: &Path) -> Result<Figures, String> {
             records,
         })
         .collect();
+    // Series numbered 1…n in every figure, each with its own colour, dash and marker,
+    // legends below the plots (readable for a whole runs/ folder).
     let title = "Cartesian tracking errors (trajectory), recorded and simulated".to_owned();
     figs.push((
         title.clone(),
-        plots::cartesian_errors(out, "cartesian-errors.png", &title, &series)?,
+        plots::errors_compared(out, "cartesian-errors.png", &title, &series)?,
+    ));
+    let title = format!(
+        "Path error, magnified ×{} (the ±80 mm path hides sub-mm errors)",
+        plots::error_magnification(&series)
+    );
+    figs.push((
+        title,
+        plots::path_error_zoom(out, "path-error.png", "Path error", &series)?,
+    ));
+    let title = "Joint torques side by side (same scales)".to_owned();
+    figs.push((
+        title.clone(),
+        plots::torques_side_by_side(out, "joint-torques-compare.png", &title, &series)?,
     ));
     for (i, s) in series.iter().enumerate() {
-        let title = format!("Joint torques, {}", s.label);
+        let title = format!("Joint torques, {}. {}", i + 1, s.label);
         let file = format!("joint-torques-{}.png", i + 1);
         figs.push((title.clone(), plots::joint_torques(out, &file, &title, s)?));
     }
     let title = "Estimated plate parameters".to_owned();
     figs.push((
         title.clone(),
-        plots::parameter_estimates(out, "parameter-estimates.png", &title, &series, truth)?,
+        plots::estimates_compared(out, "parameter-estimates.png", &title, &series, truth)?,
     ));
     let title = "Desired and measured path".to_owned();
     figs.push((
         title.clone(),
-        plots::path_in_plane(out, "path.png", &title, &series)?,
+        plots::path_compared(out, "path.png", &title, &series)?,
     ));
     Ok((figs, notes))
 }
 
 /// One folder's metrics, or why it cannot be read.
-pub fn read_metrics(dir: &Path) -> Result<Value, String> {
-    let path = dir.join("metrics.json");
-    let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
-}
+pub use super::experiments::read_metrics;
 
 fn num(v: &Value, digits: usize) -> String {
     v.as_f64()
         .map_or_else(|| "–".to_owned(), |x| format!("{x:.digits$}"))
 }
 
-/// The Markdown table of `folders`' metrics.
-pub fn table(rows: &[(PathBuf, Value)]) -> String {
+/// The Markdown table of `folders`' metrics; `unread`: folders without readable
+/// metrics, each a line saying why.
+pub fn table(rows: &[(PathBuf, Value)], unread: &[(PathBuf, String)]) -> String {
     let mut out = String::from(
         "| run | source | law | scenario | gains | outcome | s | RMS_exy mm | RMS_eθ deg | E N·m | mean abs τ N·m | m̂ kg |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
@@ -188,22 +237,45 @@ pub fn table(rows: &[(PathBuf, Value)]) -> String {
             num(&m["m_tp_hat_final"], 3),
         );
     }
+    for (dir, why) in unread {
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let _ = writeln!(
+            out,
+            "| {name} | ? | ? | ? | ? | no metrics.json ({}) | – | – | – | – | – | – |",
+            why.replace('|', "/")
+        );
+    }
     out
 }
 
 /// Write `OUT/report.md` and `OUT/report.json` for `folders`; returns the report's path.
+/// A folder without a readable `metrics.json` (an experiment in progress, or one a
+/// killed daemon left) gets a line saying so and the others are compared; an argument
+/// that is not a folder is an error.
 pub fn run_report(folders: &[PathBuf], out: &Path) -> Result<PathBuf, String> {
     if folders.is_empty() {
         return Err("report needs at least one run folder (with a metrics.json)".into());
     }
-    let rows = folders
-        .iter()
-        .map(|d| read_metrics(d).map(|m| (d.clone(), m)))
-        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(d) = folders.iter().find(|d| !d.is_dir()) {
+        return Err(format!("report: {} is not a folder", d.display()));
+    }
+    let (mut rows, mut unread) = (Vec::new(), Vec::new());
+    for d in folders {
+        match read_metrics(d) {
+            Ok(m) => rows.push((d.clone(), m)),
+            Err(why) => {
+                tracing::warn!("report: {why}: listed without metrics, not compared");
+                unread.push((d.clone(), why));
+            }
+        }
+    }
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut md = format!(
-        "# Runs side by side\n\nCriteria (18)–(20) from each folder's metrics.json: recorded experiments of `dualvd serve` and simulated runs of `dualvd simulate`. A recorded run on the mock drive is still a SIMULATED plant.\n\n{}",
-        table(&rows)
+        "# Runs side by side\n\nCriteria (18)–(20) from each folder's metrics.json: recorded experiments of `dualvd serve` and simulated runs of `dualvd simulate`. A recorded run on the mock drive is still a SIMULATED plant. `–`: no value (e.g. an experiment stopped before its trajectory began).\n\n{}",
+        table(&rows, &unread)
     );
     let (figs, notes) = figures(&rows, out)?;
     if !figs.is_empty() {
@@ -224,6 +296,9 @@ pub fn run_report(folders: &[PathBuf], out: &Path) -> Result<PathBuf, String> {
     let list: Vec<Value> = rows
         .iter()
         .map(|(d, m)| json!({"folder": d.display().to_string(), "metrics": m}))
+        .chain(unread.iter().map(|(d, why)| {
+            json!({"folder": d.display().to_string(), "metrics": Value::Null, "problem": why})
+        }))
         .collect();
     let bytes = serde_json::to_vec_pretty(&list).unwrap_or_default();
     write_atomic(&out.join("report.json"), &bytes)
