@@ -28,9 +28,8 @@ use serde_json::{Value, json};
 
 use super::status::ExperimentEnd;
 
-pub use super::recorder::{
-    RecorderHandle, RecorderReport, RollingLimits, spawn_recorder, spawn_recorder_tapped,
-};
+pub use super::recorder::{RecorderHandle, RecorderReport, spawn_recorder, spawn_recorder_tapped};
+pub use super::rolling::RollingLimits;
 
 /// What the recorder needs to know about an experiment (registered before it starts).
 #[derive(Debug, Clone)]

@@ -17,6 +17,7 @@ pub mod protocol;
 pub mod recorder;
 pub mod recovery;
 pub mod report;
+pub mod rolling;
 pub mod socket;
 pub mod status;
 pub mod triple;
