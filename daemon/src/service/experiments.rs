@@ -224,13 +224,13 @@ pub fn experiment_summary(dir: &Path, metrics: &Value, committed: bool) -> Value
 // ---------------------------------------------------------------------------------------
 // The space an experiment needs
 
-/// CSV bytes per record, an upper bound: the longest row measured on mock runs at the
-/// default configuration (the row of a moving plate at 10 kHz, docs/service.md) rounded
-/// up.
+/// CSV bytes per record, an upper bound: on a mock run at the default configuration (a
+/// moving plate at 10 kHz, docs/service.md) the rows are 259 B on average and at most
+/// 268 B; rounded up with room for longer numbers.
 pub const CSV_BYTES_PER_RECORD: u64 = 330;
-/// MCAP bytes per record (five JSON messages, zstd level 1, one chunk per flush),
-/// measured on mock runs and rounded up (docs/service.md).
-pub const MCAP_BYTES_PER_RECORD: u64 = 420;
+/// MCAP bytes per record (five JSON messages, zstd level 1, one chunk per flush): 443 B
+/// on average on the same mock run, rounded up (the compression varies with the motion).
+pub const MCAP_BYTES_PER_RECORD: u64 = 480;
 /// The folder's other files (command.json, config.toml, trajectory.toml, metrics.json,
 /// timing.json and the reserve for the last two), bytes, an upper bound.
 pub const FIXED_BYTES_PER_EXPERIMENT: u64 = 512 * 1024;
