@@ -4,9 +4,11 @@
     python3 dualv_experiment.py [--socket /run/dualv/control.sock] [--law rise]
         [--gains soft] [--cycles 1] [--trajectory FILE]
 
-Enables the drives if the service is Idle, starts a run, waits until the robot is back
-in Holding, prints the experiment's folder and its metrics, and exits 0 (2 if the daemon
-refused a command, 1 if there is no daemon). Protocol: docs/control-protocol.md.
+Enables the drives if the service is Idle, starts a run, waits until the experiment has
+ended and its files are committed (the status names it as `recording.last_experiment`),
+prints the experiment's folder and its metrics, and exits 0 (2 if the daemon refused a
+command, the experiment ended in a fault or its recording failed, 1 if there is no
+daemon). Protocol: docs/control-protocol.md.
 """
 import argparse
 import json
@@ -68,25 +70,29 @@ def main():
         deadline = time.monotonic() + args.timeout
         while True:
             s = client.status()
-            if s["state"] == "holding" and s["experiment"] is None:
+            # The experiment is over and its files are committed once the status shows
+            # it as the last experiment (docs/service.md, Experiments on disk).
+            last = (s.get("recording") or {}).get("last_experiment") or {}
+            if last.get("name") == run["experiment"]:
                 break
-            if s["state"] == "fault":
-                print("FAULT: %s" % s["fault"]["reason"], file=sys.stderr)
-                return 2
             if time.monotonic() > deadline:
                 client.call("stop")
                 print("timed out: stopped", file=sys.stderr)
                 return 2
             time.sleep(0.2)
-        metrics_path = os.path.join(run["path"], "metrics.json")
-        for _ in range(100):  # the recorder writes metrics.json right after the end
-            if os.path.exists(metrics_path):
-                break
-            time.sleep(0.1)
-        with open(metrics_path) as f:
+        with open(os.path.join(run["path"], "metrics.json")) as f:
             m = json.load(f)
-        print("%s: %s, RMS_exy %.4f mm, RMS_etheta %.4f deg, E %.1f N.m"
-              % (m["name"], m["outcome"], m["rms_exy_mm"], m["rms_etheta_deg"], m["energy_nm"]))
+        mm = lambda v, d: "-" if v is None else "%.*f" % (d, v)
+        print("%s: %s, RMS_exy %s mm, RMS_etheta %s deg, E %s N.m"
+              % (m["name"], m["outcome"], mm(m["rms_exy_mm"], 4), mm(m["rms_etheta_deg"], 4),
+                 mm(m["energy_nm"], 1)))
+        if m["outcome"] == "fault":
+            print("FAULT: %s" % m["fault"], file=sys.stderr)
+            return 2
+        if m["outcome"] == "recording-failed":
+            print("the recording failed: %s" % m["recording"]["telemetry_csv"]["first_error"],
+                  file=sys.stderr)
+            return 2
         return 0
     except Refused as e:
         print("refused: %s" % e, file=sys.stderr)
