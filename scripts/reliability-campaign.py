@@ -10,13 +10,17 @@ zero torque in the last telemetry record, and the fault record kept.
 Categories: bad command lines, signals at random times (SIGTERM, SIGINT, SIGHUP,
 SIGQUIT, two SIGTERMs, SIGTERM during a SIGSTOP freeze, SIGUSR1), injected faults, a
 full disk (a 1 MiB tmpfs, needs root: reported as not run otherwise), a file-size limit,
-two runs into one folder, SIGKILL (rows of the crash file whole), and the configuration
+two runs into one folder, SIGKILL (rows of the crash file whole), `serve`'s evidence
+(a full state disk, SIGKILL mid-trajectory and the restart, `report` over broken
+folders), and the configuration
 mutation fuzzer (config/tests/fuzz_mutations.rs, run through cargo with
 DUALV_CAMPAIGN_OUT) when it exists.
 
 Usage: scripts/reliability-campaign.py [--bin target/release/dualvd] [--seed N]
        [--trials-per-signal N] [--out docs/reliability.md] [--json bench/reliability.json]
-       [--config-fuzz-json FILE]
+       [--config-fuzz-json FILE] [--only serve-evidence]
+--only serve-evidence runs just the serve evidence trials (a quick check; its table is
+partial, so give it its own --out/--json).
 Exit status 0 when every trial passed, 1 otherwise (the table says which).
 """
 
@@ -47,6 +51,7 @@ class Campaign:
         self.hangs = 0
         self.lost_fault_records = 0
         self.counter = 0
+        self.measured = []  # lines of measured numbers for the report
 
     def folder(self, tag):
         self.counter += 1
@@ -304,6 +309,232 @@ def sigkill_trial(c, rng):
     c.record("SIGKILL", partial.exists() and whole,
              f"crash file {'kept' if partial.exists() else 'MISSING'}, rows {'whole' if whole else 'TRUNCATED'}")
 
+# ---------------------------------------------------------------------------------------
+# Evidence trials of `serve` (issue 18, items 4-5): a full state disk during an
+# experiment, SIGKILL mid-trajectory then a restart, `report` over broken folders.
+# Each records its measured numbers in c.measured (printed under the table).
+
+def serve_start(c, folder, state):
+    sock = folder / "control.sock"
+    proc = c.start(["serve", "--no-rt", "--socket", str(sock), "--state-dir", str(state)])
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60:
+        if serve_status(sock) is not None:
+            return proc, sock
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    return proc, None
+
+
+def serve_call(sock, cmd, **fields):
+    import socket as so
+    try:
+        s = so.socket(so.AF_UNIX, so.SOCK_STREAM)
+        s.settimeout(30)
+        s.connect(str(sock))
+        f = s.makefile("rwb")
+        f.write(json.dumps({"v": 1, "cmd": cmd, **fields}).encode() + b"\n")
+        f.flush()
+        line = f.readline()
+        s.close()
+        return json.loads(line) if line else None
+    except (OSError, ValueError):
+        return None
+
+
+def serve_status(sock):
+    r = serve_call(sock, "status")
+    return r.get("status") if r else None
+
+
+def serve_wait(sock, pred, limit_s=120):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit_s:
+        s = serve_status(sock)
+        if s is not None and pred(s):
+            return s
+        time.sleep(0.02)
+    return None
+
+
+def rss_kib(pid):
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def csv_tail(path):
+    """(rows, t_s of the last whole row) of a telemetry CSV."""
+    text = Path(path).read_text() if Path(path).exists() else ""
+    whole = text[: text.rfind("\n")] if "\n" in text else ""
+    lines = whole.split("\n")[1:] if whole else []
+    last_t = float(lines[-1].split(",")[1]) if lines else float("nan")
+    return len(lines), last_t
+
+
+def serve_full_disk_trial(c):
+    cat = "serve: full state disk"
+    if os.geteuid() != 0:
+        c.record(cat, False, "NOT RUN: mounting a 20 MB tmpfs needs root")
+        return
+    d = c.folder("serve-full")
+    d.mkdir(parents=True)
+    state = d / "state"
+    state.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=20m", "tmpfs", str(state)], check=True)
+    proc = None
+    try:
+        proc, sock = serve_start(c, d, state)
+        if sock is None:
+            c.record(cat, False, "serve did not start")
+            return
+        serve_call(sock, "enable")
+        # The default 45 s run does not fit in 20 MB: refused before anything moves.
+        r = serve_call(sock, "run")
+        refused = r is not None and not r.get("ok") and "not enough free space" in r.get("message", "")
+        state_after = (serve_status(sock) or {}).get("state")
+        c.record(cat, refused and state_after == "holding",
+                 f"45 s run on a 20 MB disk refused up front: {'yes' if refused else 'NO'}"
+                 f" ({(r or {}).get('message', '')[:90]}…), state {state_after}")
+        # A run that fits; something else fills the disk 2 s into it.
+        r = serve_call(sock, "run", cycles=1)
+        folder = Path(r["path"]) if r and r.get("ok") else None
+        serve_wait(sock, lambda s: (s.get("experiment") or {}).get("elapsed_s", 0) >= 2.0)
+        rss_before = rss_kib(proc.pid)
+        with open(state / "filler", "wb") as f:
+            try:
+                while True:
+                    f.write(b"\0" * (1 << 16))
+            except OSError:
+                pass
+        s = serve_wait(sock, lambda s: s.get("experiment") is None
+                       and ((s.get("recording") or {}).get("last_experiment") or {}).get("name"))
+        last = ((s or {}).get("recording") or {}).get("last_experiment") or {}
+        # 20 s idle on the full disk (the rolling log failing), RSS sampled.
+        samples = []
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 20:
+            samples.append(rss_kib(proc.pid) or 0)
+            time.sleep(1.0)
+        runs = (serve_call(sock, "runs") or {}).get("runs", [])
+        proc.send_signal(signal.SIGTERM)
+        code, text, hung = c.finish(proc)
+        proc = None
+        m = json.loads((folder / "metrics.json").read_text()) if folder and (folder / "metrics.json").exists() else {}
+        csvm = (m.get("recording") or {}).get("telemetry_csv") or {}
+        rows, _ = csv_tail(folder / "telemetry.incomplete.csv") if folder else (0, 0)
+        ok = (m.get("outcome") == "recording-failed" and last.get("outcome") == "recording-failed"
+              and any(x.get("outcome") == "recording-failed" for x in runs)
+              and folder is not None and (folder / "telemetry.incomplete.csv").exists()
+              and not (folder / "telemetry.csv").exists() and csvm.get("rows_written") == rows)
+        c.record(cat, ok, f"disk filled mid-run: outcome {m.get('outcome')}, telemetry.incomplete.csv {rows} rows"
+                 f" (metrics: {csvm.get('rows_written')} written, {csvm.get('rows_lost')} lost), runs and status agree")
+        err_lines = text.count("\n")
+        space_lines = text.count("No space left")
+        stats = (state / "rt-stats.json").exists()
+        ok = not hung and code == 4 and stats and space_lines <= 8 and c.check_panic(text)
+        c.record(cat, ok, f"SIGTERM after it -> exit {code} (want 4), rt-stats.json {'in the state folder' if stats else 'MISSING'},"
+                 f" {space_lines} log lines name the full disk ({err_lines} lines in all)")
+        growth = (samples[-1] - samples[0]) if len(samples) > 1 else 0
+        ok = len(samples) > 1 and growth < 1024
+        c.record(cat, ok, f"RSS over 20 s idle on the full disk: {samples[0] if samples else '?'} -> "
+                 f"{samples[-1] if samples else '?'} kB ({growth:+d} kB)")
+        c.measured.append(f"serve, full state disk: RSS {rss_before} kB before the disk filled, "
+                          f"{samples[0] if samples else '?'} → {samples[-1] if samples else '?'} kB over 20 s idle on it "
+                          f"({growth:+d} kB); {space_lines} log lines named the full disk, {err_lines} lines on stderr in all; "
+                          f"exit {code}")
+    finally:
+        if proc is not None:
+            proc.kill()
+            c.finish(proc)
+        subprocess.run(["umount", "-l", str(state)], check=False)
+
+
+def serve_sigkill_trials(c, rng, n=5):
+    cat = "serve: SIGKILL mid-trajectory"
+    losses = []
+    for k in range(n):
+        d = c.folder("serve-kill")
+        d.mkdir(parents=True)
+        state = d / "state"
+        proc, sock = serve_start(c, d, state)
+        if sock is None:
+            c.record(cat, False, "serve did not start")
+            c.finish(proc)
+            continue
+        serve_call(sock, "enable")
+        r = serve_call(sock, "run", cycles=1)
+        folder = Path(r["path"]) if r and r.get("ok") else None
+        at = rng.uniform(1.0, 5.0)
+        serve_wait(sock, lambda s: (s.get("experiment") or {}).get("elapsed_s", 0) >= at)
+        before = serve_status(sock) or {}
+        t_asked = time.monotonic()
+        proc.kill()
+        t_kill = before.get("t_s", float("nan")) + (time.monotonic() - t_asked)
+        c.finish(proc)
+        partial = folder / ".telemetry.csv.partial" if folder else Path("/nonexistent")
+        rows, last_t = csv_tail(partial)
+        lost = t_kill - last_t
+        losses.append(lost)
+        proc2, sock2 = serve_start(c, d, state)
+        m = json.loads((folder / "metrics.json").read_text()) if folder and (folder / "metrics.json").exists() else {}
+        kept = ((m.get("recording") or {}).get("telemetry_csv") or {}).get("file") or ""
+        last = ((serve_status(sock2) or {}).get("recording") or {}).get("last_experiment") or {} if sock2 else {}
+        if proc2.poll() is None:
+            proc2.send_signal(signal.SIGTERM)
+        code2, text2, _ = c.finish(proc2)
+        ok = (lost <= 0.15 and m.get("outcome") == "interrupted" and kept.startswith("telemetry.interrupted-")
+              and (folder / kept).exists() and last.get("outcome") == "interrupted" and code2 == 0)
+        c.record(cat, ok, f"killed {at:.2f} s in: {rows} rows kept, {lost * 1000:.0f} ms lost (bound 150 ms);"
+                 f" restart -> {m.get('outcome')}, {kept or 'no file'}, restart exit {code2}")
+    if losses:
+        c.measured.append(f"serve, SIGKILL mid-trajectory ({len(losses)} trials): telemetry lost "
+                          f"{', '.join(f'{x * 1000:.0f}' for x in losses)} ms (max {max(losses) * 1000:.0f} ms)")
+
+
+def report_broken_folder_trial(c):
+    cat = "report over broken folders"
+    d = c.folder("report")
+    d.mkdir(parents=True)
+    sim = d / "sim"
+    code, text, hung = c.finish(c.start(["simulate", "--duration", "2", "--out", str(sim)]))
+    broken = d / "runs" / "2026-01-01T00-00-00Z-rise-soft"
+    broken.mkdir(parents=True)
+    (broken / "command.json").write_text("{}")
+    # An experiment stopped before its trajectory: null criteria, not 0.
+    state = d / "state"
+    proc, sock = serve_start(c, d, state)
+    stopped = None
+    if sock is not None:
+        serve_call(sock, "enable")
+        r = serve_call(sock, "run", cycles=1)
+        serve_call(sock, "stop")
+        s = serve_wait(sock, lambda s: s.get("experiment") is None
+                       and ((s.get("recording") or {}).get("last_experiment") or {}).get("name"))
+        if r and r.get("ok"):
+            stopped = Path(r["path"])
+        proc.send_signal(signal.SIGTERM)
+    c.finish(proc)
+    out = d / "out"
+    folders = [str(sim), str(broken)] + ([str(stopped)] if stopped else [])
+    code, text, hung = c.finish(c.start(["report", "--out", str(out), *folders]))
+    md = (out / "report.md").read_text() if (out / "report.md").exists() else ""
+    m = json.loads((stopped / "metrics.json").read_text()) if stopped and (stopped / "metrics.json").exists() else {}
+    ok = (not hung and code == 0 and "no metrics.json" in md and (out / "path-error.png").exists()
+          and (out / "joint-torques-compare.png").exists())
+    c.record(cat, ok, f"report over a good, a broken and a stopped folder -> exit {code}, broken folder listed: "
+             f"{'yes' if 'no metrics.json' in md else 'NO'}")
+    ok = stopped is not None and m.get("rms_exy_mm", 0) is None and m.get("outcome") == "stopped"
+    c.record(cat, ok, f"stopped during the approach: outcome {m.get('outcome')}, rms_exy_mm {m.get('rms_exy_mm', 'missing')}")
+
+# --- end of the serve evidence trials -------------------------------------------------
+
 
 def config_fuzz(c, summary_path=None):
     if summary_path:
@@ -335,6 +566,15 @@ def config_fuzz(c, summary_path=None):
     return summary
 
 
+def bin_label(path):
+    """The binary the trials ran, relative to the repository when inside it."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(REPO))
+    except ValueError:
+        return str(p)
+
+
 def write_report(c, args, fuzz, elapsed_s):
     categories = list(c.results.items())
     total = sum(len(v) for _, v in categories) - (1 if fuzz else 0) + (fuzz or {}).get("trials", 0)
@@ -343,7 +583,7 @@ def write_report(c, args, fuzz, elapsed_s):
         "",
         "Regenerated by `scripts/reliability-campaign.py` on every run of the test command",
         "(`scripts/test-all.sh`, so on every CI run); compare a new campaign against this one.",
-        "All trials run the release `dualvd` on the **simulated** plant (mock drive, `--no-rt`).",
+        f"All trials run `{bin_label(args.bin)}` on the **simulated** plant (mock drive, `--no-rt`).",
         "",
         f"Seed {args.seed}, {total} trials, {elapsed_s:.0f} s.",
         "",
@@ -365,6 +605,8 @@ def write_report(c, args, fuzz, elapsed_s):
         f"- fault trials whose last telemetry row was not the fault with zero torque: **{c.lost_fault_records}**",
         "",
     ]
+    if c.measured:
+        lines += ["Measured:", ""] + [f"- {m}" for m in c.measured] + [""]
     if fuzz and fuzz.get("by_kind"):
         lines += ["Configuration mutations by kind:", "", "| mutation | trials | accepted | refused | panics |",
                   "|---|---|---|---|---|"]
@@ -382,6 +624,17 @@ def write_report(c, args, fuzz, elapsed_s):
               " the folder or the fallback place; no `telemetry.csv`, no `.partial` left.",
               "- *concurrent runs*: a second `run`/`simulate` into a busy folder exits 2 and changes nothing.",
               "- *SIGKILL*: the crash file `.telemetry.csv.partial` is kept with whole rows only.",
+              "- *serve: full state disk*: a 20 MB tmpfs as `--state-dir`: the default 45 s run is refused up front"
+              " (free space below its expected size); a 6 s run whose disk is filled 2 s in ends `recording-failed`"
+              " in metrics.json, `runs` and status, `telemetry.incomplete.csv` kept with exactly the rows metrics.json"
+              " counts; SIGTERM exits 4 with rt-stats.json in the state folder and at most 8 log lines naming the full"
+              " disk; RSS grows < 1 MiB over 20 s idle on the full disk.",
+              "- *serve: SIGKILL mid-trajectory*: killed 1–5 s into an experiment, the crash CSV ends ≤ 150 ms before"
+              " the kill; the restart finishes the folder as `interrupted` (`telemetry.interrupted-*.csv`) and the"
+              " status shows it.",
+              "- *report over broken folders*: a folder without metrics.json gets a line and the others are compared"
+              " (exit 0, path-error and side-by-side torque figures drawn); an experiment stopped during its approach"
+              " has null criteria.",
               "- *configuration mutations*: `config/tests/fuzz_mutations.rs`, no panic, every error named.", ""]
     failures = [(n, d) for n, res in categories for ok, d in res if not ok]
     if failures:
@@ -407,6 +660,8 @@ def main():
     ap.add_argument("--config-fuzz-json", default=None,
                     help="the summary config/tests/fuzz_mutations.rs wrote (DUALV_CAMPAIGN_OUT); "
                          "without it the fuzzer is run here through cargo")
+    ap.add_argument("--only", choices=["serve-evidence"], default=None,
+                    help="run only this block of trials (the table is then partial)")
     args = ap.parse_args()
     if not os.access(args.bin, os.X_OK):
         sys.exit(f"reliability-campaign: {args.bin} is not an executable (cargo build --release -p dualvd)")
@@ -415,6 +670,13 @@ def main():
     c = Campaign(args.bin, work)
     t0 = time.monotonic()
     try:
+        if args.only == "serve-evidence":
+            serve_full_disk_trial(c)
+            serve_sigkill_trials(c, rng)
+            report_broken_folder_trial(c)
+            ok = write_report(c, args, None, time.monotonic() - t0)
+            print(f"reliability-campaign: wrote {args.out} and {args.json}")
+            sys.exit(0 if ok else 1)
         bad_command_lines(c)
         for kind in ["SIGTERM", "SIGINT", "SIGHUP", "SIGQUIT", "2xSIGTERM", "SIGTERM+freeze", "SIGUSR1"]:
             for _ in range(args.trials_per_signal if kind != "SIGUSR1" else 1):
@@ -427,6 +689,9 @@ def main():
         file_size_limit_trial(c)
         concurrent_trial(c)
         sigkill_trial(c, rng)
+        serve_full_disk_trial(c)
+        serve_sigkill_trials(c, rng)
+        report_broken_folder_trial(c)
         fuzz = config_fuzz(c, args.config_fuzz_json)
         ok = write_report(c, args, fuzz, time.monotonic() - t0)
     finally:
