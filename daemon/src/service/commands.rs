@@ -194,6 +194,7 @@ impl CommandSide {
             "recovering": s.recovering,
             "targets": self.validator.targets.status_json(&self.gains_name(s.gains_index), law_from_code(s.law)),
             "live": self.live.get().and_then(|l| serde_json::to_value(l.snapshot()).ok()),
+            "recording": experiments::recording_status(&self.registry),
         })
     }
 
@@ -212,7 +213,9 @@ impl CommandSide {
     pub fn handle_job(&self, request: &Request, ctx: &JobCtx) -> Reply {
         match request {
             Request::Status => Ok(json!({"status": self.status_json(&self.snapshot())})),
-            Request::Runs => Ok(json!({"runs": experiments::list_runs(&self.state_dir)})),
+            Request::Runs => Ok(json!({
+                "runs": experiments::list_runs(&self.state_dir, &self.registry)
+            })),
             Request::Enable => self.simple(Command::Enable, ctx),
             Request::Disable => self.simple(Command::Disable, ctx),
             Request::Hold => self.simple(Command::Hold, ctx),
@@ -484,6 +487,14 @@ impl CommandSide {
         let mut queue = self.lock_queue()?;
         let snap = self.check_state(CommandKind::Run)?;
         let planned = self.plan_run(&snap, &args)?;
+        experiments::check_free_space(
+            &self.state_dir,
+            planned.approach.duration_s + planned.fixed.duration_s(),
+            self.validator.cfg.control.rate_hz,
+            self.validator.cfg.realtime.telemetry_every,
+            self.validator.cfg.realtime.stop_ramp_s,
+        )
+        .map_err(refused)?;
         // The client has gone: nothing is created, nothing queued.
         ctx.check()?;
         queue.next_experiment += 1;
