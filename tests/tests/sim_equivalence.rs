@@ -54,8 +54,14 @@ fn criteria(m: &Metrics) -> Vec<(&'static str, Option<f64>)> {
             "i_tp_hat_last_cycle_swing",
             Some(m.i_tp_hat_cycles.last_cycle_swing),
         ),
-        ("m_tp_hat_drift_per_cycle", m.m_tp_hat_cycles.drift_per_cycle),
-        ("i_tp_hat_drift_per_cycle", m.i_tp_hat_cycles.drift_per_cycle),
+        (
+            "m_tp_hat_drift_per_cycle",
+            m.m_tp_hat_cycles.drift_per_cycle,
+        ),
+        (
+            "i_tp_hat_drift_per_cycle",
+            m.i_tp_hat_cycles.drift_per_cycle,
+        ),
     ]
 }
 
@@ -89,7 +95,11 @@ fn judge(deterministic: bool, current: &[f64], reference: &[f64]) -> Result<Stri
     } else {
         let z = (mean - mean_ref) / combined;
         let text = format!("{text}: z {z:+.2} (|z| ≤ {Z_LIMIT})");
-        if z.abs() <= Z_LIMIT { Ok(text) } else { Err(text) }
+        if z.abs() <= Z_LIMIT {
+            Ok(text)
+        } else {
+            Err(text)
+        }
     }
 }
 
@@ -137,7 +147,13 @@ fn check(law: LawKind, reference: &serde_json::Value) -> Vec<String> {
         let per_seed_rel = mine
             .iter()
             .zip(&theirs)
-            .map(|(a, b)| if a == b { 0.0 } else { (a - b).abs() / a.abs().max(b.abs()) })
+            .map(|(a, b)| {
+                if a == b {
+                    0.0
+                } else {
+                    (a - b).abs() / a.abs().max(b.abs())
+                }
+            })
             .fold(0.0, f64::max);
         eprintln!("     {key} {name}: largest per-seed relative difference {per_seed_rel:.1e}");
         match judge(deterministic, &mine, &theirs) {
