@@ -229,13 +229,15 @@ impl Kinematics {
         let (joint, r) = self.plate_joint(pose, sin_cos_theta, i);
         let v = joint - self.base[i];
         let h = v.norm();
-        let cos_value = (lp * lp + h * h - ld * ld) / (2.0 * lp * h);
+        // One division for the three quotients by h.
+        let inv_h = h.recip();
+        let cos_value = (lp * lp + h * h - ld * ld) * (0.5 / lp) * inv_h;
         if !(-1.0..=1.0).contains(&cos_value) {
             return Err(KinematicsError::Unreachable { leg: i, cos_value });
         }
         let sin_value =
             f64::from(self.geometry.working_modes[i]) * (1.0 - cos_value * cos_value).sqrt();
-        let dir = v / h;
+        let dir = v * inv_h;
         let u = Vector2::new(
             dir.x * cos_value - dir.y * sin_value,
             dir.y * cos_value + dir.x * sin_value,
@@ -252,6 +254,31 @@ impl Kinematics {
             v,
             cos_value,
         ))
+    }
+
+    /// [`Self::inverse`] and [`Self::legs_at_pose`] at once, sharing the per-leg geometry:
+    /// the reference of every control period needs both. The leg vectors come from the
+    /// closure's geometry instead of `sin_cos` of the angles, and each angle from its crank
+    /// direction with one `atan2` instead of `atan2` and `acos` ([`angle_on_ik_branch`]):
+    /// the angles of [`Self::inverse`] to rounding (≤ 1e-14 rad), not bit for bit.
+    #[inline]
+    pub fn inverse_with_legs(&self, pose: &Pose) -> Result<(Joints, Legs), KinematicsError> {
+        let sc = pose.z.sin_cos();
+        let mut q = Joints::zeros();
+        let mut legs = [Leg {
+            u: Vector2::zeros(),
+            delta: Vector2::zeros(),
+            r: Vector2::zeros(),
+            elbow: Vector2::zeros(),
+            plate_joint: Vector2::zeros(),
+        }; 4];
+        for (i, leg) in legs.iter_mut().enumerate() {
+            let (l, v, cos_value) = self.leg_at_pose(pose, sc, i)?;
+            let sigma = f64::from(self.geometry.working_modes[i]);
+            q[i] = angle_on_ik_branch(&l.u, &v, sigma, cos_value);
+            *leg = l;
+        }
+        Ok((q, legs))
     }
 
     /// Forward kinematics from the four joint angles. Each V gives one plate joint; the
@@ -360,6 +387,49 @@ impl Kinematics {
     }
 }
 
+/// The joint angle `atan2(v) + σ acos(c)` of [`Kinematics::inverse`] from the crank
+/// direction `u` it defines: `u` is `v/|v|` turned by `σ acos(c)`, so the angle is
+/// `atan2(u)` up to a multiple of 2π. The multiple comes from a rough evaluation of the
+/// formula (error below 0.41 rad: [`rough_atan2`] 0.072, `π/2 (1 − c)` for `acos(c)` 0.33),
+/// far inside the 2π between candidates.
+#[inline]
+fn angle_on_ik_branch(u: &Vector2<f64>, v: &Vector2<f64>, sigma: f64, cos_value: f64) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, PI, TAU};
+    let angle = u.y.atan2(u.x);
+    let rough = rough_atan2(v.y, v.x) + sigma * FRAC_PI_2 * (1.0 - cos_value);
+    // The formula lies in (−2π, 2π]: one turn either way at most.
+    if rough - angle > PI {
+        angle + TAU
+    } else if rough - angle < -PI {
+        angle - TAU
+    } else {
+        angle
+    }
+}
+
+/// `atan2(y, x)` to within 0.072 rad: `atan(t) ≈ π/4 t` on each octant (t ≤ 1), with
+/// `atan2`'s signs and quadrants (the sign bits, so that ±0 fall as they do for `atan2`).
+#[inline]
+fn rough_atan2(y: f64, x: f64) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let first_quadrant = if ax >= ay {
+        FRAC_PI_4 * (ay / ax)
+    } else {
+        FRAC_PI_2 - FRAC_PI_4 * (ax / ay)
+    };
+    let upper_half = if x.is_sign_negative() {
+        PI - first_quadrant
+    } else {
+        first_quadrant
+    };
+    if y.is_sign_negative() {
+        -upper_half
+    } else {
+        upper_half
+    }
+}
+
 /// Condition number `σmax / σmin` of `Jm` (SVD: offline validation only, never on the hot path).
 pub fn condition_number(jm: &Matrix4x3<f64>) -> f64 {
     let sv = jm.singular_values();
@@ -412,5 +482,66 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 1000, "{checked}");
+    }
+
+    #[test]
+    fn inverse_with_legs_is_inverse_and_legs_at_pose_and_matches_legs_of_the_angles() {
+        let kin = Kinematics::new(&Geometry::dual_v_default()).expect("valid geometry");
+        let mut checked = 0;
+        let (mut above_pi, mut worst): (usize, f64) = (0, 0.0);
+        for k in 0..4000 {
+            let t = k as f64 * 0.005;
+            let pose = Pose::new(
+                0.05 * (1.3 * t).sin(),
+                0.05 * (0.7 * t).cos(),
+                0.4 * (0.9 * t).sin(),
+            );
+            let Ok((q, legs)) = kin.inverse_with_legs(&pose) else {
+                assert!(kin.inverse(&pose).is_err());
+                continue;
+            };
+            // The same angles as the defining formula, on its branch (some beyond ±π).
+            let q_ik = kin.inverse(&pose).expect("reachable");
+            worst = worst.max((q - q_ik).amax());
+            above_pi += q_ik
+                .iter()
+                .filter(|a| a.abs() > std::f64::consts::PI)
+                .count();
+            assert_eq!(legs, kin.legs_at_pose(&pose).expect("reachable"));
+            for (a, b) in legs.iter().zip(kin.legs(&pose, &q).iter()) {
+                assert!((a.u - b.u).amax() <= 1e-14 && (a.delta - b.delta).amax() <= 1e-14);
+                assert_eq!(a.r, b.r);
+                assert!((a.elbow - b.elbow).amax() <= 1e-14);
+            }
+            checked += 1;
+        }
+        assert!(checked > 1000, "{checked}");
+        assert!(above_pi > 10, "the sweep crosses the ±π branch: {above_pi}");
+        assert!(worst <= 1e-14, "largest difference from IK {worst:e} rad");
+    }
+
+    #[test]
+    fn the_rough_atan2_is_within_its_bound_in_every_quadrant() {
+        let mut worst: f64 = 0.0;
+        for k in 0..100_000 {
+            let a = -std::f64::consts::PI + std::f64::consts::TAU * (k as f64 + 0.5) / 100_000.0;
+            let (y, x) = (3.0 * a.sin(), 3.0 * a.cos());
+            worst = worst.max((rough_atan2(y, x) - y.atan2(x)).abs());
+        }
+        assert!(worst <= 0.072, "{worst}");
+        // atan2's own signs at the axes and at ±0.
+        for (y, x) in [
+            (0.0, 1.0),
+            (1.0, 0.0),
+            (0.0, -1.0),
+            (-0.0, -1.0),
+            (-1.0, 0.0),
+        ] {
+            let (rough, exact): (f64, f64) = (rough_atan2(y, x), y.atan2(x));
+            assert!(
+                (rough - exact).abs() <= 1e-15,
+                "({y}, {x}): {rough} vs {exact}"
+            );
+        }
     }
 }

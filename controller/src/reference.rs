@@ -27,9 +27,11 @@ pub struct ReferenceState {
 impl ReferenceState {
     /// Map a desired Cartesian sample to the joints. Fails only outside the workspace or
     /// at a parallel singularity, which configuration validation rules out beforehand.
+    #[inline]
     pub fn new(kin: &Kinematics, cartesian: &CartesianSample) -> Result<Self, KinematicsError> {
-        let q = kin.inverse(&cartesian.pose)?;
-        let legs = kin.legs(&cartesian.pose, &q);
+        // IK and the leg vectors in one pass (the crank directions from the closure's
+        // geometry, not from sin/cos of the angles just computed).
+        let (q, legs) = kin.inverse_with_legs(&cartesian.pose)?;
         let jm = kin.inverse_jacobian(&legs);
         let jm_dot_xdot = kin.jm_dot_xdot(&legs, &jm, &cartesian.velocity);
         let projection = Projection::new(&jm)?;
