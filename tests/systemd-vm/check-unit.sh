@@ -518,7 +518,7 @@ check_watchdog_restart() {
 
 # After the watchdog restart the service is Idle and stays so: torque off, no desired
 # pose, no experiment, the pose does not change; the interrupted experiment is not
-# resumed or re-run (it stays on disk, listed incomplete).
+# resumed or re-run (it stays on disk, finished as `interrupted`).
 check_restart_idle() {
     requires watchdog_restart || return
     local st n
@@ -549,10 +549,14 @@ check_restart_idle() {
     name=$(cat "$RESULTS/interrupted_run") before=$(cat "$RESULTS/runs_before_kill")
     now=$(find "$RUNS_DIR" -mindepth 1 -maxdepth 1 -type d | wc -l)
     ((now == before)) || { fail "$((now - before)) new experiment folder(s) after the restart: something ran on its own"; return; }
-    [[ -d $RUNS_DIR/$name && ! -e $RUNS_DIR/$name/metrics.json ]] || { fail "the interrupted experiment $name is not on disk without metrics.json"; return; }
+    # The restart finishes the killed experiment's folder (docs/service.md): metrics.json
+    # with outcome `interrupted`, the streamed files renamed telemetry.interrupted-*.
+    [[ -d $RUNS_DIR/$name && -e $RUNS_DIR/$name/metrics.json ]] || { fail "the interrupted experiment $name is not on disk with a metrics.json written at the restart"; return; }
+    grep -q '"outcome": *"interrupted"' "$RUNS_DIR/$name/metrics.json" || { fail "$name/metrics.json does not say outcome interrupted: $(head -c 300 "$RUNS_DIR/$name/metrics.json")"; return; }
+    ls "$RUNS_DIR/$name"/telemetry.interrupted-*.csv >/dev/null 2>&1 || { fail "$name has no telemetry.interrupted-*.csv: $(ls -A "$RUNS_DIR/$name" | tr '\n' ' ')"; return; }
     ctl runs || { fail "ctl runs exited $?"; return; }
-    grep -oE "\{[^{}]*\"name\":\"$name\"[^{}]*\}" <<<"$CTL" | has '"complete":false' || { fail "ctl runs does not list $name as incomplete: $CTL"; return; }
-    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 6 status samples over $((SECONDS - t0)) s all idle, torque 0, no desired pose (measured ${pose0#\"pose\":} then ${pose#\"pose\":}); interrupted $name left incomplete, not re-run"
+    grep -oE "\{[^{}]*\"name\":\"$name\"[^{}]*\}" <<<"$CTL" | has '"outcome":"interrupted"' || { fail "ctl runs does not list $name as interrupted: $CTL"; return; }
+    pass "restarted service (NRestarts=$n, StatusText '$(prop StatusText)'): 6 status samples over $((SECONDS - t0)) s all idle, torque 0, no desired pose (measured ${pose0#\"pose\":} then ${pose#\"pose\":}); interrupted $name finished as interrupted (metrics.json, telemetry.interrupted-*.csv), not re-run"
 }
 
 # systemctl stop = SIGTERM = controlled stop, in the middle of an experiment: the motion
