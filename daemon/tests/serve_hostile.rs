@@ -188,13 +188,15 @@ fn estop_gets_through_80_hostile_clients_and_the_largest_validation_within_one_p
     }
 }
 
-/// Waits until the daemon closes `s`; how long after `t0`, or `None` at the hang guard.
-/// `drip`: one byte a second meanwhile.
+/// Waits until the daemon closes `s`; how long after `t0` (or `None` at the hang guard),
+/// what it said, and how the connection ended (end of stream, or the read error: so that
+/// a failure says what happened). `drip`: one byte a second meanwhile.
 fn closed_after(mut s: UnixStream, t0: Instant, mut drip: bool) -> (Option<Duration>, String) {
     s.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
     let mut got = Vec::new();
     let mut last_drip = Instant::now();
+    let said = |got: &[u8], how: &str| format!("{}[{how}]", String::from_utf8_lossy(got));
     while t0.elapsed() < HANG_GUARD {
         if drip && last_drip.elapsed() >= Duration::from_secs(1) {
             last_drip = Instant::now();
@@ -203,17 +205,22 @@ fn closed_after(mut s: UnixStream, t0: Instant, mut drip: bool) -> (Option<Durat
         }
         let mut buf = [0u8; 512];
         match s.read(&mut buf) {
-            Ok(0) => return (Some(t0.elapsed()), String::from_utf8_lossy(&got).into()),
+            Ok(0) => return (Some(t0.elapsed()), said(&got, "end of stream")),
             Ok(n) => got.extend_from_slice(&buf[..n]),
             Err(e)
                 if matches!(
                     e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
                 ) => {}
-            Err(_) => return (Some(t0.elapsed()), String::from_utf8_lossy(&got).into()),
+            Err(e) => {
+                let how = format!("read error after {:.2} s: {e}", t0.elapsed().as_secs_f64());
+                return (Some(t0.elapsed()), said(&got, &how));
+            }
         }
     }
-    (None, String::from_utf8_lossy(&got).into())
+    (None, said(&got, "hang guard"))
 }
 
 #[test]
@@ -232,10 +239,17 @@ fn connections_without_a_whole_request_are_closed_by_the_total_deadline() {
         drip_closed.as_secs_f64(),
         idle_closed.as_secs_f64()
     );
-    for said in [&idle_said, &drip_said] {
-        assert!(
-            said.contains("no complete request line within 5 s"),
-            "{said}"
+    let closed_by_the_deadline = |said: &str| said.contains("no complete request line within 5 s");
+    if !closed_by_the_deadline(&idle_said) || !closed_by_the_deadline(&drip_said) {
+        // Say everything: what each client saw and what the daemon logged.
+        let mut d = d;
+        let socket = d
+            .try_status()
+            .map_or_else(|| "no answer".into(), |s| s["socket"].to_string());
+        let out = d.terminate();
+        panic!(
+            "idle client after {idle_closed:?}: {idle_said}\none-byte-a-second client after {drip_closed:?}: {drip_said}\nthe socket's counters then: {socket}\ndaemon's log:\n{}",
+            String::from_utf8_lossy(&out.stderr)
         );
     }
     // A client that asks in time is answered, and may ask again after its reply.
