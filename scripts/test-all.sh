@@ -24,9 +24,21 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
-step() { printf '\n==== %s\n' "$*"; }
+# Each stage's time goes into the log (CI's limit is 90 min; the goal is <= 30 min on an
+# idle 2-core machine from a cold cache).
+started=$SECONDS
+stage_started=$SECONDS
+stage_name=
+step() {
+    if [ -n "$stage_name" ]; then
+        printf '==== [%4d s] done in %d s: %s\n' $((SECONDS - started)) $((SECONDS - stage_started)) "$stage_name"
+    fi
+    stage_name=$*
+    stage_started=$SECONDS
+    printf '\n==== [%4d s] %s\n' $((SECONDS - started)) "$*"
+}
 
-# A cold run writes about 6 GiB (debug, release and musl builds, the VM images); a disk
+# A cold run writes about 6 GiB (the debug build, the one musl release build, the VM images); a disk
 # that fills half-way fails a late stage with a confusing message, so say it up front.
 for dir in "$PWD" "${TMPDIR:-/tmp}"; do
     free_mib=$(df -Pk -- "$dir" 2>/dev/null | awk 'NR == 2 { printf "%d", $4 / 1024 }') || free_mib=
@@ -43,19 +55,9 @@ campaign_tmp=$(mktemp -d "${TMPDIR:-/tmp}/dualv-campaign.XXXXXX")
 trap 'rm -rf -- "$campaign_tmp"' EXIT
 DUALV_CAMPAIGN_OUT="$campaign_tmp/config-fuzz.json" cargo test --workspace --locked --no-fail-fast
 
-step "systemd unit checks"
-cargo build --release --locked -p dualvd
-DUALVD_BIN="$PWD/target/release/dualvd" scripts/check-systemd.sh
-
-step "reliability campaign (signals, faults, full disk, concurrent runs, bad input) -> docs/reliability.md"
-python3 scripts/reliability-campaign.py --bin target/release/dualvd \
-    --config-fuzz-json "$campaign_tmp/config-fuzz.json"
-
-step "interoperability: telemetry.mcap read by the mcap package, the live stream by a Foxglove WebSocket client written from the spec"
-scripts/interop-tests.sh --bin target/release/dualvd
-
-step "vcan integration tests (CAN backend against the CiA 402 emulator)"
-# Static (musl) binaries run both natively and inside the VM's initramfs.
+step "one release build: the static (musl) dualvd every later stage runs, natively and in the VMs"
+# One release build serves every stage: a static (musl) binary runs natively as well as
+# inside the VMs' initramfs, so there is no second (glibc) release build.
 musl=x86_64-unknown-linux-musl
 rustup target list --installed | grep -qx "$musl" || rustup target add "$musl"
 # The MCAP writer's zstd-sys is C: the musl build needs a musl C compiler. Debian's
@@ -71,15 +73,29 @@ if ! command -v x86_64-linux-musl-gcc >/dev/null && ! command -v musl-gcc >/dev/
 fi
 command -v x86_64-linux-musl-gcc >/dev/null || export CC_x86_64_unknown_linux_musl=musl-gcc
 cargo build --release --locked --target "$musl" -p dualvd
+bin="$PWD/target/$musl/release/dualvd"
+
+step "systemd unit checks"
+DUALVD_BIN="$bin" scripts/check-systemd.sh
+
+step "reliability campaign (signals, faults, full disk, concurrent runs, bad input) -> docs/reliability.md"
+python3 scripts/reliability-campaign.py --bin "$bin" \
+    --config-fuzz-json "$campaign_tmp/config-fuzz.json"
+
+step "interoperability: telemetry.mcap read by the mcap package, the live stream by a Foxglove WebSocket client written from the spec"
+scripts/interop-tests.sh --bin "$bin"
+
+step "vcan integration tests (CAN backend against the CiA 402 emulator)"
 vcan_exe=$(cargo test --release --locked --target "$musl" -p dualv-tests --test vcan --no-run 2>&1 \
     | sed -n 's/.*Executable .*(\(.*\))$/\1/p' | tail -n 1)
 [ -x "$vcan_exe" ] || { echo "test-all: could not build the vcan test executable" >&2; exit 1; }
-scripts/vcan-tests.sh --auto --with "target/$musl/release/dualvd" --env DUALVD_BIN=/bin/dualvd \
+scripts/vcan-tests.sh --auto --with "$bin" --env DUALVD_BIN=/bin/dualvd \
     --args "--ignored --test-threads=1" -- "$PWD/$vcan_exe"
 
 step "CANopen interoperability: python-canopen drives and master against dualvd (vcan; VM if needed)"
-scripts/canopen-interop.sh --dualvd "target/$musl/release/dualvd"
+scripts/canopen-interop.sh --dualvd "$bin"
 
 step "dualvd.service under systemd as PID 1 (throw-away qemu VM)"
-scripts/systemd-vm.sh --with "target/$musl/release/dualvd"
+scripts/systemd-vm.sh --with "$bin"
 step "all test stages passed"
+printf '==== total %d s\n' $((SECONDS - started))
