@@ -3,10 +3,6 @@
 //! record into the ring) through hold, approach, trajectory and the controlled stop,
 //! under the real periodic loop, with a counting global allocator.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use dualv_config::Config;
 use dualv_drivers::{LoopbackDrive, Plant};
 use dualvd::control::TelemetryRecord;
@@ -18,42 +14,12 @@ use dualvd::rt::{
 use dualvd::run_cmd::{CsvTelemetry, RunOptions, prepare};
 use dualvd::setup::{self, Scenario};
 
-static COUNTED: AtomicU64 = AtomicU64::new(0);
+use dualv_testkit::alloc;
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
+dualv_testkit::counting_allocator!();
 
-struct CountingAlloc;
-
-// SAFETY: forwards every call to the system allocator; counting touches an atomic and a
-// const-initialised thread-local only.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+/// The counter slot of the control thread (one test per binary).
+const SLOT: usize = 1;
 
 /// Counts the control thread's allocations from the first cycle to the last.
 struct Counted {
@@ -67,11 +33,7 @@ impl CycleWork for Counted {
     fn on_start(&mut self, info: &RtThreadInfo) -> Result<(), String> {
         self.inner.on_start(info)?;
         // Prove the counter sees this thread's allocations before trusting a zero.
-        COUNTING.with(|c| c.set(true));
-        let before = COUNTED.load(Ordering::Relaxed);
-        drop(std::hint::black_box(vec![1u8; 64]));
-        self.counter_works = COUNTED.load(Ordering::Relaxed) >= before + 2;
-        COUNTED.store(0, Ordering::Relaxed);
+        self.counter_works = alloc::count_on_proven(SLOT);
         Ok(())
     }
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<TelemetryRecord> {
@@ -79,7 +41,7 @@ impl CycleWork for Counted {
         self.inner.cycle(ctx)
     }
     fn on_exit(&mut self, exit: LoopExit) -> Option<TelemetryRecord> {
-        COUNTING.with(|c| c.set(false));
+        alloc::count_off();
         self.inner.on_exit(exit)
     }
 }
@@ -134,7 +96,7 @@ fn the_control_cycle_allocates_nothing_over_more_than_ten_thousand_cycles() {
     );
     assert!(work.inner.running_cycles > 0, "the trajectory ran");
     assert_eq!(
-        COUNTED.load(Ordering::Relaxed),
+        alloc::events(SLOT),
         0,
         "allocations on the control thread during {} cycles",
         work.cycles

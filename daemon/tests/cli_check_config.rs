@@ -1,12 +1,11 @@
 //! `dualvd check-config` on the shipped files, and the CAN bus-load refusal.
 
-use std::process::{Command, Output};
+use std::process::Output;
+
+use dualv_testkit::process;
 
 fn dualvd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dualvd"))
-        .args(args)
-        .output()
-        .expect("dualvd runs")
+    process::output(dualv_testkit::dualvd!(), args)
 }
 
 #[test]

@@ -2,19 +2,17 @@
 //! without half-written files.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+use dualv_testkit::fs::absent_dir;
+use dualv_testkit::process;
 
 fn dualvd(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_dualvd"))
-        .args(args)
-        .output()
-        .expect("dualvd runs")
+    process::output(dualv_testkit::dualvd!(), args)
 }
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    absent_dir("cli", name)
 }
 
 fn stderr(o: &Output) -> String {

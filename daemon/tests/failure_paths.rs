@@ -8,6 +8,9 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
+use dualv_testkit::csv::{col, read as rows};
+use dualv_testkit::fs::fresh_dir;
+
 use dualv_config::Config;
 use dualv_drivers::{LoopbackDrive, Plant};
 use dualvd::control::TelemetryRecord;
@@ -23,10 +26,7 @@ const STATE_DISABLED: f64 = 6.0;
 const STATE_FAULT: f64 = 7.0;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-fail-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    dir
+    fresh_dir("fail", name)
 }
 
 fn options(out_dir: &Path, duration_s: f64) -> RunOptions {
@@ -52,25 +52,6 @@ fn mock(cfg: &Config, opts: &RunOptions) -> LoopbackDrive {
     )
     .expect("plant");
     LoopbackDrive::new(plant)
-}
-
-fn rows(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
-    let text = std::fs::read_to_string(path).expect("telemetry");
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(str::to_owned)
-        .collect();
-    let rows = lines
-        .map(|l| l.split(',').map(|v| v.parse().expect("number")).collect())
-        .collect();
-    (header, rows)
-}
-
-fn col(h: &[String], name: &str) -> usize {
-    h.iter().position(|c| c == name).expect("column")
 }
 
 /// The CSV formatter, but the logger is stalled: every record takes 2 ms to write, so at

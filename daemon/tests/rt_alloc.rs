@@ -12,11 +12,8 @@
 //! (root, CAP_SYS_NICE/CAP_IPC_LOCK, or the rlimits), SCHED_OTHER otherwise (`BestEffort`).
 //! The second test proves that the counter sees an allocation made inside `cycle()`.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::io::Write;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use dualvd::rt::supervisor::{Notice, NotifySink};
@@ -26,61 +23,10 @@ use dualvd::rt::{
     fn_formatter, start_periodic,
 };
 
-/// Counter slots: 0 = not counted; each test uses its own slot (tests run in parallel).
-const SLOTS: usize = 4;
-static ALLOCS: [AtomicU64; SLOTS] = [const { AtomicU64::new(0) }; SLOTS];
-static FREES: [AtomicU64; SLOTS] = [const { AtomicU64::new(0) }; SLOTS];
+use dualv_testkit::alloc;
 
-thread_local! {
-    // const-initialised, no destructor: reading it never allocates.
-    static SLOT: Cell<usize> = const { Cell::new(0) };
-}
-
-fn slot() -> usize {
-    SLOT.try_with(Cell::get).unwrap_or(0)
-}
-
-struct CountingAlloc;
-
-// SAFETY: forwards to the system allocator; the counting touches only atomics and a
-// const thread-local.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let s = slot();
-        if s != 0 {
-            ALLOCS[s].fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        let s = slot();
-        if s != 0 {
-            ALLOCS[s].fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as ours.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let s = slot();
-        if s != 0 {
-            ALLOCS[s].fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        let s = slot();
-        if s != 0 {
-            FREES[s].fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as ours.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+// Each test counts in its own slot of the allocator (tests run in parallel).
+dualv_testkit::counting_allocator!();
 
 /// ~200-byte telemetry record, like the real one (not every field is logged here).
 #[allow(dead_code)]
@@ -133,7 +79,7 @@ impl CycleWork for DummyWork {
     fn on_start(&mut self, _thread: &RtThreadInfo) -> Result<(), String> {
         self.started = true;
         // Last thing before the loop: count this thread from now on.
-        SLOT.with(|s| s.set(self.slot));
+        alloc::count_on(self.slot);
         Ok(())
     }
 
@@ -182,7 +128,7 @@ impl CycleWork for DummyWork {
 
     fn on_exit(&mut self, exit: LoopExit) -> Option<Record> {
         // First thing after the loop: stop counting.
-        SLOT.with(|s| s.set(0));
+        alloc::count_off();
         self.exit = Some(exit);
         None
     }
@@ -202,8 +148,7 @@ struct Outcome {
 
 /// Runs the dummy work at 10 kHz for ≥ `CYCLES` cycles, then a controlled stop.
 fn run(slot: usize, allocate_at: Option<u64>) -> Outcome {
-    ALLOCS[slot].store(0, Ordering::Relaxed);
-    FREES[slot].store(0, Ordering::Relaxed);
+    alloc::reset(slot);
     let dir = std::env::temp_dir().join(format!("dualv-rt-alloc-{}-{slot}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let notices = Arc::new(std::sync::Mutex::new(Vec::new()));
@@ -260,8 +205,8 @@ fn run(slot: usize, allocate_at: Option<u64>) -> Outcome {
     let _ = std::fs::remove_dir_all(&dir);
     let notices = notices.lock().expect("notices").clone();
     Outcome {
-        allocs: ALLOCS[slot].load(Ordering::Relaxed),
-        frees: FREES[slot].load(Ordering::Relaxed),
+        allocs: alloc::allocations(slot),
+        frees: alloc::frees(slot),
         cycles: out.stats.cycles,
         written: out.stats.telemetry_written,
         pushed_ok,

@@ -5,36 +5,28 @@
 //! zero torque, the right exit status, and the evidence kept. Behaviour only.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
+
+use dualv_testkit::csv::col;
+use dualv_testkit::dualvd;
+use dualv_testkit::fs::fresh_dir;
+use dualv_testkit::process::{self, text};
 
 const EXIT_USAGE: i32 = 2;
 const EXIT_FAULT: i32 = 3;
 const EXIT_INCOMPLETE: i32 = 4;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-runfail-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    dir
+    fresh_dir("runfail", name)
 }
 
 fn command(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_dualvd"));
-    c.args(args).stdout(Stdio::piped()).stderr(Stdio::piped());
-    c
+    process::command(dualvd!(), args)
 }
 
 fn spawn(args: &[&str]) -> Child {
     command(args).spawn().expect("dualvd starts")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn stats(path: &Path) -> serde_json::Value {
@@ -69,17 +61,10 @@ fn last_row(path: &Path) -> (Vec<String>, Vec<f64>) {
     (header, last)
 }
 
-fn col(h: &[String], name: &str) -> usize {
-    h.iter().position(|c| c == name).expect("column")
-}
-
 /// Runs `dualvd run` on the mock under a file-size limit (`prlimit --fsize`): the
 /// telemetry write fails mid-run with EFBIG, as on a full disk.
 fn run_with_file_size_limit(limit_bytes: u64, args: &[&str]) -> Output {
-    let mut all = vec![
-        format!("--fsize={limit_bytes}"),
-        env!("CARGO_BIN_EXE_dualvd").to_string(),
-    ];
+    let mut all = vec![format!("--fsize={limit_bytes}"), dualvd!().to_string()];
     all.extend(args.iter().map(|s| s.to_string()));
     Command::new("prlimit")
         .args(&all)

@@ -7,9 +7,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-mcap-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    dualv_testkit::fs::absent_dir("mcap", name)
 }
 
 #[test]

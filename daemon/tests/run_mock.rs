@@ -3,8 +3,13 @@
 //! Behaviour only: no timing is asserted (these machines are shared and noisy).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::Child;
 use std::time::{Duration, Instant};
+
+use dualv_testkit::csv::{self, col};
+use dualv_testkit::dualvd;
+use dualv_testkit::fs::absent_dir;
+use dualv_testkit::process::{self, text};
 
 const STATE_RUNNING: u8 = 4;
 const STATE_STOPPING: u8 = 5;
@@ -12,57 +17,18 @@ const STATE_DISABLED: u8 = 6;
 const STATE_FAULT: u8 = 7;
 
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-run-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+    absent_dir("run", name)
 }
 
 fn spawn(args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_dualvd"))
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("dualvd starts")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
+    process::spawn(dualvd!(), args)
 }
 
 /// The telemetry rows as (column name → index, rows of numbers).
 fn telemetry(dir: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
-    let csv = std::fs::read_to_string(dir.join("telemetry.csv")).expect("telemetry.csv exists");
-    let mut lines = csv.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(str::to_owned)
-        .collect();
-    let rows: Vec<Vec<f64>> = lines
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.parse::<f64>().expect("numeric cell"))
-                .collect::<Vec<f64>>()
-        })
-        .collect();
-    assert!(
-        rows.iter().all(|r| r.len() == header.len()),
-        "every row complete"
-    );
+    let (header, rows) = csv::read(&dir.join("telemetry.csv"));
+    csv::assert_complete(&header, &rows);
     (header, rows)
-}
-
-fn col(header: &[String], name: &str) -> usize {
-    header
-        .iter()
-        .position(|h| h == name)
-        .unwrap_or_else(|| panic!("column {name}"))
 }
 
 fn stats(dir: &Path) -> serde_json::Value {
@@ -154,13 +120,8 @@ fn sigterm_ramps_the_torque_to_zero_and_exits_cleanly() {
         "--out",
         dir.to_str().expect("utf8"),
     ]);
-    let pid = child.id();
     std::thread::sleep(Duration::from_secs(3));
-    let killed = Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
-        .status()
-        .expect("kill");
-    assert!(killed.success());
+    process::sigterm(&child);
     let out = child.wait_with_output().expect("waits");
     assert!(
         out.status.success(),

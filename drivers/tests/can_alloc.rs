@@ -2,10 +2,8 @@
 //! (master against the emulator over an in-memory bus; only the control thread's
 //! allocations are counted).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use dualv_drivers::can::{
@@ -14,39 +12,12 @@ use dualv_drivers::can::{
 };
 use dualv_drivers::{AXES, Drive};
 
-struct CountingAlloc;
+use dualv_testkit::alloc;
 
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+dualv_testkit::counting_allocator!();
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-// SAFETY: forwards to the system allocator; the counter is a relaxed atomic and the flag a
-// const-initialised thread-local (neither allocates).
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+/// The counter slot of the thread running the master (one test per binary).
+const SLOT: usize = 1;
 
 struct Still;
 
@@ -76,15 +47,15 @@ fn cycles_allocate(layout: CycleLayout) -> u64 {
         m.read().expect("read");
         m.write(&[0.5, -0.5, 1.0, -1.0]).expect("write");
     }
-    ALLOCATIONS.store(0, Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
+    alloc::reset(SLOT);
+    alloc::count_on(SLOT);
     for i in 0..300 {
         m.read().expect("read");
         let t = f64::from(i % 7) * 0.1;
         m.write(&[t, -t, 2.0 * t, -2.0 * t]).expect("write");
     }
-    COUNTING.with(|c| c.set(false));
-    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    alloc::count_off();
+    let n = alloc::allocations(SLOT);
     m.disable().expect("disable");
     stop.store(true, Ordering::Relaxed);
     let _ = emu_thread.join();
@@ -94,12 +65,12 @@ fn cycles_allocate(layout: CycleLayout) -> u64 {
 #[test]
 fn the_cyclic_exchange_allocates_nothing_in_either_layout() {
     // The counter counts.
-    ALLOCATIONS.store(0, Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
+    alloc::reset(SLOT);
+    alloc::count_on(SLOT);
     let v = std::hint::black_box(vec![1u8; 64]);
-    COUNTING.with(|c| c.set(false));
+    alloc::count_off();
     drop(v);
-    assert!(ALLOCATIONS.load(Ordering::Relaxed) >= 1);
+    assert!(alloc::allocations(SLOT) >= 1);
     assert_eq!(cycles_allocate(CycleLayout::PerNode), 0, "per-node");
     let broadcast = CycleLayout::BroadcastTorque(BroadcastTorque {
         controlword_refresh_cycles: 10,

@@ -15,6 +15,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use dualv_testkit::csv::{self, col};
+use dualv_testkit::fs::fresh_dir;
+use dualv_testkit::process::{dualvd_on_path as dualvd, stop_child, text};
 use socketcan::{CanSocket, EmbeddedFrame, Frame, Socket};
 
 fn iface() -> String {
@@ -22,24 +25,8 @@ fn iface() -> String {
         .expect("DUALV_VCAN_IFACE names the vcan interface (run through scripts/vcan-tests.sh)")
 }
 
-fn dualvd() -> PathBuf {
-    if let Ok(p) = std::env::var("DUALVD_BIN") {
-        return PathBuf::from(p);
-    }
-    std::env::var_os("PATH")
-        .and_then(|paths| {
-            std::env::split_paths(&paths)
-                .map(|d| d.join("dualvd"))
-                .find(|p| p.is_file())
-        })
-        .expect("dualvd on PATH or DUALVD_BIN")
-}
-
 fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-vcan-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir
+    fresh_dir("vcan", name)
 }
 
 /// The control rate of the vcan runs.
@@ -248,48 +235,8 @@ fn daemon(cfg: &std::path::Path, out: &std::path::Path, duration: &str) -> Child
     ])
 }
 
-fn text(o: &Output) -> String {
-    format!(
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn stop_child(mut c: Child) -> Output {
-    let _ = Command::new("kill")
-        .args(["-TERM", &c.id().to_string()])
-        .status();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < deadline {
-        if let Ok(Some(_)) = c.try_wait() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let _ = c.kill();
-    c.wait_with_output().expect("output")
-}
-
 fn telemetry(dir: &std::path::Path) -> (Vec<String>, Vec<Vec<f64>>) {
-    let csv = std::fs::read_to_string(dir.join("telemetry.csv")).expect("telemetry.csv");
-    let mut lines = csv.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(str::to_owned)
-        .collect();
-    let rows = lines
-        .map(|l| l.split(',').map(|v| v.parse().expect("number")).collect())
-        .collect();
-    (header, rows)
-}
-
-fn col(h: &[String], name: &str) -> usize {
-    h.iter()
-        .position(|c| c == name)
-        .unwrap_or_else(|| panic!("column {name}"))
+    csv::read(&dir.join("telemetry.csv"))
 }
 
 fn rms_exy_running_mm(dir: &std::path::Path) -> f64 {

@@ -642,10 +642,7 @@ mod tests {
     use crate::service::status::Outcome;
 
     fn tmpdir(tag: &str) -> std::path::PathBuf {
-        let d = std::env::temp_dir().join(format!("dualv-recorder-{tag}-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&d);
-        fs::create_dir_all(&d).expect("dir");
-        d
+        dualv_testkit::fs::fresh_dir("recorder", tag)
     }
 
     #[test]

@@ -320,10 +320,7 @@ mod tests {
     use crate::telemetry::{McapRecording, RecordTap};
 
     fn tmpdir(tag: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("dualv-export-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).expect("dir");
-        d
+        dualv_testkit::fs::fresh_dir("export", tag)
     }
 
     fn record(i: u64) -> TelemetryRecord {

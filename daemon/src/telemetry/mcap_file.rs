@@ -439,10 +439,7 @@ mod tests {
     use crate::control::sequencer::RunState;
 
     fn tmpdir(tag: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("dualv-mcap-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).expect("dir");
-        d
+        dualv_testkit::fs::fresh_dir("mcap", tag)
     }
 
     fn ctx() -> RunContext {
