@@ -8,69 +8,29 @@
 //! loop in the middle of a run. Taking each stop and command, switching mode, publishing
 //! the status and sending the records all happen on the counted thread.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use dualv_config::Config;
-use dualv_drivers::{LoopbackDrive, Plant};
+use dualv_drivers::LoopbackDrive;
 use dualvd::rt::{
-    self, CycleContext, CycleOutcome, CycleWork, LoopExit, RtMode, RtThreadInfo, StopRequests,
-    Telemetry,
+    self, CycleContext, CycleOutcome, CycleWork, LoopExit, RtThreadInfo, StopRequests, Telemetry,
 };
 use dualvd::service::commands::JobCtx;
-use dualvd::service::experiments::{RollingLimits, spawn_recorder};
 use dualvd::service::plan::Mode;
 use dualvd::service::protocol::Request;
 use dualvd::service::stopline::StopStamp;
 use dualvd::service::work::ServiceWork;
-use dualvd::service::{ServeOptions, prepare};
-use dualvd::setup::{self, Scenario};
+use dualvd::setup::Scenario;
 
-static COUNTED: AtomicU64 = AtomicU64::new(0);
+mod service_harness;
+use service_harness::{fresh_dir, options, plant, prepare_service};
 
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
+use dualv_testkit::alloc;
 
-struct CountingAlloc;
+dualv_testkit::counting_allocator!();
 
-// SAFETY: forwards every call to the system allocator; counting touches an atomic and a
-// const-initialised thread-local only.
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.try_with(Cell::get).unwrap_or(false) {
-            COUNTED.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+/// The counter slot of the control thread (one test per binary).
+const SLOT: usize = 1;
 
 struct Counted {
     inner: ServiceWork<LoopbackDrive>,
@@ -82,11 +42,7 @@ impl CycleWork for Counted {
     type Record = ();
     fn on_start(&mut self, info: &RtThreadInfo) -> Result<(), String> {
         self.inner.on_start(info)?;
-        COUNTING.with(|c| c.set(true));
-        let before = COUNTED.load(Ordering::Relaxed);
-        drop(std::hint::black_box(vec![1u8; 64]));
-        self.counter_works = COUNTED.load(Ordering::Relaxed) >= before + 2;
-        COUNTED.store(0, Ordering::Relaxed);
+        self.counter_works = alloc::count_on_proven(SLOT);
         Ok(())
     }
     fn cycle(&mut self, ctx: &CycleContext) -> CycleOutcome<()> {
@@ -94,7 +50,7 @@ impl CycleWork for Counted {
         self.inner.cycle(ctx)
     }
     fn on_exit(&mut self, exit: LoopExit) -> Option<()> {
-        COUNTING.with(|c| c.set(false));
+        alloc::count_off();
         self.inner.on_exit(exit)
     }
 }
@@ -102,43 +58,20 @@ impl CycleWork for Counted {
 #[test]
 fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
     let cfg = Config::embedded_default();
-    let dir = std::env::temp_dir().join(format!("dualv-alloc-serve-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    let opts = ServeOptions {
-        law: None,
-        gains: None,
-        scenario: Scenario::Payload,
-        socket: dir.join("unused.sock"),
-        state_dir: dir.join("state"),
-        no_rt: true,
-        // 0.4 mm outside the box: Fault from the first period, then `recover`.
-        mock_start_pose: dualv_controller::Pose::new(0.005, -0.0804, 0.05),
-        rolling: RollingLimits::default(),
-        cycle_time: false,
-    };
-    let kin = setup::kinematics(&cfg).expect("kinematics");
-    let params = setup::plant_params(&cfg, opts.scenario);
-    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant = Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).expect("plant");
-    let mut prepared = prepare(
+    let dir = fresh_dir("alloc", "serve");
+    // 0.4 mm outside the box: Fault from the first period, then `recover`.
+    let start = dualv_controller::Pose::new(0.005, -0.0804, 0.05);
+    let opts = options(&dir, Scenario::Payload, start);
+    let (plant, truth) = plant(&cfg, &opts);
+    let prepared = prepare_service(
         &cfg,
-        dualv_config::EMBEDDED_TOML,
         &opts,
         LoopbackDrive::new(plant),
         "payload",
         "simulated (loopback drive)",
         truth,
-    )
-    .expect("prepared");
-    prepared.rt.thread.mode = RtMode::BestEffort;
-    let recorder = spawn_recorder(
-        &opts.state_dir,
-        prepared.registry,
-        prepared.recorder_rx,
-        opts.rolling,
-    )
-    .expect("recorder");
+    );
+    let recorder = prepared.recorder;
     let side = prepared.side;
     let stop = StopRequests::new();
     let work = Counted {
@@ -248,7 +181,7 @@ fn the_service_cycle_allocates_nothing_while_it_takes_commands() {
     assert_eq!(snapshot.stop_taken.seq, 1, "the stop was taken");
     assert_eq!(work.inner.mode(), Mode::Idle, "a controlled stop to Idle");
     assert_eq!(
-        COUNTED.load(Ordering::Relaxed),
+        alloc::events(SLOT),
         0,
         "allocations on the control thread during {} cycles",
         work.cycles

@@ -10,132 +10,23 @@
 //! Time is only a hang guard here, except where the bound is the property under test
 //! (the rows a kill loses), and there it is read from the telemetry's own clock.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::os::unix::net::UnixStream;
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+
+mod serve_harness;
+use serve_harness::Daemon;
 
 /// The recorder's CSV flush interval (`rt::stream_file::FLUSH_INTERVAL`).
 const FLUSH_INTERVAL_S: f64 = 0.05;
 /// What a kill may lose (the task's bound), plus one flush interval of slack.
 const KILL_LOSS_BOUND_S: f64 = 0.1 + FLUSH_INTERVAL_S;
 
-struct Daemon {
-    child: Option<Child>,
-    socket: PathBuf,
-}
-
-impl Daemon {
-    fn start(dir: &Path, state: &Path) -> Self {
-        let socket = dir.join("control.sock");
-        let child = Command::new(env!("CARGO_BIN_EXE_dualvd"))
-            .args(["serve", "--no-rt", "--socket"])
-            .arg(&socket)
-            .arg("--state-dir")
-            .arg(state)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("dualvd serve starts");
-        let d = Self {
-            child: Some(child),
-            socket,
-        };
-        let t0 = Instant::now();
-        while d.try_status().is_none() {
-            assert!(
-                t0.elapsed() < Duration::from_secs(60),
-                "the socket never answered"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        d
-    }
-
-    fn ctl(&self, args: &[&str]) -> (i32, Value, String) {
-        let out = Command::new(env!("CARGO_BIN_EXE_dualvd"))
-            .arg("ctl")
-            .arg("--socket")
-            .arg(&self.socket)
-            .arg("--json")
-            .args(args)
-            .output()
-            .expect("ctl runs");
-        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-        let value = serde_json::from_str(stdout.trim()).unwrap_or(Value::Null);
-        (
-            out.status.code().unwrap_or(-1),
-            value,
-            format!("{stdout}{}", String::from_utf8_lossy(&out.stderr)),
-        )
-    }
-
-    fn try_status(&self) -> Option<Value> {
-        let mut s = UnixStream::connect(&self.socket).ok()?;
-        s.write_all(b"{\"v\":1,\"cmd\":\"status\"}\n").ok()?;
-        let mut line = String::new();
-        BufReader::new(&s).read_line(&mut line).ok()?;
-        let v: Value = serde_json::from_str(&line).ok()?;
-        Some(v["status"].clone())
-    }
-
-    fn status(&self) -> Value {
-        self.try_status().expect("status answers")
-    }
-
-    /// Waits (hang guard only) until `pred` holds for the status.
-    fn wait_for(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
-        let t0 = Instant::now();
-        loop {
-            let s = self.status();
-            if pred(&s) {
-                return s;
-            }
-            assert!(t0.elapsed() < Duration::from_secs(120), "never {what}: {s}");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn kill(&mut self) {
-        let mut c = self.child.take().expect("running");
-        c.kill().expect("SIGKILL");
-        let _ = c.wait();
-    }
-
-    /// SIGTERM; the exit status and everything the daemon wrote to stderr.
-    fn terminate(&mut self) -> (i32, String) {
-        let mut child = self.child.take().expect("running");
-        let ok = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status()
-            .expect("kill");
-        assert!(ok.success());
-        let mut err = String::new();
-        if let Some(mut e) = child.stderr.take() {
-            let _ = e.read_to_string(&mut err);
-        }
-        let status = child.wait().expect("waits");
-        (status.code().unwrap_or(-1), err)
-    }
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 fn fresh_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dualv-evidence-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    dir
+    dualv_testkit::fs::fresh_dir("evidence", tag)
 }
 
 fn metrics(folder: &Path) -> Value {
@@ -173,7 +64,7 @@ fn seed() -> u64 {
 fn a_sigkill_loses_at_most_a_flush_interval_and_the_restart_finishes_the_folder_as_interrupted() {
     let dir = fresh_dir("kill");
     let state = dir.join("state");
-    let mut d = Daemon::start(&dir, &state);
+    let mut d = Daemon::start_in(&dir, &state, &[]);
     let (code, _, text) = d.ctl(&["enable"]);
     assert_eq!(code, 0, "{text}");
     let (code, reply, text) = d.ctl(&["run", "--cycles", "1"]);
@@ -214,7 +105,7 @@ fn a_sigkill_loses_at_most_a_flush_interval_and_the_restart_finishes_the_folder_
     let kept = std::fs::read(&partial).expect("partial");
 
     // The next start finishes it as interrupted, the files named as `run` names them.
-    let d2 = Daemon::start(&dir, &state);
+    let d2 = Daemon::start_in(&dir, &state, &[]);
     let m = metrics(&folder);
     assert_eq!(m["outcome"], "interrupted", "{m}");
     let csv_name = m["recording"]["telemetry_csv"]["file"]
@@ -294,7 +185,7 @@ fn a_full_state_disk_keeps_the_partial_csv_says_recording_failed_and_exits_4() {
         }
     }
     let _unmount = Unmount(state.clone());
-    let mut d = Daemon::start(&dir, &state);
+    let mut d = Daemon::start_in(&dir, &state, &[]);
     let (code, _, text) = d.ctl(&["enable"]);
     assert_eq!(code, 0, "{text}");
     let (code, reply, text) = d.ctl(&["run", "--cycles", "1"]);
@@ -348,7 +239,11 @@ fn a_full_state_disk_keeps_the_partial_csv_says_recording_failed_and_exits_4() {
 
     // Some idle seconds on the full disk: the rolling log fails too, as one episode.
     std::thread::sleep(Duration::from_secs(3));
-    let (code, stderr) = d.terminate();
+    let out = d.terminate();
+    let (code, stderr) = (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    );
     // The log proper, and the exit summary (the recorder's kept errors, at most 33).
     let (summary, log): (Vec<&str>, Vec<&str>) = stderr
         .lines()
@@ -379,7 +274,7 @@ fn a_full_state_disk_keeps_the_partial_csv_says_recording_failed_and_exits_4() {
 fn a_run_the_state_disk_cannot_hold_is_refused_before_anything_moves() {
     let dir = fresh_dir("space");
     let state = dir.join("state");
-    let d = Daemon::start(&dir, &state);
+    let d = Daemon::start_in(&dir, &state, &[]);
     let (code, _, text) = d.ctl(&["enable"]);
     assert_eq!(code, 0, "{text}");
     // 10⁶ cycles of 6.4 s: ~5 TB of telemetry.
@@ -400,7 +295,7 @@ fn an_experiment_stopped_before_its_trajectory_has_null_criteria_and_report_goes
  {
     let dir = fresh_dir("report");
     let state = dir.join("state");
-    let d = Daemon::start(&dir, &state);
+    let d = Daemon::start_in(&dir, &state, &[]);
     let (code, _, text) = d.ctl(&["enable"]);
     assert_eq!(code, 0, "{text}");
     let (code, reply, text) = d.ctl(&["run", "--cycles", "1"]);

@@ -12,14 +12,15 @@ use std::time::{Duration, Instant};
 use dualv_config::Config;
 use dualv_drivers::drive::BringUpStep;
 use dualv_drivers::{
-    AXES, Drive, DriveError, DriveStatus, JointFeedback, LoopbackDrive, Plant, Transition,
+    AXES, Drive, DriveError, DriveStatus, JointFeedback, LoopbackDrive, Transition,
 };
-use dualvd::rt::{self, RtMode, StopRequests, Telemetry};
-use dualvd::service::experiments::{RollingLimits, spawn_recorder};
+use dualvd::rt::{self, StopRequests, Telemetry};
 use dualvd::service::plan::Mode;
 use dualvd::service::protocol::Request;
-use dualvd::service::{ServeOptions, prepare};
-use dualvd::setup::{self, Scenario};
+use dualvd::setup::Scenario;
+
+mod service_harness;
+use service_harness::{fresh_dir, options, plant, prepare_service};
 
 /// Periods an enable or a reset takes; `fail_enable`: the drive gives up instead.
 #[derive(Debug, Default)]
@@ -129,24 +130,13 @@ impl Drive for Stepped {
 #[test]
 fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_to_motion() {
     let cfg = Config::embedded_default();
-    let dir = std::env::temp_dir().join(format!("dualv-stepped-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
-    let opts = ServeOptions {
-        law: None,
-        gains: None,
-        scenario: Scenario::Nominal,
-        socket: dir.join("unused.sock"),
-        state_dir: dir.join("state"),
-        no_rt: true,
-        mock_start_pose: dualv_controller::Pose::new(0.005, -0.01, 0.05),
-        rolling: RollingLimits::default(),
-        cycle_time: false,
-    };
-    let kin = setup::kinematics(&cfg).expect("kinematics");
-    let params = setup::plant_params(&cfg, opts.scenario);
-    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant = Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).expect("plant");
+    let dir = fresh_dir("stepped", "enable");
+    let opts = options(
+        &dir,
+        Scenario::Nominal,
+        dualv_controller::Pose::new(0.005, -0.01, 0.05),
+    );
+    let (plant, truth) = plant(&cfg, &opts);
     let knobs = Arc::new(Knobs::default());
     // Long enough to be seen from this thread at the configured rate.
     let steps = (cfg.control.rate_hz * 0.3) as u32;
@@ -157,24 +147,15 @@ fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_
         pending: Pending::None,
         failed: None,
     };
-    let mut prepared = prepare(
+    let prepared = prepare_service(
         &cfg,
-        dualv_config::EMBEDDED_TOML,
         &opts,
         drive,
         "nominal",
         "simulated (stepped loopback drive)",
         truth,
-    )
-    .expect("prepared");
-    prepared.rt.thread.mode = RtMode::BestEffort;
-    let recorder = spawn_recorder(
-        &opts.state_dir,
-        prepared.registry,
-        prepared.recorder_rx,
-        opts.rolling,
-    )
-    .expect("recorder");
+    );
+    let recorder = prepared.recorder;
     let side = prepared.side;
     let stop = StopRequests::new();
     let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
@@ -271,26 +252,11 @@ fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_
 #[test]
 fn recover_waits_for_a_reset_and_an_enable_that_take_periods_with_the_torque_off() {
     let cfg = Config::embedded_default();
-    let dir = std::env::temp_dir().join(format!("dualv-stepped-recover-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = fresh_dir("stepped", "recover");
     // 0.5 mm below the face near the base: Fault from the first period.
     let start = dualv_controller::Pose::new(0.0, -0.0805, 0.0);
-    let opts = ServeOptions {
-        law: None,
-        gains: None,
-        scenario: Scenario::Nominal,
-        socket: dir.join("unused.sock"),
-        state_dir: dir.join("state"),
-        no_rt: true,
-        mock_start_pose: start,
-        rolling: RollingLimits::default(),
-        cycle_time: false,
-    };
-    let kin = setup::kinematics(&cfg).expect("kinematics");
-    let params = setup::plant_params(&cfg, opts.scenario);
-    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant = Plant::new(kin, params, cfg.control.rate_hz, start).expect("plant");
+    let opts = options(&dir, Scenario::Nominal, start);
+    let (plant, truth) = plant(&cfg, &opts);
     let knobs = Arc::new(Knobs::default());
     let steps = (cfg.control.rate_hz * 0.3) as u32;
     knobs.steps.store(steps, Ordering::Relaxed);
@@ -300,24 +266,15 @@ fn recover_waits_for_a_reset_and_an_enable_that_take_periods_with_the_torque_off
         pending: Pending::None,
         failed: None,
     };
-    let mut prepared = prepare(
+    let prepared = prepare_service(
         &cfg,
-        dualv_config::EMBEDDED_TOML,
         &opts,
         drive,
         "nominal",
         "simulated (stepped loopback drive)",
         truth,
-    )
-    .expect("prepared");
-    prepared.rt.thread.mode = RtMode::BestEffort;
-    let recorder = spawn_recorder(
-        &opts.state_dir,
-        prepared.registry,
-        prepared.recorder_rx,
-        opts.rolling,
-    )
-    .expect("recorder");
+    );
+    let recorder = prepared.recorder;
     let side = prepared.side;
     let stop = StopRequests::new();
     let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())

@@ -14,15 +14,17 @@ use std::time::{Duration, Instant};
 
 use dualv_config::Config;
 use dualv_controller::Pose;
-use dualv_drivers::{LoopbackDrive, Plant};
-use dualvd::rt::{self, RtMode, StopRequests, Telemetry};
+use dualv_drivers::LoopbackDrive;
+use dualvd::rt::{self, StopRequests, Telemetry};
 use dualvd::service::commands::CommandSide;
-use dualvd::service::experiments::{RecorderHandle, RollingLimits, spawn_recorder};
+use dualvd::service::experiments::RecorderHandle;
 use dualvd::service::plan::Mode;
 use dualvd::service::protocol::Request;
-use dualvd::service::{ServeOptions, prepare};
-use dualvd::setup::{self, Scenario};
+use dualvd::setup::Scenario;
 use serde_json::Value;
+
+mod service_harness;
+use service_harness::{fresh_dir, options, plant, prepare_service};
 
 struct Service {
     side: Arc<CommandSide>,
@@ -36,42 +38,18 @@ impl Service {
     /// The service on the default configuration, the plate starting at `start`.
     fn start(name: &str, start: Pose) -> Self {
         let cfg = Config::embedded_default();
-        let dir = std::env::temp_dir().join(format!("dualv-targets-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("dir");
-        let opts = ServeOptions {
-            law: None,
-            gains: None,
-            scenario: Scenario::Nominal,
-            socket: dir.join("unused.sock"),
-            state_dir: dir.join("state"),
-            no_rt: true,
-            mock_start_pose: start,
-            rolling: RollingLimits::default(),
-            cycle_time: false,
-        };
-        let kin = setup::kinematics(&cfg).expect("kinematics");
-        let params = setup::plant_params(&cfg, opts.scenario);
-        let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-        let plant = Plant::new(kin, params, cfg.control.rate_hz, start).expect("plant");
-        let mut prepared = prepare(
+        let dir = fresh_dir("targets", name);
+        let opts = options(&dir, Scenario::Nominal, start);
+        let (plant, truth) = plant(&cfg, &opts);
+        let prepared = prepare_service(
             &cfg,
-            dualv_config::EMBEDDED_TOML,
             &opts,
             LoopbackDrive::new(plant),
             "nominal",
             "simulated (loopback drive)",
             truth,
-        )
-        .expect("prepared");
-        prepared.rt.thread.mode = RtMode::BestEffort;
-        let recorder = spawn_recorder(
-            &opts.state_dir,
-            prepared.registry,
-            prepared.recorder_rx,
-            opts.rolling,
-        )
-        .expect("recorder");
+        );
+        let recorder = prepared.recorder;
         let stop = StopRequests::new();
         let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
             .expect("loop");

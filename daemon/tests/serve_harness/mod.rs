@@ -1,5 +1,6 @@
 //! The harness of the `serve` tests: a `dualvd serve --drive mock --no-rt` child on its
-//! own socket and state folder, its `ctl`, raw socket lines, and the CSV reader.
+//! own socket and state folder, its `ctl`, raw socket lines, and the CSV reader (from the
+//! testkit).
 #![allow(dead_code)]
 
 use std::io::{BufRead, BufReader, Write};
@@ -8,42 +9,55 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use dualv_testkit::dualvd;
+use dualv_testkit::fs::fresh_dir;
+use dualv_testkit::process;
 use serde_json::Value;
+
+/// The telemetry CSV reader, under the names these tests use.
+#[allow(unused_imports)]
+pub use dualv_testkit::csv::{col, read as csv};
 
 pub struct Daemon {
     pub child: Option<Child>,
     pub dir: PathBuf,
     pub socket: PathBuf,
     pub state: PathBuf,
+    /// Whether dropping the daemon removes `dir` (not for a folder the test restarts on).
+    owns_dir: bool,
 }
 
 impl Daemon {
+    /// A daemon in a fresh folder of its own, removed with it: `extra` are more `serve`
+    /// options.
     pub fn start(name: &str, extra: &[&str]) -> Self {
-        let dir = std::env::temp_dir().join(format!("dualv-serve-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("dir");
-        let socket = dir.join("control.sock");
+        let dir = fresh_dir("serve", name);
         let state = dir.join("state");
-        let mut args = vec![
-            "serve".to_owned(),
-            "--no-rt".into(),
-            "--socket".into(),
-            socket.display().to_string(),
-            "--state-dir".into(),
-            state.display().to_string(),
-        ];
-        args.extend(extra.iter().map(|s| (*s).to_owned()));
-        let child = Command::new(env!("CARGO_BIN_EXE_dualvd"))
-            .args(&args)
+        let mut d = Self::start_in(&dir, &state, extra);
+        d.owns_dir = true;
+        d
+    }
+
+    /// A daemon with its socket in `dir` and its state in `state`, both left on disk when
+    /// it is dropped (a test that kills and restarts it on the same evidence).
+    pub fn start_in(dir: &Path, state: &Path, extra: &[&str]) -> Self {
+        let socket = dir.join("control.sock");
+        let child = Command::new(dualvd!())
+            .args(["serve", "--no-rt", "--socket"])
+            .arg(&socket)
+            .arg("--state-dir")
+            .arg(state)
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .expect("dualvd serve starts");
         let d = Self {
             child: Some(child),
-            dir,
+            dir: dir.to_path_buf(),
             socket,
-            state,
+            state: state.to_path_buf(),
+            owns_dir: false,
         };
         let t0 = Instant::now();
         while d.try_status().is_none() {
@@ -57,7 +71,7 @@ impl Daemon {
     }
 
     pub fn ctl(&self, args: &[&str]) -> (i32, Value, String) {
-        let out = Command::new(env!("CARGO_BIN_EXE_dualvd"))
+        let out = Command::new(dualvd!())
             .arg("ctl")
             .arg("--socket")
             .arg(&self.socket)
@@ -102,13 +116,30 @@ impl Daemon {
         }
     }
 
+    /// Waits (hang guard only) until `pred` holds for the status.
+    pub fn wait_for(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let s = self.status();
+            if pred(&s) {
+                return s;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(120), "never {what}: {s}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// SIGKILL: no chance to finish anything.
+    pub fn kill(&mut self) {
+        let mut c = self.child.take().expect("running");
+        c.kill().expect("SIGKILL");
+        let _ = c.wait();
+    }
+
+    /// SIGTERM; everything the daemon wrote, once it has exited.
     pub fn terminate(&mut self) -> Output {
         let child = self.child.take().expect("running");
-        let killed = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status()
-            .expect("kill");
-        assert!(killed.success());
+        process::sigterm(&child);
         child.wait_with_output().expect("waits")
     }
 }
@@ -119,7 +150,9 @@ impl Drop for Daemon {
             let _ = c.kill();
             let _ = c.wait();
         }
-        let _ = std::fs::remove_dir_all(&self.dir);
+        if self.owns_dir {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 
@@ -139,30 +172,4 @@ pub fn raw(socket: &Path, bytes: &[u8]) -> Option<Value> {
     let mut line = String::new();
     BufReader::new(&s).read_line(&mut line).ok()?;
     serde_json::from_str(&line).ok()
-}
-
-pub fn csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(str::to_owned)
-        .collect();
-    let rows = lines
-        .map(|l| {
-            l.split(',')
-                .map(|v| v.parse::<f64>().expect("number"))
-                .collect::<Vec<f64>>()
-        })
-        .collect();
-    (header, rows)
-}
-
-pub fn col(header: &[String], name: &str) -> usize {
-    header
-        .iter()
-        .position(|h| h == name)
-        .unwrap_or_else(|| panic!("column {name}"))
 }
