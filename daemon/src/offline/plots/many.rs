@@ -10,7 +10,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::{
+use super::kit::{
     Area, Chart, DESIRED_GREY, FONT, LEGEND_PX, Layout, MAX_POINTS, PlotSeries, PlotTruth,
     TIME_LAYOUT, colour, decimate, draw_mesh, fmt_sig, on, open, padded_range, present,
     series_points, stride, time_range, titled,
