@@ -11,11 +11,9 @@ use std::time::{Duration, Instant};
 
 use tungstenite::handshake::server::{Callback, ErrorResponse, Request, Response};
 
+use super::client::{bound_send_buffer, client_connected, error_response, ws_config};
 use super::handshake::{HANDSHAKE_DEADLINE, Handshakes, MAX_PENDING_HANDSHAKES, Outcome};
-use super::{
-    SUBPROTOCOL, SUBPROTOCOL_SDK, SUBPROTOCOLS, Shared, bound_send_buffer, client_connected,
-    error_response, ws_config,
-};
+use super::{SUBPROTOCOL, SUBPROTOCOL_SDK, SUBPROTOCOLS, Shared};
 
 /// How long the accept thread sleeps at most with no handshake in flight: how soon it sees
 /// the stop flag.
@@ -207,8 +205,11 @@ fn handshake_failed(
 mod tests {
     use super::super::tests::{cfg, ctx, read_json, wait_for};
     use super::super::*;
+    use std::io;
     use std::net::TcpStream;
+    use tungstenite::Message;
     use tungstenite::client::IntoClientRequest;
+    use tungstenite::protocol::WebSocket;
 
     /// Taken by the two tests that open many stalled connections and need their viewer
     /// served well inside the 2 s handshake deadline: they do not load the host together.
