@@ -8,4 +8,7 @@ pub mod plant;
 
 pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 pub use loopback::{FaultInjector, LoopbackDrive};
-pub use plant::{EncoderNoise, Plant, PlantParams, PlantState};
+pub use plant::{
+    DriveParams, EncoderNoise, FrictionParams, JointParams, Plant, PlantParams, PlantState,
+    SensingParams,
+};

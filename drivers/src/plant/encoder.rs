@@ -3,6 +3,52 @@
 
 use rand_core::Rng;
 
+/// Sensing beyond quantisation and noise (docs/simulation.md, "Effects of a real
+/// robot"); all off at zero.
+///
+/// - Measurement delay: the reading handed to the controller at period k is the angle of
+///   period `k − measurement_delay_periods` (the drive's position latch and its transfer:
+///   the controller acts on an older state than the one the torque meets).
+/// - Interpolation error: a sin/cos encoder interpolated within each of its signal
+///   periods reads `x + A sin(L q)` counts, A = `encoder_interpolation_error_counts`,
+///   L = `encoder_signal_periods_per_rev`, q the true angle (rad): the error repeats once
+///   per line of the scale and has no mean.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensingParams {
+    /// Periods between the angle and its reading (0..=MAX_DELAY_PERIODS).
+    pub measurement_delay_periods: usize,
+    /// Amplitude A of the interpolation error (counts).
+    pub encoder_interpolation_error_counts: f64,
+    /// Signal periods (lines) L of the scale per revolution.
+    pub encoder_signal_periods_per_rev: u32,
+}
+
+impl SensingParams {
+    /// Every sensing effect off.
+    pub const OFF: Self = Self {
+        measurement_delay_periods: 0,
+        encoder_interpolation_error_counts: 0.0,
+        encoder_signal_periods_per_rev: 0,
+    };
+
+    /// The interpolation error (counts) at the true angle `angle_rad`; exactly 0 when off.
+    #[inline]
+    pub fn interpolation_error_counts(&self, angle_rad: f64) -> f64 {
+        if self.encoder_interpolation_error_counts == 0.0 {
+            0.0
+        } else {
+            self.encoder_interpolation_error_counts
+                * (f64::from(self.encoder_signal_periods_per_rev) * angle_rad).sin()
+        }
+    }
+}
+
+impl Default for SensingParams {
+    fn default() -> Self {
+        Self::OFF
+    }
+}
+
 /// How the noise of amplitude `a` counts enters an encoder reading; `x` is the true angle
 /// in counts. The variances (count²) hold for a true angle whose fraction of a count is
 /// uniformly distributed, the rounding then adding 1/12
@@ -151,6 +197,32 @@ mod tests {
             seen.insert((r - x.round()) as i64);
         }
         assert_eq!(seen.into_iter().collect::<Vec<_>>(), vec![-2, -1, 0, 1, 2]);
+    }
+
+    #[test]
+    fn the_interpolation_error_repeats_once_per_line_with_its_amplitude_and_no_mean() {
+        let sensing = SensingParams {
+            encoder_interpolation_error_counts: 2.5,
+            encoder_signal_periods_per_rev: 4096,
+            ..SensingParams::OFF
+        };
+        let line_rad = std::f64::consts::TAU / 4096.0;
+        let (mut peak, mut sum): (f64, f64) = (0.0, 0.0);
+        let n = 1000;
+        for k in 0..n {
+            let q = 0.3 + line_rad * f64::from(k) / f64::from(n);
+            let e = sensing.interpolation_error_counts(q);
+            assert!((e - sensing.interpolation_error_counts(q + line_rad)).abs() < 1e-9);
+            peak = peak.max(e.abs());
+            sum += e;
+        }
+        assert!((peak - 2.5).abs() < 1e-4, "amplitude {peak}");
+        assert!(
+            (sum / f64::from(n)).abs() < 1e-12,
+            "mean {}",
+            sum / f64::from(n)
+        );
+        assert_eq!(SensingParams::OFF.interpolation_error_counts(0.7), 0.0);
     }
 
     #[test]

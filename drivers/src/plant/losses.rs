@@ -8,6 +8,48 @@ use nalgebra::Vector2;
 
 use super::PlantParams;
 
+/// Friction beyond Coulomb + viscous (docs/simulation.md, "Effects of a real robot"),
+/// off at zero. With them the friction of a joint at angle q and rate q̇ is
+/// `[F_c (1 + f_p sin(n_p q)) + ΔF_s e^(−(q̇/v_s)²)] tanh(q̇/ε) + F_v q̇`:
+/// the Stribeck rise `ΔF_s = F_s − F_c` of the static friction over the Coulomb level,
+/// fading over the Stribeck velocity `v_s`, and the Coulomb level modulated with the
+/// position (bearing and seal run-out, a fraction `f_p ≤ 1` at `n_p` periods per
+/// revolution). The bracket is never negative, so the friction only dissipates:
+/// `q̇ · friction ≥ 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrictionParams {
+    /// `ΔF_s = F_s − F_c` (N·m).
+    pub stribeck_excess_friction_nm: f64,
+    /// `v_s` (rad/s).
+    pub stribeck_velocity_rad_s: f64,
+    /// `f_p`, 0..=1.
+    pub friction_position_fraction: f64,
+    /// `n_p` (periods per revolution, a whole number).
+    pub friction_position_periods_per_rev: u32,
+}
+
+impl FrictionParams {
+    /// Coulomb + viscous only.
+    pub const OFF: Self = Self {
+        stribeck_excess_friction_nm: 0.0,
+        stribeck_velocity_rad_s: 0.0,
+        friction_position_fraction: 0.0,
+        friction_position_periods_per_rev: 0,
+    };
+
+    fn is_off(&self) -> bool {
+        self.stribeck_excess_friction_nm == 0.0
+            && (self.friction_position_fraction == 0.0
+                || self.friction_position_periods_per_rev == 0)
+    }
+}
+
+impl Default for FrictionParams {
+    fn default() -> Self {
+        Self::OFF
+    }
+}
+
 /// Largest cogging period count evaluated by repeated squaring; beyond it (or for a
 /// non-integer count) the angle goes through `atan2` and `sin`.
 const MAX_INTEGER_COGGING_PERIODS: f64 = 4096.0;
@@ -24,6 +66,8 @@ pub(super) struct MotorLosses {
     /// `cogging_periods_per_rev` when it is a whole number (the sine then comes from the
     /// crank direction by complex powers), else `None`.
     cogging_integer_periods: Option<u32>,
+    /// Stribeck and position-dependent friction, `None` when off.
+    extra: Option<FrictionParams>,
 }
 
 impl MotorLosses {
@@ -35,6 +79,7 @@ impl MotorLosses {
             cogging_amplitude_nm: p.cogging_amplitude_nm,
             cogging_periods_per_rev: p.cogging_periods_per_rev,
             cogging_integer_periods: integer_periods(p.cogging_periods_per_rev),
+            extra: (!p.friction.is_off()).then_some(p.friction),
         }
     }
 
@@ -45,10 +90,30 @@ impl MotorLosses {
             + self.viscous_nms_per_rad * q_dot
     }
 
+    /// Friction with the Stribeck and position terms at crank direction `u` and rate
+    /// `q_dot` (the type's formula).
+    #[inline]
+    fn extra_friction_nm(&self, x: &FrictionParams, u: &Vector2<f64>, q_dot: f64) -> f64 {
+        let position = 1.0
+            + x.friction_position_fraction * sin_multiple(u, x.friction_position_periods_per_rev);
+        let stribeck = if x.stribeck_excess_friction_nm == 0.0 {
+            0.0
+        } else {
+            let r = q_dot / x.stribeck_velocity_rad_s;
+            x.stribeck_excess_friction_nm * (-r * r).exp()
+        };
+        (self.coulomb_nm * position + stribeck)
+            * tanh_coulomb(q_dot * self.coulomb_sharpness_s_per_rad)
+            + self.viscous_nms_per_rad * q_dot
+    }
+
     /// The loss torque (N·m) at joint angle `q` (rad, any multiple of 2π) and rate `q_dot`.
     pub(super) fn torque_nm(&self, q: f64, q_dot: f64) -> f64 {
-        self.friction_nm(q_dot)
-            + self.cogging_amplitude_nm * (self.cogging_periods_per_rev * q).sin()
+        let friction = match &self.extra {
+            None => self.friction_nm(q_dot),
+            Some(x) => self.extra_friction_nm(x, &Vector2::new(q.cos(), q.sin()), q_dot),
+        };
+        friction + self.cogging_amplitude_nm * (self.cogging_periods_per_rev * q).sin()
     }
 
     /// [`Self::torque_nm`] from the crank direction `u = (cos q, sin q)` instead of the
@@ -63,7 +128,11 @@ impl MotorLosses {
         } else {
             self.cogging_amplitude_nm * (self.cogging_periods_per_rev * u.y.atan2(u.x)).sin()
         };
-        self.friction_nm(q_dot) + cogging
+        let friction = match &self.extra {
+            None => self.friction_nm(q_dot),
+            Some(x) => self.extra_friction_nm(x, u, q_dot),
+        };
+        friction + cogging
     }
 
     /// All four joints at angles `q` and rates `q_dot`.
@@ -91,7 +160,7 @@ pub(super) fn tanh_coulomb(x: f64) -> f64 {
 /// `(u.x + i u.y)ⁿ` by repeated squaring, the factor 2^k of n first (five squarings and
 /// nothing else for the default N = 32).
 #[inline]
-fn sin_multiple(u: &Vector2<f64>, n: u32) -> f64 {
+pub(super) fn sin_multiple(u: &Vector2<f64>, n: u32) -> f64 {
     if n == 0 {
         return 0.0;
     }
@@ -176,6 +245,80 @@ mod tests {
                 "{q} {q_dot}: {got} vs {expected}"
             );
         }
+    }
+
+    fn with_friction(friction: FrictionParams) -> (PlantParams, MotorLosses) {
+        let p = PlantParams {
+            friction,
+            ..PlantParams::dual_v_default()
+        };
+        (p, MotorLosses::of(&p))
+    }
+
+    #[test]
+    fn stribeck_and_position_friction_follow_the_formula() {
+        let x = FrictionParams {
+            stribeck_excess_friction_nm: 0.3,
+            stribeck_velocity_rad_s: 0.02,
+            friction_position_fraction: 0.4,
+            friction_position_periods_per_rev: 3,
+        };
+        let (p, losses) = with_friction(x);
+        for (q, q_dot) in [(0.3f64, 0.5f64), (-1.2, -0.004), (2.0, 0.0), (0.01, 0.03)] {
+            let level = p.coulomb_friction_nm * (1.0 + 0.4 * (3.0 * q).sin())
+                + 0.3 * (-(q_dot / 0.02) * (q_dot / 0.02)).exp();
+            let expected = level * (q_dot / p.coulomb_smoothing_rad_s).tanh()
+                + p.viscous_friction_nms_per_rad * q_dot
+                + p.cogging_amplitude_nm * (p.cogging_periods_per_rev * q).sin();
+            assert!(
+                (losses.torque_nm(q, q_dot) - expected).abs() <= 1e-14,
+                "{q} {q_dot}"
+            );
+            let u = Vector2::new(q.cos(), q.sin());
+            assert!((losses.torque_at_nm(&u, q_dot) - expected).abs() <= 1e-14);
+        }
+        // Near rest the static level F_c + ΔF_s holds; far above v_s only F_c is left.
+        let u = Vector2::new(1.0, 0.0);
+        let break_away = losses.torque_at_nm(&u, 0.02);
+        assert!(break_away > p.coulomb_friction_nm, "{break_away}");
+        let sliding = losses.torque_at_nm(&u, 1.0) - p.viscous_friction_nms_per_rad;
+        assert!((sliding - p.coulomb_friction_nm).abs() < 1e-12, "{sliding}");
+    }
+
+    #[test]
+    fn friction_beyond_coulomb_only_dissipates() {
+        // q̇ · friction ≥ 0 everywhere, the position modulation at its largest (f_p = 1).
+        let x = FrictionParams {
+            stribeck_excess_friction_nm: 0.5,
+            stribeck_velocity_rad_s: 0.05,
+            friction_position_fraction: 1.0,
+            friction_position_periods_per_rev: 7,
+        };
+        let (p, losses) = with_friction(x);
+        let no_cogging = MotorLosses {
+            cogging_amplitude_nm: 0.0,
+            ..losses
+        };
+        for k in 0..20_000 {
+            let q = -3.1 + 6.2 * f64::from(k) / 20_000.0;
+            let u = Vector2::new(q.cos(), q.sin());
+            for q_dot in [-2.0, -0.05, -1e-4, 0.0, 3e-5, 0.01, 0.2, 5.0] {
+                let power = q_dot * no_cogging.torque_at_nm(&u, q_dot);
+                assert!(power >= 0.0, "q {q} q̇ {q_dot}: {power}");
+            }
+        }
+        assert!(p.friction.stribeck_excess_friction_nm > 0.0);
+    }
+
+    #[test]
+    fn friction_off_is_the_coulomb_viscous_formula_bit_for_bit() {
+        let base = MotorLosses::of(&PlantParams::dual_v_default());
+        assert!(base.extra.is_none());
+        let (_, zero_fraction) = with_friction(FrictionParams {
+            friction_position_periods_per_rev: 5,
+            ..FrictionParams::OFF
+        });
+        assert!(zero_fraction.extra.is_none());
     }
 
     #[test]

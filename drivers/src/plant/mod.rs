@@ -13,17 +13,24 @@
 //! cogging, [`encoder`] the encoder model; this file holds the state, the integrator, the
 //! actuation (saturation, delay) and the readings.
 
+mod compliance;
+mod drive;
 mod encoder;
 mod losses;
 mod rigid;
 
-pub use encoder::EncoderNoise;
+pub use compliance::JointParams;
+pub use drive::DriveParams;
+pub use encoder::{EncoderNoise, SensingParams};
+pub use losses::FrictionParams;
 
 use dualv_controller::Joints;
 use dualv_controller::kinematics::{Kinematics, KinematicsError, Pose};
 use rand_chacha::ChaCha8Rng;
 use rand_core::SeedableRng;
 
+use compliance::MotorSide;
+use drive::DriveDynamics;
 use losses::MotorLosses;
 use rigid::RigidBody;
 
@@ -65,6 +72,15 @@ pub struct PlantParams {
     /// RK4 steps per control period.
     pub substeps: u32,
     pub seed: u64,
+    /// Current loop, torque-constant error and ripple ([`DriveParams`]; off in
+    /// [`PlantParams::ideal`] and by default).
+    pub drive: DriveParams,
+    /// Measurement delay and interpolation error ([`SensingParams`]; off likewise).
+    pub sensing: SensingParams,
+    /// Stribeck and position-dependent friction ([`FrictionParams`]; off likewise).
+    pub friction: FrictionParams,
+    /// Compliance and clearance between motor and crank ([`JointParams`]; rigid likewise).
+    pub joint: JointParams,
 }
 
 impl PlantParams {
@@ -88,11 +104,20 @@ impl PlantParams {
             actuation_delay_periods: 1,
             substeps: 4,
             seed: 42,
+            drive: DriveParams::OFF,
+            sensing: SensingParams::OFF,
+            friction: FrictionParams::OFF,
+            joint: JointParams::OFF,
         }
     }
 
-    /// An ideal plant: no friction, cogging, delay, quantization or noise.
+    /// An ideal plant: no friction, cogging, delay, quantization or noise, and none of
+    /// the effects of a real robot (drive, sensing, friction beyond Coulomb + viscous, joint compliance).
     pub fn ideal(mut self) -> Self {
+        self.drive = DriveParams::OFF;
+        self.sensing = SensingParams::OFF;
+        self.friction = FrictionParams::OFF;
+        self.joint = JointParams::OFF;
         self.coulomb_friction_nm = 0.0;
         self.viscous_friction_nms_per_rad = 0.0;
         self.cogging_amplitude_nm = 0.0;
@@ -126,15 +151,23 @@ pub struct Plant {
     params: PlantParams,
     body: RigidBody,
     losses: MotorLosses,
+    drive: DriveDynamics,
     period_s: f64,
     state: PlantState,
-    /// The true joint angles, integrated with the pose (what the encoders read).
+    /// The true crank angles, integrated with the pose (what the encoders read when the
+    /// joints are rigid).
     joints: Joints,
+    /// The rotors' angles and rates (integrated only when the joints are compliant).
+    motor: MotorSide,
     /// RK4 steps since `joints` was last set from the inverse kinematics.
     steps_since_resync: u32,
     /// Commands waiting out the actuation delay (ring of `delay + 1` slots).
     delay_line: [Joints; MAX_DELAY_PERIODS + 1],
     delay_head: usize,
+    /// The encoder-side angles of the last `MAX_DELAY_PERIODS + 1` periods (ring, newest
+    /// at `history_head`), for the measurement delay.
+    history: [Joints; MAX_DELAY_PERIODS + 1],
+    history_head: usize,
     rng: ChaCha8Rng,
     time_s: f64,
 }
@@ -149,24 +182,53 @@ impl Plant {
     ) -> Result<Self, KinematicsError> {
         let joints = kin.inverse(&pose)?;
         kin.legs_at_pose(&pose)?;
+        let compliant = params.joint.is_compliant();
+        // The chain carries the crank side; the rotor has its own state.
+        let chain = PlantParams {
+            crank_inertia_kgm2: params.crank_inertia_kgm2 - params.joint.rotor_inertia_kgm2,
+            ..params
+        };
+        let substeps = if compliant {
+            params.substeps.max(
+                params
+                    .joint
+                    .required_substeps(params.crank_inertia_kgm2, rate_hz),
+            )
+        } else {
+            params.substeps.max(1)
+        };
         Ok(Self {
             kin,
             params: PlantParams {
                 actuation_delay_periods: params.actuation_delay_periods.min(MAX_DELAY_PERIODS),
-                substeps: params.substeps.max(1),
+                sensing: SensingParams {
+                    measurement_delay_periods: params
+                        .sensing
+                        .measurement_delay_periods
+                        .min(MAX_DELAY_PERIODS),
+                    ..params.sensing
+                },
+                substeps,
                 ..params
             },
-            body: RigidBody::of(&params, &kin),
+            body: RigidBody::of(if compliant { &chain } else { &params }, &kin),
             losses: MotorLosses::of(&params),
+            drive: DriveDynamics::new(params.drive),
             period_s: 1.0 / rate_hz,
             state: PlantState {
                 pose,
                 velocity: Pose::zeros(),
             },
             joints,
+            motor: MotorSide {
+                angle: joints,
+                velocity: Joints::zeros(),
+            },
             steps_since_resync: 0,
             delay_line: [Joints::zeros(); MAX_DELAY_PERIODS + 1],
             delay_head: 0,
+            history: [joints; MAX_DELAY_PERIODS + 1],
+            history_head: 0,
             rng: ChaCha8Rng::seed_from_u64(params.seed),
             time_s: 0.0,
         })
@@ -194,17 +256,29 @@ impl Plant {
         self.kin.inverse(&self.state.pose)
     }
 
-    /// What the encoders read: the true angle in counts of the configured resolution,
-    /// with noise of amplitude `encoder_noise_counts` as `encoder_noise_model` says,
-    /// quantized to a whole count ([`EncoderNoise::read_counts`]).
+    /// What the encoders read: the true angle of `measurement_delay_periods` periods ago
+    /// in counts of the configured resolution, plus the interpolation error, with noise of
+    /// amplitude `encoder_noise_counts` as `encoder_noise_model` says, quantized to a
+    /// whole count ([`EncoderNoise::read_counts`]).
     pub fn encoder_reading(&mut self) -> Result<Joints, KinematicsError> {
         let counts_per_rad = f64::from(self.params.encoder_counts_per_rev) / std::f64::consts::TAU;
-        let (model, noise) = (
+        let (model, noise, sensing) = (
             self.params.encoder_noise_model,
             self.params.encoder_noise_counts,
+            self.params.sensing,
         );
-        Ok(self.joints.map(|angle| {
-            model.read_counts(angle * counts_per_rad, noise, &mut self.rng) / counts_per_rad
+        let delay = sensing.measurement_delay_periods;
+        let angles = if delay == 0 {
+            self.motor_angles()
+        } else {
+            self.history[(self.history_head + self.history.len() - delay) % self.history.len()]
+        };
+        Ok(angles.map(|angle| {
+            let mut counts = angle * counts_per_rad;
+            if sensing.encoder_interpolation_error_counts != 0.0 {
+                counts += sensing.interpolation_error_counts(angle);
+            }
+            model.read_counts(counts, noise, &mut self.rng) / counts_per_rad
         }))
     }
 
@@ -247,13 +321,38 @@ impl Plant {
         self.delay_line[self.delay_head] = self.saturate(commanded_nm);
         let applied = self.delay_line[(self.delay_head + 1) % slots];
         self.delay_head = (self.delay_head + 1) % slots;
-        self.advance(&applied, self.period_s)?;
+        if self.drive.is_transparent() {
+            self.advance(&applied, self.period_s)?;
+        } else {
+            // The current loop and the torque constant act substep by substep.
+            let h = self.period_s / f64::from(self.params.substeps);
+            let compliant = self.params.joint.is_compliant();
+            for _ in 0..self.params.substeps {
+                let torque = self.drive.substep_torque_nm(&applied, h);
+                if compliant {
+                    self.compliant_rk4_step(&torque, h)?;
+                } else {
+                    self.rk4_step(&torque, h)?;
+                }
+            }
+        }
+        if self.params.sensing.measurement_delay_periods > 0 {
+            self.history_head = (self.history_head + 1) % self.history.len();
+            self.history[self.history_head] = self.motor_angles();
+        }
         self.time_s += self.period_s;
         Ok(())
     }
 
+    /// The current loop's output torque (N·m) after the last substep, before the torque
+    /// constant and ripple: the last torque that acted when the drive is transparent.
+    pub fn drive_torque_nm(&self) -> &Joints {
+        self.drive.lag_nm()
+    }
+
     /// Integrate the motion for `duration_s` with the applied joint torque held constant
-    /// (no delay, no saturation), by RK4 in `substeps` steps.
+    /// (no delay, no saturation, no current loop or torque-constant error; ripple acts,
+    /// as it depends on the angle), by RK4 in `substeps` steps.
     ///
     /// The joint angles are integrated with the pose, from the stages' `q̇ = Jm Ẋ`: the
     /// RK4 solution of the same system with `q` added to the state, so the encoders need
@@ -262,32 +361,44 @@ impl Plant {
     /// rad per step; every [`JOINT_RESYNC_STEPS`] steps they are set back to it.
     pub fn advance(&mut self, applied_nm: &Joints, duration_s: f64) -> Result<(), KinematicsError> {
         let h = duration_s / f64::from(self.params.substeps);
-        for _ in 0..self.params.substeps {
-            let s0 = self.state;
-            let sc0 = s0.pose.z.sin_cos();
-            let e1 = self.evaluate(&s0, sc0, applied_nm)?;
-            let k1 = e1.acceleration()?;
-            let s1 = Self::offset(&s0, &s0.velocity, &k1, h / 2.0);
-            let e2 = self.evaluate(&s1, rotated(sc0, s0.velocity.z * (h / 2.0)), applied_nm)?;
-            let k2 = e2.acceleration()?;
-            let s2 = Self::offset(&s0, &s1.velocity, &k2, h / 2.0);
-            let e3 = self.evaluate(&s2, rotated(sc0, s1.velocity.z * (h / 2.0)), applied_nm)?;
-            let k3 = e3.acceleration()?;
-            let s3 = Self::offset(&s0, &s2.velocity, &k3, h);
-            let e4 = self.evaluate(&s3, rotated(sc0, s2.velocity.z * h), applied_nm)?;
-            let k4 = e4.acceleration()?;
-            self.state = PlantState {
-                pose: s0.pose
-                    + (s0.velocity + 2.0 * s1.velocity + 2.0 * s2.velocity + s3.velocity)
-                        * (h / 6.0),
-                velocity: s0.velocity + (k1 + 2.0 * k2 + 2.0 * k3 + k4) * (h / 6.0),
-            };
-            self.joints += (e1.q_dot + 2.0 * e2.q_dot + 2.0 * e3.q_dot + e4.q_dot) * (h / 6.0);
-            self.steps_since_resync += 1;
-            if self.steps_since_resync >= JOINT_RESYNC_STEPS {
-                self.joints = self.kin.inverse(&self.state.pose)?;
-                self.steps_since_resync = 0;
+        if self.params.joint.is_compliant() {
+            for _ in 0..self.params.substeps {
+                self.compliant_rk4_step(applied_nm, h)?;
             }
+            return Ok(());
+        }
+        for _ in 0..self.params.substeps {
+            self.rk4_step(applied_nm, h)?;
+        }
+        Ok(())
+    }
+
+    /// One RK4 step of `h` with the applied joint torque held.
+    #[inline]
+    fn rk4_step(&mut self, applied_nm: &Joints, h: f64) -> Result<(), KinematicsError> {
+        let s0 = self.state;
+        let sc0 = s0.pose.z.sin_cos();
+        let e1 = self.evaluate(&s0, sc0, applied_nm)?;
+        let k1 = e1.acceleration()?;
+        let s1 = Self::offset(&s0, &s0.velocity, &k1, h / 2.0);
+        let e2 = self.evaluate(&s1, rotated(sc0, s0.velocity.z * (h / 2.0)), applied_nm)?;
+        let k2 = e2.acceleration()?;
+        let s2 = Self::offset(&s0, &s1.velocity, &k2, h / 2.0);
+        let e3 = self.evaluate(&s2, rotated(sc0, s1.velocity.z * (h / 2.0)), applied_nm)?;
+        let k3 = e3.acceleration()?;
+        let s3 = Self::offset(&s0, &s2.velocity, &k3, h);
+        let e4 = self.evaluate(&s3, rotated(sc0, s2.velocity.z * h), applied_nm)?;
+        let k4 = e4.acceleration()?;
+        self.state = PlantState {
+            pose: s0.pose
+                + (s0.velocity + 2.0 * s1.velocity + 2.0 * s2.velocity + s3.velocity) * (h / 6.0),
+            velocity: s0.velocity + (k1 + 2.0 * k2 + 2.0 * k3 + k4) * (h / 6.0),
+        };
+        self.joints += (e1.q_dot + 2.0 * e2.q_dot + 2.0 * e3.q_dot + e4.q_dot) * (h / 6.0);
+        self.steps_since_resync += 1;
+        if self.steps_since_resync >= JOINT_RESYNC_STEPS {
+            self.joints = self.kin.inverse(&self.state.pose)?;
+            self.steps_since_resync = 0;
         }
         Ok(())
     }
@@ -310,7 +421,11 @@ impl Plant {
     ) -> Result<rigid::Evaluation, KinematicsError> {
         self.body
             .evaluate(&s.pose, sin_cos_theta, &s.velocity, |i, u, q_dot| {
-                applied_nm[i] - self.losses.torque_at_nm(u, q_dot)
+                if self.drive.has_ripple() {
+                    self.drive.with_ripple_nm(applied_nm[i], u) - self.losses.torque_at_nm(u, q_dot)
+                } else {
+                    applied_nm[i] - self.losses.torque_at_nm(u, q_dot)
+                }
             })
     }
 
@@ -324,6 +439,12 @@ impl Plant {
             velocity: Pose::zeros(),
         };
         self.delay_line = [Joints::zeros(); MAX_DELAY_PERIODS + 1];
+        self.motor = MotorSide {
+            angle: self.joints,
+            velocity: Joints::zeros(),
+        };
+        self.history = [self.joints; MAX_DELAY_PERIODS + 1];
+        self.drive.reset();
         Ok(())
     }
 
