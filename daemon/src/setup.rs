@@ -3,7 +3,9 @@
 
 use dualv_config::{Config, EncoderNoiseModel};
 use dualv_controller::{Controller, Kinematics, LawKind, LawSettings};
-use dualv_drivers::{EncoderNoise, PlantParams};
+use dualv_drivers::{
+    DriveParams, EncoderNoise, FrictionParams, JointParams, PlantParams, SensingParams,
+};
 
 use crate::control::SafetyLimits;
 
@@ -54,6 +56,29 @@ pub fn plant_params(cfg: &Config, scenario: Scenario) -> PlantParams {
         actuation_delay_periods: p.actuation_delay_periods as usize,
         substeps: p.substeps,
         seed: p.seed,
+        drive: DriveParams {
+            current_loop_hz: p.current_loop_hz,
+            torque_constant_error: p.torque_constant_error,
+            torque_ripple_fraction: p.torque_ripple_fraction,
+            torque_ripple_periods_per_rev: p.torque_ripple_periods_per_rev,
+        },
+        sensing: SensingParams {
+            measurement_delay_periods: p.measurement_delay_periods as usize,
+            encoder_interpolation_error_counts: p.encoder_interpolation_error_counts,
+            encoder_signal_periods_per_rev: p.encoder_signal_periods_per_rev,
+        },
+        friction: FrictionParams {
+            stribeck_excess_friction_nm: p.stribeck_excess_friction_nm,
+            stribeck_velocity_rad_s: p.stribeck_velocity_rad_s,
+            friction_position_fraction: p.friction_position_fraction,
+            friction_position_periods_per_rev: p.friction_position_periods_per_rev,
+        },
+        joint: JointParams {
+            rotor_inertia_kgm2: p.rotor_inertia_kgm2,
+            joint_stiffness_nm_per_rad: p.joint_stiffness_nm_per_rad,
+            joint_damping_nms_per_rad: p.joint_damping_nms_per_rad,
+            joint_clearance_mrad: p.joint_clearance_mrad,
+        },
     }
 }
 

@@ -11,6 +11,7 @@ mod can;
 mod control;
 mod limits;
 mod mechanics;
+mod plant_effects;
 mod realtime;
 
 use crate::error::{ConfigError, ErrorKind, closest, echo};
@@ -55,6 +56,7 @@ impl Config {
         mechanics::check_model(&mut c, &self.model);
         mechanics::check_plant_dynamics(&mut c, &self.plant);
         mechanics::check_plant_sensing(&mut c, &self.plant);
+        plant_effects::check_plant_effects(&mut c, &self.plant);
         limits::check_limits(&mut c, &self.limits);
         limits::check_trajectory(&mut c, &self.trajectory);
         control::check_gain_sets(

@@ -38,6 +38,39 @@ pub const DEFAULT_START_OFFSET_MM: f64 = 0.1;
 /// `plant.start_offset_deg`.
 pub const DEFAULT_START_OFFSET_DEG: f64 = 0.02;
 
+// [plant]: the effects of a real robot (docs/simulation.md), every one off.
+
+/// `plant.current_loop_hz`: the command acts at once (no current-loop lag).
+pub const DEFAULT_CURRENT_LOOP_HZ: f64 = 0.0;
+/// `plant.torque_constant_error`: every torque constant exact.
+pub const DEFAULT_TORQUE_CONSTANT_ERROR: [f64; 4] = [0.0; 4];
+/// `plant.torque_ripple_fraction`: no torque ripple.
+pub const DEFAULT_TORQUE_RIPPLE_FRACTION: f64 = 0.0;
+/// `plant.torque_ripple_periods_per_rev`: (read only with a ripple fraction).
+pub const DEFAULT_TORQUE_RIPPLE_PERIODS_PER_REV: u32 = 0;
+/// `plant.measurement_delay_periods`: the reading of the current period.
+pub const DEFAULT_MEASUREMENT_DELAY_PERIODS: u32 = 0;
+/// `plant.encoder_interpolation_error_counts`: no interpolation error.
+pub const DEFAULT_ENCODER_INTERPOLATION_ERROR_COUNTS: f64 = 0.0;
+/// `plant.encoder_signal_periods_per_rev`: (read only with an interpolation error).
+pub const DEFAULT_ENCODER_SIGNAL_PERIODS_PER_REV: u32 = 0;
+/// `plant.stribeck_excess_friction_nm`: no Stribeck rise.
+pub const DEFAULT_STRIBECK_EXCESS_FRICTION_NM: f64 = 0.0;
+/// `plant.stribeck_velocity_rad_s`: (read only with a Stribeck rise).
+pub const DEFAULT_STRIBECK_VELOCITY_RAD_S: f64 = 0.0;
+/// `plant.friction_position_fraction`: Coulomb friction independent of the angle.
+pub const DEFAULT_FRICTION_POSITION_FRACTION: f64 = 0.0;
+/// `plant.friction_position_periods_per_rev`: (read only with a position fraction).
+pub const DEFAULT_FRICTION_POSITION_PERIODS_PER_REV: u32 = 0;
+/// `plant.rotor_inertia_kgm2`: the rotor's share of `crank_inertia_kgm2`, read only with a stiffness.
+pub const DEFAULT_ROTOR_INERTIA_KGM2: f64 = 0.0;
+/// `plant.joint_stiffness_nm_per_rad`: rigid joints.
+pub const DEFAULT_JOINT_STIFFNESS_NM_PER_RAD: f64 = 0.0;
+/// `plant.joint_damping_nms_per_rad`: no structural damping.
+pub const DEFAULT_JOINT_DAMPING_NMS_PER_RAD: f64 = 0.0;
+/// `plant.joint_clearance_mrad`: no clearance.
+pub const DEFAULT_JOINT_CLEARANCE_MRAD: f64 = 0.0;
+
 // [gains.NAME]: the paper's laws adapt the plate only.
 
 /// `gains.NAME.adapt_joint_losses`.
@@ -198,6 +231,51 @@ pub(super) fn start_offset_mm() -> f64 {
 }
 pub(super) fn start_offset_deg() -> f64 {
     DEFAULT_START_OFFSET_DEG
+}
+pub(super) fn current_loop_hz() -> f64 {
+    DEFAULT_CURRENT_LOOP_HZ
+}
+pub(super) fn torque_constant_error() -> [f64; 4] {
+    DEFAULT_TORQUE_CONSTANT_ERROR
+}
+pub(super) fn torque_ripple_fraction() -> f64 {
+    DEFAULT_TORQUE_RIPPLE_FRACTION
+}
+pub(super) fn torque_ripple_periods_per_rev() -> u32 {
+    DEFAULT_TORQUE_RIPPLE_PERIODS_PER_REV
+}
+pub(super) fn measurement_delay_periods() -> u32 {
+    DEFAULT_MEASUREMENT_DELAY_PERIODS
+}
+pub(super) fn encoder_interpolation_error_counts() -> f64 {
+    DEFAULT_ENCODER_INTERPOLATION_ERROR_COUNTS
+}
+pub(super) fn encoder_signal_periods_per_rev() -> u32 {
+    DEFAULT_ENCODER_SIGNAL_PERIODS_PER_REV
+}
+pub(super) fn stribeck_excess_friction_nm() -> f64 {
+    DEFAULT_STRIBECK_EXCESS_FRICTION_NM
+}
+pub(super) fn stribeck_velocity_rad_s() -> f64 {
+    DEFAULT_STRIBECK_VELOCITY_RAD_S
+}
+pub(super) fn friction_position_fraction() -> f64 {
+    DEFAULT_FRICTION_POSITION_FRACTION
+}
+pub(super) fn friction_position_periods_per_rev() -> u32 {
+    DEFAULT_FRICTION_POSITION_PERIODS_PER_REV
+}
+pub(super) fn rotor_inertia_kgm2() -> f64 {
+    DEFAULT_ROTOR_INERTIA_KGM2
+}
+pub(super) fn joint_stiffness_nm_per_rad() -> f64 {
+    DEFAULT_JOINT_STIFFNESS_NM_PER_RAD
+}
+pub(super) fn joint_damping_nms_per_rad() -> f64 {
+    DEFAULT_JOINT_DAMPING_NMS_PER_RAD
+}
+pub(super) fn joint_clearance_mrad() -> f64 {
+    DEFAULT_JOINT_CLEARANCE_MRAD
 }
 pub(super) fn adapt_joint_losses() -> bool {
     DEFAULT_ADAPT_JOINT_LOSSES

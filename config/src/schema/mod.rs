@@ -145,6 +145,56 @@ pub struct PlantSection {
     /// Likewise for the plate angle (deg).
     #[serde(default = "defaults::start_offset_deg")]
     pub start_offset_deg: f64,
+    // The effects of a real robot (docs/simulation.md): every one off when left out.
+    /// Current-loop bandwidth (Hz) of the drive's first-order lag; 0 = off.
+    #[serde(default = "defaults::current_loop_hz")]
+    pub current_loop_hz: f64,
+    /// Torque-constant error per axis (fraction; the torque is (1 + this) × command).
+    #[serde(
+        default = "defaults::torque_constant_error",
+        deserialize_with = "exact::array"
+    )]
+    pub torque_constant_error: [f64; 4],
+    /// Torque ripple `fraction × |τ| × sin(n q)`: the fraction.
+    #[serde(default = "defaults::torque_ripple_fraction")]
+    pub torque_ripple_fraction: f64,
+    /// Torque ripple: n (periods per revolution).
+    #[serde(default = "defaults::torque_ripple_periods_per_rev")]
+    pub torque_ripple_periods_per_rev: u32,
+    /// The encoder reading handed to the controller is this many periods old.
+    #[serde(default = "defaults::measurement_delay_periods")]
+    pub measurement_delay_periods: u32,
+    /// Amplitude of the encoder's interpolation error `A sin(L q)` (counts).
+    #[serde(default = "defaults::encoder_interpolation_error_counts")]
+    pub encoder_interpolation_error_counts: f64,
+    /// L: the encoder's signal periods (lines) per revolution.
+    #[serde(default = "defaults::encoder_signal_periods_per_rev")]
+    pub encoder_signal_periods_per_rev: u32,
+    /// Stribeck: static less Coulomb friction `F_s − F_c` (N·m).
+    #[serde(default = "defaults::stribeck_excess_friction_nm")]
+    pub stribeck_excess_friction_nm: f64,
+    /// Stribeck velocity `v_s` (rad/s).
+    #[serde(default = "defaults::stribeck_velocity_rad_s")]
+    pub stribeck_velocity_rad_s: f64,
+    /// Position-dependent Coulomb friction `F_c (1 + f sin(n q))`: f.
+    #[serde(default = "defaults::friction_position_fraction")]
+    pub friction_position_fraction: f64,
+    /// Position-dependent friction: n (periods per revolution).
+    #[serde(default = "defaults::friction_position_periods_per_rev")]
+    pub friction_position_periods_per_rev: u32,
+    /// Rotor inertia (kg·m²), the rotor's share of `crank_inertia_kgm2`, on its own state
+    /// when the joints are compliant.
+    #[serde(default = "defaults::rotor_inertia_kgm2")]
+    pub rotor_inertia_kgm2: f64,
+    /// Torsional stiffness between rotor and crank (N·m/rad); 0 = rigid joints.
+    #[serde(default = "defaults::joint_stiffness_nm_per_rad")]
+    pub joint_stiffness_nm_per_rad: f64,
+    /// Damping of that spring (N·m·s/rad), in contact only.
+    #[serde(default = "defaults::joint_damping_nms_per_rad")]
+    pub joint_damping_nms_per_rad: f64,
+    /// Total width of the dead band between rotor and crank (mrad).
+    #[serde(default = "defaults::joint_clearance_mrad")]
+    pub joint_clearance_mrad: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
