@@ -142,8 +142,13 @@ mod tests {
         let f_c = 1.0 / (std::f64::consts::TAU * 10.0 * period_s);
         let mut d = drive(f_c);
         let step = Joints::new(1.0, -2.0, 0.5, 3.0);
+        let mut previous = 0.0;
         for _ in 0..10 * substeps {
             d.substep_torque_nm(&step, period_s / f64::from(substeps));
+            // First order: rises monotonically towards the step, never past it.
+            let fraction = d.lag_nm()[0] / step[0];
+            assert!(fraction > previous && fraction < 1.0, "{fraction}");
+            previous = fraction;
         }
         let expected = step * (1.0 - (-1.0f64).exp());
         assert!(
