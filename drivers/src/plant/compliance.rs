@@ -28,6 +28,9 @@ use nalgebra::{SMatrix, SVector, SymmetricEigen, Vector2};
 
 use super::{JOINT_RESYNC_STEPS, Plant, PlantState};
 
+/// One elastic mode: its frequency (Hz) and its mass-normalised shape in `(θ, X)`.
+pub type ElasticMode = (f64, SVector<f64, 7>);
+
 /// The joint structure's parameters; stiffness 0 = rigid (the other keys unused).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JointParams {
@@ -292,7 +295,7 @@ impl Plant {
 
     /// [`Self::elastic_modes_hz`] with each mode's shape in `(θ, X)`, mass-normalised
     /// (`uᵀ diag(J_r I₄, M) u = 1`): a velocity along it excites that mode alone.
-    pub fn elastic_modes(&self) -> Result<Option<[(f64, SVector<f64, 7>); 4]>, KinematicsError> {
+    pub fn elastic_modes(&self) -> Result<Option<[ElasticMode; 4]>, KinematicsError> {
         let joint = self.params.joint;
         if !joint.is_compliant() {
             return Ok(None);
