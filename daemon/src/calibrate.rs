@@ -12,8 +12,8 @@ use dualv_drivers::Drive;
 use dualv_drivers::can::calibration::{self, Consistency, JointMap};
 use dualv_drivers::can::{CanBus, CanMaster, SocketCanBus};
 
-use crate::can_cmd::{bus_config, bus_load_summary, claim_bus};
 use crate::setup;
+use crate::setup::can::{bus_config, bus_load_summary, claim_bus};
 
 /// Encoder samples averaged by the start-up check.
 pub const STARTUP_SAMPLES: usize = 10;
@@ -199,7 +199,7 @@ mod tests {
     use dualv_drivers::{AXES, Drive, DriveStatus};
 
     use super::check_before_enable;
-    use crate::can_cmd::bus_config;
+    use crate::setup::can::bus_config;
 
     /// The plate at rest, recording the largest torque it was ever given.
     struct Still {

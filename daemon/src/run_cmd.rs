@@ -197,7 +197,7 @@ pub fn prepare<D: Drive + 'static>(
 ) -> Result<PreparedRun<D>, String> {
     let lock = claim_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
-    crate::check_config::host_checks(cfg)?;
+    crate::setup::host::host_checks(cfg)?;
     let (law, gains) = setup::stable_law_and_gains(cfg, opts.law, opts.gains.as_deref())?;
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;

@@ -4,7 +4,7 @@
 //!
 //! Beyond the config crate's checks (syntax, schema, ranges, trajectory, torque,
 //! stability), which are host-independent, this adds:
-//! - [`host_checks`]: what the configuration asks of this host (`realtime.cpu` must be a
+//! - [`host_checks`](crate::setup::host::host_checks): what the configuration asks of this host (`realtime.cpu` must be a
 //!   CPU the process may run on); `run` calls it too;
 //! - the CAN bus load (Linux);
 //! - [`screen`]: a short closed-loop simulation of the configured trajectory (the first
@@ -25,6 +25,9 @@ use dualv_controller::{Joints, ReferenceState};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use crate::control::{ControlStep, FaultReason};
+use crate::setup::host::host_errors;
+#[cfg(test)]
+use crate::setup::host::{allowed_cpus, cpu_list, host_checks};
 use crate::setup::{self, Scenario};
 
 /// Exit code for an invalid configuration.
@@ -64,7 +67,7 @@ pub fn check(path: Option<&Path>) -> Result<String, String> {
     }
     // The CAN bus-load check needs the backend's frame layout (Linux only).
     #[cfg(target_os = "linux")]
-    if let Err(e) = crate::can_cmd::bus_load_summary(&cfg) {
+    if let Err(e) = crate::setup::can::bus_load_summary(&cfg) {
         // The message starts with the origin, which the error's display adds again.
         let prefix = format!("{}: ", cfg.origin());
         let message = e.strip_prefix(&prefix).unwrap_or(&e).to_owned();
@@ -90,83 +93,6 @@ pub fn check(path: Option<&Path>) -> Result<String, String> {
         Some(s) if errors.is_empty() => Ok(summary_with_screen(&cfg, &report, Some(&s))),
         _ => Err(error_text(&ConfigErrors { errors })),
     }
-}
-
-/// What this host cannot give the configuration, as configuration errors.
-fn host_errors(cfg: &Config) -> Vec<ConfigError> {
-    let mut errors = Vec::new();
-    let cpu = cfg.realtime.cpu;
-    if cpu >= 0 {
-        let allowed = allowed_cpus();
-        if !allowed.is_empty() && !allowed.contains(&(cpu as usize)) {
-            errors.push(cfg.key_error(
-                ErrorKind::Host,
-                "realtime.cpu",
-                format!(
-                    "`realtime.cpu` = {cpu} is not a CPU this process may run on: this host allows {} ({} CPU{}); pin to one of them or set -1 (no pinning)",
-                    cpu_list(&allowed),
-                    allowed.len(),
-                    if allowed.len() == 1 { "" } else { "s" }
-                ),
-            ));
-        }
-    }
-    errors
-}
-
-/// The checks of the configuration against this host (the config crate's checks are
-/// host-independent): an error naming the file, the key and what the host allows. `run`
-/// calls this before it touches a drive.
-pub fn host_checks(cfg: &Config) -> Result<(), String> {
-    let errors = host_errors(cfg);
-    if errors.is_empty() {
-        Ok(())
-    } else {
-        Err(ConfigErrors { errors }.to_string())
-    }
-}
-
-/// The CPUs this process may run on (its affinity mask), empty if unknown.
-#[cfg(target_os = "linux")]
-fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: `set` is a plain bit set the kernel fills; its size is passed.
-    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    let rc =
-        unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) };
-    if rc != 0 {
-        return Vec::new();
-    }
-    (0..libc::CPU_SETSIZE as usize)
-        // SAFETY: `i` is below CPU_SETSIZE, the size of `set`.
-        .filter(|&i| unsafe { libc::CPU_ISSET(i, &set) })
-        .collect()
-}
-
-/// The CPUs this process may run on: 0 .. available parallelism.
-#[cfg(not(target_os = "linux"))]
-fn allowed_cpus() -> Vec<usize> {
-    std::thread::available_parallelism().map_or_else(|_| Vec::new(), |n| (0..n.get()).collect())
-}
-
-/// `0-1`, `0,2-3`.
-fn cpu_list(cpus: &[usize]) -> String {
-    let mut parts: Vec<String> = Vec::new();
-    let mut i = 0;
-    while i < cpus.len() {
-        let start = cpus[i];
-        let mut end = start;
-        while i + 1 < cpus.len() && cpus[i + 1] == end + 1 {
-            i += 1;
-            end = cpus[i];
-        }
-        parts.push(if start == end {
-            format!("CPU {start}")
-        } else {
-            format!("CPUs {start}-{end}")
-        });
-        i += 1;
-    }
-    parts.join(", ")
 }
 
 /// What the closed-loop screen measured.
@@ -674,7 +600,7 @@ pub fn summary_with_screen(
                 can.cycle_layout.name()
             ));
             #[cfg(target_os = "linux")]
-            match crate::can_cmd::bus_load_summary(cfg) {
+            match crate::setup::can::bus_load_summary(cfg) {
                 Ok(Some(l)) => line(format!("  {l}")),
                 Ok(None) => {}
                 Err(e) => line(format!("  {e}")),

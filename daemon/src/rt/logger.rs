@@ -99,17 +99,9 @@ pub enum TelemetryErrorPolicy {
     Continue,
 }
 
-/// How the file is finished when the logger stops.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum LogEnd {
-    /// Everything was logged: rename to the final name (unless a write failed).
-    Complete = 0,
-    /// The producer died (panic): keep what was written as `<stem>.incomplete.<ext>`.
-    Incomplete = 1,
-    /// Nothing ran: remove the temporary file.
-    Abandon = 2,
-}
+/// How the file is finished when the logger stops (defined beside the file it finishes,
+/// so that the stream file does not import its logger).
+pub use super::stream_file::LogEnd;
 
 /// Logger settings.
 #[derive(Debug, Clone)]

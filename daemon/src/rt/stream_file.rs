@@ -25,7 +25,6 @@ use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use super::logger::LogEnd;
 use crate::fsutil::{
     create_exclusive, incomplete_path, keep_earlier_partial, partial_path, sync_dir,
 };
@@ -38,6 +37,18 @@ pub const FLUSH_INTERVAL: Duration = Duration::from_millis(50);
 /// chunk boundary, so each flush closes the chunk being written; a SIGKILL loses at most
 /// this much of the MCAP recording.
 pub const TAP_FLUSH_INTERVAL: Duration = Duration::from_millis(100);
+
+/// How a stream file is finished when its writer stops.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum LogEnd {
+    /// Everything was logged: rename to the final name (unless a write failed).
+    Complete = 0,
+    /// The producer died (panic): keep what was written as `<stem>.incomplete.<ext>`.
+    Incomplete = 1,
+    /// Nothing ran: remove the temporary file.
+    Abandon = 2,
+}
 
 /// What a write or flush did.
 #[derive(Debug, Clone, PartialEq, Eq)]

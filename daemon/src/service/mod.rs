@@ -98,7 +98,7 @@ pub fn prepare<D: Drive + 'static>(
     plant_truth: (f64, f64),
 ) -> Result<Prepared<D>, String> {
     let rate_hz = cfg.control.rate_hz;
-    crate::check_config::host_checks(cfg)?;
+    crate::setup::host::host_checks(cfg)?;
     // The stop's safety-net timeout counts in the work's own time base (see `run`).
     let cycle_time = opts.cycle_time || drive.steps_simulated_time();
     if opts.cycle_time {

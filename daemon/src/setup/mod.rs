@@ -1,5 +1,9 @@
 //! Wiring the configuration to the maths and the drives: the one place that turns a
-//! validated `Config` into controllers, plants and safety limits.
+//! validated `Config` into controllers, plants and safety limits; the CAN backend's
+//! configuration ([`can`]) and the checks against this host ([`host`]).
+
+pub mod can;
+pub mod host;
 
 use dualv_config::{Config, EncoderNoiseModel};
 use dualv_controller::{Controller, Kinematics, LawKind, LawSettings};
