@@ -14,7 +14,7 @@
 #    code before the speed work): RISE laws within 2 combined standard errors, pd and
 #    computed-torque within 1e-6 relative (scripts/sim-equivalence.py). Exits non-zero
 #    when anything is not equivalent.
-# 3. With --criterion: `cargo bench -p dualvd --bench offline_step` (the whole offline
+# 3. With --criterion: `cargo bench -p dualv-lab --bench offline_step` (the whole offline
 #    step against the control step, one criterion run); the ratio goes into sim-speed.json.
 #
 #   scripts/bench-sim.sh                      # the current build
@@ -44,7 +44,7 @@ mkdir -p bench
 criterion_json=""
 if [ "$criterion" = 1 ]; then
   load=$(cut -d' ' -f1-3 /proc/loadavg)
-  taskset -c "${BENCH_CPU:-0}" cargo bench --locked -p dualvd --bench offline_step >/dev/null
+  taskset -c "${BENCH_CPU:-0}" cargo bench --locked -p dualv-lab --bench offline_step >/dev/null
   criterion_json=$(python3 - "$load" <<'EOF'
 import json, sys
 est = lambda name: json.load(open(f"target/criterion/offline/{name}/new/estimates.json"))["median"]["point_estimate"]

@@ -671,7 +671,7 @@ def recover_trials(c):
 # silent TCP connections and a client that sends one HTTP header line per second must
 # neither delay a real viewer nor outlive the handshake deadline (docs/telemetry.md).
 
-LIVE_HANDSHAKE_DEADLINE_S = 2.0  # daemon/src/telemetry/live/handshake.rs
+LIVE_HANDSHAKE_DEADLINE_S = 2.0  # runtime/src/telemetry/live/handshake.rs
 LIVE_SILENT = 3
 LIVE_VIEWER_MS = []  # the viewer's time to serverInfo per trial, for the report
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole dualv test suite: exactly what CI runs (.ci/run) and what a user runs.
 #   1. every unit, physics, configuration, simulation and end-to-end test (cargo test);
+#      then the service build (`-p dualvd --no-default-features`, debug) refusing the lab;
 #   2. the systemd unit checks (systemd-analyze verify, security score <= 2.0), and the
 #      reliability campaign (scripts/reliability-campaign.py: bad command lines, signals
 #      at random times, injected faults and a panic, a full disk, two writers, SIGKILL,
@@ -54,6 +55,23 @@ step "cargo test --workspace (unit, physics, config, simulation, real-time end-t
 campaign_tmp=$(mktemp -d "${TMPDIR:-/tmp}/dualv-campaign.XXXXXX")
 trap 'rm -rf -- "$campaign_tmp"' EXIT
 DUALV_CAMPAIGN_OUT="$campaign_tmp/config-fuzz.json" cargo test --workspace --locked --no-fail-fast
+
+step "the service build (no lab, no emulator, no fault hooks) builds, and refuses the lab's commands"
+# Debug profile: it reuses the test build's dependencies, so it adds no release build.
+cargo build --locked -p dualvd --no-default-features
+service_bin="$PWD/target/debug/dualvd"
+service_out=$(mktemp -d "${TMPDIR:-/tmp}/dualv-service-build.XXXXXX")
+set +e
+"$service_bin" simulate --duration 1 --out "$service_out/sim" 2>"$service_out/stderr"
+service_rc=$?
+set -e
+if [ "$service_rc" -ne 2 ] || ! grep -q "built without the lab (cargo feature \`lab\`)" "$service_out/stderr"; then
+    echo "test-all: the service build's simulate exited $service_rc, expected 2 naming the feature:" >&2
+    cat "$service_out/stderr" >&2
+    exit 1
+fi
+rm -rf -- "$service_out"
+# target/debug/dualvd is now the service build; every later stage runs the musl binary.
 
 step "one release build: the static (musl) dualvd every later stage runs, natively and in the VMs"
 # One release build serves every stage: a static (musl) binary runs natively as well as

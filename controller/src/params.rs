@@ -184,6 +184,22 @@ impl LawKind {
         LawKind::RiseAdaptive,
         LawKind::RiseAdaptiveTorque,
     ];
+
+    /// The law's number in telemetry and in the service's status: its index in
+    /// [`LawKind::ALL`] (the `law` column of telemetry.csv, docs/telemetry.md).
+    pub fn code(self) -> u8 {
+        LawKind::ALL.iter().position(|k| *k == self).unwrap_or(0) as u8
+    }
+
+    /// The law of a [`LawKind::code`]; an unknown code reads as RISE, the law the
+    /// service falls back on.
+    pub fn from_code(c: u8) -> LawKind {
+        LawKind::ALL
+            .get(usize::from(c))
+            .copied()
+            .unwrap_or(LawKind::Rise)
+    }
+
     /// The name used on the command line and in the configuration.
     pub fn name(self) -> &'static str {
         match self {

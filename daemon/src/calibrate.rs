@@ -12,8 +12,8 @@ use dualv_drivers::Drive;
 use dualv_drivers::can::calibration::{self, Consistency, JointMap};
 use dualv_drivers::can::{CanBus, CanMaster, SocketCanBus};
 
-use crate::setup;
-use crate::setup::can::{bus_config, bus_load_summary, claim_bus};
+use dualv_runtime::setup;
+use dualv_runtime::setup::can::{bus_config, bus_load_summary, claim_bus};
 
 /// Encoder samples averaged by the start-up check.
 pub const STARTUP_SAMPLES: usize = 10;
@@ -199,7 +199,7 @@ mod tests {
     use dualv_drivers::{AXES, Drive, DriveStatus};
 
     use super::check_before_enable;
-    use crate::setup::can::bus_config;
+    use dualv_runtime::setup::can::bus_config;
 
     /// The plate at rest, recording the largest torque it was ever given.
     struct Still {
@@ -259,7 +259,7 @@ mod tests {
         bus_cfg.sdo_timeout = Duration::from_millis(500);
         bus_cfg.enable_timeout = Duration::from_secs(3);
         bus_cfg.bringup_period = Duration::from_millis(1);
-        let q = crate::setup::kinematics(&cfg)
+        let q = dualv_runtime::setup::kinematics(&cfg)
             .unwrap()
             .inverse(&dualv_controller::Pose::zeros())
             .unwrap()

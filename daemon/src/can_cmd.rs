@@ -19,10 +19,10 @@ use {
     std::path::PathBuf,
 };
 
-use crate::rt::StopRequests;
-use crate::run_cmd::{RunOptions, run_on_drive};
-use crate::setup::can::{bus_config, bus_load_summary, claim_bus};
-use crate::setup::{self, Scenario};
+use crate::run::{RunOptions, run_on_drive};
+use dualv_runtime::rt::StopRequests;
+use dualv_runtime::setup::can::{bus_config, bus_load_summary, claim_bus};
+use dualv_runtime::setup::{self, Scenario};
 
 /// `dualvd run --drive can`.
 pub fn run_can(
@@ -71,7 +71,7 @@ fn add_identities_to_rt_stats(info: &SharedCanInfo, out_dir: &std::path::Path) {
     let Some(ids) = identities_json(info) else {
         return;
     };
-    let path = out_dir.join(crate::rt::stats::RT_STATS_FILE);
+    let path = out_dir.join(dualv_runtime::rt::stats::RT_STATS_FILE);
     let Ok(text) = std::fs::read_to_string(&path) else {
         return;
     };
@@ -80,7 +80,7 @@ fn add_identities_to_rt_stats(info: &SharedCanInfo, out_dir: &std::path::Path) {
     };
     stats.insert("can_drives".to_owned(), ids);
     let bytes = serde_json::to_vec_pretty(&serde_json::Value::Object(stats)).unwrap_or_default();
-    if let Err(e) = crate::rt::stats::write_file_atomic(&path, &bytes) {
+    if let Err(e) = dualv_runtime::rt::stats::write_file_atomic(&path, &bytes) {
         tracing::warn!("cannot add the drive identities to {}: {e}", path.display());
     }
 }
@@ -140,7 +140,7 @@ fn log_bring_up(info: SharedCanInfo) -> BringUpLog {
 pub fn serve_can(
     cfg: &Config,
     config_text: &str,
-    opts: &crate::service::ServeOptions,
+    opts: &crate::serve::ServeOptions,
     interface: Option<&str>,
     stop: Arc<StopRequests>,
 ) -> Result<u8, String> {
@@ -162,7 +162,7 @@ pub fn serve_can(
     // drives only a reference for the Θ̂ columns of metrics.json.
     let truth = setup::plant_params(cfg, Scenario::Nominal)
         .lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let mut prepared = crate::service::prepare(
+    let mut prepared = crate::serve::prepare(
         cfg,
         config_text,
         opts,
@@ -198,7 +198,7 @@ pub fn serve_can(
     tracing::info!(
         "CAN drives up: NMT operational, ready to switch on, torque off (enable walks them to operation enabled)"
     );
-    let status = crate::service::serve_prepared(prepared, opts, stop);
+    let status = crate::serve::serve_prepared(prepared, opts, stop);
     let c = counters.snapshot();
     println!("CAN counters: tpdo_missed {:?}, {c:?}", c.tpdo_missed);
     status

@@ -1,18 +1,12 @@
-//! The dualv daemon as a library: the control step, the offline scheduler and reports,
-//! and the real-time machinery. `main.rs` is only the command line.
+//! The dualv daemon as a library: the commands that drive the robot (`run`, `serve`,
+//! `calibrate`) and check its configuration. The real-time machinery and the control
+//! step are in `dualv-runtime`, the offline lab in `dualv-lab`; `main.rs` is only the
+//! command line.
 
 #[cfg(target_os = "linux")]
 pub mod calibrate;
 #[cfg(target_os = "linux")]
 pub mod can_cmd;
-pub mod check_config;
-pub mod control;
-pub mod fsutil;
-pub mod offline;
-pub mod progress;
-pub mod realtime;
-pub mod rt;
-pub mod run_cmd;
-pub mod service;
-pub mod setup;
-pub mod telemetry;
+pub mod check;
+pub mod run;
+pub mod serve;

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use dualv_config::Config;
 use dualv_controller::LawKind;
-use dualvd::offline::SimulationOptions;
-use dualvd::setup::Scenario;
+use dualv_lab::SimulationOptions;
+use dualv_runtime::setup::Scenario;
 
 /// Real-time control of the Dual-V redundantly actuated parallel manipulator
 /// (RISE + adaptive feedforward, Bennehar, Chemori & Pierrot, IROS 2014).
@@ -221,10 +221,10 @@ enum Command {
         #[arg(long)]
         gains: Option<String>,
         /// The command socket (mode 0660, group dualv).
-        #[arg(long, default_value = dualvd::service::DEFAULT_SOCKET)]
+        #[arg(long, default_value = dualvd::serve::DEFAULT_SOCKET)]
         socket: PathBuf,
         /// Experiments (runs/), the rolling telemetry log (telemetry/), rt-stats.json.
-        #[arg(long, default_value = dualvd::service::DEFAULT_STATE_DIR)]
+        #[arg(long, default_value = dualvd::serve::DEFAULT_STATE_DIR)]
         state_dir: PathBuf,
         /// Run without SCHED_FIFO and locked memory (development only; warns loudly).
         #[arg(long)]
@@ -240,7 +240,7 @@ enum Command {
     },
     /// Command a running `dualvd serve`. Exit status 0 done, 2 refused, 1 no daemon.
     Ctl {
-        #[arg(long, default_value = dualvd::service::DEFAULT_SOCKET)]
+        #[arg(long, default_value = dualvd::serve::DEFAULT_SOCKET)]
         socket: PathBuf,
         /// Print the daemon's reply as one JSON object (before or after the command).
         #[arg(long, global = true)]
@@ -324,7 +324,7 @@ enum Command {
     },
     /// Search a gain set for a law (CMA-ES, stability-constrained) on the simulated
     /// plant: OUT/best.toml, report.md, convergence.png, tune.json (docs/tuning.md).
-    Tune(dualvd::offline::tune::TuneArgs),
+    Tune(dualv_lab::tune::TuneArgs),
 }
 
 /// `dualvd ctl` commands.
@@ -396,7 +396,7 @@ fn finite_f64(text: &str) -> Result<f64, String> {
 }
 
 fn ctl(socket: &std::path::Path, json: bool, command: CtlCmd) -> ExitCode {
-    use dualvd::service::ctl::CtlCommand as C;
+    use dualvd::serve::ctl::CtlCommand as C;
     let command = match command {
         CtlCmd::Status { watch } => C::Status { watch },
         CtlCmd::Enable => C::Enable,
@@ -430,7 +430,7 @@ fn ctl(socket: &std::path::Path, json: bool, command: CtlCmd) -> ExitCode {
         CtlCmd::Recover { confirm } => C::Recover { confirm },
         CtlCmd::Runs => C::Runs,
     };
-    ExitCode::from(dualvd::service::ctl::run(socket, json, &command))
+    ExitCode::from(dualvd::serve::ctl::run(socket, json, &command))
 }
 
 /// Load and fully validate (syntax, ranges, trajectory, stability) the given file or the
@@ -454,7 +454,7 @@ fn main() -> ExitCode {
         .as_deref()
         .is_some_and(|a| CONTROLLED_STOP_COMMANDS.contains(&a))
     {
-        match dualvd::rt::install_stop_handler() {
+        match dualv_runtime::rt::install_stop_handler() {
             Ok(s) => Some(s),
             Err(e) => {
                 eprintln!("dualvd: error: {e}");
@@ -478,7 +478,7 @@ fn main() -> ExitCode {
         Command::Run { .. } | Command::Emulate { .. } | Command::Serve { .. }
     ) {
         // Logging before any real-time thread exists.
-        dualvd::rt::logging::init_logging("info");
+        dualv_runtime::rt::logging::init_logging("info");
         let stop = match stop {
             Some(s) => s,
             None => return ExitCode::from(2),
@@ -493,7 +493,7 @@ fn main() -> ExitCode {
         };
     }
     if let Command::CheckConfig { file } = &cli.command {
-        return dualvd::check_config::run(file.as_deref());
+        return dualvd::check::run(file.as_deref());
     }
     let result = match cli.command {
         command @ Command::Simulate { .. } => simulate(command),
@@ -523,16 +523,17 @@ fn main() -> ExitCode {
             out,
         } => {
             let to = if csv {
-                dualvd::telemetry::export::ExportTo::Csv
+                dualv_lab::export::ExportTo::Csv
             } else {
-                dualvd::telemetry::export::ExportTo::Mcap
+                dualv_lab::export::ExportTo::Mcap
             };
-            dualvd::telemetry::export::export(&file, to, out.as_deref())
+            dualv_lab::export::export(&file, to, out.as_deref())
                 .map(|p| println!("wrote {}", p.display()))
         }
-        Command::Tune(args) => dualvd::offline::tune::run_cli(&args),
-        Command::Report { out, folders } => dualvd::service::report::run_report(&folders, &out)
-            .map(|p| println!("wrote {}", p.display())),
+        Command::Tune(args) => dualv_lab::tune::run_cli(&args),
+        Command::Report { out, folders } => {
+            dualv_lab::report::run_report(&folders, &out).map(|p| println!("wrote {}", p.display()))
+        }
         Command::Identify {
             runs,
             config,
@@ -588,18 +589,18 @@ fn simulate(command: Command) -> Result<(), String> {
     else {
         return Err("not a simulate command".into());
     };
-    let seeds = dualvd::offline::simulate::check_seeds(seeds)?;
+    let seeds = dualv_lab::simulate::check_seeds(seeds)?;
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = match duration {
-        Some(d) => dualvd::setup::check_duration_s(d, cfg.control.rate_hz)?,
+        Some(d) => dualv_runtime::setup::check_duration_s(d, cfg.control.rate_hz)?,
         None => trajectory.duration_s(),
     };
     if telemetry_every == 0 {
         return Err("--telemetry-every must be at least 1 (one row every N samples)".into());
     }
     // One writer per output folder: a second simulate into it is refused.
-    let _lock = dualvd::offline::files::claim_output_dir(&out)?;
+    let _lock = dualv_runtime::fsutil::claim_output_dir(&out)?;
     let opts = SimulationOptions {
         law: law.into(),
         scenario,
@@ -619,16 +620,16 @@ fn simulate(command: Command) -> Result<(), String> {
         opts.duration_s,
         cfg.control.rate_hz
     );
-    let mut taps = dualvd::telemetry::Taps::new();
+    let mut taps = dualv_runtime::telemetry::Taps::new();
     if live {
         // As `run` does: the stream's address, its clients' connects and ends, on stderr.
-        dualvd::rt::logging::init_logging("info");
+        dualv_runtime::rt::logging::init_logging("info");
     }
     if live
-        && let Some(server) = dualvd::telemetry::live::start_if_enabled(
+        && let Some(server) = dualv_runtime::telemetry::live::start_if_enabled(
             &cfg,
             true,
-            dualvd::telemetry::live::run_context(&cfg, "simulate", true, false),
+            dualv_runtime::telemetry::live::run_context(&cfg, "simulate", true, false),
         )?
     {
         taps.push(Box::new(server.feed()));
@@ -636,7 +637,7 @@ fn simulate(command: Command) -> Result<(), String> {
     let jobs = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    let all = dualvd::offline::simulate::run_seeds(&cfg, &opts, seeds, jobs, &mut taps, paced)?;
+    let all = dualv_lab::simulate::run_seeds(&cfg, &opts, seeds, jobs, &mut taps, paced)?;
     let m = &all.runs[0].metrics;
     println!(
         "{} {} {}: RMS_exy {:.4} mm, RMS_eθ {:.4} deg, E {:.4e} N·m (summed at {} Hz), mean |τ| {:.3} N·m, m̂ {:.3} kg, Î {:.5} kg·m², {:.0}× real time",
@@ -714,11 +715,11 @@ fn compare(
     runs: CompareRuns,
     out: PathBuf,
 ) -> Result<(), String> {
-    let seeds = dualvd::offline::simulate::check_seeds(runs.seeds)?;
+    let seeds = dualv_lab::simulate::check_seeds(runs.seeds)?;
     let cfg = load_config(config.as_ref())?;
     let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
     let duration_s = match duration {
-        Some(d) => dualvd::setup::check_duration_s(d, cfg.control.rate_hz)?,
+        Some(d) => dualv_runtime::setup::check_duration_s(d, cfg.control.rate_hz)?,
         None => trajectory.duration_s(),
     };
     let jobs = match jobs {
@@ -732,8 +733,8 @@ fn compare(
             .map(|n| n.get())
             .unwrap_or(1),
     };
-    let _lock = dualvd::offline::files::claim_output_dir(&out)?;
-    let opts = dualvd::offline::compare::CompareOptions {
+    let _lock = dualv_runtime::fsutil::claim_output_dir(&out)?;
+    let opts = dualv_lab::compare::CompareOptions {
         duration_s,
         out_dir: out,
         jobs,
@@ -742,7 +743,7 @@ fn compare(
         seeds,
         noise_sweep: runs.noise_sweep,
     };
-    let report = dualvd::offline::compare::run_compare(&cfg, &opts)?;
+    let report = dualv_lab::compare::run_compare(&cfg, &opts)?;
     println!(
         "wrote {} (SIMULATION: simulated plant, no hardware)",
         report.display()
@@ -767,7 +768,10 @@ fn parse_pose(text: &str) -> Result<dualv_controller::Pose, String> {
     }
 }
 
-fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Result<u8, String> {
+fn run(
+    command: Command,
+    stop: std::sync::Arc<dualv_runtime::rt::StopRequests>,
+) -> Result<u8, String> {
     if let Command::Serve { .. } = command {
         return serve(command, stop);
     }
@@ -837,7 +841,7 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
         return Err("not a run command".into());
     };
     let cfg = load_config(config.as_ref())?;
-    let opts = dualvd::run_cmd::RunOptions {
+    let opts = dualvd::run::RunOptions {
         law: law.map(Into::into),
         gains,
         scenario,
@@ -847,12 +851,12 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
         mock_start_pose: parse_pose(&mock_start_pose)?,
         inject: inject_fault
             .as_deref()
-            .map(dualvd::run_cmd::InjectedFault::parse)
+            .map(dualvd::run::InjectedFault::parse)
             .transpose()?,
         cycle_time: time_base == TimeBase::Cycles,
     };
     match drive {
-        DriveKind::Mock => dualvd::run_cmd::run_mock(&cfg, &opts, stop),
+        DriveKind::Mock => dualvd::run::run_mock(&cfg, &opts, stop),
         #[cfg(target_os = "linux")]
         DriveKind::Can => dualvd::can_cmd::run_can(&cfg, &opts, iface.as_deref(), stop),
         #[cfg(not(target_os = "linux"))]
@@ -863,7 +867,10 @@ fn run(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Resu
     }
 }
 
-fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Result<u8, String> {
+fn serve(
+    command: Command,
+    stop: std::sync::Arc<dualv_runtime::rt::StopRequests>,
+) -> Result<u8, String> {
     let Command::Serve {
         config,
         drive,
@@ -888,7 +895,7 @@ fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Re
             .map_err(|e| format!("cannot read {}: {e}", path.display()))?,
         None => dualv_config::EMBEDDED_TOML.to_owned(),
     };
-    let opts = dualvd::service::ServeOptions {
+    let opts = dualvd::serve::ServeOptions {
         law: law.map(Into::into),
         gains,
         scenario,
@@ -896,14 +903,14 @@ fn serve(command: Command, stop: std::sync::Arc<dualvd::rt::StopRequests>) -> Re
         state_dir,
         no_rt,
         mock_start_pose: parse_pose(&mock_start_pose)?,
-        rolling: dualvd::service::experiments::RollingLimits {
+        rolling: dualvd::serve::experiments::RollingLimits {
             segment_bytes: rolling_segment_kib.max(1) * 1024,
             segments: rolling_segments,
         },
         cycle_time: time_base == TimeBase::Cycles,
     };
     match drive {
-        DriveKind::Mock => dualvd::service::serve_mock(&cfg, &text, &opts, stop),
+        DriveKind::Mock => dualvd::serve::serve_mock(&cfg, &text, &opts, stop),
         #[cfg(target_os = "linux")]
         DriveKind::Can => dualvd::can_cmd::serve_can(&cfg, &text, &opts, iface.as_deref(), stop),
         #[cfg(not(target_os = "linux"))]
@@ -922,7 +929,7 @@ fn identify(
     out: PathBuf,
 ) -> Result<(), String> {
     let cfg = load_config(config.as_ref())?;
-    let mut settings = dualvd::offline::identify::Settings::from_config(&cfg);
+    let mut settings = dualv_lab::identify::Settings::from_config(&cfg);
     settings.cutoff_hz = cutoff_hz;
     if let Some(d) = delay {
         settings.delay_periods = f64::from(d);
@@ -937,12 +944,12 @@ fn identify(
         settings.choices.cogging_periods_per_rev = f64::from(n);
     }
     // run_identify claims `out` once there is a result to write in it.
-    let opts = dualvd::offline::identify::IdentifyOptions {
+    let opts = dualv_lab::identify::IdentifyOptions {
         runs,
         out,
         settings,
     };
-    let (r, written) = dualvd::offline::identify::run_identify(&cfg, &opts)?;
+    let (r, written) = dualv_lab::identify::run_identify(&cfg, &opts)?;
     let show = |name: &str| {
         r.estimate(name)
             .map_or("?".to_string(), |e| match (e.value, e.std_error) {

@@ -5,14 +5,14 @@
 
 use dualv_config::Config;
 use dualv_drivers::{LoopbackDrive, Plant};
-use dualvd::control::TelemetryRecord;
-use dualvd::realtime::ControlWork;
-use dualvd::rt::{
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::rt::{
     self, CycleContext, CycleOutcome, CycleWork, LoggerConfig, LoopExit, RtMode, RtThreadInfo,
     StopRequests, Telemetry,
 };
-use dualvd::run_cmd::{CsvTelemetry, RunOptions, prepare};
-use dualvd::setup::{self, Scenario};
+use dualv_runtime::setup::{self, Scenario};
+use dualvd::run::work::ControlWork;
+use dualvd::run::{CsvTelemetry, RunOptions, prepare};
 
 use dualv_testkit::alloc;
 

@@ -12,15 +12,15 @@ use std::time::{Duration, Instant};
 
 use dualv_config::Config;
 use dualv_drivers::LoopbackDrive;
-use dualvd::rt::{
+use dualv_runtime::rt::{
     self, CycleContext, CycleOutcome, CycleWork, LoopExit, RtThreadInfo, StopRequests, Telemetry,
 };
-use dualvd::service::commands::JobCtx;
-use dualvd::service::plan::Mode;
-use dualvd::service::protocol::Request;
-use dualvd::service::stopline::StopStamp;
-use dualvd::service::work::ServiceWork;
-use dualvd::setup::Scenario;
+use dualv_runtime::setup::Scenario;
+use dualvd::serve::commands::JobCtx;
+use dualvd::serve::plan::Mode;
+use dualvd::serve::protocol::Request;
+use dualvd::serve::stopline::StopStamp;
+use dualvd::serve::work::ServiceWork;
 
 mod service_harness;
 use service_harness::{fresh_dir, options, plant, prepare_service};

@@ -13,14 +13,12 @@ use dualv_testkit::fs::fresh_dir;
 
 use dualv_config::Config;
 use dualv_drivers::{LoopbackDrive, Plant};
-use dualvd::control::TelemetryRecord;
-use dualvd::rt::{
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::rt::{
     self, LoggerConfig, LoopExit, RecordFormatter, RtMode, StopRequests, StopTimeout, Telemetry,
 };
-use dualvd::run_cmd::{
-    CsvTelemetry, EXIT_FAULT, EXIT_INCOMPLETE, RunOptions, exit_status, prepare,
-};
-use dualvd::setup::{self, Scenario};
+use dualv_runtime::setup::{self, Scenario};
+use dualvd::run::{CsvTelemetry, EXIT_FAULT, EXIT_INCOMPLETE, RunOptions, exit_status, prepare};
 
 const STATE_DISABLED: f64 = 6.0;
 const STATE_FAULT: f64 = 7.0;

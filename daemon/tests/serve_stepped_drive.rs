@@ -14,10 +14,10 @@ use dualv_drivers::drive::BringUpStep;
 use dualv_drivers::{
     AXES, Drive, DriveError, DriveStatus, JointFeedback, LoopbackDrive, Transition,
 };
-use dualvd::rt::{self, StopRequests, Telemetry};
-use dualvd::service::plan::Mode;
-use dualvd::service::protocol::Request;
-use dualvd::setup::Scenario;
+use dualv_runtime::rt::{self, StopRequests, Telemetry};
+use dualv_runtime::setup::Scenario;
+use dualvd::serve::plan::Mode;
+use dualvd::serve::protocol::Request;
 
 mod service_harness;
 use service_harness::{fresh_dir, options, plant, prepare_service};

@@ -15,12 +15,12 @@ use std::time::{Duration, Instant};
 use dualv_config::Config;
 use dualv_controller::Pose;
 use dualv_drivers::LoopbackDrive;
-use dualvd::rt::{self, StopRequests, Telemetry};
-use dualvd::service::commands::CommandSide;
-use dualvd::service::experiments::RecorderHandle;
-use dualvd::service::plan::Mode;
-use dualvd::service::protocol::Request;
-use dualvd::setup::Scenario;
+use dualv_runtime::rt::{self, StopRequests, Telemetry};
+use dualv_runtime::setup::Scenario;
+use dualvd::serve::commands::CommandSide;
+use dualvd::serve::experiments::RecorderHandle;
+use dualvd::serve::plan::Mode;
+use dualvd::serve::protocol::Request;
 use serde_json::Value;
 
 mod service_harness;
@@ -29,7 +29,7 @@ use service_harness::{fresh_dir, options, plant, prepare_service};
 struct Service {
     side: Arc<CommandSide>,
     stop: Arc<StopRequests>,
-    run: Option<rt::PeriodicRun<dualvd::service::work::ServiceWork<LoopbackDrive>>>,
+    run: Option<rt::PeriodicRun<dualvd::serve::work::ServiceWork<LoopbackDrive>>>,
     recorder: Option<RecorderHandle>,
     dir: std::path::PathBuf,
 }

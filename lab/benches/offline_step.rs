@@ -11,7 +11,7 @@
 //!   formatted into memory.
 //!
 //! Soft gains, payload scenario, the embedded configuration; the trajectory runs on, so
-//! the samples cover its moves and rests. Run: `cargo bench -p dualvd --bench
+//! the samples cover its moves and rests. Run: `cargo bench -p dualv-lab --bench
 //! offline_step`; `scripts/bench-sim.sh --criterion` runs it and records the ratio.
 
 use std::hint::black_box;
@@ -20,9 +20,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use dualv_config::Config;
 use dualv_controller::{Criteria, LawKind, ReferenceState};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
-use dualvd::control::{ControlStep, TelemetryRecord};
-use dualvd::offline::stats::CycleAccumulator;
-use dualvd::setup::{self, Scenario};
+use dualv_lab::stats::CycleAccumulator;
+use dualv_runtime::control::{ControlStep, TelemetryRecord};
+use dualv_runtime::setup::{self, Scenario};
 
 const LAWS: [LawKind; 2] = [LawKind::Rise, LawKind::RiseAdaptiveTorque];
 

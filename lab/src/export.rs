@@ -16,11 +16,11 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
-use super::channels::{CHANNELS, Channel, RunContext};
-use super::mcap_file::{ChannelWriter, base_metadata};
-use crate::control::TelemetryRecord;
-use crate::control::record::{BASE_COLUMNS, RT_COLUMNS};
-use crate::fsutil::AtomicFile;
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::control::record::{BASE_COLUMNS, RT_COLUMNS};
+use dualv_runtime::fsutil::AtomicFile;
+use dualv_runtime::telemetry::channels::{CHANNELS, Channel, RunContext};
+use dualv_runtime::telemetry::mcap_file::{ChannelWriter, base_metadata};
 
 /// The magic that starts every MCAP file.
 const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -316,8 +316,8 @@ pub fn csv_to_mcap<W: Write + std::io::Seek>(input: &Path, out: W) -> Result<u64
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rt::LogEnd;
-    use crate::telemetry::{McapRecording, RecordTap};
+    use dualv_runtime::rt::LogEnd;
+    use dualv_runtime::telemetry::{McapRecording, RecordTap};
 
     fn tmpdir(tag: &str) -> PathBuf {
         dualv_testkit::fs::fresh_dir("export", tag)

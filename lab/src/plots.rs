@@ -458,7 +458,7 @@ pub fn noise_sweep(
 mod tests {
     use super::kit::decimate;
     use super::*;
-    use crate::control::TelemetryRecord;
+    use dualv_runtime::control::TelemetryRecord;
 
     fn synthetic(seconds: f64, rate_hz: f64, amp: f64, phase: f64) -> Vec<TelemetryRecord> {
         let n = (seconds * rate_hz) as usize;

@@ -9,10 +9,10 @@ use std::path::{Path, PathBuf};
 
 use serde_json::{Value, json};
 
-use crate::control::TelemetryRecord;
-use crate::control::sequencer::RunState;
-use crate::offline::files::write_atomic;
-use crate::offline::plots::{self, PlotSeries, PlotTruth};
+use crate::plots::{self, PlotSeries, PlotTruth};
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::control::sequencer::RunState;
+use dualv_runtime::fsutil::write_atomic;
 
 /// The telemetry file of a folder and what it is: `telemetry.csv`, else what a failed or
 /// interrupted recording kept (`telemetry.incomplete.csv`, the newest
@@ -199,7 +199,7 @@ fn figures(rows: &[(PathBuf, Value)], out: &Path) -> Result<Figures, String> {
 }
 
 /// One folder's metrics, or why it cannot be read.
-pub use super::experiments::read_metrics;
+pub use dualv_runtime::fsutil::read_metrics;
 
 fn num(v: &Value, digits: usize) -> String {
     v.as_f64()

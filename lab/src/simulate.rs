@@ -17,12 +17,12 @@ use dualv_controller::{Criteria, CriteriaSummary, LawKind, Pose, ReferenceState}
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 use serde::Serialize;
 
-use super::files::{AtomicFile, prepare_output_dir, write_atomic};
 use super::stats::{self, CycleAccumulator, CycleStats, Spread};
-use crate::control::{ControlStep, TelemetryRecord};
-use crate::rt::LogEnd;
-use crate::setup::{self, Scenario};
-use crate::telemetry::{McapRecording, RunContext, Taps, mcap_file};
+use dualv_runtime::control::{ControlStep, TelemetryRecord};
+use dualv_runtime::fsutil::{AtomicFile, prepare_output_dir, write_atomic};
+use dualv_runtime::rt::LogEnd;
+use dualv_runtime::setup::{self, Scenario};
+use dualv_runtime::telemetry::{McapRecording, RunContext, Taps, mcap_file};
 
 /// What to simulate.
 #[derive(Debug, Clone)]
@@ -430,10 +430,7 @@ fn simulate_into(
     let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
     drive.enable().map_err(|e| e.to_string())?;
 
-    let codes = (
-        crate::service::plan::law_code(opts.law),
-        setup::gain_set_index(cfg, &opts.gains),
-    );
+    let codes = (opts.law.code(), setup::gain_set_index(cfg, &opts.gains));
     let total = (opts.duration_s * rate_hz).round() as u64;
     // Windows for "does the error grow": the first and the last five trajectory cycles
     // (one cycle alone fluctuates by ~10 % with the soft gains), at most half the run each.
@@ -609,7 +606,7 @@ fn simulate_into(
 fn make_record(
     cycle: u64,
     t_s: f64,
-    out: &crate::control::CycleOutput,
+    out: &dualv_runtime::control::CycleOutput,
     reference: &ReferenceState,
     (law, gain_set): (u8, u8),
 ) -> TelemetryRecord {

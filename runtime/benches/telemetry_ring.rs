@@ -1,6 +1,6 @@
 //! Telemetry ring candidates: `crossbeam_queue::ArrayQueue` (bounded lock-free MPMC, CAS
 //! loops) against `rtrb` (wait-free SPSC), plus the daemon's own wrapper around the chosen
-//! one (`dualvd::rt::ring`). The record is a 200-byte `Copy` struct,
+//! one (`dualv_runtime::rt::ring`). The record is a 200-byte `Copy` struct,
 //! like one cycle of Dual-V telemetry. A consumer thread drains the ring the whole time, as
 //! the logger thread does. A full ring drops the record (never blocks), as the daemon does.
 //!
@@ -19,7 +19,7 @@
 //! 10 kHz loop itself) against a consumer that drains and sleeps 2 ms like the logger
 //! thread (50 000 pushes).
 //!
-//! Run: `cargo bench -p dualvd --bench telemetry_ring`.
+//! Run: `cargo bench -p dualv-runtime --bench telemetry_ring`.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -29,8 +29,8 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group};
 use crossbeam_queue::ArrayQueue;
-use dualvd::rt::ring;
-use dualvd::rt::thread::{RtMode, RtThreadConfig, spawn_rt};
+use dualv_runtime::rt::ring;
+use dualv_runtime::rt::thread::{RtMode, RtThreadConfig, spawn_rt};
 
 /// ~200 bytes, `Copy`: cycle counter + 24 doubles (q, q̇, τ, x_op, errors, ...).
 #[derive(Clone, Copy)]

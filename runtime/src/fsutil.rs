@@ -11,6 +11,8 @@
 //!   truncated. `rename(2)` replaces a symlink at the final name without following it.
 //! - [`OutputLock`] holds an exclusive `flock(2)` on `DIR/.dualvd.lock` for as long as a
 //!   run writes into `DIR`: a second run into the same folder is refused at start.
+//! - [`claim_output_dir`] proves an output folder writable and takes its lock before a
+//!   long run starts (the offline runs, `run`, `serve`).
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, BufWriter, Write};
@@ -308,6 +310,35 @@ impl OutputLock {
     pub fn path(&self) -> &Path {
         &self.path
     }
+}
+
+/// Create `dir` (and parents) and prove it is writable before a long run starts.
+pub fn prepare_output_dir(dir: &Path) -> Result<(), String> {
+    fs::create_dir_all(dir)
+        .map_err(|e| format!("cannot create output folder {}: {e}", dir.display()))?;
+    let probe = dir.join(".dualvd-write-test");
+    create_exclusive(&probe)
+        .and_then(|_| fs::remove_file(&probe))
+        .map_err(|e| format!("output folder {} is not writable: {e}", dir.display()))
+}
+
+/// [`prepare_output_dir`], then take the folder's [`OutputLock`] (one writer per folder).
+pub fn claim_output_dir(dir: &Path) -> Result<OutputLock, String> {
+    claim_output_dir_for(dir, "--out")
+}
+
+/// [`claim_output_dir`] for a folder given by the option `flag` (named in the refusal).
+pub fn claim_output_dir_for(dir: &Path, flag: &str) -> Result<OutputLock, String> {
+    prepare_output_dir(dir)?;
+    OutputLock::acquire_for(dir, flag)
+}
+
+/// A folder's `metrics.json`, or why it cannot be read (naming the file). The service's
+/// recovery and `dualvd report` read finished runs with it.
+pub fn read_metrics(dir: &Path) -> Result<serde_json::Value, String> {
+    let path = dir.join("metrics.json");
+    let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 #[cfg(test)]

@@ -48,7 +48,7 @@ MAX_EXPOSURE=${MAX_EXPOSURE:-2.0}
 VM_RATE_HZ=${DUALV_VM_RATE_HZ:-500}
 VM_CONFIG=/etc/dualv/vm-test.toml
 # STATUS= of the supervisor: "<state> (cycle N)" (rt/supervisor.rs), the states of
-# `serve` (service/plan.rs, Mode::as_str).
+# `serve` (serve/plan.rs, Mode::as_str).
 STATE_RE='(idle|holding|moving|running|stopping|fault)'
 SOCKET=/run/dualv/control.sock
 RUNS_DIR=$STATE_DIR/runs

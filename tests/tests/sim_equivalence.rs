@@ -16,10 +16,10 @@
 
 use dualv_config::Config;
 use dualv_controller::LawKind;
-use dualvd::offline::simulate::Metrics;
-use dualvd::offline::{SimulationOptions, run_seeds};
-use dualvd::setup::Scenario;
-use dualvd::telemetry::Taps;
+use dualv_lab::simulate::Metrics;
+use dualv_lab::{SimulationOptions, run_seeds};
+use dualv_runtime::setup::Scenario;
+use dualv_runtime::telemetry::Taps;
 
 const REFERENCE: &str = include_str!("../data/sim-equivalence-539ff3f.json");
 const Z_LIMIT: f64 = 2.0;

@@ -4,8 +4,8 @@
 
 use dualv_config::Config;
 use dualv_controller::LawKind;
-use dualvd::offline::{SimulationOptions, SimulationResult, run_simulation};
-use dualvd::setup::Scenario;
+use dualv_lab::{SimulationOptions, SimulationResult, run_simulation};
+use dualv_runtime::setup::Scenario;
 
 fn run(law: LawKind, scenario: Scenario, gains: &str, duration_s: f64) -> SimulationResult {
     let cfg = Config::embedded_default();

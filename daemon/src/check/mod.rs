@@ -4,7 +4,7 @@
 //!
 //! Beyond the config crate's checks (syntax, schema, ranges, trajectory, torque,
 //! stability), which are host-independent, this adds:
-//! - [`host_checks`](crate::setup::host::host_checks): what the configuration asks of this host (`realtime.cpu` must be a
+//! - [`host_checks`](dualv_runtime::setup::host::host_checks): what the configuration asks of this host (`realtime.cpu` must be a
 //!   CPU the process may run on); `run` calls it too;
 //! - the CAN bus load (Linux);
 //! - [`screen`]: a short closed-loop simulation of the configured trajectory (the first
@@ -24,11 +24,11 @@ use dualv_controller::stability::StabilityReport;
 use dualv_controller::{Joints, ReferenceState};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
-use crate::control::{ControlStep, FaultReason};
-use crate::setup::host::host_errors;
+use dualv_runtime::control::{ControlStep, FaultReason};
+use dualv_runtime::setup::host::host_errors;
 #[cfg(test)]
-use crate::setup::host::{allowed_cpus, cpu_list, host_checks};
-use crate::setup::{self, Scenario};
+use dualv_runtime::setup::host::{allowed_cpus, cpu_list, host_checks};
+use dualv_runtime::setup::{self, Scenario};
 
 /// Exit code for an invalid configuration.
 pub const EXIT_INVALID: u8 = 2;
@@ -67,7 +67,7 @@ pub fn check(path: Option<&Path>) -> Result<String, String> {
     }
     // The CAN bus-load check needs the backend's frame layout (Linux only).
     #[cfg(target_os = "linux")]
-    if let Err(e) = crate::setup::can::bus_load_summary(&cfg) {
+    if let Err(e) = dualv_runtime::setup::can::bus_load_summary(&cfg) {
         // The message starts with the origin, which the error's display adds again.
         let prefix = format!("{}: ", cfg.origin());
         let message = e.strip_prefix(&prefix).unwrap_or(&e).to_owned();
@@ -579,7 +579,7 @@ pub fn summary_with_screen(
             loop_text(&s.computed_torque)
         ));
     }
-    for l in crate::service::targets::check_config_lines(cfg) {
+    for l in crate::serve::targets::check_config_lines(cfg) {
         line(l);
     }
     match &cfg.can {
@@ -600,7 +600,7 @@ pub fn summary_with_screen(
                 can.cycle_layout.name()
             ));
             #[cfg(target_os = "linux")]
-            match crate::setup::can::bus_load_summary(cfg) {
+            match dualv_runtime::setup::can::bus_load_summary(cfg) {
                 Ok(Some(l)) => line(format!("  {l}")),
                 Ok(None) => {}
                 Err(e) => line(format!("  {e}")),

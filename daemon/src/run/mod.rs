@@ -8,17 +8,19 @@ use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
 use dualv_drivers::{Drive, FaultInjector, LoopbackDrive, Plant};
 
-use crate::control::sequencer::{SequenceTiming, Sequencer};
-use crate::control::{ControlStep, TelemetryRecord};
-use crate::fsutil::OutputLock;
-use crate::offline::files::claim_output_dir;
-use crate::realtime::{ControlWork, LawSabotage};
-use crate::rt::{
+use dualv_runtime::control::sequencer::{SequenceTiming, Sequencer};
+use dualv_runtime::control::{ControlStep, TelemetryRecord};
+use dualv_runtime::fsutil::OutputLock;
+use dualv_runtime::fsutil::claim_output_dir;
+pub mod work;
+
+use dualv_runtime::rt::{
     self, LoggerConfig, LoopExit, RecordFormatter, RtConfig, RtMode, RtThreadConfig, StopRequests,
     StopTimeout, Telemetry,
 };
-use crate::setup::{self, Scenario};
-use crate::telemetry::{McapRecording, RunContext, Tapped, mcap_file};
+use dualv_runtime::setup::{self, Scenario};
+use dualv_runtime::telemetry::{McapRecording, RunContext, Tapped, mcap_file};
+use work::{ControlWork, LawSabotage};
 
 /// Exit status of a command refused before anything moved (bad configuration or
 /// command line, drives that cannot be enabled, real-time set-up refused).
@@ -197,7 +199,7 @@ pub fn prepare<D: Drive + 'static>(
 ) -> Result<PreparedRun<D>, String> {
     let lock = claim_output_dir(&opts.out_dir)?;
     let rate_hz = cfg.control.rate_hz;
-    crate::setup::host::host_checks(cfg)?;
+    dualv_runtime::setup::host::host_checks(cfg)?;
     let (law, gains) = setup::stable_law_and_gains(cfg, opts.law, opts.gains.as_deref())?;
     let kin = setup::kinematics(cfg)?;
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
@@ -308,13 +310,15 @@ pub fn run_on_drive<D: Drive + 'static>(
 ) -> Result<u8, String> {
     let simulated = drive.steps_simulated_time();
     let prepared = prepare(cfg, opts, drive)?;
-    let live = crate::telemetry::live::start_if_enabled(
+    let live = dualv_runtime::telemetry::live::start_if_enabled(
         cfg,
         false,
-        crate::telemetry::live::run_context(cfg, "run", simulated, true),
+        dualv_runtime::telemetry::live::run_context(cfg, "run", simulated, true),
     )?;
-    let live_stats = live.as_ref().map(crate::telemetry::LiveServer::stats);
-    let mut taps = crate::telemetry::Taps::new();
+    let live_stats = live
+        .as_ref()
+        .map(dualv_runtime::telemetry::LiveServer::stats);
+    let mut taps = dualv_runtime::telemetry::Taps::new();
     if let Some(l) = live {
         taps.push(Box::new(l.feed()));
     }

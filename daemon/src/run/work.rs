@@ -20,9 +20,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use dualv_controller::{Joints, ReferenceState};
 use dualv_drivers::{AXES, Drive};
 
-use crate::control::sequencer::{RunState, Sequencer};
-use crate::control::{ControlStep, FaultReason, TelemetryRecord};
-use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, RtThreadInfo, monotonic_ns};
+use dualv_runtime::control::sequencer::{RunState, Sequencer};
+use dualv_runtime::control::{ControlStep, FaultReason, TelemetryRecord};
+use dualv_runtime::rt::{
+    CycleContext, CycleOutcome, CycleWork, LoopExit, RtThreadInfo, monotonic_ns,
+};
 
 /// Test hooks that break the law on purpose (simulation and tests only).
 #[derive(Debug, Default)]
@@ -78,7 +80,7 @@ impl<D: Drive> ControlWork<D> {
         telemetry_every: u32,
         sabotage: Arc<LawSabotage>,
     ) -> Self {
-        let law_code = crate::service::plan::law_code(step.controller.kind());
+        let law_code = step.controller.kind().code();
         Self {
             simulated_time: drive.steps_simulated_time(),
             drive,

@@ -20,15 +20,14 @@ use serde_json::{Value, json};
 use super::experiments::{self, ExperimentInfo, Registry};
 use super::plan::{
     Ack, Command, CommandKind, Effect, Envelope, FixedTrajectory, Mode, RunPlan, allowed,
-    law_from_code,
 };
 use super::protocol::{ErrorKind, MAX_TRAJECTORY_BYTES, Request};
 use super::status::Snapshot;
 use super::stopline::{StopKind, StopLine, StopStamp};
-use super::triple::Reader;
 use super::validate::Validator;
-use crate::offline::files::write_atomic;
-use crate::setup;
+use dualv_runtime::fsutil::write_atomic;
+use dualv_runtime::rt::triple::Reader;
+use dualv_runtime::setup;
 
 /// How long a reply waits for the control thread to take a command or a stop.
 pub const ACK_TIMEOUT: Duration = Duration::from_secs(5);
@@ -79,7 +78,7 @@ pub struct CommandSide {
     /// `estop` and `stop` (shared with the control thread; no lock).
     pub stops: Arc<StopLine>,
     /// The live telemetry stream's statistics, when it runs.
-    pub live: std::sync::OnceLock<crate::telemetry::LiveStatsSource>,
+    pub live: std::sync::OnceLock<dualv_runtime::telemetry::LiveStatsSource>,
 }
 
 /// The producer end of the command queue, and its counters (one lock, command side only).
@@ -157,7 +156,7 @@ impl CommandSide {
             "tracking_error": if active { json!({"exy_mm": e[0].hypot(e[1]) * 1e3, "etheta_deg": e[2].to_degrees()}) } else { Value::Null },
             "q_deg": s.q_rad.map(f64::to_degrees),
             "torque_nm": s.tau_nm,
-            "law": law_from_code(s.law).name(),
+            "law": LawKind::from_code(s.law).name(),
             "gains": self.gains_name(s.gains_index),
             "theta_hat": {"m_tp_kg": s.theta_hat[0], "i_tp_kgm2": s.theta_hat[1]},
             "experiment": if s.experiment != 0 {
@@ -192,7 +191,7 @@ impl CommandSide {
             "shutting_down": s.shutting_down,
             "drive": {"enable_periods": s.enable_periods, "resetting": s.resetting},
             "recovering": s.recovering,
-            "targets": self.validator.targets.status_json(&self.gains_name(s.gains_index), law_from_code(s.law)),
+            "targets": self.validator.targets.status_json(&self.gains_name(s.gains_index), LawKind::from_code(s.law)),
             "live": self.live.get().and_then(|l| serde_json::to_value(l.snapshot()).ok()),
             "recording": experiments::recording_status(&self.registry),
         })
@@ -231,7 +230,10 @@ impl CommandSide {
                 let mut queue = self.lock_queue()?;
                 let snap = self.check_state(CommandKind::MoveTo)?;
                 let to = Pose::new(*x_m, *y_m, theta_deg.to_radians());
-                let running = (law_from_code(snap.law), self.gains_name(snap.gains_index));
+                let running = (
+                    LawKind::from_code(snap.law),
+                    self.gains_name(snap.gains_index),
+                );
                 let quintic = self
                     .validator
                     .for_controller(running.0, &running.1)
@@ -533,7 +535,7 @@ impl CommandSide {
     fn plan_run(&self, snap: &Snapshot, args: &RunArgs) -> Result<PlannedRun, (ErrorKind, String)> {
         let cfg = &self.validator.cfg;
         let law = match args.law {
-            None => law_from_code(snap.law),
+            None => LawKind::from_code(snap.law),
             Some(name) => LawKind::from_name(name).ok_or_else(|| {
                 refused(format!(
                     "unknown law `{name}`: one of {}",
@@ -551,7 +553,7 @@ impl CommandSide {
             .validator
             .for_controller(law, &gains)
             .map_err(refused)?;
-        let gains_index = crate::setup::gain_set_index(cfg, &gains);
+        let gains_index = dualv_runtime::setup::gain_set_index(cfg, &gains);
         let source = args.trajectory.as_ref().map(|t| (t.name.as_str(), t.text));
         let (traj, file_cycles) = v.run_trajectory(source).map_err(refused)?;
         let cycles = match args.cycles {
@@ -661,7 +663,7 @@ impl CommandSide {
         let Ok(mut m) = self.registry.lock() else {
             return;
         };
-        let mut mcap_metadata = crate::telemetry::mcap_file::run_metadata(
+        let mut mcap_metadata = dualv_runtime::telemetry::mcap_file::run_metadata(
             cfg,
             p.law.name(),
             &p.gains,

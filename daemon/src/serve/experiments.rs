@@ -202,12 +202,7 @@ pub fn list_runs(state_dir: &Path, registry: &Registry) -> Vec<Value> {
     out
 }
 
-/// A folder's `metrics.json`, or why it cannot be read (naming the file).
-pub fn read_metrics(dir: &Path) -> Result<Value, String> {
-    let path = dir.join("metrics.json");
-    let bytes = fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    serde_json::from_slice(&bytes).map_err(|e| format!("{}: {e}", path.display()))
-}
+pub use dualv_runtime::fsutil::read_metrics;
 
 /// The summary of an experiment the status shows as `last_experiment`.
 pub fn experiment_summary(dir: &Path, metrics: &Value, committed: bool) -> Value {
@@ -235,7 +230,7 @@ pub const MCAP_BYTES_PER_RECORD: u64 = 480;
 /// timing.json and the reserve for the last two), bytes, an upper bound.
 pub const FIXED_BYTES_PER_EXPERIMENT: u64 = 512 * 1024;
 /// Space set aside in each experiment folder for `metrics.json` and `timing.json`
-/// ([`crate::fsutil::Reserve`]), bytes.
+/// ([`dualv_runtime::fsutil::Reserve`]), bytes.
 pub const METRICS_RESERVE_BYTES: usize = 64 * 1024;
 
 /// What an experiment is expected to write.
@@ -279,7 +274,7 @@ pub fn check_free_space(
     stop_ramp_s: f64,
 ) -> Result<SpaceEstimate, String> {
     let need = expected_size(duration_s, rate_hz, telemetry_every, stop_ramp_s);
-    let free = match crate::fsutil::free_bytes(state_dir) {
+    let free = match dualv_runtime::fsutil::free_bytes(state_dir) {
         Ok(f) => f,
         Err(e) => {
             tracing::warn!(

@@ -9,7 +9,7 @@
 //! while the loop's heartbeat advances). `estop` and `stop` reach the control thread
 //! through the stop line ([`stopline`], two atomic counters it reads first every
 //! period); other commands through a bounded wait-free SPSC queue of `Copy` commands
-//! ([`plan::Command`]); the status comes back through a triple buffer ([`triple`]); the
+//! ([`plan::Command`]); the status comes back through a triple buffer ([`dualv_runtime::rt::triple`]); the
 //! telemetry through the SPSC record ring to the recorder.
 
 pub mod commands;
@@ -21,14 +21,12 @@ pub mod protocol;
 pub mod recorder;
 pub mod recover;
 pub mod recovery;
-pub mod report;
 pub mod rolling;
 pub mod socket;
 pub mod status;
 pub mod stopline;
 pub mod strict_json;
 pub mod targets;
-pub mod triple;
 pub mod validate;
 pub mod work;
 pub mod worker;
@@ -40,13 +38,12 @@ use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
-use crate::control::ControlStep;
-use crate::offline::files::claim_output_dir_for;
-use crate::rt::{self, RtConfig, StopRequests, Telemetry, telemetry_ring};
-use crate::setup::{self, Scenario};
 use commands::{CommandSide, Queue};
+use dualv_runtime::control::ControlStep;
+use dualv_runtime::fsutil::claim_output_dir_for;
+use dualv_runtime::rt::{self, RtConfig, StopRequests, Telemetry, telemetry_ring};
+use dualv_runtime::setup::{self, Scenario};
 use experiments::{Registry, RollingLimits};
-use plan::law_code;
 use status::Snapshot;
 use validate::Validator;
 use work::{ServiceWork, WorkSettings};
@@ -84,7 +81,7 @@ pub struct Prepared<D: Drive> {
     pub recorder_rx: rt::TelemetryConsumer<status::ServiceRecord>,
     pub registry: Registry,
     /// The state folder, claimed for this service (one daemon per robot's state).
-    pub lock: crate::fsutil::OutputLock,
+    pub lock: dualv_runtime::fsutil::OutputLock,
 }
 
 /// Checks, the law, the rings and the control work, on a drive that is up but not enabled.
@@ -98,7 +95,7 @@ pub fn prepare<D: Drive + 'static>(
     plant_truth: (f64, f64),
 ) -> Result<Prepared<D>, String> {
     let rate_hz = cfg.control.rate_hz;
-    crate::setup::host::host_checks(cfg)?;
+    dualv_runtime::setup::host::host_checks(cfg)?;
     // The stop's safety-net timeout counts in the work's own time base (see `run`).
     let cycle_time = opts.cycle_time || drive.steps_simulated_time();
     if opts.cycle_time {
@@ -112,15 +109,15 @@ pub fn prepare<D: Drive + 'static>(
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let limits = setup::safety_limits(cfg);
     let step = ControlStep::new(controller, kin, limits);
-    let gains_index = crate::setup::gain_set_index(cfg, &gains);
+    let gains_index = dualv_runtime::setup::gain_set_index(cfg, &gains);
 
     let (producer, consumer) = rtrb::RingBuffer::new(COMMAND_QUEUE_CAPACITY);
     let initial = Snapshot {
-        law: law_code(law),
+        law: law.code(),
         gains_index,
         ..Snapshot::default()
     };
-    let (writer, reader) = triple::triple_buffer(initial);
+    let (writer, reader) = dualv_runtime::rt::triple::triple_buffer(initial);
     let (record_tx, record_rx) =
         telemetry_ring(cfg.realtime.telemetry_ring_capacity.max(1024) as usize);
     let rt_cfg = &cfg.realtime;
@@ -170,7 +167,7 @@ pub fn prepare<D: Drive + 'static>(
     // A brake then a torque ramp, with a wide margin (a safety net: the work ends the
     // loop itself; on a timeout `on_exit` cuts the torque anyway). No telemetry ring: the
     // service records through its own recorder.
-    let mut rt = crate::run_cmd::rt_config(
+    let mut rt = crate::run::rt_config(
         cfg,
         opts.no_rt,
         cycle_time,
@@ -227,8 +224,8 @@ const RT_STATS_RESERVE_BYTES: usize = 256 * 1024;
 
 /// Start the recorder, the socket, the loop and the command thread; wait for the end.
 ///
-/// Exit status: 0 after a clean stop; [`crate::run_cmd::EXIT_FAULT`] when the control
-/// thread panicked; [`crate::run_cmd::EXIT_INCOMPLETE`] (4) when evidence was lost — an
+/// Exit status: 0 after a clean stop; [`crate::run::EXIT_FAULT`] when the control
+/// thread panicked; [`crate::run::EXIT_INCOMPLETE`] (4) when evidence was lost — an
 /// experiment's or the rolling log's telemetry, a `metrics.json`, `rt-stats.json` — or the
 /// stop was cut short by its timeout.
 pub fn serve_prepared<D: Drive + 'static>(
@@ -249,7 +246,7 @@ pub fn serve_prepared<D: Drive + 'static>(
     if let Ok(mut r) = registry.lock() {
         r.recording.last = recovered.last;
     }
-    let rt_stats_reserve = crate::fsutil::Reserve::create(
+    let rt_stats_reserve = dualv_runtime::fsutil::Reserve::create(
         &opts.state_dir.join(".rt-stats.reserve"),
         RT_STATS_RESERVE_BYTES,
     )
@@ -266,10 +263,10 @@ pub fn serve_prepared<D: Drive + 'static>(
     // The stream is not the robot's safety nor its record: a stream that cannot listen
     // (address in use, or the unit's sandbox without live-telemetry.conf) is logged and
     // the service runs without it, rather than a service that does not come up.
-    let live = match crate::telemetry::live::start_if_enabled(
+    let live = match dualv_runtime::telemetry::live::start_if_enabled(
         cfg,
         false,
-        crate::telemetry::live::run_context(cfg, "serve", side.scenario != "robot", true),
+        dualv_runtime::telemetry::live::run_context(cfg, "serve", side.scenario != "robot", true),
     ) {
         Ok(l) => l,
         Err(e) => {
@@ -279,7 +276,7 @@ pub fn serve_prepared<D: Drive + 'static>(
             None
         }
     };
-    let mut taps = crate::telemetry::Taps::new();
+    let mut taps = dualv_runtime::telemetry::Taps::new();
     if let Some(l) = live {
         let _ = side.live.set(l.stats());
         taps.push(Box::new(l.feed()));
@@ -378,7 +375,7 @@ pub fn serve_prepared<D: Drive + 'static>(
         for e in report.errors.lines() {
             eprintln!("dualvd: recorder error: {e}");
         }
-        return Ok(crate::run_cmd::EXIT_FAULT);
+        return Ok(crate::run::EXIT_FAULT);
     };
     let final_state = work.mode();
     drop(work);
@@ -419,12 +416,12 @@ pub fn serve_prepared<D: Drive + 'static>(
     {
         eprintln!(
             "dualvd: serve exits {} (evidence incomplete: {} experiment(s) with telemetry lost, {} rolling-log rows lost, {} recorder error(s); see the log and runs/*/metrics.json)",
-            crate::run_cmd::EXIT_INCOMPLETE,
+            crate::run::EXIT_INCOMPLETE,
             report.recordings_failed,
             report.rolling_rows_lost,
             report.errors.total()
         );
-        return Ok(crate::run_cmd::EXIT_INCOMPLETE);
+        return Ok(crate::run::EXIT_INCOMPLETE);
     }
     Ok(0)
 }

@@ -3,11 +3,11 @@
 //! thread to free), and the rules of which state allows which command (one function,
 //! used by both threads so their answers agree).
 
-use dualv_controller::{CartesianSample, Controller, LawKind, Pose, QuinticMove, Trajectory};
+use dualv_controller::{CartesianSample, Controller, Pose, QuinticMove, Trajectory};
 
-use crate::control::FaultReason;
-use crate::control::safety::Corridor;
-use crate::control::sequencer::RunState;
+use dualv_runtime::control::FaultReason;
+use dualv_runtime::control::safety::Corridor;
+use dualv_runtime::control::sequencer::RunState;
 
 /// Most waypoints a trajectory of `run` may have (one cycle, first and last included).
 pub const MAX_WAYPOINTS: usize = 64;
@@ -397,18 +397,6 @@ impl Brake {
             acceleration: acc,
         }
     }
-}
-
-/// Law names for the status (`LawKind` as a byte and back).
-pub fn law_code(l: LawKind) -> u8 {
-    LawKind::ALL.iter().position(|k| *k == l).unwrap_or(0) as u8
-}
-
-pub fn law_from_code(c: u8) -> LawKind {
-    LawKind::ALL
-        .get(usize::from(c))
-        .copied()
-        .unwrap_or(LawKind::Rise)
 }
 
 #[cfg(test)]

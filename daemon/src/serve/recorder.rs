@@ -36,13 +36,13 @@ use super::experiments::{
 };
 use super::rolling::{ROLLING_RETRY, Rolling, RollingEvent, RollingLimits};
 use super::status::{ExperimentEnd, ServiceRecord};
-use crate::control::TelemetryRecord;
-use crate::fsutil::{Reserve, write_atomic};
-use crate::rt::histogram::LatencyHistogram;
-use crate::rt::stream_file::{FLUSH_INTERVAL, StreamFile, TAP_FLUSH_INTERVAL, Wrote};
-use crate::rt::thread::{SMALL_STACK, spawn_helper};
-use crate::rt::{LogEnd, RtError, TelemetryConsumer};
-use crate::telemetry::{McapRecording, RecordTap, RunContext, Taps};
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::fsutil::{Reserve, write_atomic};
+use dualv_runtime::rt::histogram::LatencyHistogram;
+use dualv_runtime::rt::stream_file::{FLUSH_INTERVAL, StreamFile, TAP_FLUSH_INTERVAL, Wrote};
+use dualv_runtime::rt::thread::{SMALL_STACK, spawn_helper};
+use dualv_runtime::rt::{LogEnd, RtError, TelemetryConsumer};
+use dualv_runtime::telemetry::{McapRecording, RecordTap, RunContext, Taps};
 /// Buffer of the experiment's CSV, bytes (written out at least every [`FLUSH_INTERVAL`]).
 const CSV_BUFFER_BYTES: usize = 256 * 1024;
 /// Errors kept in memory for the exit report; the rest are counted.
@@ -468,7 +468,8 @@ impl Recorder {
             source: "serve",
             simulated: info.plant.starts_with("simulated"),
             gain_sets: info.gain_sets.clone(),
-            start_unix_ns: crate::telemetry::mcap_file::unix_now_ns().saturating_sub(offset_ns),
+            start_unix_ns: dualv_runtime::telemetry::mcap_file::unix_now_ns()
+                .saturating_sub(offset_ns),
         };
         let (mut mcap, mut mcap_missing) = (None, None);
         match McapRecording::create(&dir.join("telemetry.mcap"), ctx, info.mcap_metadata.clone()) {
@@ -601,7 +602,7 @@ impl Recorder {
                 self.error(format!("{}: {name}: {e}", dir.display()));
             }
         }
-        crate::fsutil::sync_dir(&dir);
+        dualv_runtime::fsutil::sync_dir(&dir);
         let failed = recording.failed() || !committed;
         self.report.experiments_finished += 1;
         if failed {
@@ -638,8 +639,8 @@ impl Recorder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rt::telemetry_ring;
-    use crate::service::status::Outcome;
+    use crate::serve::status::Outcome;
+    use dualv_runtime::rt::telemetry_ring;
 
     fn tmpdir(tag: &str) -> std::path::PathBuf {
         dualv_testkit::fs::fresh_dir("recorder", tag)

@@ -8,17 +8,17 @@
 
 use std::time::{Duration, Instant};
 
-use dualv_controller::{Joints, Pose, QuinticMove};
+use dualv_controller::{Joints, LawKind, Pose, QuinticMove};
 use serde_json::{Value, json};
 
 use super::commands::{CommandSide, JobCtx};
-use super::plan::{Command, CommandKind, Mode, RecoverPlan, law_from_code};
+use super::plan::{Command, CommandKind, Mode, RecoverPlan};
 use super::protocol::ErrorKind;
 use super::status::Snapshot;
 use super::targets::{RECOVER_MIN_DURATION_S, RECOVER_SPEED_DEG_S, RECOVER_SPEED_M_S, pose_text};
 use super::validate::Validator;
-use crate::control::FaultReason;
-use crate::control::safety::Corridor;
+use dualv_runtime::control::FaultReason;
+use dualv_runtime::control::safety::Corridor;
 
 /// How long the reply waits for the move to begin (the drives reset and enable first).
 const START_TIMEOUT: Duration = Duration::from_secs(5);
@@ -44,8 +44,8 @@ pub fn plan(v: &Validator, snap: &Snapshot) -> Result<Planned, String> {
         );
     }
     // Every check but the box, on the measured joints, as Idle runs them.
-    let limits = crate::setup::safety_limits(cfg);
-    let kin = crate::setup::kinematics(cfg)?;
+    let limits = dualv_runtime::setup::safety_limits(cfg);
+    let kin = dualv_runtime::setup::kinematics(cfg)?;
     let other = |r: FaultReason| {
         format!(
             "`recover` refused: {}; it only brings the plate back into the workspace box, every other check must pass",
@@ -171,7 +171,10 @@ impl CommandSide {
             let snap = self.check_state(CommandKind::Recover)?;
             let v = self
                 .validator
-                .for_controller(law_from_code(snap.law), &self.gains_name(snap.gains_index))
+                .for_controller(
+                    LawKind::from_code(snap.law),
+                    &self.gains_name(snap.gains_index),
+                )
                 .map_err(refused)?;
             let planned = plan(&v, &snap).map_err(refused)?;
             if !confirm {

@@ -23,7 +23,7 @@ use std::time::SystemTime;
 use serde_json::{Value, json};
 
 use super::experiments::{experiment_summary, read_metrics, utc_stamp};
-use crate::fsutil::{keep_earlier_partial, partial_path, with_suffix, write_atomic};
+use dualv_runtime::fsutil::{keep_earlier_partial, partial_path, with_suffix, write_atomic};
 
 /// What the start-up found.
 #[derive(Debug, Default)]

@@ -12,8 +12,8 @@ use std::io;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::control::TelemetryRecord;
-use crate::rt::stream_file::{RowFile, Wrote};
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::rt::stream_file::{RowFile, Wrote};
 
 /// Rolling log limits.
 #[derive(Debug, Clone, Copy)]
@@ -199,7 +199,8 @@ impl Rolling {
         // Not on a disk that is still (nearly) full: a row squeezed into the last page
         // would end the episode only for the next flush to start another.
         if retrying
-            && crate::fsutil::free_bytes(&self.dir).is_ok_and(|f| f < ROLLING_RESUME_FREE_BYTES)
+            && dualv_runtime::fsutil::free_bytes(&self.dir)
+                .is_ok_and(|f| f < ROLLING_RESUME_FREE_BYTES)
         {
             self.rows_lost += 1;
             self.retry_at = Instant::now() + ROLLING_RETRY;

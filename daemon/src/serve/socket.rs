@@ -19,7 +19,7 @@ use std::thread::JoinHandle;
 use super::commands::CommandSide;
 use super::connections::EventLoop;
 use super::worker::{self, WORKER_QUEUE};
-use crate::rt::thread::spawn_helper;
+use dualv_runtime::rt::thread::spawn_helper;
 
 /// Stack of the command thread.
 const COMMAND_STACK: usize = 256 * 1024;

@@ -4,7 +4,7 @@
 use dualv_controller::CriteriaSummary;
 
 use super::plan::{Ack, Mode, ServiceFault};
-use crate::control::TelemetryRecord;
+use dualv_runtime::control::TelemetryRecord;
 
 /// What the control thread did with the latest request of one kind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

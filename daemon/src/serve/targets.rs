@@ -10,7 +10,7 @@ use dualv_controller::{Kinematics, LawKind, Pose, QuinticMove, Trajectory};
 use serde_json::{Value, json};
 
 use super::plan::ServiceFault;
-use crate::control::FaultReason;
+use dualv_runtime::control::FaultReason;
 
 /// How far outside the workspace box `recover` starts from: x and y (m).
 pub const RECOVER_MAX_OUTSIDE_M: f64 = 0.005;
@@ -84,7 +84,7 @@ impl Targets {
     /// The margin, and the region of every gain set under each of the three loops.
     pub fn new(cfg: &Config) -> Result<Self, String> {
         let margin = cfg.workspace_margin().map_err(|e| e.to_string())?;
-        let kin = crate::setup::kinematics(cfg)?;
+        let kin = dualv_runtime::setup::kinematics(cfg)?;
         let survey = cfg.region_survey().map_err(|e| e.to_string())?;
         let mut regions = Vec::new();
         for name in cfg.gains.keys() {

@@ -19,13 +19,15 @@
 use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove, ReferenceState};
 use dualv_drivers::{AXES, Drive, DriveError, Transition};
 
-use super::plan::{Brake, Envelope, Mode, RunPlan, ServiceFault, law_code};
+use super::plan::{Brake, Envelope, Mode, RunPlan, ServiceFault};
 use super::status::{ExperimentEnd, Outcome, ServiceRecord, Snapshot};
 use super::stopline::StopLine;
-use super::triple::Writer;
-use crate::control::sequencer::RunState;
-use crate::control::{ControlStep, FaultReason, TelemetryRecord};
-use crate::rt::{CycleContext, CycleOutcome, CycleWork, LoopExit, TelemetryProducer, monotonic_ns};
+use dualv_runtime::control::sequencer::RunState;
+use dualv_runtime::control::{ControlStep, FaultReason, TelemetryRecord};
+use dualv_runtime::rt::triple::Writer;
+use dualv_runtime::rt::{
+    CycleContext, CycleOutcome, CycleWork, LoopExit, TelemetryProducer, monotonic_ns,
+};
 
 mod commands;
 mod recovery;
@@ -169,7 +171,7 @@ impl<D: Drive> ServiceWork<D> {
         recorder: TelemetryProducer<ServiceRecord>,
     ) -> Self {
         let snap = Snapshot {
-            law: law_code(step.controller.kind()),
+            law: step.controller.kind().code(),
             gains_index: settings.gains_index,
             ..Snapshot::default()
         };

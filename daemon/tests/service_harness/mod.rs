@@ -9,13 +9,13 @@ use std::sync::Arc;
 use dualv_config::Config;
 use dualv_controller::Pose;
 use dualv_drivers::{Drive, Plant};
-use dualvd::fsutil::OutputLock;
-use dualvd::rt::{RtConfig, RtMode};
-use dualvd::service::commands::CommandSide;
-use dualvd::service::experiments::{RecorderHandle, RollingLimits, spawn_recorder};
-use dualvd::service::work::ServiceWork;
-use dualvd::service::{ServeOptions, prepare};
-use dualvd::setup::{self, Scenario};
+use dualv_runtime::fsutil::OutputLock;
+use dualv_runtime::rt::{RtConfig, RtMode};
+use dualv_runtime::setup::{self, Scenario};
+use dualvd::serve::commands::CommandSide;
+use dualvd::serve::experiments::{RecorderHandle, RollingLimits, spawn_recorder};
+use dualvd::serve::work::ServiceWork;
+use dualvd::serve::{ServeOptions, prepare};
 
 /// A fresh `<tmp>/dualv-<suite>-<case>-<pid>` with the state folder in it.
 pub fn fresh_dir(suite: &str, case: &str) -> PathBuf {

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use dualv_controller::LawKind;
 
 use super::model::{Check, Group, Key, get, improvement_pct, worst_paired};
-use crate::setup::Scenario;
+use dualv_runtime::setup::Scenario;
 
 /// The spec's expectations (§3, issue): judged on the means over the seeds, the worst
 /// seed stated beside; measured and stated pass/fail, never forced.

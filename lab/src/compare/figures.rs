@@ -10,7 +10,7 @@ use dualv_controller::LawKind;
 use super::super::plots::{self, PlotSeries, PlotTruth, SweepSeries};
 use super::super::simulate::SeedSummary;
 use super::model::{Group, Key, SWEEP_LAWS, SweepPoint, get, pretty_law};
-use crate::setup::Scenario;
+use dualv_runtime::setup::Scenario;
 
 pub(super) fn sweep_figure(
     dir: &Path,

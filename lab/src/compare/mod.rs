@@ -25,10 +25,10 @@ pub use model::{
     SweepPoint, improvement_pct,
 };
 
-use super::files::{prepare_output_dir, write_atomic};
 use super::simulate::{SeedVariant, SimulationOptions, SimulationResult, run_simulation_variant};
-use crate::setup::Scenario;
 use checks::expectations;
+use dualv_runtime::fsutil::{prepare_output_dir, write_atomic};
+use dualv_runtime::setup::Scenario;
 use figures::{sweep_figure, write_figures};
 use model::{Key, SWEEP_LAWS, Timing, sweep_points};
 use report::report_markdown;

@@ -9,7 +9,7 @@ use dualv_controller::LawKind;
 use serde::Serialize;
 
 use super::super::simulate::{Metrics, SeedSummary, SimulationResult, summarize};
-use crate::setup::Scenario;
+use dualv_runtime::setup::Scenario;
 
 /// The paper's measured numbers on the real robot (Tables I and II).
 #[derive(Debug)]

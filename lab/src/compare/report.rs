@@ -14,7 +14,7 @@ use super::model::{
     Check, CompareOptions, Group, Key, PAPER, SweepPoint, Timing, get, improvement_pct, mean_of,
     pretty_law,
 };
-use crate::setup::Scenario;
+use dualv_runtime::setup::Scenario;
 
 /// `mean ± sd` of a criterion (the sd only with more than one seed).
 fn pm(s: &Spread, seeds: usize, f: impl Fn(f64) -> String) -> String {

@@ -628,14 +628,14 @@ pub fn run_identify(
     cfg: &Config,
     opts: &IdentifyOptions,
 ) -> Result<(Identification, Vec<PathBuf>), String> {
-    let kin = crate::setup::kinematics(cfg)?;
+    let kin = dualv_runtime::setup::kinematics(cfg)?;
     let runs = opts
         .runs
         .iter()
         .map(|d| read_run(d))
         .collect::<Result<Vec<_>, _>>()?;
     let result = identify(&kin, &opts.settings, &runs)?;
-    let _lock = super::files::claim_output_dir(&opts.out)?;
+    let _lock = dualv_runtime::fsutil::claim_output_dir(&opts.out)?;
     let written = output::write_all(cfg, &result, &opts.out)?;
     Ok((result, written))
 }

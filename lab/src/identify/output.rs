@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use serde_json::{Value, json};
 
 use super::{Estimate, Identification};
-use crate::offline::files::write_atomic;
+use dualv_runtime::fsutil::write_atomic;
 
 fn number(v: Option<f64>) -> Value {
     v.filter(|x| x.is_finite()).map_or(Value::Null, Value::from)
@@ -345,7 +345,7 @@ pub fn to_markdown(cfg: &Config, r: &Identification) -> String {
 /// `residual.png`: for the first run, the fitted left side of each equation, the
 /// model's prediction and their difference.
 pub fn residual_figure(r: &Identification, path: &Path) -> Result<(), String> {
-    crate::offline::plots::ensure_font().map_err(|e| format!("plot {}: {e}", path.display()))?;
+    crate::plots::ensure_font().map_err(|e| format!("plot {}: {e}", path.display()))?;
     let err = |e: &dyn std::fmt::Display| format!("plot {}: {e}", path.display());
     let root = BitMapBackend::new(path, (1200, 1200)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;

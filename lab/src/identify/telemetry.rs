@@ -1,5 +1,5 @@
 //! Reading logged runs for identification: `RUN_DIR/telemetry.csv` (the columns of
-//! `crate::control::record`, with or without the real-time loop's extra columns) and, when
+//! `dualv_runtime::control::record`, with or without the real-time loop's extra columns) and, when
 //! present, the simulation's `metrics.json` (the plant's lumped truth). The imperative
 //! shell: every error names the file.
 

@@ -1,7 +1,7 @@
 use super::*;
-use crate::offline::{SimulationOptions, run_simulation};
-use crate::setup::Scenario;
+use crate::{SimulationOptions, run_simulation};
 use dualv_controller::LawKind;
+use dualv_runtime::setup::Scenario;
 
 fn temp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("dualv-identify-{name}-{}", std::process::id()));
@@ -46,7 +46,7 @@ fn within(name: &str, got: f64, truth: f64, tol: f64) {
 /// The plant's truth in the regression's terms: lumped plate (PlantParams::lumped_plate),
 /// crank inertia plus the coupler half at the crank tip, friction per joint.
 fn check_truth(cfg: &Config, scenario: Scenario, r: &Identification) {
-    let plant = crate::setup::plant_params(cfg, scenario);
+    let plant = dualv_runtime::setup::plant_params(cfg, scenario);
     let (m, i) = plant.lumped_plate(cfg.geometry.plate_joint_spacing_m);
     within("m_tp", value(r, "m_tp_kg"), m, 0.05);
     within("I_tp", value(r, "i_tp_kgm2"), i, 0.05);
@@ -117,7 +117,7 @@ fn recovers_the_nominal_plant_from_a_simulated_run_and_writes_the_files() {
     let text = toml::to_string(&merged).expect("serialises");
     let with_identified = Config::parse(&text, "identified").expect("the snippet validates");
     let losses = with_identified.nominal_model().joint_losses;
-    let plant = crate::setup::plant_params(&cfg, Scenario::Nominal);
+    let plant = dualv_runtime::setup::plant_params(&cfg, Scenario::Nominal);
     for (joint, row) in losses.per_joint.iter().enumerate() {
         within("model Coulomb", row[0], plant.coulomb_friction_nm, 0.10);
         within(
@@ -186,7 +186,7 @@ fn recovers_the_nominal_plant_from_a_simulated_run_and_writes_the_files() {
 fn recovers_the_payload_from_a_run_logged_every_sample() {
     let cfg = Config::embedded_default();
     let run = simulate(&cfg, Scenario::Payload, 25.6, 1, "payload");
-    let kin = crate::setup::kinematics(&cfg).expect("kinematics");
+    let kin = dualv_runtime::setup::kinematics(&cfg).expect("kinematics");
     let data = read_run(&run).expect("reads");
     assert!(
         (data.period_s - 1e-4).abs() < 1e-9,
@@ -208,7 +208,7 @@ fn pure_translation_without_cogging_reports_i_tp_and_cogging_as_not_identifiable
         .replace("cogging_amplitude_nm = 0.05", "cogging_amplitude_nm = 0.0");
     let cfg = Config::parse(&text, "translation.toml").expect("parses");
     let run = simulate(&cfg, Scenario::Nominal, 25.6, 10, "translation");
-    let kin = crate::setup::kinematics(&cfg).expect("kinematics");
+    let kin = dualv_runtime::setup::kinematics(&cfg).expect("kinematics");
     let r = identify(
         &kin,
         &Settings::from_config(&cfg),
@@ -235,7 +235,7 @@ fn pure_translation_without_cogging_reports_i_tp_and_cogging_as_not_identifiable
         );
     }
     // What the data do excite is still found.
-    let (m, _) = crate::setup::plant_params(&cfg, Scenario::Nominal)
+    let (m, _) = dualv_runtime::setup::plant_params(&cfg, Scenario::Nominal)
         .lumped_plate(cfg.geometry.plate_joint_spacing_m);
     within("m_tp", value(&r, "m_tp_kg"), m, 0.05);
     // identify.json writes null with the reason.
@@ -248,7 +248,7 @@ fn pure_translation_without_cogging_reports_i_tp_and_cogging_as_not_identifiable
 #[test]
 fn bad_inputs_give_errors_naming_the_run() {
     let cfg = Config::embedded_default();
-    let kin = crate::setup::kinematics(&cfg).expect("kinematics");
+    let kin = dualv_runtime::setup::kinematics(&cfg).expect("kinematics");
     let settings = Settings::from_config(&cfg);
     let a = simulate(&cfg, Scenario::Nominal, 0.5, 10, "short-a");
     let b = simulate(&cfg, Scenario::Nominal, 0.5, 5, "short-b");

@@ -11,7 +11,7 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
-use crate::control::TelemetryRecord;
+use dualv_runtime::control::TelemetryRecord;
 
 /// One line family on a figure: a control law's run.
 #[derive(Debug, Clone)]
@@ -66,7 +66,7 @@ pub(super) fn colour(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-pub(super) static FONT_BYTES: &[u8] = include_bytes!("../../../assets/DejaVuSans.ttf");
+pub(super) static FONT_BYTES: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 pub(super) static FONT_STATE: OnceLock<Result<(), String>> = OnceLock::new();
 
 /// Registers the embedded font once per process, under every family name plotters or

@@ -671,7 +671,7 @@ pub fn torques_side_by_side(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::TelemetryRecord;
+    use dualv_runtime::control::TelemetryRecord;
 
     #[test]
     fn twenty_series_never_look_alike() {

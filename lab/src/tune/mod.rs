@@ -28,7 +28,7 @@ use self::objective::{Combine, Criteria, Infeasible, ScenarioCriteria, Weights};
 use self::search::{Evaluate, Evaluation, LogEntry, SearchSettings};
 use self::space::SearchSpace;
 use super::simulate::{SimulationOptions, run_simulation};
-use crate::setup::Scenario;
+use dualv_runtime::setup::Scenario;
 
 /// The name candidates are inserted under in a cloned configuration.
 pub const CANDIDATE_NAME: &str = "tune-candidate";
@@ -328,7 +328,7 @@ pub fn default_rates(cfg: &Config) -> Vec<f64> {
 
 /// Run the whole command: search, then the outputs.
 pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String> {
-    super::files::prepare_output_dir(&opts.out_dir)?;
+    dualv_runtime::fsutil::prepare_output_dir(&opts.out_dir)?;
     let reference_set = cfg.control.gains.clone();
     let base = cfg
         .gains
@@ -610,11 +610,11 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
         .cycle_duration_s();
     let rate = cfg.control.rate_hz;
     let duration_s = match a.duration {
-        Some(d) => crate::setup::check_duration_s(d, rate)?,
+        Some(d) => dualv_runtime::setup::check_duration_s(d, rate)?,
         None => 2.0 * cycle_s,
     };
     let report_duration_s = match a.report_duration {
-        Some(d) => crate::setup::check_duration_s(d, rate)
+        Some(d) => dualv_runtime::setup::check_duration_s(d, rate)
             .map_err(|e| e.replacen("--duration", "--report-duration", 1))?,
         None => cfg.trajectory().map_err(|e| e.to_string())?.duration_s(),
     };
@@ -714,7 +714,7 @@ pub fn run_cli(a: &TuneArgs) -> Result<(), String> {
         .map(|(cfg, _)| cfg)
         .map_err(|e| e.to_string())?;
     let opts = options(&cfg, a)?;
-    let _lock = super::files::claim_output_dir(&opts.out_dir)?;
+    let _lock = dualv_runtime::fsutil::claim_output_dir(&opts.out_dir)?;
     eprintln!(
         "dualvd tune: SIMULATED plant (no hardware): law {}, {} evaluations x 2 scenarios x {} seeds x {:.1} s at {} Hz on {} thread(s); screen: least damping >= {} at {:?} Hz",
         opts.law.name(),

@@ -15,9 +15,9 @@ use super::objective::{ScenarioCriteria, energy_excess_pct};
 use super::search::{self, Evaluation, LogEntry, SearchOutcome, parallel_map};
 use super::space::SearchSpace;
 use super::{TuneOptions, TuneOutcome, TuneSettings, screen, simulate_set};
-use crate::offline::compare::improvement_pct;
-use crate::offline::files::write_atomic;
-use crate::setup::Scenario;
+use crate::compare::improvement_pct;
+use dualv_runtime::fsutil::write_atomic;
+use dualv_runtime::setup::Scenario;
 
 /// The laws the report compares (all share the RISE loop of the screen).
 pub const REPORT_LAWS: [LawKind; 3] = [
@@ -299,7 +299,7 @@ pub fn win_checks(
 }
 
 fn convergence_png(dir: &Path, entries: &[LogEntry], title: &str) -> Result<PathBuf, String> {
-    let path = crate::offline::plots::open(dir, "convergence.png")?;
+    let path = crate::plots::open(dir, "convergence.png")?;
     let err = |e: &dyn std::fmt::Display| format!("plot {}: {e}", path.display());
     let best = search::convergence(entries);
     let feasible: Vec<(f64, f64)> = entries

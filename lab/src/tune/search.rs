@@ -259,7 +259,7 @@ pub fn convergence(entries: &[LogEntry]) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::offline::tune::objective::ScenarioCriteria;
+    use crate::tune::objective::ScenarioCriteria;
     use dualv_config::Config;
     use dualv_controller::LawKind;
 

@@ -40,6 +40,7 @@ pub mod stats;
 pub mod stream_file;
 pub mod supervisor;
 pub mod thread;
+pub mod triple;
 
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -4,7 +4,7 @@
 use dualv_config::{Config, ConfigError, ConfigErrors, ErrorKind};
 
 /// What this host cannot give the configuration, as configuration errors.
-pub(crate) fn host_errors(cfg: &Config) -> Vec<ConfigError> {
+pub fn host_errors(cfg: &Config) -> Vec<ConfigError> {
     let mut errors = Vec::new();
     let cpu = cfg.realtime.cpu;
     if cpu >= 0 {
@@ -39,7 +39,7 @@ pub fn host_checks(cfg: &Config) -> Result<(), String> {
 
 /// The CPUs this process may run on (its affinity mask), empty if unknown.
 #[cfg(target_os = "linux")]
-pub(crate) fn allowed_cpus() -> Vec<usize> {
+pub fn allowed_cpus() -> Vec<usize> {
     // SAFETY: `set` is a plain bit set the kernel fills; its size is passed.
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
     let rc =
@@ -55,12 +55,12 @@ pub(crate) fn allowed_cpus() -> Vec<usize> {
 
 /// The CPUs this process may run on: 0 .. available parallelism.
 #[cfg(not(target_os = "linux"))]
-pub(crate) fn allowed_cpus() -> Vec<usize> {
+pub fn allowed_cpus() -> Vec<usize> {
     std::thread::available_parallelism().map_or_else(|_| Vec::new(), |n| (0..n.get()).collect())
 }
 
 /// `0-1`, `0,2-3`.
-pub(crate) fn cpu_list(cpus: &[usize]) -> String {
+pub fn cpu_list(cpus: &[usize]) -> String {
     let mut parts: Vec<String> = Vec::new();
     let mut i = 0;
     while i < cpus.len() {

@@ -4,7 +4,6 @@
 //! record. Everything here runs on those writer threads, never on the control thread.
 
 pub mod channels;
-pub mod export;
 pub mod live;
 pub mod mcap_file;
 

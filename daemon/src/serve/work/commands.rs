@@ -5,12 +5,12 @@ use dualv_controller::Criteria;
 use dualv_drivers::Drive;
 
 use super::super::plan::{
-    Ack, Command, CommandKind, Effect, Envelope, Mode, ServiceFault, allowed, law_code,
+    Ack, Command, CommandKind, Effect, Envelope, Mode, ServiceFault, allowed,
 };
 use super::super::status::{Outcome, StopTaken};
 use super::super::stopline::{StopKind, superseded};
 use super::{AfterBrake, AfterRamp, Experiment, Motion, ServiceWork, Stopping};
-use crate::control::FaultReason;
+use dualv_runtime::control::FaultReason;
 
 impl<D: Drive> ServiceWork<D> {
     /// The stop line, first thing in the period: an `estop` requested since the last one
@@ -137,7 +137,7 @@ impl<D: Drive> ServiceWork<D> {
                     // at the torque being applied (bumpless for the RISE laws).
                     self.step.controller = plan.controller;
                     self.step.controller.restart_feedback(self.last_torque);
-                    self.snap.law = law_code(plan.controller.kind());
+                    self.snap.law = plan.controller.kind().code();
                     self.snap.gains_index = plan.gains_index;
                 }
                 self.experiment = Some(Experiment {

@@ -9,7 +9,7 @@ use dualv_drivers::Drive;
 
 use super::super::plan::{Ack, Mode, RecoverPlan, ServiceFault};
 use super::{Motion, ServiceWork};
-use crate::control::FaultReason;
+use dualv_runtime::control::FaultReason;
 
 /// Where a recovery is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

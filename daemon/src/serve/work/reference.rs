@@ -7,7 +7,7 @@ use dualv_drivers::Drive;
 use super::super::plan::Mode;
 use super::super::status::Outcome;
 use super::{AfterBrake, AfterRamp, Motion, Reference, ServiceWork, Stopping};
-use crate::control::sequencer::RunState;
+use dualv_runtime::control::sequencer::RunState;
 
 impl<D: Drive> ServiceWork<D> {
     /// The reference of the mode at `t`, with the mode changes that happen at `t`.

@@ -1,5 +1,5 @@
 //! What the writer threads spend per logged record: the MCAP recording (five JSON
-//! messages, zstd chunks, indexes; `dualvd::telemetry::mcap_file`) against the CSV row
+//! messages, zstd chunks, indexes; `dualv_runtime::telemetry::mcap_file`) against the CSV row
 //! (`TelemetryRecord::write_csv`), each into a buffered file in a temporary folder. The
 //! records are real ones: a short offline simulation at full rate (every cycle logged), so
 //! the numbers' digits compress as a run's do.
@@ -7,7 +7,7 @@
 //! After criterion, a size report: bytes per record of each format over the same records,
 //! and what that is per minute at 10 kHz with every cycle logged.
 //!
-//! Run: `cargo bench -p dualvd --bench telemetry_write` (a few seconds).
+//! Run: `cargo bench -p dualv-lab --bench telemetry_write` (a few seconds).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -19,12 +19,12 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group};
 use dualv_config::Config;
 use dualv_controller::LawKind;
-use dualvd::control::TelemetryRecord;
-use dualvd::offline::{SimulationOptions, run_simulation};
-use dualvd::rt::LogEnd;
-use dualvd::setup::Scenario;
-use dualvd::telemetry::mcap_file::ChannelWriter;
-use dualvd::telemetry::{McapRecording, RecordTap, RunContext};
+use dualv_lab::{SimulationOptions, run_simulation};
+use dualv_runtime::control::TelemetryRecord;
+use dualv_runtime::rt::LogEnd;
+use dualv_runtime::setup::Scenario;
+use dualv_runtime::telemetry::mcap_file::ChannelWriter;
+use dualv_runtime::telemetry::{McapRecording, RecordTap, RunContext};
 
 fn records() -> Vec<TelemetryRecord> {
     let cfg = Config::embedded_default();

@@ -16,8 +16,8 @@ use std::io::Write;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use dualvd::rt::supervisor::{Notice, NotifySink};
-use dualvd::rt::{
+use dualv_runtime::rt::supervisor::{Notice, NotifySink};
+use dualv_runtime::rt::{
     CycleContext, CycleOutcome, CycleWork, LoggerConfig, LoopExit, RtConfig, RtMode,
     RtThreadConfig, RtThreadInfo, RunState, StopLevel, StopRequests, SupervisorConfig, Telemetry,
     fn_formatter, start_periodic,
