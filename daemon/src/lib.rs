@@ -8,5 +8,6 @@ pub mod calibrate;
 #[cfg(target_os = "linux")]
 pub mod can_cmd;
 pub mod check;
+pub mod exit;
 pub mod run;
 pub mod serve;

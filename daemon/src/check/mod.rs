@@ -30,8 +30,7 @@ use dualv_runtime::setup::host::host_errors;
 use dualv_runtime::setup::host::{allowed_cpus, cpu_list, host_checks};
 use dualv_runtime::setup::{self, Scenario};
 
-/// Exit code for an invalid configuration.
-pub const EXIT_INVALID: u8 = 2;
+pub use crate::exit::EXIT_INVALID;
 
 /// Longest stretch (s) of the trajectory the closed-loop screen simulates: the first
 /// cycle visits every waypoint of the sequence; a longer cycle is screened up to here.

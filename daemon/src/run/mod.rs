@@ -12,29 +12,16 @@ use dualv_runtime::control::sequencer::{SequenceTiming, Sequencer};
 use dualv_runtime::control::{ControlStep, TelemetryRecord};
 use dualv_runtime::fsutil::OutputLock;
 use dualv_runtime::fsutil::claim_output_dir;
-pub mod work;
-
 use dualv_runtime::rt::{
-    self, LoggerConfig, LoopExit, RecordFormatter, RtConfig, RtMode, RtThreadConfig, StopRequests,
-    StopTimeout, Telemetry,
+    self, LoggerConfig, LoopExit, RecordFormatter, RtConfig, StopRequests, Telemetry,
 };
 use dualv_runtime::setup::{self, Scenario};
 use dualv_runtime::telemetry::{McapRecording, RunContext, Tapped, mcap_file};
 use work::{ControlWork, LawSabotage};
 
-/// Exit status of a command refused before anything moved (bad configuration or
-/// command line, drives that cannot be enabled, real-time set-up refused).
-pub const EXIT_USAGE: u8 = 2;
+pub mod work;
 
-/// Exit status of a run that ended in `Fault`, whatever else failed with it (the unit does
-/// not auto-restart on it: after a motion fault a person decides, not systemd). A panic of
-/// the control thread is a fault too.
-pub const EXIT_FAULT: u8 = 3;
-
-/// Exit status of a run that ended without a fault but not cleanly: the controlled stop
-/// was cut short by its timeout (torque then set to zero at once), or the evidence is
-/// incomplete (telemetry or statistics could not be fully written).
-pub const EXIT_INCOMPLETE: u8 = 4;
+pub use crate::exit::{EXIT_FAULT, EXIT_INCOMPLETE, EXIT_USAGE};
 
 /// Seconds a controlled stop may take beyond its ramp before it is cut short.
 pub const STOP_TIMEOUT_MARGIN_S: f64 = 2.0;
@@ -237,7 +224,7 @@ pub fn prepare<D: Drive + 'static>(
         );
         work.use_cycle_time();
     }
-    let rt = rt_config(
+    let rt = setup::rt::rt_config(
         cfg,
         opts.no_rt,
         cycle_time,
@@ -252,52 +239,6 @@ pub fn prepare<D: Drive + 'static>(
         law,
         gains,
     })
-}
-
-/// The real-time settings of the configuration's `[realtime]` section, for `run` and
-/// `serve`: `no_rt` disables SCHED_FIFO and locked memory (loudly); a controlled stop
-/// is cut short after `stop_limit_s`, counted in the reference's own time base (executed
-/// cycles when `cycle_time`, else the wall clock: a host that cannot keep real time must
-/// not cut a ramp that is counted in cycles).
-pub fn rt_config(
-    cfg: &Config,
-    no_rt: bool,
-    cycle_time: bool,
-    stop_limit_s: f64,
-    out_dir: &Path,
-) -> RtConfig {
-    let rt_cfg = &cfg.realtime;
-    let rate_hz = cfg.control.rate_hz;
-    let mode = if no_rt {
-        tracing::warn!(
-            "!!! --no-rt: running WITHOUT real-time scheduling or locked memory; timing is not guaranteed; development only !!!"
-        );
-        RtMode::Disabled
-    } else {
-        RtMode::Required
-    };
-    RtConfig {
-        rate_hz,
-        overrun: match rt_cfg.overrun_policy {
-            dualv_config::OverrunPolicy::Skip => rt::OverrunPolicy::Skip,
-            dualv_config::OverrunPolicy::RunLate => rt::OverrunPolicy::RunLate,
-        },
-        thread: RtThreadConfig {
-            priority: rt_cfg.priority,
-            cpu: rt_cfg.cpu,
-            mode,
-            ..RtThreadConfig::default()
-        },
-        lock_memory: rt_cfg.lock_memory && !no_rt,
-        ring_capacity: rt_cfg.telemetry_ring_capacity as usize,
-        stop_timeout: if cycle_time {
-            StopTimeout::Cycles((stop_limit_s * rate_hz).ceil() as u64)
-        } else {
-            StopTimeout::Wall(Duration::from_secs_f64(stop_limit_s))
-        },
-        out_dir: Some(out_dir.to_path_buf()),
-        ..RtConfig::default()
-    }
 }
 
 /// Start-up, the loop, and the report, on any drive.

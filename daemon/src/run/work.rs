@@ -15,7 +15,9 @@
 //! writes if the thread unwinds.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
+#[cfg(feature = "fault-injection")]
+use std::sync::atomic::Ordering;
 
 use dualv_controller::{Joints, ReferenceState};
 use dualv_drivers::{AXES, Drive};
@@ -26,7 +28,9 @@ use dualv_runtime::rt::{
     CycleContext, CycleOutcome, CycleWork, LoopExit, RtThreadInfo, monotonic_ns,
 };
 
-/// Test hooks that break the law on purpose (simulation and tests only).
+/// Test hooks that break the law on purpose (simulation and tests only). The cycle reads
+/// them only with the cargo feature `fault-injection` (on by default; off in the service
+/// build).
 #[derive(Debug, Default)]
 pub struct LawSabotage {
     /// From now on the law's torque on axis 1 is NaN (a "deliberately broken law").
@@ -55,6 +59,9 @@ pub struct ControlWork<D: Drive> {
     telemetry_every: u64,
     stop_seen: bool,
     last_torque: Joints,
+    // Read only by the test hooks (cargo feature `fault-injection`); the service build
+    // compiles them out of the cycle.
+    #[cfg_attr(not(feature = "fault-injection"), allow(dead_code))]
     sabotage: Arc<LawSabotage>,
     simulated_time: bool,
     /// The drives are enabled (by `on_start`).
@@ -211,6 +218,7 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         };
         let log_this = ctx.cycle.is_multiple_of(self.telemetry_every);
 
+        #[cfg(feature = "fault-injection")]
         if self.sabotage.panic.load(Ordering::Relaxed) {
             panic!("injected panic in the control cycle (test hook --inject-fault panic)");
         }
@@ -260,6 +268,8 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
             }
         };
         record.q_desired_rad = reference.q.into();
+        // Mutated only by the NaN-torque test hook (cargo feature `fault-injection`).
+        #[cfg_attr(not(feature = "fault-injection"), allow(unused_mut))]
         let mut output = match self.step.run(&feedback, &reference) {
             Ok(o) => o,
             Err(reason) => {
@@ -267,6 +277,7 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
                 return CycleOutcome::stop(RunState::Fault, Some(record));
             }
         };
+        #[cfg(feature = "fault-injection")]
         if self.sabotage.nan_torque.load(Ordering::Relaxed) {
             // Test hook: the law "returns" NaN; the safety clamp must catch it.
             output.law.torque_nm[0] = f64::NAN;

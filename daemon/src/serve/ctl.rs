@@ -16,41 +16,101 @@ use serde_json::{Value, json};
 
 use super::protocol::{MAX_LINE_BYTES, MAX_TRAJECTORY_BYTES, PROTOCOL_VERSION};
 
-/// Exit status: success.
-pub const EXIT_OK: u8 = 0;
-/// Exit status: no daemon to talk to.
-pub const EXIT_NO_DAEMON: u8 = 1;
-/// Exit status: the daemon refused the command.
-pub const EXIT_REFUSED: u8 = 2;
+pub use crate::exit::{EXIT_NO_DAEMON, EXIT_OK, EXIT_REFUSED};
 
-/// A request to send.
-#[derive(Debug, Clone, PartialEq)]
+/// A request to send: the `dualvd ctl` subcommands, parsed by clap as they are.
+#[derive(Debug, Clone, PartialEq, clap::Subcommand)]
 pub enum CtlCommand {
+    /// State, fault, pose, torques, law, Θ̂, cycle statistics, the current experiment.
     Status {
+        /// Refresh once a second.
+        #[arg(long)]
         watch: bool,
     },
+    /// Drives to operation enabled; hold the measured pose.
     Enable,
+    /// Ramp the torque to zero and disable the drives (from Holding).
     Disable,
+    /// Brake any motion to rest and hold there.
     Hold,
+    /// A quintic move from the held pose to X_M Y_M THETA_DEG.
+    #[command(allow_negative_numbers = true)]
     MoveTo {
+        #[arg(value_parser = finite_f64)]
         x_m: f64,
+        #[arg(value_parser = finite_f64)]
         y_m: f64,
+        #[arg(value_parser = finite_f64)]
         theta_deg: f64,
+        /// Seconds, in [0.05, 60] (the range of trajectory.move_duration_s; default: the
+        /// approach speeds of [realtime]).
+        #[arg(long = "duration", value_name = "DURATION", value_parser = finite_f64)]
         duration_s: Option<f64>,
     },
+    /// One experiment: approach, trajectory, back to Holding; recorded in its own folder.
     Run {
+        #[arg(long, value_parser = law_values())]
         law: Option<String>,
+        #[arg(long)]
         gains: Option<String>,
+        #[arg(long)]
         cycles: Option<u32>,
+        /// A TOML file with a [trajectory] section (default: the configuration's). `ctl`
+        /// reads it and sends its text (at most 32 KiB); the daemon opens no path.
+        #[arg(long)]
         trajectory: Option<PathBuf>,
     },
+    /// Brake the motion to rest and hold (ends an experiment as `stopped`).
     Stop,
+    /// Zero torque and drives disabled in the next period; Fault until fault-reset.
     Estop,
+    /// Leave Fault, to Idle (never to motion).
     FaultReset,
-    Runs,
+    /// Bring a plate just outside the workspace box back in: reset, enable, hold, a slow
+    /// move into the box, Holding. Without --confirm it only says what it would do.
     Recover {
+        #[arg(long)]
         confirm: bool,
     },
+    /// The recorded experiments.
+    Runs,
+}
+
+/// The laws `ctl run --law` accepts: the names of the command line and the configuration.
+const LAW_NAMES: [&str; 5] = [
+    "pd",
+    "computed-torque",
+    "rise",
+    "rise-adaptive",
+    "rise-adaptive-torque",
+];
+
+/// [`LAW_NAMES`] with the help `--help` shows for each (as `run --law` shows them).
+fn law_values() -> clap::builder::PossibleValuesParser {
+    use clap::builder::PossibleValue;
+    let help = [
+        "Joint PD baseline",
+        "Computed torque on the nominal model",
+        "RISE feedback, eq. (8)",
+        "RISE + adaptive feedforward, law (11) as the paper states it",
+        "RISE + adaptive feedforward driven by the RISE torque (the spec's variant)",
+    ];
+    clap::builder::PossibleValuesParser::new(
+        LAW_NAMES
+            .iter()
+            .zip(help)
+            .map(|(name, help)| PossibleValue::new(*name).help(help)),
+    )
+}
+
+/// A number that must be finite (`nan`, `inf` are refused by `ctl` itself, naming the
+/// argument, rather than sent as JSON `null`).
+fn finite_f64(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err("not a finite number".into()),
+        Err(e) => Err(format!("not a number ({e})")),
+    }
 }
 
 /// What kind of file `t` is, for a refusal.
@@ -538,6 +598,15 @@ mod tests {
 
     fn tmpdir(tag: &str) -> PathBuf {
         dualv_testkit::fs::fresh_dir("ctl", tag)
+    }
+
+    #[test]
+    fn ctl_run_accepts_exactly_the_laws_of_the_controller() {
+        let names: Vec<&str> = dualv_controller::LawKind::ALL
+            .iter()
+            .map(|l| l.name())
+            .collect();
+        assert_eq!(names, LAW_NAMES);
     }
 
     #[test]

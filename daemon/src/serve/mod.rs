@@ -167,7 +167,7 @@ pub fn prepare<D: Drive + 'static>(
     // A brake then a torque ramp, with a wide margin (a safety net: the work ends the
     // loop itself; on a timeout `on_exit` cuts the torque anyway). No telemetry ring: the
     // service records through its own recorder.
-    let mut rt = crate::run::rt_config(
+    let mut rt = dualv_runtime::setup::rt::rt_config(
         cfg,
         opts.no_rt,
         cycle_time,

@@ -4,6 +4,7 @@
 
 pub mod can;
 pub mod host;
+pub mod rt;
 
 use dualv_config::{Config, EncoderNoiseModel};
 use dualv_controller::{Controller, Kinematics, LawKind, LawSettings};
