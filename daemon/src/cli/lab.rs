@@ -68,6 +68,13 @@ pub fn simulate(a: SimulateArgs) -> Result<(), String> {
         .map(|n| n.get())
         .unwrap_or(1);
     let all = dualv_lab::simulate::run_seeds(&cfg, &opts, seeds, jobs, &mut taps, paced)?;
+    print_simulation(&all, seeds, &out, mcap);
+    Ok(())
+}
+
+/// What `simulate` prints when done: seed 0's criteria and Θ̂, the spread over the seeds,
+/// the files written.
+fn print_simulation(all: &dualv_lab::SeedsResult, seeds: u32, out: &std::path::Path, mcap: bool) {
     let m = &all.runs[0].metrics;
     println!(
         "{} {} {}: RMS_exy {:.4} mm, RMS_eθ {:.4} deg, E {:.4e} N·m (summed at {} Hz), mean |τ| {:.3} N·m, m̂ {:.3} kg, Î {:.5} kg·m², {:.0}× real time",
@@ -124,7 +131,6 @@ pub fn simulate(a: SimulateArgs) -> Result<(), String> {
         },
         out.display()
     );
-    Ok(())
 }
 
 /// The most parallel runs `compare` starts.
