@@ -20,7 +20,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use dualv_config::Config;
 use dualv_controller::{Criteria, LawKind, ReferenceState};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
-use dualvd::control::{ControlStep, TelemetryRecord};
+use dualvd::control::ControlStep;
 use dualvd::offline::stats::CycleAccumulator;
 use dualvd::setup::{self, Scenario};
 
@@ -64,26 +64,15 @@ fn bench(c: &mut Criterion) {
                 let t_s = k as f64 * period_s;
                 let feedback = drive.read().expect("drive");
                 let desired = trajectory.sample(t_s);
-                let reference = ReferenceState::new(&kin, &desired).expect("reachable");
-                let out = step.run(&feedback, &reference).expect("law");
-                drive.write(&out.torque_nm.into()).expect("drive");
+                let period = step
+                    .period(&mut drive, &feedback, &desired, 1.0, None)
+                    .expect("law");
+                let out = &period.out;
                 criteria.add(&desired.pose, &out.pose, &out.torque_nm);
                 m_cycles.push(out.law.theta_hat.x);
                 i_cycles.push(out.law.theta_hat.y);
                 if k.is_multiple_of(10) {
-                    let record = TelemetryRecord {
-                        cycle: k,
-                        t_s,
-                        pose: out.pose.into(),
-                        pose_desired: desired.pose.into(),
-                        q_rad: out.q_rad.into(),
-                        q_desired_rad: reference.q.into(),
-                        tau_nm: out.torque_nm.into(),
-                        tau_rise_nm: out.law.rise_torque_nm.into(),
-                        tau_ff_nm: out.law.feedforward_nm.into(),
-                        theta_hat: out.law.theta_hat.into(),
-                        ..TelemetryRecord::default()
-                    };
+                    let record = period.record(k, t_s, (0, 0));
                     if csv.len() > (1 << 20) - 512 {
                         csv.clear();
                     }

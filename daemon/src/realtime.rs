@@ -17,7 +17,7 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use dualv_controller::{Joints, ReferenceState};
+use dualv_controller::Joints;
 use dualv_drivers::{AXES, Drive};
 
 use crate::control::sequencer::{RunState, Sequencer};
@@ -250,43 +250,32 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         self.state = sample.state;
         record.state = sample.state as u8;
         record.pose_desired = sample.desired.pose.into();
-        let reference = match ReferenceState::new(&self.step.kin, &sample.desired) {
-            Ok(r) => r,
-            Err(_) => {
-                self.enter_fault(ctx.cycle, t_s, FaultReason::Reference, &mut record);
-                return CycleOutcome::stop(RunState::Fault, Some(record));
-            }
-        };
-        record.q_desired_rad = reference.q.into();
-        let mut output = match self.step.run(&feedback, &reference) {
-            Ok(o) => o,
-            Err(reason) => {
-                self.enter_fault(ctx.cycle, t_s, reason, &mut record);
-                return CycleOutcome::stop(RunState::Fault, Some(record));
-            }
-        };
         if self.sabotage.nan_torque.load(Ordering::Relaxed) {
             // Test hook: the law "returns" NaN; the safety clamp must catch it.
-            output.law.torque_nm[0] = f64::NAN;
-            if let Err(reason) = self.step.limits.clamp_torque(&output.law.torque_nm) {
+            let mut nan = self.last_torque;
+            nan[0] = f64::NAN;
+            if let Err(reason) = self.step.limits.clamp_torque(&nan) {
                 self.enter_fault(ctx.cycle, t_s, reason, &mut record);
                 return CycleOutcome::stop(RunState::Fault, Some(record));
             }
         }
-        let torque = output.torque_nm * sample.torque_scale;
-        if let Err(e) = self.drive.write(&torque.into()) {
-            self.enter_fault(ctx.cycle, t_s, FaultReason::Drive(e), &mut record);
-            return CycleOutcome::stop(RunState::Fault, Some(record));
-        }
+        let torque = match self.step.period(
+            &mut self.drive,
+            &feedback,
+            &sample.desired,
+            sample.torque_scale,
+            Some(&mut record),
+        ) {
+            Ok(p) => p.out.torque_nm,
+            Err(e) => {
+                self.enter_fault(ctx.cycle, t_s, e.reason(), &mut record);
+                return CycleOutcome::stop(RunState::Fault, Some(record));
+            }
+        };
         self.last_torque = torque;
         if sample.state == RunState::Running {
             self.running_cycles += 1;
         }
-        record.pose = output.pose.into();
-        record.tau_nm = torque.into();
-        record.tau_rise_nm = output.law.rise_torque_nm.into();
-        record.tau_ff_nm = output.law.feedforward_nm.into();
-        record.theta_hat = output.law.theta_hat.into();
         let stopping = sample.state == RunState::Stopping;
         record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
         self.last_record = record;

@@ -21,7 +21,7 @@ use dualv_config::{
     Config, ConfigError, ConfigErrors, EMBEDDED_TOML, ErrorKind, SemanticReport, TrajectoryPoint,
 };
 use dualv_controller::stability::StabilityReport;
-use dualv_controller::{Joints, ReferenceState};
+use dualv_controller::Joints;
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use crate::control::{ControlStep, FaultReason};
@@ -158,16 +158,10 @@ fn screen_run(cfg: &Config, duration_s: f64) -> Result<Result<ScreenReport, Scre
             Err(e) => return fault(t_s, FaultReason::Drive(e)),
         };
         let desired = trajectory.sample(t_s);
-        let Ok(reference) = ReferenceState::new(&kin, &desired) else {
-            return fault(t_s, FaultReason::Reference);
+        let out = match step.period(&mut drive, &feedback, &desired, 1.0, None) {
+            Ok(p) => p.out,
+            Err(e) => return fault(t_s, e.reason()),
         };
-        let out = match step.run(&feedback, &reference) {
-            Ok(out) => out,
-            Err(reason) => return fault(t_s, reason),
-        };
-        if let Err(e) = drive.write(&out.torque_nm.into()) {
-            return fault(t_s, FaultReason::Drive(e));
-        }
         let q = Joints::from(feedback.position_rad);
         if let Ok(fk) = kin.forward(&q) {
             report.peak_consistency_residual_m = report
@@ -244,6 +238,12 @@ fn candidates(cfg: &Config) -> Vec<Candidate> {
             }
         };
     }
+    // The keys `section.leaf`, in the order given (the diagnosis tries the first ones).
+    macro_rules! fields {
+        ($section:ident: $($leaf:ident),+) => {$(
+            field!(concat!(stringify!($section), ".", stringify!($leaf)), $section.$leaf);
+        )+};
+    }
     let sel = cfg.control.gains.clone();
     let shipped_set = shipped
         .gains
@@ -310,56 +310,10 @@ fn candidates(cfg: &Config) -> Vec<Candidate> {
             });
         }
     }
-    field!("limits.following_error_deg", limits.following_error_deg);
-    field!(
-        "limits.encoder_consistency_mm",
-        limits.encoder_consistency_mm
-    );
-    field!("limits.workspace_x_m", limits.workspace_x_m);
-    field!("limits.workspace_y_m", limits.workspace_y_m);
-    field!("limits.workspace_theta_deg", limits.workspace_theta_deg);
-    field!("limits.torque_nm", limits.torque_nm);
-    field!("limits.joint_min_deg", limits.joint_min_deg);
-    field!("limits.joint_max_deg", limits.joint_max_deg);
-    field!("plant.cogging_amplitude_nm", plant.cogging_amplitude_nm);
-    field!(
-        "plant.cogging_periods_per_rev",
-        plant.cogging_periods_per_rev
-    );
-    field!("plant.coulomb_friction_nm", plant.coulomb_friction_nm);
-    field!(
-        "plant.coulomb_smoothing_rad_s",
-        plant.coulomb_smoothing_rad_s
-    );
-    field!(
-        "plant.viscous_friction_nms_per_rad",
-        plant.viscous_friction_nms_per_rad
-    );
-    field!("plant.encoder_counts_per_rev", plant.encoder_counts_per_rev);
-    field!("plant.encoder_noise_counts", plant.encoder_noise_counts);
-    field!(
-        "plant.actuation_delay_periods",
-        plant.actuation_delay_periods
-    );
-    field!("plant.plate_mass_kg", plant.plate_mass_kg);
-    field!("plant.plate_inertia_kgm2", plant.plate_inertia_kgm2);
-    field!("plant.crank_inertia_kgm2", plant.crank_inertia_kgm2);
-    field!("plant.coupler_mass_kg", plant.coupler_mass_kg);
-    field!("plant.coupler_inertia_kgm2", plant.coupler_inertia_kgm2);
-    field!("plant.substeps", plant.substeps);
-    field!("model.crank_inertia_kgm2", model.crank_inertia_kgm2);
-    field!("model.plate_mass_kg", model.plate_mass_kg);
-    field!("model.plate_inertia_kgm2", model.plate_inertia_kgm2);
-    field!("model.coulomb_friction_nm", model.coulomb_friction_nm);
-    field!(
-        "model.viscous_friction_nms_per_rad",
-        model.viscous_friction_nms_per_rad
-    );
-    field!("model.cogging_sin_nm", model.cogging_sin_nm);
-    field!("model.cogging_cos_nm", model.cogging_cos_nm);
-    field!("control.velocity_filter_hz", control.velocity_filter_hz);
-    field!("control.project_torque", control.project_torque);
-    field!("control.law", control.law);
+    fields!(limits: following_error_deg, encoder_consistency_mm, workspace_x_m, workspace_y_m, workspace_theta_deg, torque_nm, joint_min_deg, joint_max_deg);
+    fields!(plant: cogging_amplitude_nm, cogging_periods_per_rev, coulomb_friction_nm, coulomb_smoothing_rad_s, viscous_friction_nms_per_rad, encoder_counts_per_rev, encoder_noise_counts, actuation_delay_periods, plate_mass_kg, plate_inertia_kgm2, crank_inertia_kgm2, coupler_mass_kg, coupler_inertia_kgm2, substeps);
+    fields!(model: crank_inertia_kgm2, plate_mass_kg, plate_inertia_kgm2, coulomb_friction_nm, viscous_friction_nms_per_rad, cogging_sin_nm, cogging_cos_nm);
+    fields!(control: velocity_filter_hz, project_torque, law);
     out
 }
 

@@ -8,4 +8,4 @@ pub mod step;
 
 pub use record::TelemetryRecord;
 pub use safety::{FaultReason, SafetyLimits};
-pub use step::{ControlStep, CycleOutput};
+pub use step::{ControlStep, CycleOutput, Period, PeriodError};

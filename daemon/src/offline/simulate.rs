@@ -1,7 +1,7 @@
 //! `dualvd simulate`: one law, one scenario, one gain set on the simulated plant.
 //!
-//! The loop is the daemon's: `Drive::read` → reference → `ControlStep::run` →
-//! `Drive::write`, on the loopback drive, without the real-time scheduler. The plant
+//! The loop is the daemon's: `Drive::read`, then `ControlStep::period` (reference, law,
+//! clamp, `Drive::write`), on the loopback drive, without the real-time scheduler. The plant
 //! starts at rest at the trajectory's first pose; the criteria (eqs. 18–20) are
 //! accumulated on every control sample.
 //!
@@ -13,13 +13,13 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use dualv_config::Config;
-use dualv_controller::{Criteria, CriteriaSummary, LawKind, Pose, ReferenceState};
+use dualv_controller::{Criteria, CriteriaSummary, LawKind, Pose};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 use serde::Serialize;
 
 use super::files::{AtomicFile, prepare_output_dir, write_atomic};
 use super::stats::{self, CycleAccumulator, CycleStats, Spread};
-use crate::control::{ControlStep, TelemetryRecord};
+use crate::control::{ControlStep, PeriodError, TelemetryRecord};
 use crate::rt::LogEnd;
 use crate::setup::{self, Scenario};
 use crate::telemetry::{McapRecording, RunContext, Taps, mcap_file};
@@ -501,14 +501,16 @@ fn simulate_into(
             .read()
             .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
         let desired = trajectory.sample(t_s);
-        let reference = ReferenceState::new(&kin, &desired)
-            .map_err(|e| format!("reference at t = {t_s:.4} s: {e}"))?;
-        let out = step.run(&feedback, &reference).map_err(|fault| {
-            format!("{} law faulted at t = {t_s:.4} s: {fault}", opts.law.name())
-        })?;
-        drive
-            .write(&out.torque_nm.into())
-            .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
+        let period = step
+            .period(&mut drive, &feedback, &desired, 1.0, None)
+            .map_err(|e| match e {
+                PeriodError::Reference(e) => format!("reference at t = {t_s:.4} s: {e}"),
+                PeriodError::Law(fault) => {
+                    format!("{} law faulted at t = {t_s:.4} s: {fault}", opts.law.name())
+                }
+                PeriodError::Drive(e) => format!("drive: {e} at t = {t_s:.4} s"),
+            })?;
+        let out = &period.out;
         criteria.add(&desired.pose, &out.pose, &out.torque_nm);
         m_cycles.push(out.law.theta_hat.x);
         i_cycles.push(out.law.theta_hat.y);
@@ -519,7 +521,7 @@ fn simulate_into(
             last_cycle.add(&desired.pose, &out.pose, &out.torque_nm);
         }
         if k % u64::from(opts.telemetry_every) == 0 {
-            let record = make_record(k, t_s, &out, &reference, codes);
+            let record = period.record(k, t_s, codes);
             if !taps.is_empty() {
                 if paced {
                     let ahead = t_s - started.elapsed().as_secs_f64();
@@ -604,31 +606,6 @@ fn simulate_into(
         records,
         summary,
     })
-}
-
-fn make_record(
-    cycle: u64,
-    t_s: f64,
-    out: &crate::control::CycleOutput,
-    reference: &ReferenceState,
-    (law, gain_set): (u8, u8),
-) -> TelemetryRecord {
-    let desired = reference.cartesian.pose;
-    TelemetryRecord {
-        law,
-        gain_set,
-        cycle,
-        t_s,
-        pose: out.pose.into(),
-        pose_desired: desired.into(),
-        q_rad: out.q_rad.into(),
-        q_desired_rad: reference.q.into(),
-        tau_nm: out.torque_nm.into(),
-        tau_rise_nm: out.law.rise_torque_nm.into(),
-        tau_ff_nm: out.law.feedforward_nm.into(),
-        theta_hat: out.law.theta_hat.into(),
-        ..TelemetryRecord::default()
-    }
 }
 
 #[cfg(test)]

@@ -16,7 +16,7 @@
 //! another law or gain set: RISE's integral starts at the torque being applied). Θ̂ is kept,
 //! except that a different law or gain set starts from its set's initial Θ̂.
 
-use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove, ReferenceState};
+use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove};
 use dualv_drivers::{AXES, Drive, DriveError, Transition};
 
 use super::plan::{Brake, Envelope, Mode, RunPlan, ServiceFault, law_code};
@@ -637,34 +637,20 @@ impl<D: Drive> ServiceWork<D> {
         record: &mut TelemetryRecord,
     ) {
         let cycle = record.cycle;
-        let reference = match ReferenceState::new(&self.step.kin, sample) {
-            Ok(r) => r,
-            Err(_) => {
-                self.enter_fault(ServiceFault::Safety(FaultReason::Reference), cycle);
+        let output = match self
+            .step
+            .period(&mut self.drive, feedback, sample, scale, Some(record))
+        {
+            Ok(p) => p.out,
+            Err(e) => {
+                self.enter_fault(ServiceFault::Safety(e.reason()), cycle);
                 return;
             }
         };
-        record.q_desired_rad = reference.q.into();
-        let output = match self.step.run(feedback, &reference) {
-            Ok(o) => o,
-            Err(reason) => {
-                self.enter_fault(ServiceFault::Safety(reason), cycle);
-                return;
-            }
-        };
-        let torque = output.torque_nm * scale;
-        if let Err(e) = self.drive.write(&torque.into()) {
-            self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), cycle);
-            return;
-        }
+        let torque = output.torque_nm;
         self.last_torque = torque;
         self.snap.pose = output.pose.into();
         self.snap.pose_valid = true;
-        record.pose = output.pose.into();
-        record.tau_nm = torque.into();
-        record.tau_rise_nm = output.law.rise_torque_nm.into();
-        record.tau_ff_nm = output.law.feedforward_nm.into();
-        record.theta_hat = output.law.theta_hat.into();
         if trajectory && let Some(e) = self.experiment.as_mut() {
             e.all.add(&sample.pose, &output.pose, &torque);
             if e.samples < e.window {
