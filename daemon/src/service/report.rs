@@ -11,6 +11,7 @@ use serde_json::{Value, json};
 
 use crate::control::TelemetryRecord;
 use crate::control::sequencer::RunState;
+use crate::telemetry::csv::{CutLastRow, TelemetryCsv};
 use crate::offline::files::write_atomic;
 use crate::offline::plots::{self, PlotSeries, PlotTruth};
 
@@ -49,55 +50,26 @@ pub fn read_telemetry(dir: &Path) -> Result<Vec<TelemetryRecord>, String> {
     let path = telemetry_file(dir)
         .map(|(p, _)| p)
         .unwrap_or_else(|| dir.join("telemetry.csv"));
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| format!("{}: empty", path.display()))?
-        .split(',')
-        .collect();
-    let col = |name: &str| header.iter().position(|c| *c == name);
-    let need =
-        |name: &str| col(name).ok_or_else(|| format!("{}: no column {name}", path.display()));
-    let t = need("t_s")?;
-    let pose = [need("x_m")?, need("y_m")?, need("theta_rad")?];
-    let desired = [need("xd_m")?, need("yd_m")?, need("thetad_rad")?];
-    let tau = [
-        need("tau1_nm")?,
-        need("tau2_nm")?,
-        need("tau3_nm")?,
-        need("tau4_nm")?,
-    ];
-    let q = [col("q1_rad"), col("q2_rad"), col("q3_rad"), col("q4_rad")];
-    let theta = [col("m_tp_hat"), col("i_tp_hat")];
-    let state = col("state");
-    let mut records = Vec::new();
-    let whole_rows = if text.ends_with('\n') {
-        usize::MAX
-    } else {
-        text.lines().count().saturating_sub(2)
-    };
-    for (n, line) in lines.enumerate().take(whole_rows) {
-        let v: Vec<f64> = line
-            .split(',')
-            .map(|x| x.parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|e| format!("{} line {}: {e}", path.display(), n + 2))?;
-        let at = |i: usize| v.get(i).copied().unwrap_or(f64::NAN);
-        let opt = |i: Option<usize>| i.map_or(0.0, at);
-        records.push(TelemetryRecord {
-            t_s: at(t),
-            pose: pose.map(at),
-            pose_desired: desired.map(at),
-            q_rad: q.map(opt),
-            tau_nm: tau.map(at),
-            theta_hat: theta.map(opt),
-            state: state.map_or(0, |i| at(i) as u8),
-            ..TelemetryRecord::default()
-        });
-    }
+    let csv = TelemetryCsv::open(&path, CutLastRow::Drop)?;
+    csv.require(&[
+        "t_s",
+        "x_m",
+        "y_m",
+        "theta_rad",
+        "xd_m",
+        "yd_m",
+        "thetad_rad",
+        "tau1_nm",
+        "tau2_nm",
+        "tau3_nm",
+        "tau4_nm",
+    ])?;
+    let state = csv.has("state");
+    let mut records = csv
+        .map(|row| row.map(|r| r.record))
+        .collect::<Result<Vec<_>, _>>()?;
     let running = RunState::Running as u8;
-    if state.is_some() && records.iter().any(|r| r.state == running) {
+    if state && records.iter().any(|r| r.state == running) {
         records.retain(|r| r.state == running);
     }
     if let Some(t0) = records.first().map(|r| r.t_s) {

@@ -13,10 +13,11 @@
 //!   the CSV).
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::channels::{CHANNELS, Channel, RunContext};
+use super::csv::{CutLastRow, TelemetryCsv};
 use super::mcap_file::{ChannelWriter, base_metadata};
 use crate::control::TelemetryRecord;
 use crate::control::record::{BASE_COLUMNS, RT_COLUMNS};
@@ -222,13 +223,8 @@ pub fn mcap_to_csv(input: &Path, out: &mut dyn Write) -> Result<u64, String> {
 /// The CSV → MCAP direction; returns the rows converted.
 pub fn csv_to_mcap<W: Write + std::io::Seek>(input: &Path, out: W) -> Result<u64, String> {
     let name = input.display();
-    let f = std::fs::File::open(input).map_err(|e| format!("cannot read {name}: {e}"))?;
-    let mut lines = BufReader::new(f).lines();
-    let header = match lines.next() {
-        Some(Ok(h)) => h,
-        Some(Err(e)) => return Err(format!("cannot read {name}: {e}")),
-        None => return Err(format!("{name}: empty file (no CSV header)")),
-    };
+    let csv = TelemetryCsv::open(input, CutLastRow::Read)?;
+    let header = csv.header();
     let rt_header = format!("cycle,{BASE_COLUMNS},{RT_COLUMNS}");
     let realtime = if header.trim_end() == rt_header {
         true
@@ -256,53 +252,13 @@ pub fn csv_to_mcap<W: Write + std::io::Seek>(input: &Path, out: W) -> Result<u64
     );
     let mut w = ChannelWriter::new(out, metadata)
         .map_err(|e| format!("cannot write the MCAP file: {e}"))?;
-    let columns = header.split(',').count();
     let mut rows = 0u64;
-    for (i, line) in lines.enumerate() {
-        let lineno = i + 2;
-        let line = line.map_err(|e| format!("cannot read {name}: {e}"))?;
-        if line.is_empty() {
-            continue;
-        }
-        let cells: Vec<&str> = line.split(',').collect();
-        if cells.len() != columns {
-            return Err(format!(
-                "{name}:{lineno}: {} cells, the header has {columns} (truncated file?)",
-                cells.len()
-            ));
-        }
-        let mut v = Vec::with_capacity(cells.len());
-        for (k, c) in cells.iter().enumerate() {
-            v.push(c.trim().parse::<f64>().map_err(|_| {
-                format!(
-                    "{name}:{lineno}: column {} is not a number: `{c}`",
-                    header.split(',').nth(k).unwrap_or("?")
-                )
-            })?);
-        }
-        let (cycle, v) = if realtime {
-            (v[0] as u64, &v[1..])
-        } else {
-            (rows, &v[..])
-        };
-        let mut r = TelemetryRecord {
-            cycle,
-            t_s: v[0],
-            law: u8::MAX,
-            gain_set: u8::MAX,
-            ..TelemetryRecord::default()
-        };
-        r.pose.copy_from_slice(&v[1..4]);
-        r.pose_desired.copy_from_slice(&v[4..7]);
-        r.q_rad.copy_from_slice(&v[7..11]);
-        r.q_desired_rad.copy_from_slice(&v[11..15]);
-        r.tau_nm.copy_from_slice(&v[15..19]);
-        r.theta_hat.copy_from_slice(&v[19..21]);
-        if realtime {
-            r.state = v[21] as u8;
-            r.fault = v[22] as u8;
-            r.wake_latency_us = v[23] as f32;
-            r.compute_us = v[24] as f32;
+    for row in csv {
+        let mut r = row?.record;
+        r.law = u8::MAX;
+        r.gain_set = u8::MAX;
+        if !realtime {
+            r.cycle = rows;
         }
         w.write(&r, &ctx, 0)
             .map_err(|e| format!("cannot write the MCAP file: {e}"))?;

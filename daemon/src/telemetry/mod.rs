@@ -4,6 +4,7 @@
 //! record. Everything here runs on those writer threads, never on the control thread.
 
 pub mod channels;
+pub mod csv;
 pub mod export;
 pub mod live;
 pub mod mcap_file;

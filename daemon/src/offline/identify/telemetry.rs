@@ -6,6 +6,8 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
+use crate::telemetry::csv::{CutLastRow, TelemetryCsv};
+
 /// The lumped plate truth of a simulated run (`metrics.json`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimulatedTruth {
@@ -42,35 +44,16 @@ pub fn read_run(dir: &Path) -> Result<Run, String> {
             dir.display()
         ));
     }
-    let text =
-        fs::read_to_string(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines
-        .next()
-        .ok_or_else(|| format!("{} is empty", path.display()))?
-        .split(',')
-        .map(str::trim)
+    let csv = TelemetryCsv::open(&path, CutLastRow::Read)?;
+    let needed = [
+        "t_s", "q1_rad", "q2_rad", "q3_rad", "q4_rad", "tau1_nm", "tau2_nm", "tau3_nm", "tau4_nm",
+    ];
+    csv.require(&needed)?;
+    let needed_at: Vec<usize> = needed
+        .iter()
+        .map(|n| csv.columns().iter().position(|c| c == n).unwrap_or(0))
         .collect();
-    let col = |name: &str| {
-        header
-            .iter()
-            .position(|h| *h == name)
-            .ok_or_else(|| format!("{} has no column `{name}`", path.display()))
-    };
-    let t_col = col("t_s")?;
-    let q_cols = [
-        col("q1_rad")?,
-        col("q2_rad")?,
-        col("q3_rad")?,
-        col("q4_rad")?,
-    ];
-    let tau_cols = [
-        col("tau1_nm")?,
-        col("tau2_nm")?,
-        col("tau3_nm")?,
-        col("tau4_nm")?,
-    ];
-    let fault_col = header.iter().position(|h| *h == "fault");
+    let has_fault = csv.has("fault");
     let mut run = Run {
         dir: dir.to_path_buf(),
         t_s: Vec::new(),
@@ -81,40 +64,26 @@ pub fn read_run(dir: &Path) -> Result<Run, String> {
         truth: None,
         simulated: false,
     };
-    for (i, line) in lines.enumerate() {
-        if line.trim().is_empty() {
-            continue;
+    for row in csv {
+        let row = row?;
+        // The identification's own rule: every value it uses is finite.
+        if let Some((k, _)) = needed_at
+            .iter()
+            .enumerate()
+            .find(|(_, c)| !row.values[**c].is_finite())
+        {
+            return Err(format!(
+                "{} line {}: column `{}` is not a finite number",
+                path.display(),
+                row.line,
+                needed[k]
+            ));
         }
-        let fields: Vec<&str> = line.split(',').collect();
-        let num = |c: usize| -> Result<f64, String> {
-            fields
-                .get(c)
-                .and_then(|f| f.trim().parse::<f64>().ok())
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| {
-                    format!(
-                        "{} line {}: column `{}` is not a finite number",
-                        path.display(),
-                        i + 2,
-                        header[c]
-                    )
-                })
-        };
-        run.t_s.push(num(t_col)?);
-        run.q_rad.push([
-            num(q_cols[0])?,
-            num(q_cols[1])?,
-            num(q_cols[2])?,
-            num(q_cols[3])?,
-        ]);
-        run.tau_nm.push([
-            num(tau_cols[0])?,
-            num(tau_cols[1])?,
-            num(tau_cols[2])?,
-            num(tau_cols[3])?,
-        ]);
-        run.faulted
-            .push(fault_col.is_some_and(|c| num(c).is_ok_and(|v| v != 0.0)));
+        let r = &row.record;
+        run.t_s.push(r.t_s);
+        run.q_rad.push(r.q_rad);
+        run.tau_nm.push(r.tau_nm);
+        run.faulted.push(has_fault && r.fault != 0);
     }
     if run.t_s.len() < 3 {
         return Err(format!(
