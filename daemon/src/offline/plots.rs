@@ -15,8 +15,10 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+mod fits;
 mod kit;
 mod many;
+pub use fits::{convergence, residuals};
 pub use many::{
     Dash, Marker, SeriesStyle, error_magnification, errors_compared, estimates_compared,
     path_compared, path_error_zoom, series_style, torques_side_by_side,
@@ -29,7 +31,7 @@ use kit::{
     series_points, stride, tick_decimals, time_range, titled,
 };
 pub use kit::{PlotSeries, PlotTruth};
-pub(crate) use kit::{ensure_font, open};
+pub(crate) use kit::open;
 
 /// Figs. 4/7: e_x (mm), e_y (mm), e_θ (deg) against time in three stacked panels, one
 /// line per series, legend in the top panel. Errors are desired − measured.

@@ -6,7 +6,6 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use dualv_config::Config;
-use plotters::prelude::*;
 use serde_json::{Value, json};
 
 use super::{Estimate, Identification};
@@ -342,91 +341,6 @@ pub fn to_markdown(cfg: &Config, r: &Identification) -> String {
     t
 }
 
-/// `residual.png`: for the first run, the fitted left side of each equation, the
-/// model's prediction and their difference.
-pub fn residual_figure(r: &Identification, path: &Path) -> Result<(), String> {
-    crate::offline::plots::ensure_font().map_err(|e| format!("plot {}: {e}", path.display()))?;
-    let err = |e: &dyn std::fmt::Display| format!("plot {}: {e}", path.display());
-    let root = BitMapBackend::new(path, (1200, 1200)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let root = root
-        .titled(
-            "Identification: measured Jmᵀτ − Γ3, model, residual (first run)",
-            ("sans-serif", 30),
-        )
-        .map_err(|e| err(&e))?;
-    let panels = root.split_evenly((3, 1));
-    let labels = ["x equation (N)", "y equation (N)", "θ equation (N·m)"];
-    // At most ~4000 points per line.
-    let stride = (r.trace.len() / 4000).max(1);
-    let pts: Vec<&(f64, [f64; 3], [f64; 3])> = r.trace.iter().step_by(stride).collect();
-    for (c, panel) in panels.iter().enumerate() {
-        let (t0, t1) = (
-            pts.first().map_or(0.0, |p| p.0),
-            pts.last()
-                .map_or(1.0, |p| p.0)
-                .max(pts.first().map_or(0.0, |p| p.0) + 1e-3),
-        );
-        let (lo, hi) = pts
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                (lo.min(p.1[c]).min(p.2[c]), hi.max(p.1[c]).max(p.2[c]))
-            });
-        let (lo, hi) = if lo.is_finite() && hi > lo {
-            (lo, hi)
-        } else {
-            (-1.0, 1.0)
-        };
-        let pad = 0.08 * (hi - lo);
-        let mut chart = ChartBuilder::on(panel)
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(80)
-            .caption(labels[c], ("sans-serif", 22))
-            .build_cartesian_2d(t0..t1, (lo - pad)..(hi + pad))
-            .map_err(|e| err(&e))?;
-        chart
-            .configure_mesh()
-            .x_desc("t (s)")
-            .label_style(("sans-serif", 16))
-            .draw()
-            .map_err(|e| err(&e))?;
-        chart
-            .draw_series(LineSeries::new(
-                pts.iter().map(|p| (p.0, p.1[c])),
-                RGBColor(120, 120, 120),
-            ))
-            .map_err(|e| err(&e))?
-            .label("measured")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 30, y)], RGBColor(120, 120, 120)));
-        chart
-            .draw_series(LineSeries::new(
-                pts.iter().map(|p| (p.0, p.2[c])),
-                RGBColor(31, 119, 180),
-            ))
-            .map_err(|e| err(&e))?
-            .label("model")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 30, y)], RGBColor(31, 119, 180)));
-        chart
-            .draw_series(LineSeries::new(
-                pts.iter().map(|p| (p.0, p.1[c] - p.2[c])),
-                RGBColor(214, 39, 40),
-            ))
-            .map_err(|e| err(&e))?
-            .label("residual")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 30, y)], RGBColor(214, 39, 40)));
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 16))
-            .draw()
-            .map_err(|e| err(&e))?;
-    }
-    root.present().map_err(|e| err(&e))?;
-    Ok(())
-}
-
 /// Write the four files into `dir` (which exists). The PNG is drawn to a temporary name
 /// and renamed, like the other files.
 pub fn write_all(cfg: &Config, r: &Identification, dir: &Path) -> Result<Vec<PathBuf>, String> {
@@ -441,8 +355,12 @@ pub fn write_all(cfg: &Config, r: &Identification, dir: &Path) -> Result<Vec<Pat
         .map_err(|e| format!("cannot write {}: {e}", toml_path.display()))?;
     written.push(toml_path);
     let png = dir.join("residual.png");
-    let tmp = dir.join(".residual.png.tmp.png");
-    residual_figure(r, &tmp)?;
+    let tmp = crate::offline::plots::residuals(
+        dir,
+        ".residual.png.tmp.png",
+        "Identification: measured Jmᵀτ − Γ3, model, residual (first run)",
+        &r.trace,
+    )?;
     std::fs::rename(&tmp, &png).map_err(|e| format!("cannot write {}: {e}", png.display()))?;
     written.push(png);
     let md = dir.join("report.md");

@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 
 use dualv_config::{Config, GainSet};
 use dualv_controller::LawKind;
-use plotters::prelude::*;
 use serde::Serialize;
 
 use super::objective::{ScenarioCriteria, energy_excess_pct};
@@ -299,75 +298,26 @@ pub fn win_checks(
 }
 
 fn convergence_png(dir: &Path, entries: &[LogEntry], title: &str) -> Result<PathBuf, String> {
-    let path = crate::offline::plots::open(dir, "convergence.png")?;
-    let err = |e: &dyn std::fmt::Display| format!("plot {}: {e}", path.display());
-    let best = search::convergence(entries);
     let feasible: Vec<(f64, f64)> = entries
         .iter()
         .filter(|e| e.evaluation.feasible())
         .map(|e| (e.index as f64, e.evaluation.objective))
         .collect();
-    let line: Vec<(f64, f64)> = best
+    let best: Vec<(f64, f64)> = search::convergence(entries)
         .iter()
         .enumerate()
         .filter(|(_, v)| v.is_finite())
         .map(|(i, v)| (i as f64, *v))
         .collect();
-    // Log y: the objective falls by decades. From the best value to twice the first
-    // feasible one (worse feasible points above are left out).
-    let ys: Vec<f64> = line.iter().map(|p| p.1).filter(|v| *v > 0.0).collect();
-    let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = ys.first().map_or(1.0, |v| v * 2.0).max(1.0);
-    let (lo, hi) = if lo.is_finite() && hi > lo {
-        (lo * 0.8, hi)
-    } else {
-        (0.01, 2.0)
-    };
-    let root = BitMapBackend::new(&path, (1200, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 28))
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(80)
-        .build_cartesian_2d(0.0..(entries.len().max(2) as f64), (lo..hi).log_scale())
-        .map_err(|e| err(&e))?;
-    chart
-        .configure_mesh()
-        .x_desc("evaluation")
-        .y_desc("objective (reference set = 1, log scale)")
-        .label_style(("sans-serif", 18))
-        .draw()
-        .map_err(|e| err(&e))?;
-    chart
-        .draw_series(
-            feasible
-                .iter()
-                .filter(|p| p.1 <= hi && p.1 >= lo)
-                .map(|p| Circle::new(*p, 3, RGBColor(150, 150, 150).filled())),
-        )
-        .map_err(|e| err(&e))?
-        .label("feasible evaluation")
-        .legend(|(x, y)| Circle::new((x + 10, y), 3, RGBColor(150, 150, 150).filled()));
-    chart
-        .draw_series(LineSeries::new(
-            line,
-            RGBColor(31, 119, 180).stroke_width(3),
-        ))
-        .map_err(|e| err(&e))?
-        .label("best feasible so far")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(31, 119, 180)));
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 18))
-        .draw()
-        .map_err(|e| err(&e))?;
-    root.present().map_err(|e| err(&e))?;
-    drop(chart);
-    drop(root);
-    Ok(path)
+    // Log y: the objective falls by decades (the kit's `convergence` sets the range).
+    crate::offline::plots::convergence(
+        dir,
+        "convergence.png",
+        title,
+        entries.len(),
+        &feasible,
+        &best,
+    )
 }
 
 fn cell(c: Option<&ScenarioCriteria>, r: Option<&ScenarioCriteria>) -> String {
