@@ -20,4 +20,4 @@ pub use metrics::{Criteria, CriteriaSummary};
 pub use params::{Gains, Geometry, JointLosses, LawKind, LawSettings, NominalModel};
 pub use projector::Projection;
 pub use reference::ReferenceState;
-pub use trajectory::{CartesianSample, QuinticMove, Trajectory};
+pub use trajectory::{CartesianSample, FixedPoses, PastEnd, QuinticMove, Trajectory, Waypoints};

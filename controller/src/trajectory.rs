@@ -67,30 +67,93 @@ impl QuinticMove {
     }
 }
 
+/// Where a trajectory keeps one cycle's waypoints: a `Vec` (offline: any length the
+/// configuration allows) or [`FixedPoses`] (the service: a fixed-capacity array, so that
+/// the control thread samples it without touching the heap).
+pub trait Waypoints {
+    fn poses(&self) -> &[Pose];
+}
+
+impl Waypoints for Vec<Pose> {
+    fn poses(&self) -> &[Pose] {
+        self
+    }
+}
+
+/// Up to `N` poses inline (`Copy`, no heap).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixedPoses<const N: usize> {
+    poses: [Pose; N],
+    len: usize,
+}
+
+impl<const N: usize> Waypoints for FixedPoses<N> {
+    fn poses(&self) -> &[Pose] {
+        &self.poses[..self.len]
+    }
+}
+
+/// What [`Trajectory::sample`] gives past the last cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PastEnd {
+    /// It keeps cycling (offline runs may be asked to last longer than `cycles`; the
+    /// caller decides when to stop).
+    Cycle,
+    /// At rest at the last waypoint (a served experiment ends there and holds).
+    Rest,
+}
+
 /// The cyclic trajectory: `cycles` repetitions of a waypoint sequence, one quintic move
 /// between consecutive waypoints. Built once at start-up; sampling allocates nothing.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Trajectory {
+/// `Trajectory` (a `Vec`) is the configuration's; [`Trajectory::to_fixed`] gives the
+/// service's fixed-capacity copy, which rests at its end.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trajectory<W = Vec<Pose>> {
     /// The sequence of one cycle, first and last included (O, A, O, ..., O).
-    sequence: Vec<Pose>,
+    sequence: W,
     move_duration_s: f64,
     cycles: u32,
+    past_end: PastEnd,
 }
 
 impl Trajectory {
-    /// `sequence` must hold at least two poses; `move_duration_s > 0`.
+    /// `sequence` must hold at least two poses; `move_duration_s > 0`. Past its end it
+    /// keeps cycling ([`PastEnd::Cycle`]).
     pub fn new(sequence: Vec<Pose>, move_duration_s: f64, cycles: u32) -> Option<Self> {
         (sequence.len() >= 2 && move_duration_s > 0.0 && move_duration_s.is_finite()).then_some(
             Self {
                 sequence,
                 move_duration_s,
                 cycles,
+                past_end: PastEnd::Cycle,
             },
         )
     }
+}
+
+impl<W: Waypoints> Trajectory<W> {
+    /// The same waypoints and moves in at most `N` poses, `cycles` repetitions, at rest
+    /// at the end ([`PastEnd::Rest`]); `None` when the sequence is longer than `N`.
+    pub fn to_fixed<const N: usize>(&self, cycles: u32) -> Option<Trajectory<FixedPoses<N>>> {
+        let w = self.sequence.poses();
+        if w.len() > N {
+            return None;
+        }
+        let mut poses = [Pose::zeros(); N];
+        poses[..w.len()].copy_from_slice(w);
+        Some(Trajectory {
+            sequence: FixedPoses {
+                poses,
+                len: w.len(),
+            },
+            move_duration_s: self.move_duration_s,
+            cycles,
+            past_end: PastEnd::Rest,
+        })
+    }
 
     pub fn moves_per_cycle(&self) -> usize {
-        self.sequence.len() - 1
+        self.sequence.poses().len() - 1
     }
 
     pub fn cycle_duration_s(&self) -> f64 {
@@ -107,34 +170,43 @@ impl Trajectory {
     }
 
     pub fn start(&self) -> Pose {
-        self.sequence[0]
+        self.sequence.poses()[0]
+    }
+
+    /// Where the last cycle ends (the last waypoint).
+    pub fn end(&self) -> Pose {
+        let w = self.sequence.poses();
+        w[w.len() - 1]
     }
 
     pub fn waypoints(&self) -> &[Pose] {
-        &self.sequence
+        self.sequence.poses()
     }
 
-    /// The move in progress at `t_s` and the time into it. Past the end the trajectory
-    /// keeps cycling (offline runs may be asked to last longer than `cycles`); the
-    /// caller decides when to stop.
+    /// The move in progress at `t_s` and the time into it, cycling.
     fn move_at(&self, t_s: f64) -> (QuinticMove, f64) {
+        let w = self.sequence.poses();
         let t = t_s.max(0.0);
-        let n = self.moves_per_cycle();
+        let n = w.len() - 1;
         let index = (t / self.move_duration_s).floor();
         let local = t - index * self.move_duration_s;
         let i = (index as u64 % n as u64) as usize;
         (
             QuinticMove {
-                from: self.sequence[i],
-                to: self.sequence[i + 1],
+                from: w[i],
+                to: w[i + 1],
                 duration_s: self.move_duration_s,
             },
             local,
         )
     }
 
-    /// Desired pose, velocity and acceleration at `t_s` from the start of the first cycle.
+    /// Desired pose, velocity and acceleration at `t_s` from the start of the first
+    /// cycle; past the last cycle as [`PastEnd`] says.
     pub fn sample(&self, t_s: f64) -> CartesianSample {
+        if self.past_end == PastEnd::Rest && t_s >= self.duration_s() {
+            return CartesianSample::at_rest(self.end());
+        }
         let (quintic, local) = self.move_at(t_s);
         quintic.sample(local)
     }

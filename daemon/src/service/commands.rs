@@ -20,6 +20,7 @@ use serde_json::{Value, json};
 use super::experiments::{self, ExperimentInfo, Registry};
 use super::plan::{
     Ack, Command, CommandKind, Effect, Envelope, FixedTrajectory, Mode, RunPlan, allowed,
+    fixed_trajectory,
     law_from_code,
 };
 use super::protocol::{ErrorKind, MAX_TRAJECTORY_BYTES, Request};
@@ -559,7 +560,7 @@ impl CommandSide {
             Some(n) if (1..=1_000_000).contains(&n) => n,
             Some(n) => return Err(refused(format!("--cycles must be in 1..=1000000, got {n}"))),
         };
-        let fixed = FixedTrajectory::new(&traj, cycles).map_err(refused)?;
+        let fixed = fixed_trajectory(&traj, cycles).map_err(refused)?;
         let from = pose_of(&snap.hold_pose);
         let approach_s = v.approach_duration(&from, &fixed.start());
         let approach = dualv_controller::QuinticMove {

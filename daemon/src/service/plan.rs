@@ -3,7 +3,9 @@
 //! thread to free), and the rules of which state allows which command (one function,
 //! used by both threads so their answers agree).
 
-use dualv_controller::{CartesianSample, Controller, LawKind, Pose, QuinticMove, Trajectory};
+use dualv_controller::{
+    CartesianSample, Controller, FixedPoses, LawKind, Pose, QuinticMove, Trajectory,
+};
 
 use crate::control::FaultReason;
 use crate::control::safety::Corridor;
@@ -91,73 +93,17 @@ impl std::fmt::Display for ServiceFault {
 }
 
 /// One cycle of waypoints repeated `cycles` times, in a fixed-capacity array: the
-/// control thread samples it without touching the heap.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FixedTrajectory {
-    poses: [Pose; MAX_WAYPOINTS],
-    len: usize,
-    move_duration_s: f64,
-    cycles: u32,
-}
+/// control thread samples it without touching the heap; at rest at its end.
+pub type FixedTrajectory = Trajectory<FixedPoses<MAX_WAYPOINTS>>;
 
-impl FixedTrajectory {
-    /// From a validated trajectory, with `cycles` repetitions.
-    pub fn new(trajectory: &Trajectory, cycles: u32) -> Result<Self, String> {
-        let w = trajectory.waypoints();
-        if w.len() > MAX_WAYPOINTS {
-            return Err(format!(
-                "the trajectory has {} waypoints in its sequence; at most {MAX_WAYPOINTS} are supported",
-                w.len()
-            ));
-        }
-        let mut poses = [Pose::zeros(); MAX_WAYPOINTS];
-        poses[..w.len()].copy_from_slice(w);
-        Ok(Self {
-            poses,
-            len: w.len(),
-            move_duration_s: trajectory.move_duration_s(),
-            cycles,
-        })
-    }
-
-    pub fn moves_per_cycle(&self) -> usize {
-        self.len - 1
-    }
-
-    pub fn cycle_duration_s(&self) -> f64 {
-        self.moves_per_cycle() as f64 * self.move_duration_s
-    }
-
-    pub fn duration_s(&self) -> f64 {
-        self.cycle_duration_s() * f64::from(self.cycles)
-    }
-
-    pub fn start(&self) -> Pose {
-        self.poses[0]
-    }
-
-    /// Where it ends (the last waypoint, at rest).
-    pub fn end(&self) -> Pose {
-        self.poses[self.len - 1]
-    }
-
-    /// The desired state at `t_s` from the start; at rest at [`end`](Self::end) after it.
-    pub fn sample(&self, t_s: f64) -> CartesianSample {
-        if t_s >= self.duration_s() {
-            return CartesianSample::at_rest(self.end());
-        }
-        let t = t_s.max(0.0);
-        let n = self.moves_per_cycle();
-        let index = (t / self.move_duration_s).floor();
-        let local = t - index * self.move_duration_s;
-        let i = (index as u64 % n as u64) as usize;
-        QuinticMove {
-            from: self.poses[i],
-            to: self.poses[i + 1],
-            duration_s: self.move_duration_s,
-        }
-        .sample(local)
-    }
+/// The service's copy of a validated trajectory, with `cycles` repetitions.
+pub fn fixed_trajectory(trajectory: &Trajectory, cycles: u32) -> Result<FixedTrajectory, String> {
+    trajectory.to_fixed(cycles).ok_or_else(|| {
+        format!(
+            "the trajectory has {} waypoints in its sequence; at most {MAX_WAYPOINTS} are supported",
+            trajectory.waypoints().len()
+        )
+    })
 }
 
 /// A fully planned experiment.
@@ -469,7 +415,7 @@ mod tests {
             Pose::new(-0.02, 0.01, -0.1),
         ];
         let t = Trajectory::new(poses, 0.8, 2).expect("trajectory");
-        let f = FixedTrajectory::new(&t, 2).expect("fits");
+        let f = fixed_trajectory(&t, 2).expect("fits");
         assert_eq!(f.duration_s(), t.duration_s());
         for k in 0..480 {
             let ts = k as f64 * 0.01;
