@@ -29,6 +29,15 @@ fn spawn(args: &[&str]) -> Child {
     command(args).spawn().expect("dualvd starts")
 }
 
+/// `dualvd run --no-rt --duration DURATION_S [EXTRA..] --out DIR` on the mock drive.
+fn spawn_run(duration_s: &str, dir: &Path, extra: &[&str]) -> Child {
+    let d = dir.to_str().expect("utf8");
+    let mut args = vec!["run", "--no-rt", "--duration", duration_s];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--out", d]);
+    spawn(&args)
+}
+
 fn stats(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("rt-stats")).expect("json")
 }
@@ -150,16 +159,7 @@ fn a_telemetry_write_failure_stops_the_run_by_default_and_is_not_a_clean_exit() 
 #[test]
 fn a_panic_in_the_control_thread_is_a_fault_with_the_evidence_marked_incomplete() {
     let dir = temp_dir("panic");
-    let o = spawn(&[
-        "run",
-        "--no-rt",
-        "--duration",
-        "3",
-        "--inject-fault",
-        "panic@1.2",
-        "--out",
-        dir.to_str().expect("utf8"),
-    ])
+    let o = spawn_run("3", &dir, &["--inject-fault", "panic@1.2"])
     .wait_with_output()
     .expect("dualvd");
     let t = text(&o);
@@ -175,15 +175,14 @@ fn a_panic_in_the_control_thread_is_a_fault_with_the_evidence_marked_incomplete(
 #[test]
 fn a_second_run_into_the_same_folder_is_refused_and_the_first_is_untouched() {
     let dir = temp_dir("two");
-    let d = dir.to_str().expect("utf8");
-    let first = spawn(&["run", "--no-rt", "--duration", "3", "--out", d]);
+    let first = spawn_run("3", &dir, &[]);
     let lock = dir.join(".dualvd.lock");
     let t0 = Instant::now();
     while !lock.exists() && t0.elapsed() < Duration::from_secs(30) {
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_millis(200));
-    let second = spawn(&["run", "--no-rt", "--duration", "3", "--out", d])
+    let second = spawn_run("3", &dir, &[])
         .wait_with_output()
         .expect("second");
     let first = first.wait_with_output().expect("first");
@@ -225,14 +224,7 @@ fn planted_symlinks_are_never_followed_and_a_crashed_runs_partial_file_is_kept()
     }
     // An earlier run's crash evidence (a real file, not a link).
     std::fs::write(out_dir.join(".telemetry.csv.partial"), "earlier run\n").expect("partial");
-    let o = spawn(&[
-        "run",
-        "--no-rt",
-        "--duration",
-        "1",
-        "--out",
-        out_dir.to_str().expect("utf8"),
-    ])
+    let o = spawn_run("1", &out_dir, &[])
     .wait_with_output()
     .expect("dualvd");
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
@@ -289,14 +281,7 @@ fn signal(child: &Child, sig: i32) {
 #[test]
 fn a_sigterm_as_soon_as_the_handler_exists_is_a_controlled_stop_with_files() {
     let dir = temp_dir("early");
-    let child = spawn(&[
-        "run",
-        "--no-rt",
-        "--duration",
-        "5",
-        "--out",
-        dir.to_str().expect("utf8"),
-    ]);
+    let child = spawn_run("5", &dir, &[]);
     wait_for_handler(child.id(), libc::SIGTERM);
     signal(&child, libc::SIGTERM);
     let o = child.wait_with_output().expect("dualvd");
@@ -311,14 +296,7 @@ fn a_sigterm_as_soon_as_the_handler_exists_is_a_controlled_stop_with_files() {
 #[test]
 fn sigquit_is_a_controlled_stop_and_sigusr1_is_ignored() {
     let dir = temp_dir("quit");
-    let child = spawn(&[
-        "run",
-        "--no-rt",
-        "--duration",
-        "20",
-        "--out",
-        dir.to_str().expect("utf8"),
-    ]);
+    let child = spawn_run("20", &dir, &[]);
     wait_for_handler(child.id(), libc::SIGQUIT);
     std::thread::sleep(Duration::from_millis(1500));
     signal(&child, libc::SIGUSR1);
@@ -345,14 +323,7 @@ fn sigquit_is_a_controlled_stop_and_sigusr1_is_ignored() {
 #[test]
 fn no_rt_really_runs_without_real_time_scheduling() {
     let dir = temp_dir("nort");
-    let o = spawn(&[
-        "run",
-        "--no-rt",
-        "--duration",
-        "0.5",
-        "--out",
-        dir.to_str().expect("utf8"),
-    ])
+    let o = spawn_run("0.5", &dir, &[])
     .wait_with_output()
     .expect("dualvd");
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));

@@ -14,7 +14,12 @@ use dualv_drivers::drive::BringUpStep;
 use dualv_drivers::{
     AXES, Drive, DriveError, DriveStatus, JointFeedback, LoopbackDrive, Transition,
 };
-use dualvd::rt::{self, StopRequests, Telemetry};
+use dualvd::fsutil::OutputLock;
+use dualvd::rt::{self, PeriodicRun, StopRequests, Telemetry};
+use dualvd::service::ServeOptions;
+use dualvd::service::commands::CommandSide;
+use dualvd::service::experiments::RecorderHandle;
+use dualvd::service::work::ServiceWork;
 use dualvd::service::plan::Mode;
 use dualvd::service::protocol::Request;
 use dualvd::setup::Scenario;
@@ -127,18 +132,21 @@ impl Drive for Stepped {
     }
 }
 
-#[test]
-fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_to_motion() {
-    let cfg = Config::embedded_default();
-    let dir = fresh_dir("stepped", "enable");
-    let opts = options(
-        &dir,
-        Scenario::Nominal,
-        dualv_controller::Pose::new(0.005, -0.01, 0.05),
-    );
-    let (plant, truth) = plant(&cfg, &opts);
+/// A running service on the stepped drive (0.3 s per enable or reset at the configured
+/// rate: long enough to be seen from the test's thread).
+struct Started {
+    knobs: Arc<Knobs>,
+    steps: u32,
+    recorder: RecorderHandle,
+    side: Arc<CommandSide>,
+    stop: Arc<StopRequests>,
+    run: PeriodicRun<ServiceWork<Stepped>>,
+    _lock: OutputLock,
+}
+
+fn start_service(cfg: &Config, opts: &ServeOptions) -> Started {
+    let (plant, truth) = plant(cfg, opts);
     let knobs = Arc::new(Knobs::default());
-    // Long enough to be seen from this thread at the configured rate.
     let steps = (cfg.control.rate_hz * 0.3) as u32;
     knobs.steps.store(steps, Ordering::Relaxed);
     let drive = Stepped {
@@ -148,18 +156,45 @@ fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_
         failed: None,
     };
     let prepared = prepare_service(
-        &cfg,
-        &opts,
+        cfg,
+        opts,
         drive,
         "nominal",
         "simulated (stepped loopback drive)",
         truth,
     );
-    let recorder = prepared.recorder;
-    let side = prepared.side;
     let stop = StopRequests::new();
     let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
         .expect("loop");
+    Started {
+        knobs,
+        steps,
+        recorder: prepared.recorder,
+        side: prepared.side,
+        stop,
+        run,
+        _lock: prepared.lock,
+    }
+}
+
+#[test]
+fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_to_motion() {
+    let cfg = Config::embedded_default();
+    let dir = fresh_dir("stepped", "enable");
+    let opts = options(
+        &dir,
+        Scenario::Nominal,
+        dualv_controller::Pose::new(0.005, -0.01, 0.05),
+    );
+    let Started {
+        knobs,
+        steps,
+        recorder,
+        side,
+        stop,
+        run,
+        _lock,
+    } = start_service(&cfg, &opts);
     let wait = |mode: Mode| {
         let t0 = Instant::now();
         while side.snapshot().mode != mode {
@@ -256,29 +291,15 @@ fn recover_waits_for_a_reset_and_an_enable_that_take_periods_with_the_torque_off
     // 0.5 mm below the face near the base: Fault from the first period.
     let start = dualv_controller::Pose::new(0.0, -0.0805, 0.0);
     let opts = options(&dir, Scenario::Nominal, start);
-    let (plant, truth) = plant(&cfg, &opts);
-    let knobs = Arc::new(Knobs::default());
-    let steps = (cfg.control.rate_hz * 0.3) as u32;
-    knobs.steps.store(steps, Ordering::Relaxed);
-    let drive = Stepped {
-        inner: LoopbackDrive::new(plant),
-        knobs: Arc::clone(&knobs),
-        pending: Pending::None,
-        failed: None,
-    };
-    let prepared = prepare_service(
-        &cfg,
-        &opts,
-        drive,
-        "nominal",
-        "simulated (stepped loopback drive)",
-        truth,
-    );
-    let recorder = prepared.recorder;
-    let side = prepared.side;
-    let stop = StopRequests::new();
-    let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
-        .expect("loop");
+    let Started {
+        knobs,
+        steps: _,
+        recorder,
+        side,
+        stop,
+        run,
+        _lock,
+    } = start_service(&cfg, &opts);
     let t0 = Instant::now();
     while side.snapshot().mode != Mode::Fault {
         assert!(t0.elapsed() < Duration::from_secs(60), "never Fault");
