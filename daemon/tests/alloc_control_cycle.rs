@@ -82,7 +82,9 @@ fn the_control_cycle_allocates_nothing_over_more_than_ten_thousand_cycles() {
         LoggerConfig::new(out_dir.join("telemetry.csv")),
         CsvTelemetry,
     );
-    let output = rt::run_periodic(&prepared.rt, work, telemetry, stop).expect("loop runs");
+    let output = rt::start_periodic(&prepared.rt, work, telemetry, stop)
+        .and_then(rt::PeriodicRun::wait)
+        .expect("loop runs");
     let work = output.work.expect("the control thread did not panic");
     assert!(
         work.counter_works,

@@ -122,37 +122,36 @@ fn assert_refused(args: &[&str], dir: &Path, expect: &str) {
 fn bad_input_is_refused_with_a_clear_message_and_no_metrics() {
     let dir = temp_dir("bad");
     let d = dir.to_str().expect("utf8");
-    assert_refused(
-        &["simulate", "--duration", "0", "--out", d],
-        &dir,
-        "--duration = 0 s is out of range",
-    );
-    assert_refused(
-        &["simulate", "--duration=-3", "--out", d],
-        &dir,
-        "--duration = -3 s is out of range",
-    );
-    // Too short for any metric, and absurdly long: refused with the allowed range.
-    assert_refused(
-        &["simulate", "--duration", "1e-9", "--out", d],
-        &dir,
-        "allowed 0.001 s (10 control periods at 10000 Hz) to 86400 s",
-    );
-    assert_refused(
-        &["simulate", "--duration", "1e12", "--out", d],
-        &dir,
-        "allowed 0.001 s (10 control periods at 10000 Hz) to 86400 s",
-    );
-    assert_refused(
-        &["simulate", "--law", "lqr", "--out", d],
-        &dir,
-        "invalid value 'lqr'",
-    );
-    assert_refused(
-        &["simulate", "--scenario", "heavy", "--out", d],
-        &dir,
-        "invalid value 'heavy'",
-    );
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &["simulate", "--duration", "0", "--out", d],
+            "--duration = 0 s is out of range",
+        ),
+        (
+            &["simulate", "--duration=-3", "--out", d],
+            "--duration = -3 s is out of range",
+        ),
+        // Too short for any metric, and absurdly long: refused with the allowed range.
+        (
+            &["simulate", "--duration", "1e-9", "--out", d],
+            "allowed 0.001 s (10 control periods at 10000 Hz) to 86400 s",
+        ),
+        (
+            &["simulate", "--duration", "1e12", "--out", d],
+            "allowed 0.001 s (10 control periods at 10000 Hz) to 86400 s",
+        ),
+        (
+            &["simulate", "--law", "lqr", "--out", d],
+            "invalid value 'lqr'",
+        ),
+        (
+            &["simulate", "--scenario", "heavy", "--out", d],
+            "invalid value 'heavy'",
+        ),
+    ];
+    for (args, expect) in cases {
+        assert_refused(args, &dir, expect);
+    }
     assert_refused(
         &[
             "simulate",

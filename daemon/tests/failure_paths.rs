@@ -14,11 +14,13 @@ use dualv_testkit::fs::fresh_dir;
 use dualv_config::Config;
 use dualv_drivers::{LoopbackDrive, Plant};
 use dualvd::control::TelemetryRecord;
+use dualvd::realtime::ControlWork;
 use dualvd::rt::{
-    self, LoggerConfig, LoopExit, RecordFormatter, RtMode, StopRequests, StopTimeout, Telemetry,
+    self, LoggerConfig, LoopExit, RecordFormatter, RtMode, RunOutput, StopRequests, StopTimeout,
+    Telemetry,
 };
 use dualvd::run_cmd::{
-    CsvTelemetry, EXIT_FAULT, EXIT_INCOMPLETE, RunOptions, exit_status, prepare,
+    CsvTelemetry, EXIT_FAULT, EXIT_INCOMPLETE, PreparedRun, RunOptions, exit_status, prepare,
 };
 use dualvd::setup::{self, Scenario};
 
@@ -102,6 +104,23 @@ fn a_fault_record_survives_a_stalled_logger_and_a_full_ring() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The prepared mock run logging to `path`, a stop requested once it has run 2,000
+/// cycles, and how it ended.
+fn stop_after_2000_cycles(
+    prepared: PreparedRun<LoopbackDrive>,
+    path: &Path,
+) -> RunOutput<ControlWork<LoopbackDrive>> {
+    let telemetry = Telemetry::to_file(LoggerConfig::new(path), CsvTelemetry);
+    let stop = StopRequests::new();
+    let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, Arc::clone(&stop))
+        .expect("start");
+    while run.heartbeat().cycles() < 2_000 {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    stop.request();
+    run.wait().expect("run")
+}
+
 #[test]
 fn a_stop_cut_short_by_its_timeout_records_zero_torque_disabled_and_is_not_a_clean_exit() {
     let cfg = Config::embedded_default();
@@ -113,15 +132,7 @@ fn a_stop_cut_short_by_its_timeout_records_zero_torque_disabled_and_is_not_a_cle
     // mismatch this test stages on purpose, cuts it.
     prepared.rt.stop_timeout = StopTimeout::Wall(Duration::from_millis(1));
     let path = dir.join("telemetry.csv");
-    let telemetry = Telemetry::to_file(LoggerConfig::new(&path), CsvTelemetry);
-    let stop = StopRequests::new();
-    let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, Arc::clone(&stop))
-        .expect("start");
-    while run.heartbeat().cycles() < 2_000 {
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    stop.request();
-    let out = run.wait().expect("run");
+    let out = stop_after_2000_cycles(prepared, &path);
     assert_eq!(out.exit, LoopExit::StopTimeout);
     assert_eq!(exit_status(&out), Ok(EXIT_INCOMPLETE));
     let (h, rows) = rows(&path);
@@ -154,15 +165,7 @@ fn the_same_stop_counted_in_its_own_time_base_completes_cleanly() {
         prepared.rt.stop_timeout
     );
     let path = dir.join("telemetry.csv");
-    let telemetry = Telemetry::to_file(LoggerConfig::new(&path), CsvTelemetry);
-    let stop = StopRequests::new();
-    let run = rt::start_periodic(&prepared.rt, prepared.work, telemetry, Arc::clone(&stop))
-        .expect("start");
-    while run.heartbeat().cycles() < 2_000 {
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    stop.request();
-    let out = run.wait().expect("run");
+    let out = stop_after_2000_cycles(prepared, &path);
     assert_eq!(out.exit, LoopExit::Completed);
     assert_eq!(exit_status(&out), Ok(0));
     let (h, rows) = rows(&path);

@@ -29,13 +29,17 @@ fn spawn(args: &[&str]) -> Child {
     command(args).spawn().expect("dualvd starts")
 }
 
-/// `dualvd run --no-rt --duration DURATION_S [EXTRA..] --out DIR` on the mock drive.
-fn spawn_run(duration_s: &str, dir: &Path, extra: &[&str]) -> Child {
-    let d = dir.to_str().expect("utf8");
+/// `run --no-rt --duration DURATION_S [EXTRA..] --out DIR`: a run on the mock drive.
+fn run_args<'a>(duration_s: &'a str, dir: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
     let mut args = vec!["run", "--no-rt", "--duration", duration_s];
     args.extend_from_slice(extra);
-    args.extend_from_slice(&["--out", d]);
-    spawn(&args)
+    args.extend_from_slice(&["--out", dir.to_str().expect("utf8")]);
+    args
+}
+
+/// `dualvd` with [`run_args`], started.
+fn spawn_run(duration_s: &str, dir: &Path, extra: &[&str]) -> Child {
+    spawn(&run_args(duration_s, dir, extra))
 }
 
 fn stats(path: &Path) -> serde_json::Value {
@@ -86,21 +90,13 @@ fn a_fault_is_exit_3_even_when_the_telemetry_write_failed() {
     let dir = temp_dir("fsize-fault");
     let cfg = config_with_realtime(&dir, "on_telemetry_error = \"continue\"");
     let out_dir = dir.join("out");
-    let o = run_with_file_size_limit(
-        40_000,
-        &[
-            "run",
-            "--config",
-            cfg.to_str().expect("utf8"),
-            "--no-rt",
-            "--duration",
-            "2",
-            "--inject-fault",
-            "nan-torque@1.5",
-            "--out",
-            out_dir.to_str().expect("utf8"),
-        ],
-    );
+    let extra = [
+        "--config",
+        cfg.to_str().expect("utf8"),
+        "--inject-fault",
+        "nan-torque@1.5",
+    ];
+    let o = run_with_file_size_limit(40_000, &run_args("2", &out_dir, &extra));
     let t = text(&o);
     assert_eq!(o.status.code(), Some(EXIT_FAULT), "{t}");
     assert!(t.contains("FAULT at cycle"), "{t}");
@@ -132,17 +128,7 @@ fn a_fault_is_exit_3_even_when_the_telemetry_write_failed() {
 fn a_telemetry_write_failure_stops_the_run_by_default_and_is_not_a_clean_exit() {
     let dir = temp_dir("fsize-stop");
     let out_dir = dir.join("out");
-    let o = run_with_file_size_limit(
-        40_000,
-        &[
-            "run",
-            "--no-rt",
-            "--duration",
-            "20",
-            "--out",
-            out_dir.to_str().expect("utf8"),
-        ],
-    );
+    let o = run_with_file_size_limit(40_000, &run_args("20", &out_dir, &[]));
     let t = text(&o);
     assert_eq!(o.status.code(), Some(EXIT_INCOMPLETE), "{t}");
     assert!(t.contains("requesting a controlled stop"), "{t}");
@@ -160,8 +146,8 @@ fn a_telemetry_write_failure_stops_the_run_by_default_and_is_not_a_clean_exit() 
 fn a_panic_in_the_control_thread_is_a_fault_with_the_evidence_marked_incomplete() {
     let dir = temp_dir("panic");
     let o = spawn_run("3", &dir, &["--inject-fault", "panic@1.2"])
-    .wait_with_output()
-    .expect("dualvd");
+        .wait_with_output()
+        .expect("dualvd");
     let t = text(&o);
     assert_eq!(o.status.code(), Some(EXIT_FAULT), "{t}");
     assert!(t.contains("the control thread panicked"), "{t}");
@@ -225,8 +211,8 @@ fn planted_symlinks_are_never_followed_and_a_crashed_runs_partial_file_is_kept()
     // An earlier run's crash evidence (a real file, not a link).
     std::fs::write(out_dir.join(".telemetry.csv.partial"), "earlier run\n").expect("partial");
     let o = spawn_run("1", &out_dir, &[])
-    .wait_with_output()
-    .expect("dualvd");
+        .wait_with_output()
+        .expect("dualvd");
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     assert_eq!(
         std::fs::read_to_string(&victim).expect("victim"),
@@ -324,8 +310,8 @@ fn sigquit_is_a_controlled_stop_and_sigusr1_is_ignored() {
 fn no_rt_really_runs_without_real_time_scheduling() {
     let dir = temp_dir("nort");
     let o = spawn_run("0.5", &dir, &[])
-    .wait_with_output()
-    .expect("dualvd");
+        .wait_with_output()
+        .expect("dualvd");
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     let s = stats(&dir.join("rt-stats.json"));
     assert_eq!(s["realtime"], false, "{s}");

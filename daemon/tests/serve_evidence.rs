@@ -60,13 +60,19 @@ fn seed() -> u64 {
         })
 }
 
-#[test]
-fn a_sigkill_loses_at_most_a_flush_interval_and_the_restart_finishes_the_folder_as_interrupted() {
-    let dir = fresh_dir("kill");
+/// A mock service on `<tmp>/…-CASE/state`, enabled (holding).
+fn enabled(case: &str) -> (PathBuf, PathBuf, Daemon) {
+    let dir = fresh_dir(case);
     let state = dir.join("state");
-    let mut d = Daemon::start_in(&dir, &state, &[]);
+    let d = Daemon::start_in(&dir, &state, &[]);
     let (code, _, text) = d.ctl(&["enable"]);
     assert_eq!(code, 0, "{text}");
+    (dir, state, d)
+}
+
+#[test]
+fn a_sigkill_loses_at_most_a_flush_interval_and_the_restart_finishes_the_folder_as_interrupted() {
+    let (dir, state, mut d) = enabled("kill");
     let (code, reply, text) = d.ctl(&["run", "--cycles", "1"]);
     assert_eq!(code, 0, "{text}");
     let folder = PathBuf::from(reply["path"].as_str().expect("path"));
@@ -272,11 +278,7 @@ fn a_full_state_disk_keeps_the_partial_csv_says_recording_failed_and_exits_4() {
 
 #[test]
 fn a_run_the_state_disk_cannot_hold_is_refused_before_anything_moves() {
-    let dir = fresh_dir("space");
-    let state = dir.join("state");
-    let d = Daemon::start_in(&dir, &state, &[]);
-    let (code, _, text) = d.ctl(&["enable"]);
-    assert_eq!(code, 0, "{text}");
+    let (dir, state, d) = enabled("space");
     // 10⁶ cycles of 6.4 s: ~5 TB of telemetry.
     let (code, _, text) = d.ctl(&["run", "--cycles", "1000000"]);
     assert_ne!(code, 0, "{text}");
@@ -293,11 +295,7 @@ fn a_run_the_state_disk_cannot_hold_is_refused_before_anything_moves() {
 #[test]
 fn an_experiment_stopped_before_its_trajectory_has_null_criteria_and_report_goes_past_a_broken_folder()
  {
-    let dir = fresh_dir("report");
-    let state = dir.join("state");
-    let d = Daemon::start_in(&dir, &state, &[]);
-    let (code, _, text) = d.ctl(&["enable"]);
-    assert_eq!(code, 0, "{text}");
+    let (dir, state, d) = enabled("report");
     let (code, reply, text) = d.ctl(&["run", "--cycles", "1"]);
     assert_eq!(code, 0, "{text}");
     let stopped = PathBuf::from(reply["path"].as_str().expect("path"));

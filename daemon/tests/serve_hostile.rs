@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 
 mod serve_harness;
-use serve_harness::{Daemon, col, csv, raw};
+use serve_harness::{Daemon, col, raw};
 
 /// Hang guard of every wait below (not a timing assertion).
 const HANG_GUARD: Duration = Duration::from_secs(60);
@@ -161,19 +161,9 @@ fn estop_gets_through_80_hostile_clients_and_the_largest_validation_within_one_p
     dripping.store(false, Ordering::Release);
     drip.join().expect("drip");
     drop(idle);
-    let out = d.terminate();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    d.terminate_cleanly();
     // The telemetry: the first estop row is the period that took it, torque zero.
-    let (header, rows) = csv(&d.state.join("telemetry/rolling.csv"));
-    let (cycle, fault, state) = (
-        col(&header, "cycle"),
-        col(&header, "fault"),
-        col(&header, "state"),
-    );
+    let (rows, header, cycle, fault, state) = d.rolling_log();
     let first = rows
         .iter()
         .find(|r| r[fault] as u8 == 9)

@@ -340,18 +340,8 @@ fn a_session_from_idle_to_experiments_and_back() {
     }
 
     // SIGTERM while idle: exits 0; the estop period is in the rolling log with zero torque.
-    let out = d.terminate();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let (header, rows) = csv(&d.state.join("telemetry/rolling.csv"));
-    let (cycle, fault, state) = (
-        col(&header, "cycle"),
-        col(&header, "fault"),
-        col(&header, "state"),
-    );
+    d.terminate_cleanly();
+    let (rows, header, cycle, fault, state) = d.rolling_log();
     let row = rows
         .iter()
         .find(|r| r[cycle] as u64 == estop_cycle)
@@ -386,12 +376,7 @@ fn sigterm_during_an_experiment_is_a_controlled_stop_with_a_complete_folder() {
         assert!(t0.elapsed() < Duration::from_secs(60));
         std::thread::sleep(Duration::from_millis(50));
     }
-    let out = d.terminate();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    d.terminate_cleanly();
     let metrics: Value =
         serde_json::from_slice(&std::fs::read(folder.join("metrics.json")).expect("metrics.json"))
             .expect("json");

@@ -19,9 +19,9 @@ use dualvd::rt::{self, PeriodicRun, StopRequests, Telemetry};
 use dualvd::service::ServeOptions;
 use dualvd::service::commands::CommandSide;
 use dualvd::service::experiments::RecorderHandle;
-use dualvd::service::work::ServiceWork;
 use dualvd::service::plan::Mode;
 use dualvd::service::protocol::Request;
+use dualvd::service::work::ServiceWork;
 use dualvd::setup::Scenario;
 
 mod service_harness;
@@ -133,16 +133,17 @@ impl Drive for Stepped {
 }
 
 /// A running service on the stepped drive (0.3 s per enable or reset at the configured
-/// rate: long enough to be seen from the test's thread).
-struct Started {
-    knobs: Arc<Knobs>,
-    steps: u32,
-    recorder: RecorderHandle,
-    side: Arc<CommandSide>,
-    stop: Arc<StopRequests>,
-    run: PeriodicRun<ServiceWork<Stepped>>,
-    _lock: OutputLock,
-}
+/// rate: long enough to be seen from the test's thread): the drive's knobs, the steps,
+/// the recorder, the command side, the stop counter, the loop and the folder's claim.
+type Started = (
+    Arc<Knobs>,
+    u32,
+    RecorderHandle,
+    Arc<CommandSide>,
+    Arc<StopRequests>,
+    PeriodicRun<ServiceWork<Stepped>>,
+    OutputLock,
+);
 
 fn start_service(cfg: &Config, opts: &ServeOptions) -> Started {
     let (plant, truth) = plant(cfg, opts);
@@ -166,15 +167,15 @@ fn start_service(cfg: &Config, opts: &ServeOptions) -> Started {
     let stop = StopRequests::new();
     let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
         .expect("loop");
-    Started {
+    (
         knobs,
         steps,
-        recorder: prepared.recorder,
-        side: prepared.side,
+        prepared.recorder,
+        prepared.side,
         stop,
         run,
-        _lock: prepared.lock,
-    }
+        prepared.lock,
+    )
 }
 
 #[test]
@@ -186,15 +187,7 @@ fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_
         Scenario::Nominal,
         dualv_controller::Pose::new(0.005, -0.01, 0.05),
     );
-    let Started {
-        knobs,
-        steps,
-        recorder,
-        side,
-        stop,
-        run,
-        _lock,
-    } = start_service(&cfg, &opts);
+    let (knobs, steps, recorder, side, stop, run, _lock) = start_service(&cfg, &opts);
     let wait = |mode: Mode| {
         let t0 = Instant::now();
         while side.snapshot().mode != mode {
@@ -291,15 +284,7 @@ fn recover_waits_for_a_reset_and_an_enable_that_take_periods_with_the_torque_off
     // 0.5 mm below the face near the base: Fault from the first period.
     let start = dualv_controller::Pose::new(0.0, -0.0805, 0.0);
     let opts = options(&dir, Scenario::Nominal, start);
-    let Started {
-        knobs,
-        steps: _,
-        recorder,
-        side,
-        stop,
-        run,
-        _lock,
-    } = start_service(&cfg, &opts);
+    let (knobs, _, recorder, side, stop, run, _lock) = start_service(&cfg, &opts);
     let t0 = Instant::now();
     while side.snapshot().mode != Mode::Fault {
         assert!(t0.elapsed() < Duration::from_secs(60), "never Fault");

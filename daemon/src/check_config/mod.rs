@@ -20,8 +20,8 @@ use std::time::Instant;
 use dualv_config::{
     Config, ConfigError, ConfigErrors, EMBEDDED_TOML, ErrorKind, SemanticReport, TrajectoryPoint,
 };
-use dualv_controller::stability::StabilityReport;
 use dualv_controller::Joints;
+use dualv_controller::stability::StabilityReport;
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use crate::control::{ControlStep, FaultReason};

@@ -7,6 +7,7 @@ pub mod identify;
 pub mod plots;
 pub mod simulate;
 pub mod stats;
+pub mod table;
 pub mod tune;
 
 pub use simulate::{

@@ -24,14 +24,14 @@ pub use many::{
     path_compared, path_error_zoom, series_style, torques_side_by_side,
 };
 
+pub(crate) use kit::open;
 use kit::{
     DESC_PX, DESIRED_GREY, FONT, GRID_BOLD, GRID_LIGHT, LEGEND_PX, Layout, Line, MAX_POINTS, SIZE,
-    SIZE_STACKED, TICK_PX, colour, draw_legend, draw_line, draw_mesh, draw_time_panel, finite,
-    fmt_sig, fmt_tick, legend_size, line_obstacles, on, padded_range, place_legend, present,
-    series_points, stride, tick_decimals, time_range, titled,
+    SIZE_STACKED, TICK_PX, colour, draw_legend, draw_line, draw_mesh, draw_time_panel, figure,
+    finite, fmt_sig, fmt_tick, legend_size, line_obstacles, on, padded_range, place_legend,
+    present, series_points, stride, tick_decimals, time_range, titled,
 };
 pub use kit::{PlotSeries, PlotTruth};
-pub(crate) use kit::open;
 
 /// Figs. 4/7: e_x (mm), e_y (mm), e_θ (deg) against time in three stacked panels, one
 /// line per series, legend in the top panel. Errors are desired − measured.
@@ -41,29 +41,28 @@ pub fn cartesian_errors(
     title: &str,
     series: &[PlotSeries],
 ) -> Result<PathBuf, String> {
-    let path = open(dir, file)?;
-    let root = BitMapBackend::new(&path, SIZE_STACKED).into_drawing_area();
-    let body = titled(&root, title, &path)?;
-    let panels = body.split_evenly((3, 1));
-    let specs: [(&str, f64); 3] = [
-        ("e_x = x_d − x (mm)", 1e3),
-        ("e_y = y_d − y (mm)", 1e3),
-        ("e_θ = θ_d − θ (deg)", 180.0 / std::f64::consts::PI),
-    ];
-    for (k, (panel, (desc, scale))) in panels.iter().zip(specs).enumerate() {
-        let lines: Vec<Line> = series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| Line {
-                label: s.label.clone(),
-                colour: colour(i),
-                points: series_points(s.records, |r| (r.pose_desired[k] - r.pose[k]) * scale),
-                dashed: false,
-            })
-            .collect();
-        draw_time_panel(panel, &path, desc, &lines, k == 0)?;
-    }
-    present(&root, &path)
+    figure(dir, file, SIZE_STACKED, title, |body, path| {
+        let panels = body.split_evenly((3, 1));
+        let specs: [(&str, f64); 3] = [
+            ("e_x = x_d − x (mm)", 1e3),
+            ("e_y = y_d − y (mm)", 1e3),
+            ("e_θ = θ_d − θ (deg)", 180.0 / std::f64::consts::PI),
+        ];
+        for (k, (panel, (desc, scale))) in panels.iter().zip(specs).enumerate() {
+            let lines: Vec<Line> = series
+                .iter()
+                .enumerate()
+                .map(|(i, s)| Line {
+                    label: s.label.clone(),
+                    colour: colour(i),
+                    points: series_points(s.records, |r| (r.pose_desired[k] - r.pose[k]) * scale),
+                    dashed: false,
+                })
+                .collect();
+            draw_time_panel(panel, path, desc, &lines, k == 0)?;
+        }
+        Ok(())
+    })
 }
 
 /// Figs. 5/8: τ1..τ4 (N·m) against time for one law, one stacked panel per actuator.
@@ -73,20 +72,19 @@ pub fn joint_torques(
     title: &str,
     series: &PlotSeries,
 ) -> Result<PathBuf, String> {
-    let path = open(dir, file)?;
-    let root = BitMapBackend::new(&path, SIZE_STACKED).into_drawing_area();
-    let body = titled(&root, title, &path)?;
-    let panels = body.split_evenly((4, 1));
-    for (j, panel) in panels.iter().enumerate() {
-        let line = Line {
-            label: format!("τ{} — {}", j + 1, series.label),
-            colour: colour(j),
-            points: series_points(series.records, |r| r.tau_nm[j]),
-            dashed: false,
-        };
-        draw_time_panel(panel, &path, &format!("τ{} (N·m)", j + 1), &[line], true)?;
-    }
-    present(&root, &path)
+    figure(dir, file, SIZE_STACKED, title, |body, path| {
+        let panels = body.split_evenly((4, 1));
+        for (j, panel) in panels.iter().enumerate() {
+            let line = Line {
+                label: format!("τ{} — {}", j + 1, series.label),
+                colour: colour(j),
+                points: series_points(series.records, |r| r.tau_nm[j]),
+                dashed: false,
+            };
+            draw_time_panel(panel, path, &format!("τ{} (N·m)", j + 1), &[line], true)?;
+        }
+        Ok(())
+    })
 }
 
 /// Figs. 6/9: the estimates of m_tp (kg) and I_tp (kg·m²) against time in two stacked
@@ -99,48 +97,47 @@ pub fn parameter_estimates(
     series: &[PlotSeries],
     truth: Option<PlotTruth>,
 ) -> Result<PathBuf, String> {
-    let path = open(dir, file)?;
-    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
-    let body = titled(&root, title, &path)?;
-    let panels = body.split_evenly((2, 1));
-    let (t0, t1) = time_range(series.iter().flat_map(|s| s.records.iter().map(|r| r.t_s)));
-    // "m̂" has no precomposed form and the rasteriser does not place combining marks.
-    let specs: [(&str, Option<f64>, &str, &str); 2] = [
-        (
-            "estimated m_tp (kg)",
-            truth.map(|t| t.m_tp_kg),
-            "m_tp",
-            "kg",
-        ),
-        (
-            "estimated I_tp (kg·m²)",
-            truth.map(|t| t.i_tp_kgm2),
-            "I_tp",
-            "kg·m²",
-        ),
-    ];
-    for (k, (panel, (desc, true_value, name, unit))) in panels.iter().zip(specs).enumerate() {
-        let mut lines: Vec<Line> = series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| Line {
-                label: s.label.clone(),
-                colour: colour(i),
-                points: series_points(s.records, |r| r.theta_hat[k]),
-                dashed: false,
-            })
-            .collect();
-        if let Some(v) = true_value {
-            lines.push(Line {
-                label: format!("true lumped {name} = {} {unit}", fmt_sig(v)),
-                colour: RGBColor(0, 0, 0),
-                points: vec![(t0, v), (t1, v)],
-                dashed: true,
-            });
+    figure(dir, file, SIZE, title, |body, path| {
+        let panels = body.split_evenly((2, 1));
+        let (t0, t1) = time_range(series.iter().flat_map(|s| s.records.iter().map(|r| r.t_s)));
+        // "m̂" has no precomposed form and the rasteriser does not place combining marks.
+        let specs: [(&str, Option<f64>, &str, &str); 2] = [
+            (
+                "estimated m_tp (kg)",
+                truth.map(|t| t.m_tp_kg),
+                "m_tp",
+                "kg",
+            ),
+            (
+                "estimated I_tp (kg·m²)",
+                truth.map(|t| t.i_tp_kgm2),
+                "I_tp",
+                "kg·m²",
+            ),
+        ];
+        for (k, (panel, (desc, true_value, name, unit))) in panels.iter().zip(specs).enumerate() {
+            let mut lines: Vec<Line> = series
+                .iter()
+                .enumerate()
+                .map(|(i, s)| Line {
+                    label: s.label.clone(),
+                    colour: colour(i),
+                    points: series_points(s.records, |r| r.theta_hat[k]),
+                    dashed: false,
+                })
+                .collect();
+            if let Some(v) = true_value {
+                lines.push(Line {
+                    label: format!("true lumped {name} = {} {unit}", fmt_sig(v)),
+                    colour: RGBColor(0, 0, 0),
+                    points: vec![(t0, v), (t1, v)],
+                    dashed: true,
+                });
+            }
+            draw_time_panel(panel, path, desc, &lines, true)?;
         }
-        draw_time_panel(panel, &path, desc, &lines, true)?;
-    }
-    present(&root, &path)
+        Ok(())
+    })
 }
 
 /// The x–y path (mm) with equal scales on both axes: desired (from the first series'
@@ -155,86 +152,85 @@ pub fn path_in_plane(
         x_label: 62,
         y_label: 100,
     };
-    let path = open(dir, file)?;
-    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
-    let body = titled(&root, title, &path)?;
+    figure(dir, file, SIZE, title, |body, path| {
+        let to_mm = |p: &[f64; 3]| (p[0] * 1e3, p[1] * 1e3);
+        let desired: Vec<(f64, f64)> = series
+            .first()
+            .map(|s| {
+                let pts: Vec<(f64, f64)> =
+                    s.records.iter().map(|r| to_mm(&r.pose_desired)).collect();
+                stride(&pts, MAX_POINTS)
+            })
+            .unwrap_or_default();
+        let mut lines: Vec<Line> = series
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let pts: Vec<(f64, f64)> = s.records.iter().map(|r| to_mm(&r.pose)).collect();
+                Line {
+                    label: format!("{} (measured)", s.label),
+                    colour: colour(i),
+                    points: stride(&pts, MAX_POINTS),
+                    dashed: false,
+                }
+            })
+            .collect();
+        let has_desired = !desired.is_empty();
+        if has_desired {
+            lines.insert(
+                0,
+                Line {
+                    label: "desired".into(),
+                    colour: DESIRED_GREY,
+                    points: desired,
+                    dashed: false,
+                },
+            );
+        }
 
-    let to_mm = |p: &[f64; 3]| (p[0] * 1e3, p[1] * 1e3);
-    let desired: Vec<(f64, f64)> = series
-        .first()
-        .map(|s| {
-            let pts: Vec<(f64, f64)> = s.records.iter().map(|r| to_mm(&r.pose_desired)).collect();
-            stride(&pts, MAX_POINTS)
-        })
-        .unwrap_or_default();
-    let mut lines: Vec<Line> = series
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let pts: Vec<(f64, f64)> = s.records.iter().map(|r| to_mm(&r.pose)).collect();
-            Line {
-                label: format!("{} (measured)", s.label),
-                colour: colour(i),
-                points: stride(&pts, MAX_POINTS),
-                dashed: false,
-            }
-        })
-        .collect();
-    let has_desired = !desired.is_empty();
-    if has_desired {
-        lines.insert(
-            0,
-            Line {
-                label: "desired".into(),
-                colour: DESIRED_GREY,
-                points: desired,
-                dashed: false,
-            },
-        );
-    }
-
-    let all = || lines.iter().flat_map(|l| l.points.iter());
-    let (mut x0, mut x1) = padded_range(all().map(|p| p.0), 0.08);
-    let (mut y0, mut y1) = padded_range(all().map(|p| p.1), 0.08);
-    let (w_px, h_px) = LAYOUT.plot_size(&body);
-    let mut pos = SeriesLabelPosition::UpperRight;
-    if !lines.is_empty() {
-        let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
-        let size = legend_size(&body, &labels, &path)?;
-        (pos, y1) = place_legend((w_px, h_px), (x0, x1), (y0, y1), size, |f| {
-            line_obstacles(&lines, f)
-        });
-    }
-    // Equal aspect: widen whichever range has fewer mm per pixel, about its middle.
-    let (sx, sy) = ((x1 - x0) / w_px, (y1 - y0) / h_px);
-    if sx > sy {
-        let mid = 0.5 * (y0 + y1);
-        (y0, y1) = (mid - 0.5 * sx * h_px, mid + 0.5 * sx * h_px);
-    } else {
-        let mid = 0.5 * (x0 + x1);
-        (x0, x1) = (mid - 0.5 * sy * w_px, mid + 0.5 * sy * w_px);
-    }
-
-    let mut chart = LAYOUT.build(&body, (x0, x1), (y0, y1), &path)?;
-    draw_mesh(&mut chart, &path, Some("x (mm)"), "y (mm)", (12, 10))?;
-    for (i, line) in lines.iter().enumerate() {
-        let c = line.colour;
-        let width = if has_desired && i == 0 { 8 } else { 2 };
-        chart
-            .draw_series(LineSeries::new(
-                line.points.iter().copied(),
-                c.stroke_width(width),
-            ))
-            .map_err(on(&path))?
-            .label(line.label.clone())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 32, y)], c.stroke_width(width.min(6)))
+        let all = || lines.iter().flat_map(|l| l.points.iter());
+        let (mut x0, mut x1) = padded_range(all().map(|p| p.0), 0.08);
+        let (mut y0, mut y1) = padded_range(all().map(|p| p.1), 0.08);
+        let (w_px, h_px) = LAYOUT.plot_size(body);
+        let mut pos = SeriesLabelPosition::UpperRight;
+        if !lines.is_empty() {
+            let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
+            let size = legend_size(body, &labels, path)?;
+            (pos, y1) = place_legend((w_px, h_px), (x0, x1), (y0, y1), size, |f| {
+                line_obstacles(&lines, f)
             });
-    }
-    if !lines.is_empty() {
-        draw_legend(&mut chart, pos, &path)?;
-    }
-    present(&root, &path)
+        }
+        // Equal aspect: widen whichever range has fewer mm per pixel, about its middle.
+        let (sx, sy) = ((x1 - x0) / w_px, (y1 - y0) / h_px);
+        if sx > sy {
+            let mid = 0.5 * (y0 + y1);
+            (y0, y1) = (mid - 0.5 * sx * h_px, mid + 0.5 * sx * h_px);
+        } else {
+            let mid = 0.5 * (x0 + x1);
+            (x0, x1) = (mid - 0.5 * sy * w_px, mid + 0.5 * sy * w_px);
+        }
+
+        let mut chart = LAYOUT.build(body, (x0, x1), (y0, y1), path)?;
+        draw_mesh(&mut chart, path, Some("x (mm)"), "y (mm)", (12, 10))?;
+        for (i, line) in lines.iter().enumerate() {
+            let c = line.colour;
+            let width = if has_desired && i == 0 { 8 } else { 2 };
+            chart
+                .draw_series(LineSeries::new(
+                    line.points.iter().copied(),
+                    c.stroke_width(width),
+                ))
+                .map_err(on(path))?
+                .label(line.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 32, y)], c.stroke_width(width.min(6)))
+                });
+        }
+        if !lines.is_empty() {
+            draw_legend(&mut chart, pos, path)?;
+        }
+        Ok(())
+    })
 }
 
 /// Grouped bars: one group per entry of `groups` (e.g. a scenario), one bar per
@@ -391,69 +387,68 @@ pub fn noise_sweep(
         x_label: 62,
         y_label: 120,
     };
-    let path = open(dir, file)?;
-    let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
-    let body = titled(&root, title, &path)?;
-    let areas = body.split_evenly((panels.len().max(1), 1));
-    for (area, (y_desc, series)) in areas.iter().zip(panels) {
-        let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
-        let x = padded_range(xs, 0.05);
-        let mut y = padded_range(
-            series
+    figure(dir, file, SIZE, title, |body, path| {
+        let areas = body.split_evenly((panels.len().max(1), 1));
+        for (area, (y_desc, series)) in areas.iter().zip(panels) {
+            let xs = series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
+            let x = padded_range(xs, 0.05);
+            let mut y = padded_range(
+                series
+                    .iter()
+                    .flat_map(|s| s.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2])),
+                0.08,
+            );
+            let lines: Vec<Line> = series
                 .iter()
-                .flat_map(|s| s.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2])),
-            0.08,
-        );
-        let lines: Vec<Line> = series
-            .iter()
-            .enumerate()
-            .map(|(i, s)| Line {
-                label: s.label.clone(),
-                colour: colour(i),
-                points: finite(&s.points.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>()),
-                dashed: false,
-            })
-            .collect();
-        let mut pos = SeriesLabelPosition::UpperRight;
-        if !lines.is_empty() {
-            let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
-            let size = legend_size(area, &labels, &path)?;
-            (pos, y.1) = place_legend(LAYOUT.plot_size(area), x, y, size, |f| {
-                let mut obs = line_obstacles(&lines, f);
-                for s in series {
-                    for &(px, m, sd) in &s.points {
-                        let (ax, ay) = f.px((px, m + sd));
-                        let (_, by) = f.px((px, m - sd));
-                        obs.push([ax - 6.0, ay, ax + 6.0, by]);
+                .enumerate()
+                .map(|(i, s)| Line {
+                    label: s.label.clone(),
+                    colour: colour(i),
+                    points: finite(&s.points.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>()),
+                    dashed: false,
+                })
+                .collect();
+            let mut pos = SeriesLabelPosition::UpperRight;
+            if !lines.is_empty() {
+                let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
+                let size = legend_size(area, &labels, path)?;
+                (pos, y.1) = place_legend(LAYOUT.plot_size(area), x, y, size, |f| {
+                    let mut obs = line_obstacles(&lines, f);
+                    for s in series {
+                        for &(px, m, sd) in &s.points {
+                            let (ax, ay) = f.px((px, m + sd));
+                            let (_, by) = f.px((px, m - sd));
+                            obs.push([ax - 6.0, ay, ax + 6.0, by]);
+                        }
+                    }
+                    obs
+                });
+            }
+            let mut chart = LAYOUT.build(area, x, y, path)?;
+            draw_mesh(&mut chart, path, Some(x_desc), y_desc, (10, 7))?;
+            for (i, (line, s)) in lines.iter().zip(series).enumerate() {
+                draw_line(&mut chart, line, path)?;
+                let c = colour(i);
+                for &(px, m, sd) in s.points.iter().filter(|p| p.1.is_finite()) {
+                    chart
+                        .draw_series(std::iter::once(Circle::new((px, m), 5, c.filled())))
+                        .map_err(on(path))?;
+                    if sd.is_finite() && sd > 0.0 {
+                        chart
+                            .draw_series(std::iter::once(PathElement::new(
+                                vec![(px, m - sd), (px, m + sd)],
+                                c.stroke_width(2),
+                            )))
+                            .map_err(on(path))?;
                     }
                 }
-                obs
-            });
-        }
-        let mut chart = LAYOUT.build(area, x, y, &path)?;
-        draw_mesh(&mut chart, &path, Some(x_desc), y_desc, (10, 7))?;
-        for (i, (line, s)) in lines.iter().zip(series).enumerate() {
-            draw_line(&mut chart, line, &path)?;
-            let c = colour(i);
-            for &(px, m, sd) in s.points.iter().filter(|p| p.1.is_finite()) {
-                chart
-                    .draw_series(std::iter::once(Circle::new((px, m), 5, c.filled())))
-                    .map_err(on(&path))?;
-                if sd.is_finite() && sd > 0.0 {
-                    chart
-                        .draw_series(std::iter::once(PathElement::new(
-                            vec![(px, m - sd), (px, m + sd)],
-                            c.stroke_width(2),
-                        )))
-                        .map_err(on(&path))?;
-                }
+            }
+            if !lines.is_empty() {
+                draw_legend(&mut chart, pos, path)?;
             }
         }
-        if !lines.is_empty() {
-            draw_legend(&mut chart, pos, &path)?;
-        }
-    }
-    present(&root, &path)
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -229,16 +229,22 @@ mod tests {
         );
     }
 
-    #[test]
-    fn skip_jumps_to_the_next_boundary_and_counts() {
-        let period = 1_000_000;
-        let mut t = PeriodicTimer::new(period, OverrunPolicy::Skip).expect("timer");
+    /// A 1 ms timer under `policy`, one period waited, then a stall of ~3.5 periods
+    /// (deadlines first+1p, +2p, +3p, +4p pass) and the wait after it.
+    fn stalled(policy: OverrunPolicy) -> (PeriodicTimer, i64, Wake) {
+        let mut t = PeriodicTimer::new(1_000_000, policy).expect("timer");
         t.start();
         let first = t.next_deadline_ns();
         t.wait();
-        // Stall for ~3.5 periods: deadlines first+1p, +2p, +3p, +4p pass.
         std::thread::sleep(std::time::Duration::from_micros(3_500));
         let w = t.wait();
+        (t, first, w)
+    }
+
+    #[test]
+    fn skip_jumps_to_the_next_boundary_and_counts() {
+        let (t, first, w) = stalled(OverrunPolicy::Skip);
+        let period = 1_000_000;
         assert!(w.overrun);
         assert!(w.skipped >= 3, "skipped {}", w.skipped);
         assert_eq!(w.deadline_ns, first + (1 + w.skipped as i64) * period);
@@ -248,13 +254,8 @@ mod tests {
 
     #[test]
     fn run_late_keeps_the_schedule_and_catches_up() {
+        let (mut t, first, w) = stalled(OverrunPolicy::RunLate);
         let period = 1_000_000;
-        let mut t = PeriodicTimer::new(period, OverrunPolicy::RunLate).expect("timer");
-        t.start();
-        let first = t.next_deadline_ns();
-        t.wait();
-        std::thread::sleep(std::time::Duration::from_micros(3_500));
-        let w = t.wait();
         assert!(w.overrun);
         assert_eq!(w.skipped, 0);
         assert_eq!(w.deadline_ns, first + period);

@@ -1,7 +1,7 @@
 //! The real-time machinery of `dualvd`, generic over the work done per cycle.
 //!
 //! The control law, the drives and the safety supervisor plug in as one [`CycleWork`];
-//! [`run_periodic`] (or [`start_periodic`] + [`PeriodicRun::wait`]) does the rest:
+//! [`start_periodic`] (then [`PeriodicRun::wait`]) does the rest:
 //!
 //! 1. locks memory (`mlockall`), per [`RtConfig::lock_memory`] and [`RtMode`];
 //! 2. creates the telemetry ring and starts the logger thread (if telemetry is wanted);
@@ -660,20 +660,6 @@ where
         memory_locked,
         stats_hooks: StatsHooks::default(),
     })
-}
-
-/// [`start_periodic`] then [`PeriodicRun::wait`]: runs the loop to its end.
-pub fn run_periodic<W, F>(
-    cfg: &RtConfig,
-    work: W,
-    telemetry: Telemetry<F>,
-    stop: Arc<StopRequests>,
-) -> Result<RunOutput<W>, RtError>
-where
-    W: CycleWork,
-    F: RecordFormatter<W::Record> + 'static,
-{
-    start_periodic(cfg, work, telemetry, stop)?.wait()
 }
 
 /// Everything the control thread owns.

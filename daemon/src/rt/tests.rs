@@ -70,12 +70,13 @@ fn runs_n_cycles_logs_them_and_writes_stats() {
     std::fs::create_dir_all(&dir).expect("dir");
     let path = dir.join("telemetry.csv");
     let fmt = fn_formatter(|r: &(u64, i64), out: &mut dyn Write| writeln!(out, "{},{}", r.0, r.1));
-    let out = run_periodic(
+    let out = start_periodic(
         &test_cfg(Some(dir.clone())),
         Counter::new(500),
         Telemetry::to_file(LoggerConfig::new(&path), fmt),
         StopRequests::new(),
     )
+    .and_then(PeriodicRun::wait)
     .expect("run");
     assert_eq!(out.exit, LoopExit::Completed);
     let work = out.work.as_ref().expect("work");
@@ -104,23 +105,32 @@ fn runs_n_cycles_logs_them_and_writes_stats() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A counter that never ends by itself, `requests` stop requests once it has run
+/// `cycles` cycles, and how the loop ended.
+fn stop_after<F: RecordFormatter<(u64, i64)> + 'static>(
+    cfg: &RtConfig,
+    telemetry: Telemetry<F>,
+    stop: &Arc<StopRequests>,
+    cycles: u64,
+    requests: u32,
+) -> RunOutput<Counter> {
+    let run =
+        start_periodic(cfg, Counter::new(u64::MAX), telemetry, Arc::clone(stop)).expect("start");
+    while run.heartbeat().cycles() < cycles {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    for _ in 0..requests {
+        stop.request();
+    }
+    run.wait().expect("run")
+}
+
 #[test]
 fn controlled_stop_is_seen_by_the_work_and_times_out() {
     let stop = StopRequests::new();
     let mut cfg = test_cfg(None);
     cfg.stop_timeout = StopTimeout::Wall(Duration::from_millis(50));
-    let run = start_periodic(
-        &cfg,
-        Counter::new(u64::MAX),
-        Telemetry::none(),
-        Arc::clone(&stop),
-    )
-    .expect("start");
-    while run.heartbeat().cycles() < 20 {
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    stop.request();
-    let out = run.wait().expect("run");
+    let out = stop_after(&cfg, Telemetry::none(), &stop, 20, 1);
     // The work ignores the request: the loop ends on its own after the timeout.
     assert_eq!(out.exit, LoopExit::StopTimeout);
     let work = out.work.expect("work");
@@ -140,18 +150,13 @@ fn a_cycle_counted_stop_timeout_ignores_wall_time_and_keeps_the_final_record() {
     // at once, the cycle count must not.
     cfg.stop_timeout = StopTimeout::Cycles(40);
     let fmt = fn_formatter(|r: &(u64, i64), out: &mut dyn Write| writeln!(out, "{},{}", r.0, r.1));
-    let run = start_periodic(
+    let out = stop_after(
         &cfg,
-        Counter::new(u64::MAX),
         Telemetry::to_file(LoggerConfig::new(&path), fmt),
-        Arc::clone(&stop),
-    )
-    .expect("start");
-    while run.heartbeat().cycles() < 20 {
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    stop.request();
-    let out = run.wait().expect("run");
+        &stop,
+        20,
+        1,
+    );
     assert_eq!(out.exit, LoopExit::StopTimeout);
     let seen = out
         .work
@@ -190,12 +195,13 @@ fn a_panicking_control_thread_is_reported_and_its_telemetry_marked_incomplete() 
     std::fs::create_dir_all(&dir).expect("dir");
     let path = dir.join("t.csv");
     let fmt = fn_formatter(|r: &u64, out: &mut dyn Write| writeln!(out, "{r}"));
-    let out = run_periodic(
+    let out = start_periodic(
         &test_cfg(Some(dir.clone())),
         Panicky,
         Telemetry::to_file(LoggerConfig::new(&path), fmt),
         StopRequests::new(),
     )
+    .and_then(PeriodicRun::wait)
     .expect("a panic is an outcome, not a set-up error");
     assert_eq!(out.exit, LoopExit::Panicked);
     assert!(out.work.is_none());
@@ -220,19 +226,7 @@ fn a_panicking_control_thread_is_reported_and_its_telemetry_marked_incomplete() 
 #[test]
 fn immediate_stop_ends_after_one_cycle() {
     let stop = StopRequests::new();
-    let run = start_periodic(
-        &test_cfg(None),
-        Counter::new(u64::MAX),
-        Telemetry::none(),
-        Arc::clone(&stop),
-    )
-    .expect("start");
-    while run.heartbeat().cycles() < 5 {
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    stop.request();
-    stop.request();
-    let out = run.wait().expect("run");
+    let out = stop_after(&test_cfg(None), Telemetry::none(), &stop, 5, 2);
     assert_eq!(out.exit, LoopExit::ImmediateStop);
     let seen = out
         .work
@@ -250,12 +244,13 @@ fn immediate_stop_ends_after_one_cycle() {
 fn bad_rate_is_refused_before_anything_starts() {
     let mut cfg = test_cfg(None);
     cfg.rate_hz = 0.0;
-    let e = run_periodic(
+    let e = start_periodic(
         &cfg,
         Counter::new(1),
         Telemetry::none(),
         StopRequests::new(),
     )
+    .and_then(PeriodicRun::wait)
     .expect_err("rate 0");
     assert!(matches!(e, RtError::Config(_)), "{e}");
 }

@@ -20,8 +20,7 @@ use serde_json::{Value, json};
 use super::experiments::{self, ExperimentInfo, Registry};
 use super::plan::{
     Ack, Command, CommandKind, Effect, Envelope, FixedTrajectory, Mode, RunPlan, allowed,
-    fixed_trajectory,
-    law_from_code,
+    fixed_trajectory, law_from_code,
 };
 use super::protocol::{ErrorKind, MAX_TRAJECTORY_BYTES, Request};
 use super::status::Snapshot;

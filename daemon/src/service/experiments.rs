@@ -153,19 +153,26 @@ pub fn create_experiment_dir(
     Err(io::Error::other("too many experiments with the same name"))
 }
 
-/// One entry per folder of `STATE_DIR/runs` for `dualvd ctl runs` (oldest first), each
-/// with an outcome word (module documentation).
-pub fn list_runs(state_dir: &Path, registry: &Registry) -> Vec<Value> {
-    let mut out = Vec::new();
-    let Ok(entries) = fs::read_dir(state_dir.join("runs")) else {
-        return out;
-    };
+/// The experiment folders of `STATE_DIR/runs`, oldest first (their names start with the
+/// UTC time); `None` when there is no such folder or it cannot be read.
+pub fn run_folders(state_dir: &Path) -> Option<Vec<PathBuf>> {
+    let entries = fs::read_dir(state_dir.join("runs")).ok()?;
     let mut dirs: Vec<PathBuf> = entries
         .filter_map(Result::ok)
         .map(|e| e.path())
         .filter(|p| p.is_dir())
         .collect();
     dirs.sort();
+    Some(dirs)
+}
+
+/// One entry per folder of `STATE_DIR/runs` for `dualvd ctl runs` (oldest first), each
+/// with an outcome word (module documentation).
+pub fn list_runs(state_dir: &Path, registry: &Registry) -> Vec<Value> {
+    let mut out = Vec::new();
+    let Some(dirs) = run_folders(state_dir) else {
+        return out;
+    };
     let in_progress: Vec<PathBuf> = match registry.lock() {
         Ok(r) => r.values().map(|i| i.dir.clone()).collect(),
         Err(p) => p.into_inner().values().map(|i| i.dir.clone()).collect(),

@@ -22,7 +22,7 @@ use std::time::SystemTime;
 
 use serde_json::{Value, json};
 
-use super::experiments::{experiment_summary, read_metrics, utc_stamp};
+use super::experiments::{experiment_summary, read_metrics, run_folders, utc_stamp};
 use crate::fsutil::{keep_earlier_partial, partial_path, with_suffix, write_atomic};
 
 /// What the start-up found.
@@ -169,15 +169,9 @@ fn finish_folder(dir: &Path) -> Result<Value, String> {
 /// the service from starting.
 pub fn finish_leftovers(state_dir: &Path) -> Recovered {
     let mut out = Recovered::default();
-    let Ok(entries) = fs::read_dir(state_dir.join("runs")) else {
+    let Some(dirs) = run_folders(state_dir) else {
         return out;
     };
-    let mut dirs: Vec<PathBuf> = entries
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.is_dir())
-        .collect();
-    dirs.sort();
     for dir in &dirs {
         if dir.join("metrics.json").exists() {
             continue;

@@ -10,10 +10,11 @@ use std::path::{Path, PathBuf};
 use serde_json::{Value, json};
 
 use crate::control::TelemetryRecord;
+use crate::control::record::BASE_COLUMNS;
 use crate::control::sequencer::RunState;
-use crate::telemetry::csv::{CutLastRow, TelemetryCsv};
 use crate::offline::files::write_atomic;
 use crate::offline::plots::{self, PlotSeries, PlotTruth};
+use crate::telemetry::csv::{CutLastRow, TelemetryCsv};
 
 /// The telemetry file of a folder and what it is: `telemetry.csv`, else what a failed or
 /// interrupted recording kept (`telemetry.incomplete.csv`, the newest
@@ -51,19 +52,12 @@ pub fn read_telemetry(dir: &Path) -> Result<Vec<TelemetryRecord>, String> {
         .map(|(p, _)| p)
         .unwrap_or_else(|| dir.join("telemetry.csv"));
     let csv = TelemetryCsv::open(&path, CutLastRow::Drop)?;
-    csv.require(&[
-        "t_s",
-        "x_m",
-        "y_m",
-        "theta_rad",
-        "xd_m",
-        "yd_m",
-        "thetad_rad",
-        "tau1_nm",
-        "tau2_nm",
-        "tau3_nm",
-        "tau4_nm",
-    ])?;
+    // What the figures need; the joints and the estimates may be absent (they read 0).
+    let needed: Vec<&str> = BASE_COLUMNS
+        .split(',')
+        .filter(|c| !c.starts_with('q') && !c.ends_with("_hat"))
+        .collect();
+    csv.require(&needed)?;
     let state = csv.has("state");
     let mut records = csv
         .map(|row| row.map(|r| r.record))

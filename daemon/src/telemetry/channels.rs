@@ -269,35 +269,18 @@ fn write_json_str_body(out: &mut Vec<u8>, s: &str) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::telemetry::fixtures;
 
     fn ctx() -> RunContext {
-        RunContext {
-            source: "run",
-            simulated: true,
-            gain_sets: vec!["soft".into(), "pa\"per".into()],
-            start_unix_ns: 1_000_000_000,
-        }
+        fixtures::ctx(&["soft", "pa\"per"], 1_000_000_000)
     }
 
     fn record() -> TelemetryRecord {
         TelemetryRecord {
             cycle: 7,
             t_s: 0.25,
-            pose: [0.01, -0.02, 0.003],
-            pose_desired: [0.011, -0.018, 0.0],
             q_rad: [0.1, 0.2, 0.3, f64::NAN],
-            tau_nm: [1.5, -2.5, 0.0, 3.0],
-            tau_rise_nm: [1.0, -2.0, 0.0, 2.0],
-            tau_ff_nm: [0.5, -0.5, 0.0, 1.0],
-            theta_hat: [1.8, 0.0195],
-            state: RunState::Running as u8,
-            fault: 0,
-            law: 3,
-            gain_set: 1,
-            overruns: 2,
-            wake_latency_us: 12.5,
-            compute_us: 3.25,
-            ..TelemetryRecord::default()
+            ..fixtures::record(0)
         }
     }
 

@@ -221,11 +221,13 @@ impl<R: BufRead> Iterator for TelemetryCsv<R> {
                 break;
             }
         }
-        let row = self.parse(text.trim_end_matches(['\n', '\r'])).map(|values| Row {
-            line: self.line,
-            record: self.map.record(&values),
-            values,
-        });
+        let row = self
+            .parse(text.trim_end_matches(['\n', '\r']))
+            .map(|values| Row {
+                line: self.line,
+                record: self.map.record(&values),
+                values,
+            });
         self.failed = row.is_err();
         Some(row)
     }
@@ -278,19 +280,19 @@ mod tests {
         let cut = format!("{text}{}", &text.lines().nth(1).expect("row")[..20]);
         assert_eq!(rows(&cut, CutLastRow::Drop).expect("rows").len(), 1);
         let e = rows(&cut, CutLastRow::Read).expect_err("short row");
-        assert!(e.starts_with("t.csv:3: ") && e.contains("truncated file?"), "{e}");
+        assert!(
+            e.starts_with("t.csv:3: ") && e.contains("truncated file?"),
+            "{e}"
+        );
     }
 
     #[test]
     fn a_bad_cell_names_the_file_the_line_and_the_column_and_ends_the_rows() {
         let e = rows("t_s,x_m\n0,1\n0.1,oops\n0.2,3\n", CutLastRow::Read).expect_err("bad");
         assert_eq!(e, "t.csv:3: column `x_m` is not a number: `oops`");
-        let mut it = TelemetryCsv::from_reader(
-            "t.csv".into(),
-            "t_s\nx\n1\n".as_bytes(),
-            CutLastRow::Read,
-        )
-        .expect("header");
+        let mut it =
+            TelemetryCsv::from_reader("t.csv".into(), "t_s\nx\n1\n".as_bytes(), CutLastRow::Read)
+                .expect("header");
         assert!(it.next().expect("a row").is_err());
         assert!(it.next().is_none(), "nothing after an error");
     }
@@ -311,12 +313,12 @@ mod tests {
                 .expect("header");
         assert!(csv.require(&["t_s", "q1_rad"]).is_ok());
         assert_eq!(
-            csv.require(&["t_s", "q2_rad", "q3_rad"]).expect_err("missing"),
+            csv.require(&["t_s", "q2_rad", "q3_rad"])
+                .expect_err("missing"),
             "t.csv has no column `q2_rad`"
         );
         let e = TelemetryCsv::from_reader("t.csv".into(), "".as_bytes(), CutLastRow::Read)
-            .err()
-            .expect("empty");
+            .expect_err("empty");
         assert_eq!(e, "t.csv: empty file (no CSV header)");
     }
 }

@@ -436,41 +436,14 @@ impl Drop for McapRecording {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::sequencer::RunState;
+    use crate::telemetry::fixtures::{self, record};
 
     fn tmpdir(tag: &str) -> PathBuf {
         dualv_testkit::fs::fresh_dir("mcap", tag)
     }
 
     fn ctx() -> RunContext {
-        RunContext {
-            source: "run",
-            simulated: true,
-            gain_sets: vec!["paper".into(), "soft".into()],
-            start_unix_ns: 1_700_000_000_000_000_000,
-        }
-    }
-
-    fn record(i: u64) -> TelemetryRecord {
-        let x = i as f64;
-        TelemetryRecord {
-            cycle: i * 10,
-            t_s: x * 1e-3,
-            pose: [0.01 + x * 1e-6, -0.02, 0.003],
-            pose_desired: [0.011, -0.018, 0.0],
-            q_rad: [0.1, 0.2, 0.3, 0.4 + x * 1e-7],
-            tau_nm: [1.5, -2.5, x * 1e-3, 3.0],
-            tau_rise_nm: [1.0, -2.0, 0.0, 2.0],
-            tau_ff_nm: [0.5, -0.5, 0.0, 1.0],
-            theta_hat: [1.8, 0.0195],
-            state: RunState::Running as u8,
-            law: 3,
-            gain_set: 1,
-            overruns: 2,
-            wake_latency_us: 12.5,
-            compute_us: 3.25,
-            ..TelemetryRecord::default()
-        }
+        fixtures::ctx(&["paper", "soft"], 1_700_000_000_000_000_000)
     }
 
     fn meta() -> BTreeMap<String, String> {

@@ -6,6 +6,8 @@
 pub mod channels;
 pub mod csv;
 pub mod export;
+#[cfg(test)]
+pub(crate) mod fixtures;
 pub mod live;
 pub mod mcap_file;
 

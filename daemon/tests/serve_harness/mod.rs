@@ -142,6 +142,26 @@ impl Daemon {
         process::sigterm(&child);
         child.wait_with_output().expect("waits")
     }
+
+    /// SIGTERM, and the daemon must exit 0 (its log in the failure otherwise).
+    pub fn terminate_cleanly(&mut self) -> Output {
+        let out = self.terminate();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    }
+
+    /// The rolling log (`STATE/telemetry/rolling.csv`): its rows, its header and the
+    /// indices of its `cycle`, `fault` and `state` columns.
+    pub fn rolling_log(&self) -> (Vec<Vec<f64>>, Vec<String>, usize, usize, usize) {
+        let (header, rows) = csv(&self.state.join("telemetry/rolling.csv"));
+        let at = |name: &str| col(&header, name);
+        let (cycle, fault, state) = (at("cycle"), at("fault"), at("state"));
+        (rows, header, cycle, fault, state)
+    }
 }
 
 impl Drop for Daemon {

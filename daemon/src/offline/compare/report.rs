@@ -10,6 +10,7 @@ use dualv_controller::LawKind;
 
 use super::super::simulate::SeedSummary;
 use super::super::stats::Spread;
+use super::super::table;
 use super::model::{
     Check, CompareOptions, Group, Key, PAPER, SweepPoint, Timing, get, improvement_pct, mean_of,
     pretty_law,
@@ -76,11 +77,10 @@ pub(super) fn report_markdown(
             r,
             "## Tables I–II: RISE vs RISE + adaptive, `{gains}` gains ({seeds} seed(s))\n"
         );
-        let _ = writeln!(
-            r,
-            "| scenario | criterion | paper RISE | paper RISE+adaptive | paper impr. | sim RISE | sim law (11) | impr. | sim RISE-torque variant | impr. |"
+        table::head(
+            &mut r,
+            "| scenario | criterion | paper RISE | paper RISE+adaptive | paper impr. | sim RISE | sim law (11) | impr. | sim RISE-torque variant | impr. |",
         );
-        let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
         for paper in &PAPER {
             let s = paper.scenario;
             let (Some(rise), Some(a11), Some(at)) = (
@@ -147,11 +147,10 @@ pub(super) fn report_markdown(
             r,
             "## All laws, `{gains}` gains (mean ± sd over {seeds} seed(s); [min, max] of RMS_exy)\n"
         );
-        let _ = writeln!(
-            r,
-            "| scenario | law | RMS_exy (mm) | RMS_exy [min, max] | RMS_eθ (deg) | E (N·m) | mean \\|τ\\| (N·m) | peak \\|τ\\| (N·m) | RMS_exy first / last 5 cycles (mm) | real-time factor |"
+        table::head(
+            &mut r,
+            "| scenario | law | RMS_exy (mm) | RMS_exy [min, max] | RMS_eθ (deg) | E (N·m) | mean \\|τ\\| (N·m) | peak \\|τ\\| (N·m) | RMS_exy first / last 5 cycles (mm) | real-time factor |",
         );
-        let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|");
         for s in Scenario::ALL {
             for l in LawKind::ALL {
                 if let Some(g) = get(ok, gains, s, l) {
@@ -185,11 +184,10 @@ pub(super) fn report_markdown(
          mean, its swing (max − min within that cycle) and its drift (last cycle's mean minus the one before: ≈ 0 once converged). \
          Means over {seeds} seed(s) (± sd of the last-cycle mean).\n"
     );
-    let _ = writeln!(
-        r,
-        "| gains | scenario | law | m̂ final (kg) | m̂ last-cycle mean (kg) | m̂ swing | m̂ drift / cycle | true m_tp (kg) | Î final (kg·m²) | Î last-cycle mean (kg·m²) | Î swing | Î drift / cycle | true I_tp (kg·m²) |"
+    table::head(
+        &mut r,
+        "| gains | scenario | law | m̂ final (kg) | m̂ last-cycle mean (kg) | m̂ swing | m̂ drift / cycle | true m_tp (kg) | Î final (kg·m²) | Î last-cycle mean (kg·m²) | Î swing | Î drift / cycle | true I_tp (kg·m²) |",
     );
-    let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let drift = |d: &Option<Spread>, decimals: usize| {
         d.map_or("–".to_owned(), |d| format!("{:+.*}", decimals, d.mean))
     };
@@ -220,8 +218,7 @@ pub(super) fn report_markdown(
         }
     }
     let _ = writeln!(r, "\n## The spec's expectations, measured\n");
-    let _ = writeln!(r, "| expectation | measured | result |");
-    let _ = writeln!(r, "|---|---|---|");
+    table::head(&mut r, "| expectation | measured | result |");
     for c in checks {
         let _ = writeln!(
             r,
@@ -283,11 +280,10 @@ fn write_sweep_section(r: &mut String, cfg: &Config, sweep: &[SweepPoint], timin
         timing.wall_s,
         timing.runs
     );
-    let _ = writeln!(
+    table::head(
         r,
-        "| a (counts) | variance (count²) | RISE RMS_exy (mm) | law (11) | impr. | RISE-torque | impr. | RISE RMS_eθ (deg) | law (11) | impr. | RISE-torque | impr. |"
+        "| a (counts) | variance (count²) | RISE RMS_exy (mm) | law (11) | impr. | RISE-torque | impr. | RISE RMS_eθ (deg) | law (11) | impr. | RISE-torque | impr. |",
     );
-    let _ = writeln!(r, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut levels: Vec<f64> = sweep.iter().map(|p| p.encoder_noise_counts).collect();
     levels.sort_by(f64::total_cmp);
     levels.dedup();

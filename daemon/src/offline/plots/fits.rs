@@ -11,6 +11,10 @@ use super::kit::{
     decimate, draw_time_panel, on, open, present, titled,
 };
 
+/// One sample of the identification's trace: t (s), the measured left side and the
+/// model's prediction of the three equations.
+pub type ResidualSample = (f64, [f64; 3], [f64; 3]);
+
 /// `file` in `dir`: for each of the three equations (x in N, y in N, θ in N·m) against
 /// time, the measured left side, the model's prediction and the residual. `trace` holds
 /// (t_s, measured, model) per sample.
@@ -18,14 +22,14 @@ pub fn residuals(
     dir: &Path,
     file: &str,
     title: &str,
-    trace: &[(f64, [f64; 3], [f64; 3])],
+    trace: &[ResidualSample],
 ) -> Result<PathBuf, String> {
     let path = open(dir, file)?;
     let root = BitMapBackend::new(&path, SIZE_STACKED).into_drawing_area();
     let body = titled(&root, title, &path)?;
     let labels = ["x equation (N)", "y equation (N)", "θ equation (N·m)"];
     for (c, panel) in body.split_evenly((3, 1)).iter().enumerate() {
-        let points = |f: &dyn Fn(&(f64, [f64; 3], [f64; 3])) -> f64| {
+        let points = |f: &dyn Fn(&ResidualSample) -> f64| {
             let raw: Vec<(f64, f64)> = trace.iter().map(|p| (p.0, f(p))).collect();
             decimate(&raw, MAX_POINTS)
         };

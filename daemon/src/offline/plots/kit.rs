@@ -116,6 +116,22 @@ pub(super) fn titled<'a>(root: &Area<'a>, title: &str, path: &Path) -> Result<Ar
     root.titled(title, (FONT, TITLE_PX)).map_err(on(path))
 }
 
+/// One figure: `file` in `dir` checked, a canvas of `size` with `title`, `draw` on the
+/// area below the title (given the file's path for its errors), then written.
+pub(super) fn figure(
+    dir: &Path,
+    file: &str,
+    size: (u32, u32),
+    title: &str,
+    draw: impl FnOnce(&Area<'_>, &Path) -> Result<(), String>,
+) -> Result<PathBuf, String> {
+    let path = open(dir, file)?;
+    let root = BitMapBackend::new(&path, size).into_drawing_area();
+    let body = titled(&root, title, &path)?;
+    draw(&body, &path)?;
+    present(&root, &path)
+}
+
 pub(super) fn present(root: &Area<'_>, path: &Path) -> Result<PathBuf, String> {
     root.present().map_err(on(path))?;
     Ok(path.to_path_buf())

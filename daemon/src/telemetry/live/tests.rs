@@ -19,12 +19,7 @@ pub(super) fn cfg(max_clients: u32, backlog: u32) -> LiveSection {
 }
 
 pub(super) fn ctx() -> RunContext {
-    RunContext {
-        source: "run",
-        simulated: true,
-        gain_sets: vec!["soft".into()],
-        start_unix_ns: 1_000_000_000,
-    }
+    crate::telemetry::fixtures::ctx(&["soft"], 1_000_000_000)
 }
 
 fn rec(cycle: u64, t_s: f64) -> TelemetryRecord {
