@@ -246,8 +246,8 @@ pub use crate::fsutil::incomplete_path;
 /// before the control loop starts.
 pub fn spawn_logger<R, F>(
     cfg: LoggerConfig,
-    mut rx: TelemetryConsumer<R>,
-    mut fmt: F,
+    rx: TelemetryConsumer<R>,
+    fmt: F,
 ) -> Result<LoggerHandle, RtError>
 where
     R: Copy + Send + 'static,
@@ -257,42 +257,80 @@ where
         path: path.to_path_buf(),
         source,
     };
-    let mut file = StreamFile::create(&cfg.path, cfg.buffer)
+    let file = StreamFile::create(&cfg.path, cfg.buffer)
         .map_err(|e| io_err(&partial_path(&cfg.path), e))?;
     let stop = Arc::new(AtomicBool::new(false));
     let end = Arc::new(AtomicU8::new(LogEnd::Complete as u8));
     let written = Arc::new(AtomicU64::new(0));
-    let (stop2, end2, written2) = (Arc::clone(&stop), Arc::clone(&end), Arc::clone(&written));
     let path = cfg.path.clone();
     let finish_timeout = cfg.finish_timeout;
-    let join = spawn_helper("dualv-logger", SMALL_STACK, move || {
-        let mut line: Vec<u8> = Vec::with_capacity(1024);
-        // The file's first error, once: log it and apply the policy.
-        let on_first_error = |m: &str| {
-            tracing::error!(
-                "telemetry: {m}; {}",
-                match cfg.on_error {
-                    TelemetryErrorPolicy::Stop =>
-                        "requesting a controlled stop (realtime.on_telemetry_error = \"stop\")",
-                    TelemetryErrorPolicy::Continue =>
-                        "the run goes on without telemetry (realtime.on_telemetry_error = \"continue\")",
-                }
-            );
-            if cfg.on_error == TelemetryErrorPolicy::Stop
-                && let Some(s) = &cfg.stop
-            {
-                s.request_controlled();
+    let thread = LoggerThread {
+        stop: Arc::clone(&stop),
+        end: Arc::clone(&end),
+        written: Arc::clone(&written),
+        cfg,
+        rx,
+        fmt,
+        file,
+        line: Vec::with_capacity(1024),
+    };
+    let join = spawn_helper("dualv-logger", SMALL_STACK, move || thread.run())?;
+    Ok(LoggerHandle {
+        stop,
+        end,
+        written,
+        path,
+        finish_timeout,
+        join,
+    })
+}
+
+/// The logger thread: the ring's consumer, the formatter (CSV row and taps), the file,
+/// and the flags it shares with its [`LoggerHandle`].
+struct LoggerThread<R, F> {
+    cfg: LoggerConfig,
+    rx: TelemetryConsumer<R>,
+    fmt: F,
+    file: StreamFile,
+    stop: Arc<AtomicBool>,
+    end: Arc<AtomicU8>,
+    written: Arc<AtomicU64>,
+    /// The row being formatted (reused: no allocation per row).
+    line: Vec<u8>,
+}
+
+impl<R: Copy + Send, F: RecordFormatter<R>> LoggerThread<R, F> {
+    /// The file's first error, once: log it and apply the policy.
+    fn on_first_error(cfg: &LoggerConfig, m: &str) {
+        tracing::error!(
+            "telemetry: {m}; {}",
+            match cfg.on_error {
+                TelemetryErrorPolicy::Stop =>
+                    "requesting a controlled stop (realtime.on_telemetry_error = \"stop\")",
+                TelemetryErrorPolicy::Continue =>
+                    "the run goes on without telemetry (realtime.on_telemetry_error = \"continue\")",
             }
-        };
-        let check = |w: Wrote| {
-            if let Wrote::FirstError(m) = w {
-                on_first_error(&m);
-            }
-        };
-        match fmt.header(&mut line) {
-            Ok(()) => check(file.header(&line)),
-            Err(e) => check(file.lose_row(&e)),
+        );
+        if cfg.on_error == TelemetryErrorPolicy::Stop
+            && let Some(s) = &cfg.stop
+        {
+            s.request_controlled();
         }
+    }
+
+    fn check(&self, w: Wrote) {
+        if let Wrote::FirstError(m) = w {
+            Self::on_first_error(&self.cfg, &m);
+        }
+    }
+
+    /// The header, then rows until stopped, then the file finished as the handle says.
+    fn run(mut self) -> LoggerReport {
+        let w = match self.fmt.header(&mut self.line) {
+            Ok(()) => self.file.header(&self.line),
+            Err(e) => self.file.lose_row(&e),
+        };
+        self.check(w);
         let mut reported_drops = 0u64;
         let mut next_drop_warning = Instant::now();
         let mut last_tap_flush = Instant::now();
@@ -300,29 +338,17 @@ where
             // Read the flag before draining: whatever was pushed before it was set is drained.
             // An abandoned ring alone does not end the thread: only `stop` says how the file
             // is to be finished (a producer that died in a panic abandons it too).
-            let stopping = stop2.load(Ordering::Acquire);
-            let mut n = 0usize;
-            while let Some(r) = rx.pop() {
-                n += 1;
-                line.clear();
-                let formatted = fmt.record(&r, &mut line);
-                fmt.tap(&r, rx.dropped());
-                // One whole row per call: a flush never splits a row.
-                check(match formatted {
-                    Ok(()) => file.row(&line),
-                    Err(e) => file.lose_row(&e),
-                });
-                if n.is_multiple_of(256) {
-                    check(file.flush_if_older(FLUSH_INTERVAL));
-                }
-            }
-            check(file.flush_if_older(FLUSH_INTERVAL));
+            let stopping = self.stop.load(Ordering::Acquire);
+            let n = self.drain();
+            let w = self.file.flush_if_older(FLUSH_INTERVAL);
+            self.check(w);
             if last_tap_flush.elapsed() >= TAP_FLUSH_INTERVAL {
-                fmt.flush();
+                self.fmt.flush();
                 last_tap_flush = Instant::now();
             }
-            written2.store(file.rows_accepted(), Ordering::Relaxed);
-            let dropped = rx.dropped();
+            self.written
+                .store(self.file.rows_accepted(), Ordering::Relaxed);
+            let dropped = self.rx.dropped();
             if dropped > reported_drops && Instant::now() >= next_drop_warning {
                 tracing::warn!(
                     "telemetry: {dropped} records dropped so far ({} since the last warning): the logger cannot keep up with the ring; faults and state changes are kept",
@@ -335,27 +361,54 @@ where
                 break;
             }
             if n == 0 {
-                std::thread::park_timeout(cfg.idle_sleep);
+                std::thread::park_timeout(self.cfg.idle_sleep);
             }
         }
-        let end = match end2.load(Ordering::Acquire) {
+        self.finish()
+    }
+
+    /// Every record in the ring formatted and written, one whole row per call (a flush
+    /// never splits a row); returns how many.
+    fn drain(&mut self) -> usize {
+        let mut n = 0usize;
+        while let Some(r) = self.rx.pop() {
+            n += 1;
+            self.line.clear();
+            let formatted = self.fmt.record(&r, &mut self.line);
+            self.fmt.tap(&r, self.rx.dropped());
+            let w = match formatted {
+                Ok(()) => self.file.row(&self.line),
+                Err(e) => self.file.lose_row(&e),
+            };
+            self.check(w);
+            if n.is_multiple_of(256) {
+                let w = self.file.flush_if_older(FLUSH_INTERVAL);
+                self.check(w);
+            }
+        }
+        n
+    }
+
+    /// The taps and the file ended as the handle said (complete, incomplete, abandoned).
+    fn finish(mut self) -> LoggerReport {
+        let end = match self.end.load(Ordering::Acquire) {
             0 => LogEnd::Complete,
             1 => LogEnd::Incomplete,
             _ => LogEnd::Abandon,
         };
-        let dropped = rx.dropped();
+        let dropped = self.rx.dropped();
         // The taps end as the file does, whatever becomes of the file.
-        let tap_problems = fmt.finish(end);
+        let tap_problems = self.fmt.finish(end);
         for p in &tap_problems {
             tracing::error!("telemetry: {p}");
         }
-        let had_error = file.error().is_some();
-        let ended = file.finish(end);
+        let had_error = self.file.error().is_some();
+        let ended = self.file.finish(end);
         if !had_error && let Some(e) = &ended.error {
-            on_first_error(e);
+            Self::on_first_error(&self.cfg, e);
         }
         LoggerReport {
-            path: cfg.path.clone(),
+            path: self.cfg.path.clone(),
             final_path: ended.final_path,
             complete: ended.complete,
             written: ended.rows_written,
@@ -365,15 +418,7 @@ where
             timed_out: false,
             tap_problems,
         }
-    })?;
-    Ok(LoggerHandle {
-        stop,
-        end,
-        written,
-        path,
-        finish_timeout,
-        join,
-    })
+    }
 }
 
 #[cfg(test)]

@@ -327,6 +327,45 @@ pub struct LoopResult<W> {
     pub start_error: Option<String>,
 }
 
+impl<W> LoopResult<W> {
+    /// The work, and the rest of the result without it.
+    fn split(self) -> (W, LoopResult<()>) {
+        let rest = LoopResult {
+            work: (),
+            exit: self.exit,
+            cycles: self.cycles,
+            timer: self.timer,
+            wake: self.wake,
+            compute: self.compute,
+            thread: self.thread,
+            duration_ns: self.duration_ns,
+            stop_requests: self.stop_requests,
+            telemetry_pushed: self.telemetry_pushed,
+            start_error: self.start_error,
+        };
+        (self.work, rest)
+    }
+}
+
+impl LoopResult<()> {
+    /// What is known of a loop whose thread panicked: the cycles its heartbeat counted.
+    fn panicked(cycles: u64) -> Self {
+        LoopResult {
+            work: (),
+            exit: LoopExit::Panicked,
+            cycles,
+            timer: TimerCounters::default(),
+            wake: LatencyHistogram::new(),
+            compute: LatencyHistogram::new(),
+            thread: RtThreadInfo::default(),
+            duration_ns: 0,
+            stop_requests: 0,
+            telemetry_pushed: 0,
+            start_error: None,
+        }
+    }
+}
+
 /// Everything a finished run produced.
 #[derive(Debug)]
 pub struct RunOutput<W> {
@@ -468,59 +507,29 @@ impl<W: CycleWork> PeriodicRun<W> {
             tracing::error!("{m}");
             problems.push(m);
         }
-        let (
-            work,
-            exit,
-            cycles,
-            timer,
-            wake,
-            compute,
-            thread,
-            duration_ns,
-            stop_requests,
-            start_error,
-        ) = match res {
-            Some(r) => (
-                Some(r.work),
-                r.exit,
-                r.cycles,
-                r.timer,
-                r.wake,
-                r.compute,
-                r.thread,
-                r.duration_ns,
-                r.stop_requests,
-                r.start_error,
-            ),
-            None => (
-                None,
-                LoopExit::Panicked,
-                self.heartbeat.cycles(),
-                TimerCounters::default(),
-                LatencyHistogram::new(),
-                LatencyHistogram::new(),
-                RtThreadInfo::default(),
-                0,
-                0,
-                None,
-            ),
+        let (work, r) = match res {
+            Some(r) => {
+                let (work, r) = r.split();
+                (Some(work), r)
+            }
+            None => (None, LoopResult::panicked(self.heartbeat.cycles())),
         };
         let mut stats = RtStats::new(
             stats::StatsInputs {
                 rate_hz: self.cfg.rate_hz,
-                cycles,
-                timer,
+                cycles: r.cycles,
+                timer: r.timer,
                 policy: self.cfg.overrun,
                 telemetry_dropped: dropped,
                 telemetry_written: logger.as_ref().map(|l| l.written),
-                thread,
+                thread: r.thread,
                 memory_locked: self.memory_locked,
-                duration_s: duration_ns as f64 * 1e-9,
-                exit: exit.as_str(),
-                stop_requests,
+                duration_s: r.duration_ns as f64 * 1e-9,
+                exit: r.exit.as_str(),
+                stop_requests: r.stop_requests,
             },
-            wake.summary(),
-            compute.summary(),
+            r.wake.summary(),
+            r.compute.summary(),
         );
         stats.telemetry_critical_dropped = critical_dropped;
         if let Some(l) = &logger {
@@ -528,7 +537,7 @@ impl<W: CycleWork> PeriodicRun<W> {
             stats.telemetry_discarded_after_error = l.discarded_after_error;
             stats.telemetry_file = l.final_path.as_ref().map(|p| p.display().to_string());
         }
-        stats.start_error.clone_from(&start_error);
+        stats.start_error.clone_from(&r.start_error);
         stats.problems.clone_from(&problems);
         for hook in self.stats_hooks.0 {
             hook(&mut stats);
@@ -546,14 +555,14 @@ impl<W: CycleWork> PeriodicRun<W> {
         tracing::info!("{}", stats.summary_line());
         Ok(RunOutput {
             work,
-            exit,
+            exit: r.exit,
             stats,
             stats_path,
             logger,
             supervisor,
-            wake,
-            compute,
-            start_error,
+            wake: r.wake,
+            compute: r.compute,
+            start_error: r.start_error,
             problems,
         })
     }
