@@ -477,21 +477,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
         let mode_before = self.mode;
         let torque_before = self.last_torque;
         let law_before = (self.snap.law, self.snap.gains_index);
-        self.snap.overruns += u64::from(ctx.overrun);
-        self.snap.skipped_periods += ctx.skipped_periods;
-        let wake_us = ctx.wake_latency_ns as f32 * 1e-3;
-        if wake_us > self.snap.wake_latency_max_us {
-            self.snap.wake_latency_max_us = wake_us;
-        }
-        let mut record = TelemetryRecord {
-            cycle: ctx.cycle,
-            t_s: t,
-            wake_latency_us: wake_us,
-            law: self.snap.law,
-            gain_set: self.snap.gains_index,
-            overruns: u32::try_from(self.snap.overruns).unwrap_or(u32::MAX),
-            ..TelemetryRecord::default()
-        };
+        let mut record = self.open_record(ctx, t);
 
         // Before the signals and the queue: nothing delays an estop or a stop.
         self.take_stops(t, ctx.cycle);
@@ -530,39 +516,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
                 let _ = self.drive.write(&[0.0; AXES]);
                 self.last_torque = Joints::zeros();
             }
-            Some(feedback) => {
-                record.q_rad = feedback.position_rad;
-                let q = Joints::from(feedback.position_rad);
-                if self.capture_hold {
-                    // `enable`: hold the pose measured in this period.
-                    self.capture_hold = false;
-                    match self.step.kin.forward(&q) {
-                        Ok(fk) => self.hold = fk.pose,
-                        Err(_) => {
-                            self.enter_fault(
-                                ServiceFault::Safety(FaultReason::Kinematics),
-                                ctx.cycle,
-                            );
-                        }
-                    }
-                }
-                match self.reference(t) {
-                    Reference::Off { exit: e } => {
-                        exit = e;
-                        self.idle_period(&q, ctx.cycle, &mut record);
-                    }
-                    Reference::Active {
-                        sample,
-                        scale,
-                        state,
-                        trajectory,
-                    } => {
-                        record.state = state as u8;
-                        record.pose_desired = sample.pose.into();
-                        self.active_period(&feedback, &sample, scale, trajectory, &mut record);
-                    }
-                }
-            }
+            Some(feedback) => exit = self.measured_period(&feedback, t, ctx.cycle, &mut record),
         }
         if self.mode == Mode::Fault {
             record.tau_nm = [0.0; AXES];
@@ -574,24 +528,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
         if let Some(e) = self.experiment.as_mut() {
             e.periods += 1;
         }
-        let switched =
-            self.mode != mode_before || (self.snap.law, self.snap.gains_index) != law_before;
-        if switched {
-            let jump = step_size(&self.last_torque, &torque_before);
-            // estop and faults cut the torque on purpose: not a bumpless switch.
-            if self.mode != Mode::Fault {
-                self.snap.switches += 1;
-                self.snap.last_switch_step_nm = jump;
-                if jump > self.snap.max_switch_step_nm {
-                    self.snap.max_switch_step_nm = jump;
-                }
-            }
-        } else if self.mode == Mode::Holding {
-            let jump = step_size(&self.last_torque, &torque_before);
-            if jump > self.snap.max_hold_step_nm {
-                self.snap.max_hold_step_nm = jump;
-            }
-        }
+        let switched = self.count_switch(mode_before, law_before, &torque_before);
         record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
         self.publish(&record, started_ns);
         let csv = ctx.cycle.is_multiple_of(self.telemetry_every)
@@ -623,6 +560,95 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
         }
         self.pending_end = None;
         None
+    }
+}
+
+impl<D: Drive> ServiceWork<D> {
+    /// This period's record as far as it is known at its start (time, wake latency, law,
+    /// overruns), the status's latency and overrun counters updated.
+    fn open_record(&mut self, ctx: &CycleContext, t: f64) -> TelemetryRecord {
+        self.snap.overruns += u64::from(ctx.overrun);
+        self.snap.skipped_periods += ctx.skipped_periods;
+        let wake_us = ctx.wake_latency_ns as f32 * 1e-3;
+        if wake_us > self.snap.wake_latency_max_us {
+            self.snap.wake_latency_max_us = wake_us;
+        }
+        TelemetryRecord {
+            cycle: ctx.cycle,
+            t_s: t,
+            wake_latency_us: wake_us,
+            law: self.snap.law,
+            gain_set: self.snap.gains_index,
+            overruns: u32::try_from(self.snap.overruns).unwrap_or(u32::MAX),
+            ..TelemetryRecord::default()
+        }
+    }
+
+    /// A period with feedback: the held pose captured if `enable` asked for it, then the
+    /// mode's reference tracked (or the idle period). Returns whether the loop may end.
+    fn measured_period(
+        &mut self,
+        feedback: &dualv_drivers::JointFeedback,
+        t: f64,
+        cycle: u64,
+        record: &mut TelemetryRecord,
+    ) -> bool {
+        let mut exit = false;
+        record.q_rad = feedback.position_rad;
+        let q = Joints::from(feedback.position_rad);
+        if self.capture_hold {
+            // `enable`: hold the pose measured in this period.
+            self.capture_hold = false;
+            match self.step.kin.forward(&q) {
+                Ok(fk) => self.hold = fk.pose,
+                Err(_) => {
+                    self.enter_fault(ServiceFault::Safety(FaultReason::Kinematics), cycle);
+                }
+            }
+        }
+        match self.reference(t) {
+            Reference::Off { exit: e } => {
+                exit = e;
+                self.idle_period(&q, cycle, record);
+            }
+            Reference::Active {
+                sample,
+                scale,
+                state,
+                trajectory,
+            } => {
+                record.state = state as u8;
+                record.pose_desired = sample.pose.into();
+                self.active_period(feedback, &sample, scale, trajectory, record);
+            }
+        }
+        exit
+    }
+
+    /// Counts a mode or law switch and its torque step (the bumpless bound), or the
+    /// largest step while holding. Returns whether this period switched.
+    fn count_switch(
+        &mut self,
+        mode_before: Mode,
+        law_before: (u8, u8),
+        torque_before: &Joints,
+    ) -> bool {
+        let switched =
+            self.mode != mode_before || (self.snap.law, self.snap.gains_index) != law_before;
+        let jump = step_size(&self.last_torque, torque_before);
+        if switched {
+            // estop and faults cut the torque on purpose: not a bumpless switch.
+            if self.mode != Mode::Fault {
+                self.snap.switches += 1;
+                self.snap.last_switch_step_nm = jump;
+                if jump > self.snap.max_switch_step_nm {
+                    self.snap.max_switch_step_nm = jump;
+                }
+            }
+        } else if self.mode == Mode::Holding && jump > self.snap.max_hold_step_nm {
+            self.snap.max_hold_step_nm = jump;
+        }
+        switched
     }
 }
 
