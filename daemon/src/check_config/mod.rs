@@ -439,6 +439,25 @@ pub fn summary_with_screen(
         out.push_str(&s);
         out.push('\n');
     };
+    motion_lines(cfg, report, &mut line);
+    joint_lines(report, &mut line);
+    stability_lines(report, &mut line);
+    for l in crate::service::targets::check_config_lines(cfg) {
+        line(l);
+    }
+    can_lines(cfg, &mut line);
+    if let Some(s) = screened {
+        screen_lines(cfg, s, &mut line);
+    }
+    for w in &report.warnings {
+        line(format!("warning: {w}"));
+    }
+    line("configuration OK".to_owned());
+    out
+}
+
+/// The file, the control settings, the trajectory and its reach, conditioning and margins.
+fn motion_lines(cfg: &Config, report: &SemanticReport, line: &mut impl FnMut(String)) {
     line(format!(
         "configuration: {} (robot \"{}\")",
         cfg.origin(),
@@ -485,6 +504,10 @@ pub fn summary_with_screen(
         report.min_serial_margin_leg + 1,
         point(&report.min_serial_margin_at)
     ));
+}
+
+/// The joints' ranges, peak speeds and accelerations, and the torques the trajectory needs.
+fn joint_lines(report: &SemanticReport, line: &mut impl FnMut(String)) {
     let ranges: Vec<String> = report
         .joint_range_rad
         .iter()
@@ -509,6 +532,10 @@ pub fn summary_with_screen(
         axes(&report.peak_torque_plant_nm, 1.0, 3),
         report.torque_limit_nm
     ));
+}
+
+/// The linearised joint loop's stability of every gain set, per law.
+fn stability_lines(report: &SemanticReport, line: &mut impl FnMut(String)) {
     let inertias: Vec<String> = report
         .stability_inertias_kgm2
         .iter()
@@ -533,9 +560,10 @@ pub fn summary_with_screen(
             loop_text(&s.computed_torque)
         ));
     }
-    for l in crate::service::targets::check_config_lines(cfg) {
-        line(l);
-    }
+}
+
+/// The fieldbus: interface, nodes, mapping and bus load (or the loopback drive).
+fn can_lines(cfg: &Config, line: &mut impl FnMut(String)) {
     match &cfg.can {
         Some(can) => {
             line(format!(
@@ -562,39 +590,36 @@ pub fn summary_with_screen(
         }
         None => line("can: no [can] section (loopback drive)".to_owned()),
     }
-    if let Some(s) = screened {
-        line(format!(
-            "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, took {:.2} s",
-            s.law,
-            s.gains,
-            s.simulated_s,
-            if s.whole_cycle {
-                "the whole first cycle"
-            } else {
-                "the start of the first cycle"
-            },
-            s.wall_s
-        ));
-        line(format!(
-            "  peak following error {:.4}° (limit {}°), peak pose error {:.3} mm / {:.3} mm / {:.4}°, smallest workspace margin {:.2} mm / {:.2} mm / {:.2}°, peak |τ| {:.3} N·m, peak encoder residual {:.4} mm (limit {} mm)",
-            s.peak_following_error_rad.to_degrees(),
-            cfg.limits.following_error_deg,
-            s.peak_pose_error[0] * 1e3,
-            s.peak_pose_error[1] * 1e3,
-            s.peak_pose_error[2].to_degrees(),
-            s.min_workspace_margin[0] * 1e3,
-            s.min_workspace_margin[1] * 1e3,
-            s.min_workspace_margin[2].to_degrees(),
-            s.peak_torque_nm,
-            s.peak_consistency_residual_m * 1e3,
-            cfg.limits.encoder_consistency_mm
-        ));
-    }
-    for w in &report.warnings {
-        line(format!("warning: {w}"));
-    }
-    line("configuration OK".to_owned());
-    out
+}
+
+/// What the closed-loop screen measured.
+fn screen_lines(cfg: &Config, s: &ScreenReport, line: &mut impl FnMut(String)) {
+    line(format!(
+        "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, took {:.2} s",
+        s.law,
+        s.gains,
+        s.simulated_s,
+        if s.whole_cycle {
+            "the whole first cycle"
+        } else {
+            "the start of the first cycle"
+        },
+        s.wall_s
+    ));
+    line(format!(
+        "  peak following error {:.4}° (limit {}°), peak pose error {:.3} mm / {:.3} mm / {:.4}°, smallest workspace margin {:.2} mm / {:.2} mm / {:.2}°, peak |τ| {:.3} N·m, peak encoder residual {:.4} mm (limit {} mm)",
+        s.peak_following_error_rad.to_degrees(),
+        cfg.limits.following_error_deg,
+        s.peak_pose_error[0] * 1e3,
+        s.peak_pose_error[1] * 1e3,
+        s.peak_pose_error[2].to_degrees(),
+        s.min_workspace_margin[0] * 1e3,
+        s.min_workspace_margin[1] * 1e3,
+        s.min_workspace_margin[2].to_degrees(),
+        s.peak_torque_nm,
+        s.peak_consistency_residual_m * 1e3,
+        cfg.limits.encoder_consistency_mm
+    ));
 }
 
 #[cfg(test)]
