@@ -14,10 +14,15 @@ use dualv_drivers::drive::BringUpStep;
 use dualv_drivers::{
     AXES, Drive, DriveError, DriveStatus, JointFeedback, LoopbackDrive, Transition,
 };
-use dualv_runtime::rt::{self, StopRequests, Telemetry};
+use dualv_runtime::fsutil::OutputLock;
+use dualv_runtime::rt::{self, PeriodicRun, StopRequests, Telemetry};
 use dualv_runtime::setup::Scenario;
+use dualvd::serve::ServeOptions;
+use dualvd::serve::commands::CommandSide;
+use dualvd::serve::experiments::RecorderHandle;
 use dualvd::serve::plan::Mode;
 use dualvd::serve::protocol::Request;
+use dualvd::serve::work::ServiceWork;
 
 mod service_harness;
 use service_harness::{fresh_dir, options, plant, prepare_service};
@@ -127,18 +132,22 @@ impl Drive for Stepped {
     }
 }
 
-#[test]
-fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_to_motion() {
-    let cfg = Config::embedded_default();
-    let dir = fresh_dir("stepped", "enable");
-    let opts = options(
-        &dir,
-        Scenario::Nominal,
-        dualv_controller::Pose::new(0.005, -0.01, 0.05),
-    );
-    let (plant, truth) = plant(&cfg, &opts);
+/// A running service on the stepped drive (0.3 s per enable or reset at the configured
+/// rate: long enough to be seen from the test's thread): the drive's knobs, the steps,
+/// the recorder, the command side, the stop counter, the loop and the folder's claim.
+type Started = (
+    Arc<Knobs>,
+    u32,
+    RecorderHandle,
+    Arc<CommandSide>,
+    Arc<StopRequests>,
+    PeriodicRun<ServiceWork<Stepped>>,
+    OutputLock,
+);
+
+fn start_service(cfg: &Config, opts: &ServeOptions) -> Started {
+    let (plant, truth) = plant(cfg, opts);
     let knobs = Arc::new(Knobs::default());
-    // Long enough to be seen from this thread at the configured rate.
     let steps = (cfg.control.rate_hz * 0.3) as u32;
     knobs.steps.store(steps, Ordering::Relaxed);
     let drive = Stepped {
@@ -148,18 +157,37 @@ fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_
         failed: None,
     };
     let prepared = prepare_service(
-        &cfg,
-        &opts,
+        cfg,
+        opts,
         drive,
         "nominal",
         "simulated (stepped loopback drive)",
         truth,
     );
-    let recorder = prepared.recorder;
-    let side = prepared.side;
     let stop = StopRequests::new();
     let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
         .expect("loop");
+    (
+        knobs,
+        steps,
+        prepared.recorder,
+        prepared.side,
+        stop,
+        run,
+        prepared.lock,
+    )
+}
+
+#[test]
+fn enable_and_fault_reset_that_take_periods_go_through_enabling_and_fault_never_to_motion() {
+    let cfg = Config::embedded_default();
+    let dir = fresh_dir("stepped", "enable");
+    let opts = options(
+        &dir,
+        Scenario::Nominal,
+        dualv_controller::Pose::new(0.005, -0.01, 0.05),
+    );
+    let (knobs, steps, recorder, side, stop, run, _lock) = start_service(&cfg, &opts);
     let wait = |mode: Mode| {
         let t0 = Instant::now();
         while side.snapshot().mode != mode {
@@ -256,29 +284,7 @@ fn recover_waits_for_a_reset_and_an_enable_that_take_periods_with_the_torque_off
     // 0.5 mm below the face near the base: Fault from the first period.
     let start = dualv_controller::Pose::new(0.0, -0.0805, 0.0);
     let opts = options(&dir, Scenario::Nominal, start);
-    let (plant, truth) = plant(&cfg, &opts);
-    let knobs = Arc::new(Knobs::default());
-    let steps = (cfg.control.rate_hz * 0.3) as u32;
-    knobs.steps.store(steps, Ordering::Relaxed);
-    let drive = Stepped {
-        inner: LoopbackDrive::new(plant),
-        knobs: Arc::clone(&knobs),
-        pending: Pending::None,
-        failed: None,
-    };
-    let prepared = prepare_service(
-        &cfg,
-        &opts,
-        drive,
-        "nominal",
-        "simulated (stepped loopback drive)",
-        truth,
-    );
-    let recorder = prepared.recorder;
-    let side = prepared.side;
-    let stop = StopRequests::new();
-    let run = rt::start_periodic(&prepared.rt, prepared.work, Telemetry::none(), stop.clone())
-        .expect("loop");
+    let (knobs, _, recorder, side, stop, run, _lock) = start_service(&cfg, &opts);
     let t0 = Instant::now();
     while side.snapshot().mode != Mode::Fault {
         assert!(t0.elapsed() < Duration::from_secs(60), "never Fault");

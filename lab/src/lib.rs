@@ -12,6 +12,7 @@ pub mod progress;
 pub mod report;
 pub mod simulate;
 pub mod stats;
+pub mod table;
 pub mod tune;
 
 pub use simulate::{

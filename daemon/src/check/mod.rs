@@ -20,8 +20,8 @@ use std::time::Instant;
 use dualv_config::{
     Config, ConfigError, ConfigErrors, EMBEDDED_TOML, ErrorKind, SemanticReport, TrajectoryPoint,
 };
+use dualv_controller::Joints;
 use dualv_controller::stability::StabilityReport;
-use dualv_controller::{Joints, ReferenceState};
 use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use dualv_runtime::control::{ControlStep, FaultReason};
@@ -157,16 +157,10 @@ fn screen_run(cfg: &Config, duration_s: f64) -> Result<Result<ScreenReport, Scre
             Err(e) => return fault(t_s, FaultReason::Drive(e)),
         };
         let desired = trajectory.sample(t_s);
-        let Ok(reference) = ReferenceState::new(&kin, &desired) else {
-            return fault(t_s, FaultReason::Reference);
+        let out = match step.period(&mut drive, &feedback, &desired, 1.0, None) {
+            Ok(p) => p.out,
+            Err(e) => return fault(t_s, e.reason()),
         };
-        let out = match step.run(&feedback, &reference) {
-            Ok(out) => out,
-            Err(reason) => return fault(t_s, reason),
-        };
-        if let Err(e) = drive.write(&out.torque_nm.into()) {
-            return fault(t_s, FaultReason::Drive(e));
-        }
         let q = Joints::from(feedback.position_rad);
         if let Ok(fk) = kin.forward(&q) {
             report.peak_consistency_residual_m = report
@@ -243,6 +237,12 @@ fn candidates(cfg: &Config) -> Vec<Candidate> {
             }
         };
     }
+    // The keys `section.leaf`, in the order given (the diagnosis tries the first ones).
+    macro_rules! fields {
+        ($section:ident: $($leaf:ident),+) => {$(
+            field!(concat!(stringify!($section), ".", stringify!($leaf)), $section.$leaf);
+        )+};
+    }
     let sel = cfg.control.gains.clone();
     let shipped_set = shipped
         .gains
@@ -309,56 +309,10 @@ fn candidates(cfg: &Config) -> Vec<Candidate> {
             });
         }
     }
-    field!("limits.following_error_deg", limits.following_error_deg);
-    field!(
-        "limits.encoder_consistency_mm",
-        limits.encoder_consistency_mm
-    );
-    field!("limits.workspace_x_m", limits.workspace_x_m);
-    field!("limits.workspace_y_m", limits.workspace_y_m);
-    field!("limits.workspace_theta_deg", limits.workspace_theta_deg);
-    field!("limits.torque_nm", limits.torque_nm);
-    field!("limits.joint_min_deg", limits.joint_min_deg);
-    field!("limits.joint_max_deg", limits.joint_max_deg);
-    field!("plant.cogging_amplitude_nm", plant.cogging_amplitude_nm);
-    field!(
-        "plant.cogging_periods_per_rev",
-        plant.cogging_periods_per_rev
-    );
-    field!("plant.coulomb_friction_nm", plant.coulomb_friction_nm);
-    field!(
-        "plant.coulomb_smoothing_rad_s",
-        plant.coulomb_smoothing_rad_s
-    );
-    field!(
-        "plant.viscous_friction_nms_per_rad",
-        plant.viscous_friction_nms_per_rad
-    );
-    field!("plant.encoder_counts_per_rev", plant.encoder_counts_per_rev);
-    field!("plant.encoder_noise_counts", plant.encoder_noise_counts);
-    field!(
-        "plant.actuation_delay_periods",
-        plant.actuation_delay_periods
-    );
-    field!("plant.plate_mass_kg", plant.plate_mass_kg);
-    field!("plant.plate_inertia_kgm2", plant.plate_inertia_kgm2);
-    field!("plant.crank_inertia_kgm2", plant.crank_inertia_kgm2);
-    field!("plant.coupler_mass_kg", plant.coupler_mass_kg);
-    field!("plant.coupler_inertia_kgm2", plant.coupler_inertia_kgm2);
-    field!("plant.substeps", plant.substeps);
-    field!("model.crank_inertia_kgm2", model.crank_inertia_kgm2);
-    field!("model.plate_mass_kg", model.plate_mass_kg);
-    field!("model.plate_inertia_kgm2", model.plate_inertia_kgm2);
-    field!("model.coulomb_friction_nm", model.coulomb_friction_nm);
-    field!(
-        "model.viscous_friction_nms_per_rad",
-        model.viscous_friction_nms_per_rad
-    );
-    field!("model.cogging_sin_nm", model.cogging_sin_nm);
-    field!("model.cogging_cos_nm", model.cogging_cos_nm);
-    field!("control.velocity_filter_hz", control.velocity_filter_hz);
-    field!("control.project_torque", control.project_torque);
-    field!("control.law", control.law);
+    fields!(limits: following_error_deg, encoder_consistency_mm, workspace_x_m, workspace_y_m, workspace_theta_deg, torque_nm, joint_min_deg, joint_max_deg);
+    fields!(plant: cogging_amplitude_nm, cogging_periods_per_rev, coulomb_friction_nm, coulomb_smoothing_rad_s, viscous_friction_nms_per_rad, encoder_counts_per_rev, encoder_noise_counts, actuation_delay_periods, plate_mass_kg, plate_inertia_kgm2, crank_inertia_kgm2, coupler_mass_kg, coupler_inertia_kgm2, substeps);
+    fields!(model: crank_inertia_kgm2, plate_mass_kg, plate_inertia_kgm2, coulomb_friction_nm, viscous_friction_nms_per_rad, cogging_sin_nm, cogging_cos_nm);
+    fields!(control: velocity_filter_hz, project_torque, law);
     out
 }
 
@@ -484,6 +438,25 @@ pub fn summary_with_screen(
         out.push_str(&s);
         out.push('\n');
     };
+    motion_lines(cfg, report, &mut line);
+    joint_lines(report, &mut line);
+    stability_lines(report, &mut line);
+    for l in crate::serve::targets::check_config_lines(cfg) {
+        line(l);
+    }
+    can_lines(cfg, &mut line);
+    if let Some(s) = screened {
+        screen_lines(cfg, s, &mut line);
+    }
+    for w in &report.warnings {
+        line(format!("warning: {w}"));
+    }
+    line("configuration OK".to_owned());
+    out
+}
+
+/// The file, the control settings, the trajectory and its reach, conditioning and margins.
+fn motion_lines(cfg: &Config, report: &SemanticReport, line: &mut impl FnMut(String)) {
     line(format!(
         "configuration: {} (robot \"{}\")",
         cfg.origin(),
@@ -530,6 +503,10 @@ pub fn summary_with_screen(
         report.min_serial_margin_leg + 1,
         point(&report.min_serial_margin_at)
     ));
+}
+
+/// The joints' ranges, peak speeds and accelerations, and the torques the trajectory needs.
+fn joint_lines(report: &SemanticReport, line: &mut impl FnMut(String)) {
     let ranges: Vec<String> = report
         .joint_range_rad
         .iter()
@@ -554,6 +531,10 @@ pub fn summary_with_screen(
         axes(&report.peak_torque_plant_nm, 1.0, 3),
         report.torque_limit_nm
     ));
+}
+
+/// The linearised joint loop's stability of every gain set, per law.
+fn stability_lines(report: &SemanticReport, line: &mut impl FnMut(String)) {
     let inertias: Vec<String> = report
         .stability_inertias_kgm2
         .iter()
@@ -578,9 +559,10 @@ pub fn summary_with_screen(
             loop_text(&s.computed_torque)
         ));
     }
-    for l in crate::serve::targets::check_config_lines(cfg) {
-        line(l);
-    }
+}
+
+/// The fieldbus: interface, nodes, mapping and bus load (or the loopback drive).
+fn can_lines(cfg: &Config, line: &mut impl FnMut(String)) {
     match &cfg.can {
         Some(can) => {
             line(format!(
@@ -607,39 +589,36 @@ pub fn summary_with_screen(
         }
         None => line("can: no [can] section (loopback drive)".to_owned()),
     }
-    if let Some(s) = screened {
-        line(format!(
-            "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, took {:.2} s",
-            s.law,
-            s.gains,
-            s.simulated_s,
-            if s.whole_cycle {
-                "the whole first cycle"
-            } else {
-                "the start of the first cycle"
-            },
-            s.wall_s
-        ));
-        line(format!(
-            "  peak following error {:.4}° (limit {}°), peak pose error {:.3} mm / {:.3} mm / {:.4}°, smallest workspace margin {:.2} mm / {:.2} mm / {:.2}°, peak |τ| {:.3} N·m, peak encoder residual {:.4} mm (limit {} mm)",
-            s.peak_following_error_rad.to_degrees(),
-            cfg.limits.following_error_deg,
-            s.peak_pose_error[0] * 1e3,
-            s.peak_pose_error[1] * 1e3,
-            s.peak_pose_error[2].to_degrees(),
-            s.min_workspace_margin[0] * 1e3,
-            s.min_workspace_margin[1] * 1e3,
-            s.min_workspace_margin[2].to_degrees(),
-            s.peak_torque_nm,
-            s.peak_consistency_residual_m * 1e3,
-            cfg.limits.encoder_consistency_mm
-        ));
-    }
-    for w in &report.warnings {
-        line(format!("warning: {w}"));
-    }
-    line("configuration OK".to_owned());
-    out
+}
+
+/// What the closed-loop screen measured.
+fn screen_lines(cfg: &Config, s: &ScreenReport, line: &mut impl FnMut(String)) {
+    line(format!(
+        "closed-loop screen: law {}, gains \"{}\", {:.2} s ({}) on the simulated plant (nominal scenario), no fault, took {:.2} s",
+        s.law,
+        s.gains,
+        s.simulated_s,
+        if s.whole_cycle {
+            "the whole first cycle"
+        } else {
+            "the start of the first cycle"
+        },
+        s.wall_s
+    ));
+    line(format!(
+        "  peak following error {:.4}° (limit {}°), peak pose error {:.3} mm / {:.3} mm / {:.4}°, smallest workspace margin {:.2} mm / {:.2} mm / {:.2}°, peak |τ| {:.3} N·m, peak encoder residual {:.4} mm (limit {} mm)",
+        s.peak_following_error_rad.to_degrees(),
+        cfg.limits.following_error_deg,
+        s.peak_pose_error[0] * 1e3,
+        s.peak_pose_error[1] * 1e3,
+        s.peak_pose_error[2].to_degrees(),
+        s.min_workspace_margin[0] * 1e3,
+        s.min_workspace_margin[1] * 1e3,
+        s.min_workspace_margin[2].to_degrees(),
+        s.peak_torque_nm,
+        s.peak_consistency_residual_m * 1e3,
+        cfg.limits.encoder_consistency_mm
+    ));
 }
 
 #[cfg(test)]

@@ -16,7 +16,7 @@
 //! another law or gain set: RISE's integral starts at the torque being applied). Θ̂ is kept,
 //! except that a different law or gain set starts from its set's initial Θ̂.
 
-use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove, ReferenceState};
+use dualv_controller::{CartesianSample, Criteria, Joints, Pose, QuinticMove};
 use dualv_drivers::{AXES, Drive, DriveError, Transition};
 
 use super::plan::{Brake, Envelope, Mode, RunPlan, ServiceFault};
@@ -479,21 +479,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
         let mode_before = self.mode;
         let torque_before = self.last_torque;
         let law_before = (self.snap.law, self.snap.gains_index);
-        self.snap.overruns += u64::from(ctx.overrun);
-        self.snap.skipped_periods += ctx.skipped_periods;
-        let wake_us = ctx.wake_latency_ns as f32 * 1e-3;
-        if wake_us > self.snap.wake_latency_max_us {
-            self.snap.wake_latency_max_us = wake_us;
-        }
-        let mut record = TelemetryRecord {
-            cycle: ctx.cycle,
-            t_s: t,
-            wake_latency_us: wake_us,
-            law: self.snap.law,
-            gain_set: self.snap.gains_index,
-            overruns: u32::try_from(self.snap.overruns).unwrap_or(u32::MAX),
-            ..TelemetryRecord::default()
-        };
+        let mut record = self.open_record(ctx, t);
 
         // Before the signals and the queue: nothing delays an estop or a stop.
         self.take_stops(t, ctx.cycle);
@@ -532,39 +518,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
                 let _ = self.drive.write(&[0.0; AXES]);
                 self.last_torque = Joints::zeros();
             }
-            Some(feedback) => {
-                record.q_rad = feedback.position_rad;
-                let q = Joints::from(feedback.position_rad);
-                if self.capture_hold {
-                    // `enable`: hold the pose measured in this period.
-                    self.capture_hold = false;
-                    match self.step.kin.forward(&q) {
-                        Ok(fk) => self.hold = fk.pose,
-                        Err(_) => {
-                            self.enter_fault(
-                                ServiceFault::Safety(FaultReason::Kinematics),
-                                ctx.cycle,
-                            );
-                        }
-                    }
-                }
-                match self.reference(t) {
-                    Reference::Off { exit: e } => {
-                        exit = e;
-                        self.idle_period(&q, ctx.cycle, &mut record);
-                    }
-                    Reference::Active {
-                        sample,
-                        scale,
-                        state,
-                        trajectory,
-                    } => {
-                        record.state = state as u8;
-                        record.pose_desired = sample.pose.into();
-                        self.active_period(&feedback, &sample, scale, trajectory, &mut record);
-                    }
-                }
-            }
+            Some(feedback) => exit = self.measured_period(&feedback, t, ctx.cycle, &mut record),
         }
         if self.mode == Mode::Fault {
             record.tau_nm = [0.0; AXES];
@@ -576,24 +530,7 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
         if let Some(e) = self.experiment.as_mut() {
             e.periods += 1;
         }
-        let switched =
-            self.mode != mode_before || (self.snap.law, self.snap.gains_index) != law_before;
-        if switched {
-            let jump = step_size(&self.last_torque, &torque_before);
-            // estop and faults cut the torque on purpose: not a bumpless switch.
-            if self.mode != Mode::Fault {
-                self.snap.switches += 1;
-                self.snap.last_switch_step_nm = jump;
-                if jump > self.snap.max_switch_step_nm {
-                    self.snap.max_switch_step_nm = jump;
-                }
-            }
-        } else if self.mode == Mode::Holding {
-            let jump = step_size(&self.last_torque, &torque_before);
-            if jump > self.snap.max_hold_step_nm {
-                self.snap.max_hold_step_nm = jump;
-            }
-        }
+        let switched = self.count_switch(mode_before, law_before, &torque_before);
         record.compute_us = (monotonic_ns() - started_ns) as f32 * 1e-3;
         self.publish(&record, started_ns);
         let csv = ctx.cycle.is_multiple_of(self.telemetry_every)
@@ -629,6 +566,95 @@ impl<D: Drive + 'static> CycleWork for ServiceWork<D> {
 }
 
 impl<D: Drive> ServiceWork<D> {
+    /// This period's record as far as it is known at its start (time, wake latency, law,
+    /// overruns), the status's latency and overrun counters updated.
+    fn open_record(&mut self, ctx: &CycleContext, t: f64) -> TelemetryRecord {
+        self.snap.overruns += u64::from(ctx.overrun);
+        self.snap.skipped_periods += ctx.skipped_periods;
+        let wake_us = ctx.wake_latency_ns as f32 * 1e-3;
+        if wake_us > self.snap.wake_latency_max_us {
+            self.snap.wake_latency_max_us = wake_us;
+        }
+        TelemetryRecord {
+            cycle: ctx.cycle,
+            t_s: t,
+            wake_latency_us: wake_us,
+            law: self.snap.law,
+            gain_set: self.snap.gains_index,
+            overruns: u32::try_from(self.snap.overruns).unwrap_or(u32::MAX),
+            ..TelemetryRecord::default()
+        }
+    }
+
+    /// A period with feedback: the held pose captured if `enable` asked for it, then the
+    /// mode's reference tracked (or the idle period). Returns whether the loop may end.
+    fn measured_period(
+        &mut self,
+        feedback: &dualv_drivers::JointFeedback,
+        t: f64,
+        cycle: u64,
+        record: &mut TelemetryRecord,
+    ) -> bool {
+        let mut exit = false;
+        record.q_rad = feedback.position_rad;
+        let q = Joints::from(feedback.position_rad);
+        if self.capture_hold {
+            // `enable`: hold the pose measured in this period.
+            self.capture_hold = false;
+            match self.step.kin.forward(&q) {
+                Ok(fk) => self.hold = fk.pose,
+                Err(_) => {
+                    self.enter_fault(ServiceFault::Safety(FaultReason::Kinematics), cycle);
+                }
+            }
+        }
+        match self.reference(t) {
+            Reference::Off { exit: e } => {
+                exit = e;
+                self.idle_period(&q, cycle, record);
+            }
+            Reference::Active {
+                sample,
+                scale,
+                state,
+                trajectory,
+            } => {
+                record.state = state as u8;
+                record.pose_desired = sample.pose.into();
+                self.active_period(feedback, &sample, scale, trajectory, record);
+            }
+        }
+        exit
+    }
+
+    /// Counts a mode or law switch and its torque step (the bumpless bound), or the
+    /// largest step while holding. Returns whether this period switched.
+    fn count_switch(
+        &mut self,
+        mode_before: Mode,
+        law_before: (u8, u8),
+        torque_before: &Joints,
+    ) -> bool {
+        let switched =
+            self.mode != mode_before || (self.snap.law, self.snap.gains_index) != law_before;
+        let jump = step_size(&self.last_torque, torque_before);
+        if switched {
+            // estop and faults cut the torque on purpose: not a bumpless switch.
+            if self.mode != Mode::Fault {
+                self.snap.switches += 1;
+                self.snap.last_switch_step_nm = jump;
+                if jump > self.snap.max_switch_step_nm {
+                    self.snap.max_switch_step_nm = jump;
+                }
+            }
+        } else if self.mode == Mode::Holding && jump > self.snap.max_hold_step_nm {
+            self.snap.max_hold_step_nm = jump;
+        }
+        switched
+    }
+}
+
+impl<D: Drive> ServiceWork<D> {
     /// Torque on: the law on the mode's reference, scaled, written; criteria of a run.
     fn active_period(
         &mut self,
@@ -639,34 +665,20 @@ impl<D: Drive> ServiceWork<D> {
         record: &mut TelemetryRecord,
     ) {
         let cycle = record.cycle;
-        let reference = match ReferenceState::new(&self.step.kin, sample) {
-            Ok(r) => r,
-            Err(_) => {
-                self.enter_fault(ServiceFault::Safety(FaultReason::Reference), cycle);
+        let output = match self
+            .step
+            .period(&mut self.drive, feedback, sample, scale, Some(record))
+        {
+            Ok(p) => p.out,
+            Err(e) => {
+                self.enter_fault(ServiceFault::Safety(e.reason()), cycle);
                 return;
             }
         };
-        record.q_desired_rad = reference.q.into();
-        let output = match self.step.run(feedback, &reference) {
-            Ok(o) => o,
-            Err(reason) => {
-                self.enter_fault(ServiceFault::Safety(reason), cycle);
-                return;
-            }
-        };
-        let torque = output.torque_nm * scale;
-        if let Err(e) = self.drive.write(&torque.into()) {
-            self.enter_fault(ServiceFault::Safety(FaultReason::Drive(e)), cycle);
-            return;
-        }
+        let torque = output.torque_nm;
         self.last_torque = torque;
         self.snap.pose = output.pose.into();
         self.snap.pose_valid = true;
-        record.pose = output.pose.into();
-        record.tau_nm = torque.into();
-        record.tau_rise_nm = output.law.rise_torque_nm.into();
-        record.tau_ff_nm = output.law.feedforward_nm.into();
-        record.theta_hat = output.law.theta_hat.into();
         if trajectory && let Some(e) = self.experiment.as_mut() {
             e.all.add(&sample.pose, &output.pose, &torque);
             if e.samples < e.window {

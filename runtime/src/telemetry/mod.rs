@@ -4,6 +4,9 @@
 //! record. Everything here runs on those writer threads, never on the control thread.
 
 pub mod channels;
+pub mod csv;
+#[cfg(test)]
+pub(crate) mod fixtures;
 pub mod live;
 pub mod mcap_file;
 
