@@ -50,7 +50,7 @@ fn bench(c: &mut Criterion) {
         let params = setup::plant_params(&cfg, Scenario::Payload);
         let plant = Plant::new(kin, params, rate_hz, trajectory.start()).expect("start pose");
         let mut drive = LoopbackDrive::new(plant);
-        drive.enable().expect("enabled");
+        drive.request_enable().expect("enabled");
         let controller = setup::controller(&cfg, law, "soft", rate_hz).expect("law");
         let mut step = ControlStep::new(controller, kin, setup::safety_limits(&cfg));
         let cycle = (trajectory.cycle_duration_s() * rate_hz).round() as u64;

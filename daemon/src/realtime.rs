@@ -128,7 +128,7 @@ impl<D: Drive> ControlWork<D> {
         record: &mut TelemetryRecord,
     ) {
         let _ = self.drive.write(&[0.0; AXES]);
-        let _ = self.drive.disable();
+        let _ = dualv_drivers::drive::disable(&mut self.drive);
         self.last_torque = Joints::zeros();
         self.state = RunState::Fault;
         self.fault = Some(FaultEvent { cycle, t_s, reason });
@@ -139,7 +139,7 @@ impl<D: Drive> ControlWork<D> {
 
     fn finish(&mut self, state: RunState) {
         let _ = self.drive.write(&[0.0; AXES]);
-        let _ = self.drive.disable();
+        let _ = dualv_drivers::drive::disable(&mut self.drive);
         self.last_torque = Joints::zeros();
         self.state = state;
     }
@@ -153,7 +153,7 @@ impl<D: Drive> Drop for ControlWork<D> {
         if self.enabled {
             let _ = self.drive.write(&[0.0; AXES]);
         }
-        let _ = self.drive.disable();
+        let _ = dualv_drivers::drive::disable(&mut self.drive);
     }
 }
 
@@ -162,9 +162,12 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
 
     /// Enable the drives, read the measured pose, plan hold → approach → trajectory from it.
     fn on_start(&mut self, _thread: &RtThreadInfo) -> Result<(), String> {
-        self.drive
-            .enable()
-            .map_err(|e| format!("cannot enable the drives: {e}"))?;
+        dualv_drivers::drive::enable_blocking(
+            &mut self.drive,
+            dualv_drivers::drive::BLOCKING_PERIOD,
+            dualv_drivers::drive::BLOCKING_TIMEOUT,
+        )
+        .map_err(|e| format!("cannot enable the drives: {e}"))?;
         self.enabled = true;
         let first = self
             .drive
@@ -299,7 +302,7 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
     /// with zero torque, at the last measured joints.
     fn on_exit(&mut self, _exit: LoopExit) -> Option<TelemetryRecord> {
         let _ = self.drive.write(&[0.0; AXES]);
-        let _ = self.drive.disable();
+        let _ = dualv_drivers::drive::disable(&mut self.drive);
         self.last_torque = Joints::zeros();
         if matches!(self.state, RunState::Disabled | RunState::Fault) || !self.enabled {
             return None;

@@ -46,12 +46,12 @@ struct Stepped {
 }
 
 impl Drive for Stepped {
-    fn enable(&mut self) -> Result<(), DriveError> {
-        self.inner.enable()
+    fn bring_up(&mut self) -> Result<(), DriveError> {
+        self.inner.bring_up()
     }
-    fn disable(&mut self) -> Result<(), DriveError> {
+    fn request_disable(&mut self) -> Result<(), DriveError> {
         self.pending = Pending::None;
-        self.inner.disable()
+        self.inner.request_disable()
     }
     fn read(&mut self) -> Result<JointFeedback, DriveError> {
         if let Some(e) = self.failed {
@@ -69,11 +69,11 @@ impl Drive for Stepped {
                 return Err(e);
             }
             Pending::Enable(0) => {
-                self.inner.enable()?;
+                self.inner.request_enable()?;
                 Pending::None
             }
             Pending::Reset(0) => {
-                self.inner.fault_reset()?;
+                self.inner.request_fault_reset()?;
                 Pending::None
             }
             Pending::Enable(n) => Pending::Enable(n - 1),
@@ -98,10 +98,6 @@ impl Drive for Stepped {
             Some(e) => DriveStatus::Fault(e),
             None => self.inner.status(),
         }
-    }
-    fn fault_reset(&mut self) -> Result<(), DriveError> {
-        self.failed = None;
-        self.inner.fault_reset()
     }
     fn request_enable(&mut self) -> Result<(), DriveError> {
         self.pending = Pending::Enable(self.knobs.steps.load(Ordering::Relaxed));

@@ -6,8 +6,12 @@ pub mod drive;
 pub mod loopback;
 pub mod plant;
 
-pub use drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
-pub use loopback::{FaultInjector, LoopbackDrive};
+pub use drive::{
+    AXES, BlockingSequences, Drive, DriveError, DriveStatus, JointFeedback, Transition,
+};
+#[cfg(feature = "fault-injection")]
+pub use loopback::FaultInjector;
+pub use loopback::LoopbackDrive;
 pub use plant::{
     DriveParams, EncoderNoise, FrictionParams, JointParams, Plant, PlantParams, PlantState,
     SensingParams,

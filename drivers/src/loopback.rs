@@ -2,20 +2,25 @@
 //! advances the plant by one control period, so the offline scheduler runs as fast as
 //! the CPU allows and the real-time scheduler runs it at wall-clock pace.
 //!
-//! This is a simulation. Faults can be injected through a shared [`FaultInjector`] so
-//! that the safety supervisor can be tested end to end: a drive fault flag, a drive that
-//! stops answering, an encoder jump.
+//! This is a simulation. With the cargo feature `fault-injection`, faults can be injected
+//! through a shared `FaultInjector` so that the safety supervisor can be tested end to
+//! end: a drive fault flag, a drive that stops answering, an encoder jump, a lost power
+//! stage. Without the feature the injector and its hooks are not compiled: the cycle of
+//! such a build loads no injection atomics.
 
+#[cfg(feature = "fault-injection")]
 use std::sync::Arc;
+#[cfg(feature = "fault-injection")]
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
 use dualv_controller::Joints;
 
-use crate::drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback};
+use crate::drive::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 use crate::plant::Plant;
 
 /// Faults a test (or the operator of a simulation) can inject into a running loopback
 /// drive from another thread. Lock-free: the control thread only loads atomics.
+#[cfg(feature = "fault-injection")]
 #[derive(Debug, Default)]
 pub struct FaultInjector {
     /// Non-zero: the drive of axis `(value >> 16) - 1` reports fault code `value & 0xFFFF`.
@@ -28,6 +33,7 @@ pub struct FaultInjector {
     torque_cut: AtomicU32,
 }
 
+#[cfg(feature = "fault-injection")]
 impl FaultInjector {
     /// Axis `axis` (0-based) reports a drive fault with `code`.
     pub fn drive_fault(&self, axis: usize, code: u16) {
@@ -67,6 +73,7 @@ impl FaultInjector {
 pub struct LoopbackDrive {
     plant: Plant,
     status: DriveStatus,
+    #[cfg(feature = "fault-injection")]
     faults: Arc<FaultInjector>,
     missed_cycles: u32,
     /// Consecutive silent cycles after which `read` reports `NoResponse`.
@@ -78,6 +85,7 @@ impl LoopbackDrive {
         Self {
             plant,
             status: DriveStatus::Disabled,
+            #[cfg(feature = "fault-injection")]
             faults: Arc::new(FaultInjector::default()),
             missed_cycles: 0,
             timeout_cycles: 1,
@@ -91,6 +99,7 @@ impl LoopbackDrive {
     }
 
     /// A handle to inject faults from another thread.
+    #[cfg(feature = "fault-injection")]
     pub fn fault_injector(&self) -> Arc<FaultInjector> {
         Arc::clone(&self.faults)
     }
@@ -99,12 +108,62 @@ impl LoopbackDrive {
         &self.plant
     }
 
+    #[cfg(feature = "fault-injection")]
     fn injected_fault(&self) -> Option<DriveError> {
         let word = self.faults.drive_fault.load(Ordering::Relaxed);
         (word != 0).then(|| DriveError::DriveFault {
             axis: ((word >> 16) as usize).saturating_sub(1).min(AXES - 1),
             code: (word & 0xFFFF) as u16,
         })
+    }
+
+    /// The injected silence: `NoResponse` once the axis missed `timeout_cycles` reads.
+    #[cfg(feature = "fault-injection")]
+    fn injected_silence(&mut self) -> Option<DriveError> {
+        let silent = self.faults.silent_axis.load(Ordering::Relaxed);
+        if silent == 0 {
+            return None;
+        }
+        self.missed_cycles += 1;
+        (self.missed_cycles >= self.timeout_cycles).then(|| {
+            let axis = (silent as usize - 1).min(AXES - 1);
+            DriveError::NoResponse {
+                axis,
+                missed_cycles: self.missed_cycles,
+                also: 1 << axis,
+            }
+        })
+    }
+
+    /// The measured joints with the injected encoder jump.
+    #[cfg(feature = "fault-injection")]
+    fn injected_jump(&self, position: &mut Joints) {
+        let jump = self.faults.encoder_jump.load(Ordering::Relaxed);
+        if jump != 0 {
+            let axis = ((jump >> 56) as usize).saturating_sub(1).min(AXES - 1);
+            position[axis] += f64::from(jump as u32 as i32) * 1e-6;
+        }
+    }
+
+    #[cfg(feature = "fault-injection")]
+    fn torque_cut(&self) -> bool {
+        self.faults.torque_cut.load(Ordering::Relaxed) != 0
+    }
+
+    // Without the feature: no injection, and nothing loaded in the cycle.
+    #[cfg(not(feature = "fault-injection"))]
+    fn injected_fault(&self) -> Option<DriveError> {
+        None
+    }
+    #[cfg(not(feature = "fault-injection"))]
+    fn injected_silence(&mut self) -> Option<DriveError> {
+        None
+    }
+    #[cfg(not(feature = "fault-injection"))]
+    fn injected_jump(&self, _position: &mut Joints) {}
+    #[cfg(not(feature = "fault-injection"))]
+    fn torque_cut(&self) -> bool {
+        false
     }
 
     fn fault(&mut self, error: DriveError) -> DriveError {
@@ -114,7 +173,16 @@ impl LoopbackDrive {
 }
 
 impl Drive for LoopbackDrive {
-    fn enable(&mut self) -> Result<(), DriveError> {
+    /// Nothing to bring up: the plant is there. Torque stays off; a latched fault stays.
+    fn bring_up(&mut self) -> Result<(), DriveError> {
+        match self.status {
+            DriveStatus::Fault(e) => Err(e),
+            _ => Ok(()),
+        }
+    }
+
+    /// Immediate: enabled on return (an injected drive fault refuses it).
+    fn request_enable(&mut self) -> Result<(), DriveError> {
         if let Some(error) = self.injected_fault() {
             return Err(self.fault(error));
         }
@@ -123,10 +191,26 @@ impl Drive for LoopbackDrive {
         Ok(())
     }
 
-    fn disable(&mut self) -> Result<(), DriveError> {
+    fn poll_transition(&mut self) -> Result<Transition, DriveError> {
+        match self.status {
+            DriveStatus::Fault(e) => Err(e),
+            _ => Ok(Transition::Done),
+        }
+    }
+
+    fn request_disable(&mut self) -> Result<(), DriveError> {
         if !matches!(self.status, DriveStatus::Fault(_)) {
             self.status = DriveStatus::Disabled;
         }
+        Ok(())
+    }
+
+    /// Immediate: the injected faults cleared, disabled on return.
+    fn request_fault_reset(&mut self) -> Result<(), DriveError> {
+        #[cfg(feature = "fault-injection")]
+        self.faults.clear();
+        self.missed_cycles = 0;
+        self.status = DriveStatus::Disabled;
         Ok(())
     }
 
@@ -134,27 +218,14 @@ impl Drive for LoopbackDrive {
         if let Some(error) = self.injected_fault() {
             return Err(self.fault(error));
         }
-        let silent = self.faults.silent_axis.load(Ordering::Relaxed);
-        if silent != 0 {
-            self.missed_cycles += 1;
-            if self.missed_cycles >= self.timeout_cycles {
-                let axis = (silent as usize - 1).min(AXES - 1);
-                return Err(self.fault(DriveError::NoResponse {
-                    axis,
-                    missed_cycles: self.missed_cycles,
-                    also: 1 << axis,
-                }));
-            }
+        if let Some(error) = self.injected_silence() {
+            return Err(self.fault(error));
         }
         let mut position: Joints = self
             .plant
             .encoder_reading()
             .map_err(|_| DriveError::Bus { code: 0xDEAD_0001 })?;
-        let jump = self.faults.encoder_jump.load(Ordering::Relaxed);
-        if jump != 0 {
-            let axis = ((jump >> 56) as usize).saturating_sub(1).min(AXES - 1);
-            position[axis] += f64::from(jump as u32 as i32) * 1e-6;
-        }
+        self.injected_jump(&mut position);
         Ok(JointFeedback {
             position_rad: position.into(),
             velocity_rad_s: None,
@@ -162,9 +233,8 @@ impl Drive for LoopbackDrive {
     }
 
     fn write(&mut self, torque_nm: &[f64; AXES]) -> Result<(), DriveError> {
-        let cut = self.faults.torque_cut.load(Ordering::Relaxed) != 0;
         let applied = match self.status {
-            DriveStatus::Enabled if !cut => Joints::from(*torque_nm),
+            DriveStatus::Enabled if !self.torque_cut() => Joints::from(*torque_nm),
             // A disabled or faulted drive produces no torque, but the plant keeps moving.
             _ => Joints::zeros(),
         };
@@ -184,12 +254,5 @@ impl Drive for LoopbackDrive {
 
     fn steps_simulated_time(&self) -> bool {
         true
-    }
-
-    fn fault_reset(&mut self) -> Result<(), DriveError> {
-        self.faults.clear();
-        self.missed_cycles = 0;
-        self.status = DriveStatus::Disabled;
-        Ok(())
     }
 }

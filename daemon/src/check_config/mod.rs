@@ -135,7 +135,7 @@ fn screen_run(cfg: &Config, duration_s: f64) -> Result<Result<ScreenReport, Scre
     let controller = setup::controller(cfg, law, &gains, rate_hz)?;
     let limits = setup::safety_limits(cfg);
     let mut step = ControlStep::new(controller, kin, limits);
-    drive.enable().map_err(|e| e.to_string())?;
+    drive.request_enable().map_err(|e| e.to_string())?;
     let started = Instant::now();
     let total = (duration_s * rate_hz).round() as u64;
     let mut report = ScreenReport {

@@ -428,7 +428,7 @@ fn simulate_into(
     let mut drive = LoopbackDrive::new(plant);
     let controller = setup::controller(cfg, opts.law, &opts.gains, rate_hz)?;
     let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
-    drive.enable().map_err(|e| e.to_string())?;
+    drive.request_enable().map_err(|e| e.to_string())?;
 
     let codes = (
         crate::service::plan::law_code(opts.law),

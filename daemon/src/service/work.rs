@@ -248,7 +248,7 @@ impl<D: Drive> ServiceWork<D> {
     /// Zero torque and drives disabled, now; the reason kept; Fault until `fault-reset`.
     fn enter_fault(&mut self, reason: ServiceFault, cycle: u64) {
         let _ = self.drive.write(&[0.0; AXES]);
-        let _ = self.drive.disable();
+        let _ = dualv_drivers::drive::disable(&mut self.drive);
         self.last_torque = Joints::zeros();
         self.mode = Mode::Fault;
         self.motion = Motion::None;
@@ -464,7 +464,7 @@ impl<D: Drive> ServiceWork<D> {
 impl<D: Drive> Drop for ServiceWork<D> {
     /// Whatever happens to the loop, the drives do not stay enabled.
     fn drop(&mut self) {
-        let _ = self.drive.disable();
+        let _ = dualv_drivers::drive::disable(&mut self.drive);
     }
 }
 

@@ -1,14 +1,14 @@
 //! The controlword sequences of CiA 402-2 §7.3 (the PDS state machine) and the stop.
 //!
-//! - Blocking, before the loop: [`Drive::enable`](crate::Drive::enable) (the bring-up of
+//! - Blocking, before the loop: [`CanMaster::enable`](super::CanMaster::enable) (the bring-up of
 //!   `bring_up` if needed, then 0x06 → 0x07 → 0x0F over the PDOs until *operation
 //!   enabled*), [`Drive::bring_up`](crate::Drive::bring_up) (the bring-up, then 0x06 until
-//!   *ready to switch on*), and [`Drive::fault_reset`](crate::Drive::fault_reset) by SDO
+//!   *ready to switch on*), and [`CanMaster::fault_reset`](super::CanMaster::fault_reset) by SDO
 //!   (rising edge of controlword bit 7).
 //! - Non-blocking, inside the loop (`dualvd serve`): `request_enable` and
 //!   `request_fault_reset` start a sequence that `read` (in `cyclic`) steps once per
 //!   period, bounded by `enable_timeout_cycles`; `request_disable` ends one.
-//! - The stop ([`Drive::disable`](crate::Drive::disable), and `Drop`): zero torque with
+//! - The stop ([`CanMaster::disable`](super::CanMaster::disable), and `Drop`): zero torque with
 //!   controlword *disable voltage* and a SYNC, twice, then NMT stop.
 
 use std::time::Instant;
@@ -27,12 +27,12 @@ use crate::drive::BringUpStep;
 use crate::{AXES, DriveError, DriveStatus};
 
 impl<B: CanBus> CanMaster<B> {
-    /// [`Drive::enable`](crate::Drive::enable). Bring-up: wait for every node (boot-up, heartbeat or SDO answer); NMT
+    /// [`CanMaster::enable`](super::CanMaster::enable). Bring-up: wait for every node (boot-up, heartbeat or SDO answer); NMT
     /// pre-operational; SDO configuration (PDO mappings in CiA 301 order, transmission
     /// type 1, 0x6060 = 10 CST, 0x1017, 0x1016, 0x6007; read back 0x6076 and 0x6061 and
     /// check them); NMT start; controlwords 0x06 → 0x07 → 0x0F until every statusword
     /// says operation enabled. Faults are not reset here: a drive in fault gives
-    /// `DriveFault` (call [`Drive::fault_reset`](crate::Drive::fault_reset)). On failure the drives are disabled.
+    /// `DriveFault` (call [`CanMaster::fault_reset`](super::CanMaster::fault_reset)). On failure the drives are disabled.
     pub(super) fn enable_blocking(&mut self) -> Result<(), DriveError> {
         if let DriveStatus::Fault(e) = self.status {
             return Err(e);
@@ -397,7 +397,7 @@ impl<B: CanBus> CanMaster<B> {
         }
     }
 
-    /// [`Drive::disable`](crate::Drive::disable)'s body, here so that [`Drop`] can use it
+    /// [`CanMaster::disable`](super::CanMaster::disable)'s body, here so that [`Drop`] can use it
     /// too.
     pub(super) fn stop_drives(&mut self) -> Result<(), DriveError> {
         let mut first = Ok(());

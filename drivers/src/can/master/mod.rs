@@ -17,7 +17,7 @@
 //! enabled*, TPDOs missing for `pdo_timeout_cycles` cycles, or a fatal bus error. When a
 //! fault is latched the master at once sends zero torque with controlword *disable
 //! voltage* and a SYNC to every drive, then reports the fault from every `read`/`write`
-//! until [`Drive::fault_reset`].
+//! until a fault reset ([`CanMaster::fault_reset`], [`Drive::request_fault_reset`]).
 //!
 //! `read` and `write` allocate nothing: the PDO layout is compiled into fixed arrays at
 //! construction, frames are `Copy`, errors are `Copy`, counters are plain integers
@@ -52,7 +52,7 @@ use super::protocol::heartbeat::NmtState;
 use super::protocol::identity::DriveIdentity;
 use super::protocol::pdo::{PdoValues, Signal};
 use super::transport::bus::CanBus;
-use crate::{AXES, Drive, DriveError, DriveStatus, JointFeedback, Transition};
+use crate::{AXES, BlockingSequences, Drive, DriveError, DriveStatus, JointFeedback, Transition};
 
 mod bring_up;
 mod counters;
@@ -158,7 +158,7 @@ pub struct CanMaster<B: CanBus> {
 
 impl<B: CanBus> CanMaster<B> {
     /// A master for the drives of `cfg` on `bus`. Validates the configuration; touches
-    /// the bus only in [`Drive::enable`].
+    /// the bus only from [`Drive::bring_up`] or [`CanMaster::enable`] on.
     pub fn new(bus: B, cfg: CanBusConfig) -> Result<Self, CanConfigError> {
         let layout = cfg.validate()?;
         let tpdo_mask = layout.tpdo_mask();
@@ -233,7 +233,7 @@ impl<B: CanBus> CanMaster<B> {
 
 /// A master dropped with its drives up (brought up, stepping, enabled, or NMT started and
 /// then latched in a fault) stops them: zero torque, disable voltage, NMT stop, as
-/// [`Drive::disable`]. So no early return between a bring-up and the control loop (a
+/// [`CanMaster::disable`]. So no early return between a bring-up and the control loop (a
 /// refused option, a failed thread set-up) leaves the drives operational with nobody
 /// sending SYNC. A master never started, or already stopped, sends nothing.
 impl<B: CanBus> Drop for CanMaster<B> {
@@ -244,24 +244,53 @@ impl<B: CanBus> Drop for CanMaster<B> {
     }
 }
 
-impl<B: CanBus + Send> Drive for CanMaster<B> {
+/// The blocking sequences of `dualvd run` and `calibrate`, as inherent methods so that
+/// the tests and tools holding a `CanMaster` call them directly; the helpers of
+/// [`crate::drive`] reach them through [`BlockingSequences`].
+impl<B: CanBus> CanMaster<B> {
     /// Bring-up: wait for every node (boot-up, heartbeat or SDO answer); NMT
     /// pre-operational; SDO configuration (PDO mappings in CiA 301 order, transmission
     /// type 1, 0x6060 = 10 CST, 0x1017, 0x1016, 0x6007; read back 0x6076 and 0x6061 and
     /// check them); NMT start; controlwords 0x06 → 0x07 → 0x0F until every statusword
     /// says operation enabled. Faults are not reset here: a drive in fault gives
-    /// `DriveFault` (call [`Drive::fault_reset`]). On failure the drives are disabled.
-    fn enable(&mut self) -> Result<(), DriveError> {
+    /// `DriveFault` (call [`CanMaster::fault_reset`]). On failure the drives are disabled.
+    pub fn enable(&mut self) -> Result<(), DriveError> {
         self.enable_blocking()
     }
 
     /// Zero torque with controlword 0x0000 (disable voltage) and a SYNC, twice (so one
     /// lost frame does not leave a drive enabled), then NMT stop to all nodes. Does not
     /// wait for answers; safe in any state and repeatedly. A latched fault stays latched.
-    fn disable(&mut self) -> Result<(), DriveError> {
+    pub fn disable(&mut self) -> Result<(), DriveError> {
         self.stop_drives()
     }
 
+    /// NMT pre-operational, then per node by SDO: read 0x6041, fault reset by a rising
+    /// edge of controlword bit 7 (bounded number of edges), end in switch on disabled.
+    /// Clears the latched fault; the drives end disabled and `enable` must follow.
+    pub fn fault_reset(&mut self) -> Result<(), DriveError> {
+        self.fault_reset_blocking()
+    }
+}
+
+/// The CAN master's blocking sequences are not the lifecycle stepped: its enable refuses
+/// with named axes and wall-clock deadlines of the configuration, its disable ends with
+/// NMT stop (the lifecycle's `request_disable` keeps the nodes operational), its fault
+/// reset goes by SDO. The helpers of [`crate::drive`] use these, so the wire of `dualvd
+/// run` and `calibrate` is what it was.
+impl<B: CanBus> BlockingSequences for CanMaster<B> {
+    fn enable_blocking(&mut self) -> Result<(), DriveError> {
+        CanMaster::enable(self)
+    }
+    fn disable_now(&mut self) -> Result<(), DriveError> {
+        CanMaster::disable(self)
+    }
+    fn fault_reset_blocking(&mut self) -> Result<(), DriveError> {
+        CanMaster::fault_reset(self)
+    }
+}
+
+impl<B: CanBus + Send> Drive for CanMaster<B> {
     /// One period in: drain, SYNC, this cycle's TPDOs, judged (see the module
     /// documentation); in a sequence, its next step.
     fn read(&mut self) -> Result<JointFeedback, DriveError> {
@@ -315,10 +344,7 @@ impl<B: CanBus + Send> Drive for CanMaster<B> {
         self.start_fault_reset()
     }
 
-    /// NMT pre-operational, then per node by SDO: read 0x6041, fault reset by a rising
-    /// edge of controlword bit 7 (bounded number of edges), end in switch on disabled.
-    /// Clears the latched fault; the drives end disabled and `enable` must follow.
-    fn fault_reset(&mut self) -> Result<(), DriveError> {
-        self.fault_reset_blocking()
+    fn blocking_sequences(&mut self) -> Option<&mut dyn BlockingSequences> {
+        Some(self)
     }
 }

@@ -28,6 +28,7 @@ mod broadcast;
 mod calibration;
 mod cyclic;
 mod enable;
+mod lifecycle;
 
 /// Four independent double integrators `J q̈ = τ`, explicit Euler at `dt` per SYNC.
 #[derive(Debug, Clone)]
