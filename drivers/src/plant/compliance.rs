@@ -26,7 +26,7 @@ use dualv_controller::Joints;
 use dualv_controller::kinematics::{KinematicsError, Pose};
 use nalgebra::{SMatrix, SVector, SymmetricEigen, Vector2};
 
-use super::{JOINT_RESYNC_STEPS, Plant, PlantState};
+use super::{JOINT_RESYNC_STEPS, Plant, PlantState, rk4_increment};
 
 /// One elastic mode: its frequency (Hz) and its mass-normalised shape in `(θ, X)`.
 pub type ElasticMode = (f64, SVector<f64, 7>);
@@ -215,28 +215,16 @@ impl Plant {
         let d3 = self.compliant_derivative(&y2, motor_nm)?;
         let y3 = y0.offset(&y2, &d3, h);
         let d4 = self.compliant_derivative(&y3, motor_nm)?;
-        let sixth = h / 6.0;
+        let ys = [&y0, &y1, &y2, &y3];
+        let ds = [&d1, &d2, &d3, &d4];
         self.state = PlantState {
-            pose: y0.chain.pose
-                + (y0.chain.velocity
-                    + 2.0 * y1.chain.velocity
-                    + 2.0 * y2.chain.velocity
-                    + y3.chain.velocity)
-                    * sixth,
-            velocity: y0.chain.velocity
-                + (d1.x_ddot + 2.0 * d2.x_ddot + 2.0 * d3.x_ddot + d4.x_ddot) * sixth,
+            pose: y0.chain.pose + rk4_increment(ys.map(|y| y.chain.velocity), h),
+            velocity: y0.chain.velocity + rk4_increment(ds.map(|d| d.x_ddot), h),
         };
-        self.joints += (d1.q_dot + 2.0 * d2.q_dot + 2.0 * d3.q_dot + d4.q_dot) * sixth;
+        self.joints += rk4_increment(ds.map(|d| d.q_dot), h);
         self.motor = MotorSide {
-            angle: y0.motor.angle
-                + (y0.motor.velocity
-                    + 2.0 * y1.motor.velocity
-                    + 2.0 * y2.motor.velocity
-                    + y3.motor.velocity)
-                    * sixth,
-            velocity: y0.motor.velocity
-                + (d1.theta_ddot + 2.0 * d2.theta_ddot + 2.0 * d3.theta_ddot + d4.theta_ddot)
-                    * sixth,
+            angle: y0.motor.angle + rk4_increment(ys.map(|y| y.motor.velocity), h),
+            velocity: y0.motor.velocity + rk4_increment(ds.map(|d| d.theta_ddot), h),
         };
         self.steps_since_resync += 1;
         if self.steps_since_resync >= JOINT_RESYNC_STEPS {

@@ -390,11 +390,10 @@ impl Plant {
         let e4 = self.evaluate(&s3, rotated(sc0, s2.velocity.z * h), applied_nm)?;
         let k4 = e4.acceleration()?;
         self.state = PlantState {
-            pose: s0.pose
-                + (s0.velocity + 2.0 * s1.velocity + 2.0 * s2.velocity + s3.velocity) * (h / 6.0),
-            velocity: s0.velocity + (k1 + 2.0 * k2 + 2.0 * k3 + k4) * (h / 6.0),
+            pose: s0.pose + rk4_increment([s0.velocity, s1.velocity, s2.velocity, s3.velocity], h),
+            velocity: s0.velocity + rk4_increment([k1, k2, k3, k4], h),
         };
-        self.joints += (e1.q_dot + 2.0 * e2.q_dot + 2.0 * e3.q_dot + e4.q_dot) * (h / 6.0);
+        self.joints += rk4_increment([e1.q_dot, e2.q_dot, e3.q_dot, e4.q_dot], h);
         self.steps_since_resync += 1;
         if self.steps_since_resync >= JOINT_RESYNC_STEPS {
             self.joints = self.kin.inverse(&self.state.pose)?;
@@ -459,6 +458,15 @@ impl Plant {
 /// gives to the last bit (the first term left out is below 2e-25 for |δ| < 1e-3), so
 /// one `sin_cos` per step serves its four stages.
 #[inline]
+/// The RK4 increment `(k1 + 2 k2 + 2 k3 + k4) · h/6` of the four stage slopes `k`, in
+/// this order of operations (the rigid and the compliant steps share it, bit for bit).
+pub(crate) fn rk4_increment<T>([k1, k2, k3, k4]: [T; 4], h: f64) -> T
+where
+    T: std::ops::Add<Output = T> + std::ops::Mul<f64, Output = T>,
+{
+    (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0)
+}
+
 fn rotated((s, c): (f64, f64), delta: f64) -> (f64, f64) {
     let (sd, cd) = if delta.abs() < 1e-3 {
         let d2 = delta * delta;
