@@ -136,3 +136,23 @@ fn each_effect_out_of_range_names_its_key_and_the_allowed_range() {
         assert!(text.contains(allowed), "{line}: {allowed} not in:\n{text}");
     }
 }
+
+#[test]
+fn a_bad_rotor_inertia_with_a_stiffness_is_one_error_not_two() {
+    for rotor in ["0.05", "-0.01"] {
+        let errors = errors_of(&with_plant_keys(&format!(
+            "joint_stiffness_nm_per_rad = 10000.0\nrotor_inertia_kgm2 = {rotor}"
+        )));
+        let on_rotor: Vec<String> = errors
+            .iter()
+            .filter(|e| e.key.as_deref() == Some("plant.rotor_inertia_kgm2"))
+            .map(|e| e.to_string())
+            .collect();
+        assert_eq!(on_rotor.len(), 1, "rotor {rotor}: {on_rotor:#?}");
+        assert!(
+            on_rotor[0].contains("0 < rotor_inertia_kgm2 < plant.crank_inertia_kgm2 = 0.034"),
+            "{}",
+            on_rotor[0]
+        );
+    }
+}

@@ -109,16 +109,17 @@ fn check_joints(c: &mut Checker<'_>, p: &PlantSection) {
         Incl(20.0),
         "mrad, total width of the dead band",
     );
-    c.real(
-        "plant.rotor_inertia_kgm2",
-        p.rotor_inertia_kgm2,
-        Incl(0.0),
-        Incl(p.crank_inertia_kgm2.max(0.0)),
-        "kg·m², the rotor's share of plant.crank_inertia_kgm2",
-    );
-    if p.joint_stiffness_nm_per_rad > 0.0
-        && !(p.rotor_inertia_kgm2 > 0.0 && p.rotor_inertia_kgm2 < p.crank_inertia_kgm2)
-    {
+    // One error for one bad value: with a stiffness the compliant rule (stricter, and
+    // false for a non-finite value too) replaces the plain range.
+    if p.joint_stiffness_nm_per_rad <= 0.0 {
+        c.real(
+            "plant.rotor_inertia_kgm2",
+            p.rotor_inertia_kgm2,
+            Incl(0.0),
+            Incl(p.crank_inertia_kgm2.max(0.0)),
+            "kg·m², the rotor's share of plant.crank_inertia_kgm2",
+        );
+    } else if !(p.rotor_inertia_kgm2 > 0.0 && p.rotor_inertia_kgm2 < p.crank_inertia_kgm2) {
         c.push(
             ErrorKind::OutOfRange,
             "plant.rotor_inertia_kgm2",
