@@ -4,7 +4,7 @@ use dualv_controller::{
     Gains, Geometry, JointLosses, LawKind, LawSettings, NominalModel, Pose, Trajectory,
 };
 
-use crate::error::{ConfigError, ErrorKind, closest};
+use crate::error::{ConfigError, ErrorKind, available_and_suggestion, closest};
 use crate::schema::{Config, GainSet};
 
 /// The safety limits in SI units (rad, m, N·m).
@@ -160,17 +160,10 @@ impl Config {
             None => {
                 let names = self.gain_set_names();
                 let suggestion = closest(name, names.iter().copied());
-                let mut message = format!(
+                let message = format!(
                     "unknown gain set \"{name}\"; available: {}",
-                    if names.is_empty() {
-                        "(none)".to_owned()
-                    } else {
-                        names.join(", ")
-                    }
+                    available_and_suggestion(&names, suggestion.as_deref())
                 );
-                if let Some(s) = &suggestion {
-                    message.push_str(&format!("; did you mean `{s}`?"));
-                }
                 Err(
                     ConfigError::new(self.origin(), ErrorKind::UnknownName, message)
                         .with_key(format!("gains.{name}"))

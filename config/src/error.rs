@@ -238,3 +238,17 @@ pub(crate) fn closest<'a>(
         .max_by(|a, b| a.0.total_cmp(&b.0))
         .map(|(_, c)| c.to_owned())
 }
+
+/// `names` joined for an error message (`(none)` when empty), and the suggestion as
+/// "; did you mean `s`?" when there is one.
+pub(crate) fn available_and_suggestion(names: &[&str], suggestion: Option<&str>) -> String {
+    let mut text = if names.is_empty() {
+        "(none)".to_owned()
+    } else {
+        names.join(", ")
+    };
+    if let Some(s) = suggestion {
+        text.push_str(&format!("; did you mean `{s}`?"));
+    }
+    text
+}

@@ -14,7 +14,7 @@ mod mechanics;
 mod plant_effects;
 mod realtime;
 
-use crate::error::{ConfigError, ErrorKind, closest, echo};
+use crate::error::{ConfigError, ErrorKind, available_and_suggestion, closest, echo};
 use crate::schema::Config;
 use crate::source::SourceMap;
 
@@ -74,6 +74,15 @@ impl Config {
     }
 }
 
+/// ` (unit)` for an error message, nothing for a unitless key.
+fn unit_suffix(unit: &str) -> String {
+    if unit.is_empty() {
+        String::new()
+    } else {
+        format!(" ({unit})")
+    }
+}
+
 /// A value as the messages print it (`crate::error::compact_number`).
 pub(crate) fn number(v: f64) -> String {
     crate::error::compact_number(v)
@@ -126,11 +135,7 @@ impl<'a> Checker<'a> {
             if !value.is_finite() {
                 allowed.push_str(", finite");
             }
-            let unit = if unit.is_empty() {
-                String::new()
-            } else {
-                format!(" ({unit})")
-            };
+            let unit = unit_suffix(unit);
             self.push(
                 ErrorKind::OutOfRange,
                 key,
@@ -146,11 +151,7 @@ impl<'a> Checker<'a> {
     pub(crate) fn int(&mut self, key: &str, value: i128, lo: i128, hi: i128, unit: &str) {
         if !(lo..=hi).contains(&value) {
             let leaf = key.rsplit('.').next().unwrap_or(key);
-            let unit = if unit.is_empty() {
-                String::new()
-            } else {
-                format!(" ({unit})")
-            };
+            let unit = unit_suffix(unit);
             self.push(
                 ErrorKind::OutOfRange,
                 key,
@@ -172,18 +173,11 @@ impl<'a> Checker<'a> {
         }
         let names: Vec<&str> = available.clone().into_iter().collect();
         let suggestion = closest(value, available);
-        let mut message = format!(
+        let message = format!(
             "`{key}` = \"{}\" is not a known {what}; available: {}",
             echo(value),
-            if names.is_empty() {
-                "(none)".to_owned()
-            } else {
-                names.join(", ")
-            }
+            available_and_suggestion(&names, suggestion.as_deref())
         );
-        if let Some(s) = &suggestion {
-            message.push_str(&format!("; did you mean `{s}`?"));
-        }
         let error = ConfigError::new(self.source.origin(), ErrorKind::UnknownName, message)
             .with_key(key)
             .at(self.source.location(key))
