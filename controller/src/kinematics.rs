@@ -61,6 +61,17 @@ pub struct Leg {
     pub plate_joint: Vector2<f64>,
 }
 
+impl Leg {
+    /// All vectors zero: the placeholder a leg array starts from before it is filled.
+    const ZERO: Leg = Leg {
+        u: Vector2::new(0.0, 0.0),
+        delta: Vector2::new(0.0, 0.0),
+        r: Vector2::new(0.0, 0.0),
+        elbow: Vector2::new(0.0, 0.0),
+        plate_joint: Vector2::new(0.0, 0.0),
+    };
+}
+
 /// The four legs at one configuration.
 pub type Legs = [Leg; 4];
 
@@ -201,13 +212,7 @@ impl Kinematics {
     /// `v/h` turned by `±acos(c)`. The plant's hot path uses this.
     pub fn legs_at_pose(&self, pose: &Pose) -> Result<Legs, KinematicsError> {
         let sc = pose.z.sin_cos();
-        let mut legs = [Leg {
-            u: Vector2::zeros(),
-            delta: Vector2::zeros(),
-            r: Vector2::zeros(),
-            elbow: Vector2::zeros(),
-            plate_joint: Vector2::zeros(),
-        }; 4];
+        let mut legs = [Leg::ZERO; 4];
         for (i, leg) in legs.iter_mut().enumerate() {
             *leg = self.leg_at_pose(pose, sc, i)?.0;
         }
@@ -265,13 +270,7 @@ impl Kinematics {
     pub fn inverse_with_legs(&self, pose: &Pose) -> Result<(Joints, Legs), KinematicsError> {
         let sc = pose.z.sin_cos();
         let mut q = Joints::zeros();
-        let mut legs = [Leg {
-            u: Vector2::zeros(),
-            delta: Vector2::zeros(),
-            r: Vector2::zeros(),
-            elbow: Vector2::zeros(),
-            plate_joint: Vector2::zeros(),
-        }; 4];
+        let mut legs = [Leg::ZERO; 4];
         for (i, leg) in legs.iter_mut().enumerate() {
             let (l, v, cos_value) = self.leg_at_pose(pose, sc, i)?;
             let sigma = f64::from(self.geometry.working_modes[i]);

@@ -355,29 +355,11 @@ pub fn modal_inertias(
     pose: &Pose,
     theta: &Vector2<f64>,
 ) -> Result<[f64; 3], KinematicsError> {
-    let q = kin.inverse(pose)?;
-    let legs = kin.legs(pose, &q);
-    let jm = kin.inverse_jacobian(&legs);
-    let projection = Projection::new(&jm)?;
-    let zero = Pose::zeros();
-    let zero_q = jm * zero;
-    // τ = T Ẍ at rest; M_X = Jmᵀ T.
+    let (jm, _, t) = torque_per_acceleration_at_rest(kin, model, pose, theta)?;
+    // M_X = Jmᵀ T, column by column.
     let mut m_x = Matrix3::zeros();
     for axis in 0..3 {
-        let mut x_ddot = Pose::zeros();
-        x_ddot[axis] = 1.0;
-        let tau = dynamics::inverse_dynamics(
-            kin,
-            model,
-            &legs,
-            &jm,
-            &projection.jm_t_pinv,
-            &zero_q,
-            &zero,
-            &x_ddot,
-            theta,
-        );
-        m_x.set_column(axis, &(jm.transpose() * tau));
+        m_x.set_column(axis, &(jm.transpose() * t.column(axis)));
     }
     let m_x = (m_x + m_x.transpose()) / 2.0;
     let m_x_inv = m_x.try_inverse().ok_or(KinematicsError::Singular)?;
@@ -400,11 +382,33 @@ pub fn diagonal_inertias(
     pose: &Pose,
     theta: &Vector2<f64>,
 ) -> Result<[f64; 4], KinematicsError> {
+    let (_, projection, t) = torque_per_acceleration_at_rest(kin, model, pose, theta)?;
+    // Jm⁺ = (Jmᵀ Jm)⁻¹ Jmᵀ = ((Jmᵀ)⁺)ᵀ.
+    let m_q = t * projection.jm_t_pinv.transpose();
+    Ok([m_q[(0, 0)], m_q[(1, 1)], m_q[(2, 2)], m_q[(3, 3)]])
+}
+
+/// At rest at `pose`: `Jm`, its projection, and `T` with `τ = T Ẍ` (the nominal inverse
+/// dynamics, one column per unit operational acceleration).
+fn torque_per_acceleration_at_rest(
+    kin: &Kinematics,
+    model: &NominalModel,
+    pose: &Pose,
+    theta: &Vector2<f64>,
+) -> Result<
+    (
+        nalgebra::Matrix4x3<f64>,
+        Projection,
+        nalgebra::Matrix4x3<f64>,
+    ),
+    KinematicsError,
+> {
     let q = kin.inverse(pose)?;
     let legs = kin.legs(pose, &q);
     let jm = kin.inverse_jacobian(&legs);
     let projection = Projection::new(&jm)?;
     let zero = Pose::zeros();
+    let zero_q = jm * zero;
     let mut t = nalgebra::Matrix4x3::zeros();
     for axis in 0..3 {
         let mut x_ddot = Pose::zeros();
@@ -415,16 +419,14 @@ pub fn diagonal_inertias(
             &legs,
             &jm,
             &projection.jm_t_pinv,
-            &(jm * zero),
+            &zero_q,
             &zero,
             &x_ddot,
             theta,
         );
         t.set_column(axis, &tau);
     }
-    // Jm⁺ = (Jmᵀ Jm)⁻¹ Jmᵀ = ((Jmᵀ)⁺)ᵀ.
-    let m_q = t * projection.jm_t_pinv.transpose();
-    Ok([m_q[(0, 0)], m_q[(1, 1)], m_q[(2, 2)], m_q[(3, 3)]])
+    Ok((jm, projection, t))
 }
 
 #[cfg(test)]
