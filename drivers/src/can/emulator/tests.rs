@@ -12,8 +12,12 @@ use crate::can::protocol::sdo::{SdoData, SdoRequest};
 use proptest::prelude::*;
 
 fn emu() -> Emulator<DoubleIntegrator> {
-    let cfg = CanBusConfig::dual_v_default();
-    let mut e = Emulator::new(EmulatorConfig::from(&cfg), DoubleIntegrator::new(0.001));
+    emu_with(EmulatorConfig::from(&CanBusConfig::dual_v_default()))
+}
+
+/// The emulator of `ecfg` on a 1 kHz double integrator, powered on, boot-ups taken.
+fn emu_with(ecfg: EmulatorConfig) -> Emulator<DoubleIntegrator> {
+    let mut e = Emulator::new(ecfg, DoubleIntegrator::new(0.001));
     e.power_on(Duration::ZERO);
     e.take_output().for_each(drop);
     e
@@ -31,6 +35,11 @@ fn request(e: &mut Emulator<DoubleIntegrator>, node: u8, req: SdoRequest) -> Sdo
 
 fn write(e: &mut Emulator<DoubleIntegrator>, index: u16, sub: u8, data: SdoData) -> SdoResponse {
     request(e, 1, SdoRequest::Download { index, sub, data })
+}
+
+/// An expedited upload of `index:sub` from node 1.
+fn upload(e: &mut Emulator<DoubleIntegrator>, index: u16, sub: u8) -> SdoResponse {
+    request(e, 1, SdoRequest::Upload { index, sub })
 }
 
 fn abort_code(r: SdoResponse) -> Option<u32> {
@@ -58,24 +67,10 @@ fn power_on_sends_boot_up() {
 fn sdo_server_aborts() {
     let mut e = emu();
     // Object does not exist.
-    let r = request(
-        &mut e,
-        1,
-        SdoRequest::Upload {
-            index: 0x2000,
-            sub: 0,
-        },
-    );
+    let r = upload(&mut e, 0x2000, 0);
     assert_eq!(abort_code(r), Some(0x0602_0000));
     // Sub-index does not exist.
-    let r = request(
-        &mut e,
-        1,
-        SdoRequest::Upload {
-            index: 0x6041,
-            sub: 1,
-        },
-    );
+    let r = upload(&mut e, 0x6041, 1);
     assert_eq!(abort_code(r), Some(0x0609_0011));
     // Read-only.
     assert_eq!(
@@ -135,23 +130,9 @@ fn sdo_server_aborts() {
     );
     assert_eq!(abort_code(r), Some(0x0504_0001));
     // Read back what the master checks.
-    let r = request(
-        &mut e,
-        1,
-        SdoRequest::Upload {
-            index: 0x6076,
-            sub: 0,
-        },
-    );
+    let r = upload(&mut e, 0x6076, 0);
     assert!(matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == 127_000));
-    let r = request(
-        &mut e,
-        1,
-        SdoRequest::Upload {
-            index: 0x6502,
-            sub: 0,
-        },
-    );
+    let r = upload(&mut e, 0x6502, 0);
     assert!(
         matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() & cia402::SUPPORTED_MODE_CST != 0)
     );
@@ -201,28 +182,14 @@ fn enable_node1(e: &mut Emulator<DoubleIntegrator>) {
 fn cst_operation_enabled_sets_bit_12() {
     let mut e = emu();
     enable_node1(&mut e);
-    let r = request(
-        &mut e,
-        1,
-        SdoRequest::Upload {
-            index: 0x6041,
-            sub: 0,
-        },
-    );
+    let r = upload(&mut e, 0x6041, 0);
     assert!(
         matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == 0x1237),
         "{r:?}"
     );
     // Not in operation enabled: no bit 12.
     write(&mut e, 0x6040, 0, SdoData::u16(0x06));
-    let r = request(
-        &mut e,
-        1,
-        SdoRequest::Upload {
-            index: 0x6041,
-            sub: 0,
-        },
-    );
+    let r = upload(&mut e, 0x6041, 0);
     assert!(
         matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() & 0x1000 == 0 && data.as_u32() & 0x6F == 0x21),
         "{r:?}"
@@ -258,9 +225,7 @@ fn heartbeat_producer_default_is_configurable() {
     let cfg = CanBusConfig::dual_v_default();
     let mut ecfg = EmulatorConfig::from(&cfg);
     ecfg.heartbeat_producer_default_ms = 50;
-    let mut e = Emulator::new(ecfg, DoubleIntegrator::new(0.001));
-    e.power_on(Duration::ZERO);
-    e.take_output().for_each(drop);
+    let mut e = emu_with(ecfg);
     let r = request(
         &mut e,
         2,
@@ -329,7 +294,7 @@ fn dummy_mapping_and_broadcast_rpdo() {
     let mut e = emu();
     // 0x0002..0x0007 answer their length in bits.
     for (index, bits) in [(0x0002u16, 8u32), (0x0003, 16), (0x0004, 32), (0x0007, 32)] {
-        let r = request(&mut e, 1, SdoRequest::Upload { index, sub: 0 });
+        let r = upload(&mut e, index, 0);
         assert!(
             matches!(r, SdoResponse::Upload { data, .. } if data.as_u32() == bits),
             "{index:04X}: {r:?}"

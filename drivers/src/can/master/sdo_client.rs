@@ -62,6 +62,21 @@ impl<B: CanBus> CanMaster<B> {
         }
     }
 
+    /// Send `req` to the node of `axis` and wait (bounded by `sdo_timeout`) for the
+    /// response `want` accepts; `None` when none came.
+    fn sdo_exchange(
+        &mut self,
+        axis: usize,
+        req: &SdoRequest,
+        want: impl Fn(&SdoResponse) -> bool,
+    ) -> Result<Option<SdoResponse>, SdoFailure> {
+        let node = self.nodes[axis].node_id;
+        self.bus
+            .send(&sdo::encode_request(node, req))
+            .map_err(SdoFailure::Bus)?;
+        self.sdo_response(axis, want).map_err(SdoFailure::Bus)
+    }
+
     /// Abort the transfer of `index:sub` with `code` (best effort) and report it.
     fn sdo_abort(&mut self, axis: usize, index: u16, sub: u8, code: AbortCode) -> SdoFailure {
         let node = self.nodes[axis].node_id;
@@ -78,7 +93,6 @@ impl<B: CanBus> CanMaster<B> {
         axis: usize,
         req: SdoRequest,
     ) -> Result<Option<SdoData>, SdoFailure> {
-        let node = self.nodes[axis].node_id;
         let (index, sub) = match req {
             SdoRequest::Download { index, sub, .. }
             | SdoRequest::DownloadSegmented { index, sub }
@@ -86,24 +100,19 @@ impl<B: CanBus> CanMaster<B> {
             | SdoRequest::Abort { index, sub, .. } => (index, sub),
             SdoRequest::UploadSegment { .. } => (0, 0),
         };
-        self.bus
-            .send(&sdo::encode_request(node, &req))
-            .map_err(SdoFailure::Bus)?;
         let obj = Some((index, sub));
-        let r = self
-            .sdo_response(axis, |r| {
-                r.object() == obj
-                    && matches!(
-                        (req, r),
-                        (_, SdoResponse::Abort { .. })
-                            | (SdoRequest::Download { .. }, SdoResponse::DownloadAck { .. })
-                            | (
-                                SdoRequest::Upload { .. },
-                                SdoResponse::Upload { .. } | SdoResponse::UploadSegmented { .. }
-                            )
-                    )
-            })
-            .map_err(SdoFailure::Bus)?;
+        let r = self.sdo_exchange(axis, &req, |r| {
+            r.object() == obj
+                && matches!(
+                    (req, r),
+                    (_, SdoResponse::Abort { .. })
+                        | (SdoRequest::Download { .. }, SdoResponse::DownloadAck { .. })
+                        | (
+                            SdoRequest::Upload { .. },
+                            SdoResponse::Upload { .. } | SdoResponse::UploadSegmented { .. }
+                        )
+                )
+        })?;
         match r {
             None => Err(self.sdo_abort(axis, index, sub, AbortCode::TIMEOUT)),
             Some(SdoResponse::Abort { code, .. }) => Err(SdoFailure::Abort(code)),
@@ -127,25 +136,16 @@ impl<B: CanBus> CanMaster<B> {
         index: u16,
         sub: u8,
     ) -> Result<Vec<u8>, SdoFailure> {
-        let node = self.nodes[axis].node_id;
-        self.bus
-            .send(&sdo::encode_request(
-                node,
-                &SdoRequest::Upload { index, sub },
-            ))
-            .map_err(SdoFailure::Bus)?;
         let obj = Some((index, sub));
-        let r = self
-            .sdo_response(axis, |r| {
-                r.object() == obj
-                    && matches!(
-                        r,
-                        SdoResponse::Upload { .. }
-                            | SdoResponse::UploadSegmented { .. }
-                            | SdoResponse::Abort { .. }
-                    )
-            })
-            .map_err(SdoFailure::Bus)?;
+        let r = self.sdo_exchange(axis, &SdoRequest::Upload { index, sub }, |r| {
+            r.object() == obj
+                && matches!(
+                    r,
+                    SdoResponse::Upload { .. }
+                        | SdoResponse::UploadSegmented { .. }
+                        | SdoResponse::Abort { .. }
+                )
+        })?;
         let size = match r {
             None => return Err(self.sdo_abort(axis, index, sub, AbortCode::TIMEOUT)),
             Some(SdoResponse::Upload { data, .. }) => {
@@ -161,20 +161,12 @@ impl<B: CanBus> CanMaster<B> {
         let mut out = Vec::with_capacity(size.map_or(32, |n| n as usize));
         let mut toggle = false;
         loop {
-            self.bus
-                .send(&sdo::encode_request(
-                    node,
-                    &SdoRequest::UploadSegment { toggle },
-                ))
-                .map_err(SdoFailure::Bus)?;
-            let r = self
-                .sdo_response(axis, |r| {
-                    matches!(
-                        r,
-                        SdoResponse::UploadSegment { .. } | SdoResponse::Abort { .. }
-                    )
-                })
-                .map_err(SdoFailure::Bus)?;
+            let r = self.sdo_exchange(axis, &SdoRequest::UploadSegment { toggle }, |r| {
+                matches!(
+                    r,
+                    SdoResponse::UploadSegment { .. } | SdoResponse::Abort { .. }
+                )
+            })?;
             match r {
                 Some(SdoResponse::UploadSegment {
                     toggle: t,

@@ -608,6 +608,34 @@ pub fn configuration_writes_with_cob_id(
     out.push(SdoWrite::new(comm, 1, SdoData::u32(cob)));
 }
 
+/// What the PDO tests here and the master's tests compare writes with.
+#[cfg(test)]
+pub(crate) mod fixtures {
+    use super::SdoWrite;
+
+    /// The SDO writes as `(index, sub, value)`.
+    pub(crate) fn triples(writes: &[SdoWrite]) -> Vec<(u16, u8, u32)> {
+        writes
+            .iter()
+            .map(|s| (s.index, s.sub, s.data.as_u32()))
+            .collect()
+    }
+
+    /// RPDO1 of the broadcast-torque layout for the third of four axes: COB-ID 0x200
+    /// disabled, the mapping with dummies (0x0003) around its torque, enabled again.
+    pub(crate) const BROADCAST_RPDO1_NODE3_WRITES: [(u16, u8, u32); 9] = [
+        (0x1400, 1, 0x8000_0200),
+        (0x1600, 0, 0),
+        (0x1600, 1, 0x0003_0010),
+        (0x1600, 2, 0x0003_0010),
+        (0x1600, 3, 0x6071_0010),
+        (0x1600, 4, 0x0003_0010),
+        (0x1600, 0, 4),
+        (0x1400, 2, 1),
+        (0x1400, 1, 0x0000_0200),
+    ];
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -717,10 +745,7 @@ mod tests {
     fn configuration_order() {
         let mut w = Vec::new();
         configuration_writes(PdoKind::Tpdo, 1, 2, Some(&tpdo1()), &mut w);
-        let seq: Vec<(u16, u8, u32)> = w
-            .iter()
-            .map(|s| (s.index, s.sub, s.data.as_u32()))
-            .collect();
+        let seq = fixtures::triples(&w);
         assert_eq!(
             seq,
             vec![
@@ -811,24 +836,8 @@ mod tests {
             broadcast_torque_mapping(2, 4).as_ref(),
             &mut w,
         );
-        let seq: Vec<(u16, u8, u32)> = w
-            .iter()
-            .map(|s| (s.index, s.sub, s.data.as_u32()))
-            .collect();
-        assert_eq!(
-            seq,
-            vec![
-                (0x1400, 1, 0x8000_0200),
-                (0x1600, 0, 0),
-                (0x1600, 1, 0x0003_0010),
-                (0x1600, 2, 0x0003_0010),
-                (0x1600, 3, 0x6071_0010),
-                (0x1600, 4, 0x0003_0010),
-                (0x1600, 0, 4),
-                (0x1400, 2, 1),
-                (0x1400, 1, 0x0000_0200),
-            ]
-        );
+        let seq = fixtures::triples(&w);
+        assert_eq!(seq, fixtures::BROADCAST_RPDO1_NODE3_WRITES);
     }
 
     fn any_object() -> impl Strategy<Value = MappedObject> {

@@ -185,29 +185,24 @@ pub trait CanBus {
     }
 }
 
-impl<B: CanBus + ?Sized> CanBus for &mut B {
-    fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
-        (**self).send(f)
-    }
-    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
-        (**self).recv(timeout)
-    }
-    fn ignored_frames(&self) -> (u64, u64) {
-        (**self).ignored_frames()
-    }
+/// A bus behind a pointer is that bus: `&mut B` and `Box<B>` forward every call.
+macro_rules! forward_can_bus {
+    ($($pointer:ty),*) => {$(
+        impl<B: CanBus + ?Sized> CanBus for $pointer {
+            fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
+                (**self).send(f)
+            }
+            fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
+                (**self).recv(timeout)
+            }
+            fn ignored_frames(&self) -> (u64, u64) {
+                (**self).ignored_frames()
+            }
+        }
+    )*};
 }
 
-impl<B: CanBus + ?Sized> CanBus for Box<B> {
-    fn send(&mut self, f: &CanFrame) -> Result<(), BusError> {
-        (**self).send(f)
-    }
-    fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
-        (**self).recv(timeout)
-    }
-    fn ignored_frames(&self) -> (u64, u64) {
-        (**self).ignored_frames()
-    }
-}
+forward_can_bus!(&mut B, Box<B>);
 
 /// Switch that puts a [`MemoryBus`] pair into bus-off (both ends report
 /// [`BusError::BusOff`] on every call until cleared). Cloneable, thread-safe.

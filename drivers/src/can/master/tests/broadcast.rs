@@ -4,19 +4,14 @@
 
 #![allow(clippy::unwrap_used)]
 
-use super::{RecordingBus, Rig, rig_with, test_config};
+use super::{Rig, first_error, period, periods_until_done, rig_with, test_config};
 use crate::can::cia402::State;
 use crate::can::config::CanBusConfig;
 use crate::can::emulator::EmulatorConfig;
 use crate::can::frame::{CanFrame, CobKind};
-use crate::can::master::CanMaster;
+use crate::can::protocol::pdo::fixtures::BROADCAST_RPDO1_NODE3_WRITES;
 use crate::can::sdo::{self, SdoRequest};
 use crate::{AXES, Drive, DriveError, DriveStatus};
-
-fn period(m: &mut CanMaster<RecordingBus>, torque: f64) -> Result<(), DriveError> {
-    m.read()?;
-    m.write(&[torque; AXES])
-}
 
 fn broadcast_config(refresh_cycles: u32) -> CanBusConfig {
     use crate::can::cycle::{BroadcastTorque, CycleLayout, DEFAULT_BROADCAST_COB_ID};
@@ -80,29 +75,19 @@ fn broadcast_bring_up_maps_dummies_and_each_axis_gets_its_own_torque() {
         )
         .filter(|w| (0x1400..=0x1603).contains(&w.0))
         .collect();
-    assert_eq!(
-        writes,
-        vec![
-            (0x1400, 1, 0x8000_0200),
-            (0x1600, 0, 0),
-            (0x1600, 1, 0x0003_0010),
-            (0x1600, 2, 0x0003_0010),
-            (0x1600, 3, 0x6071_0010),
-            (0x1600, 4, 0x0003_0010),
-            (0x1600, 0, 4),
-            (0x1400, 2, 1),
-            (0x1400, 1, 0x0000_0200),
-            // RPDO2: the controlword on its predefined id.
-            (0x1401, 1, 0x8000_0303),
-            (0x1601, 0, 0),
-            (0x1601, 1, 0x6040_0010),
-            (0x1601, 0, 1),
-            (0x1401, 2, 1),
-            (0x1401, 1, 0x0000_0303),
-            (0x1402, 1, 0x8000_0403),
-            (0x1403, 1, 0x8000_0503),
-        ]
-    );
+    let mut expected = BROADCAST_RPDO1_NODE3_WRITES.to_vec();
+    expected.extend([
+        // RPDO2: the controlword on its predefined id.
+        (0x1401, 1, 0x8000_0303),
+        (0x1601, 0, 0),
+        (0x1601, 1, 0x6040_0010),
+        (0x1601, 0, 1),
+        (0x1401, 2, 1),
+        (0x1401, 1, 0x0000_0303),
+        (0x1402, 1, 0x8000_0403),
+        (0x1403, 1, 0x8000_0503),
+    ]);
+    assert_eq!(writes, expected);
     assert!(
         frames.iter().all(|f| !(0x201..=0x204).contains(&f.id)),
         "no per-node RPDO1"
@@ -259,20 +244,13 @@ fn broadcast_controlword_sent_once_on_change_then_refreshed() {
 
 #[test]
 fn broadcast_fault_reset_works_both_ways() {
-    use crate::Transition;
     let mut r = broadcast_rig(100);
     r.master.enable().unwrap();
     for _ in 0..5 {
         period(&mut r.master, 0.0).unwrap();
     }
     r.faults.inject_emcy(3, 0x2310);
-    let mut err = None;
-    for _ in 0..50 {
-        if let Err(e) = period(&mut r.master, 0.0) {
-            err = Some(e);
-            break;
-        }
-    }
+    let err = first_error(&mut r.master, 50);
     assert_eq!(
         err,
         Some(DriveError::DriveFault {
@@ -290,26 +268,12 @@ fn broadcast_fault_reset_works_both_ways() {
     assert_eq!(r.master.status(), DriveStatus::Enabled);
     // `serve`'s way: a fault, then the non-blocking reset with the bit-7 edge on RPDO2.
     r.faults.inject_emcy(2, 0x3210);
-    let mut err = None;
-    for _ in 0..50 {
-        if let Err(e) = period(&mut r.master, 0.0) {
-            err = Some(e);
-            break;
-        }
-    }
+    let err = first_error(&mut r.master, 50);
     assert!(matches!(err, Some(DriveError::DriveFault { axis: 1, .. })));
     r.master.disable().unwrap();
     r.clear_sent();
     r.master.request_fault_reset().unwrap();
-    let mut periods = 0;
-    loop {
-        let _ = period(&mut r.master, 4.0);
-        periods += 1;
-        match r.master.poll_transition().unwrap() {
-            Transition::Done => break,
-            Transition::Pending => assert!(periods < 200, "bounded"),
-        }
-    }
+    periods_until_done(&mut r.master, 4.0, 200);
     assert_eq!(r.master.status(), DriveStatus::Disabled);
     let cycles = per_cycle(&r.sent());
     let node2 = cw_frames(&cycles, 2);

@@ -93,12 +93,6 @@ fn disable_before_enable_is_safe() {
     );
 }
 
-/// One service period on the master: read, then write `torque`.
-fn period(m: &mut CanMaster<RecordingBus>, torque: f64) -> Result<(), DriveError> {
-    m.read()?;
-    m.write(&[torque; AXES])
-}
-
 fn rpdo1_of(frames: &[CanFrame], node: u16) -> Vec<(u16, i16)> {
     frames
         .iter()
@@ -188,13 +182,7 @@ fn serve_split_bring_up_idles_torque_off_then_enables_over_pdos_one_step_per_per
     );
     // A drive fault while idle is a fault of the master, with zero torque.
     r.faults.inject_emcy(3, 0x2310);
-    let mut err = None;
-    for _ in 0..50 {
-        if let Err(e) = period(&mut r.master, 0.0) {
-            err = Some(e);
-            break;
-        }
-    }
+    let err = first_error(&mut r.master, 50);
     assert_eq!(
         err,
         Some(DriveError::DriveFault {
@@ -206,15 +194,7 @@ fn serve_split_bring_up_idles_torque_off_then_enables_over_pdos_one_step_per_per
     // Non-blocking fault reset: ends ready to switch on, never enabled.
     r.clear_sent();
     r.master.request_fault_reset().unwrap();
-    let mut periods = 0;
-    loop {
-        let _ = period(&mut r.master, 4.0);
-        periods += 1;
-        match r.master.poll_transition().unwrap() {
-            Transition::Done => break,
-            Transition::Pending => assert!(periods < 200, "bounded"),
-        }
-    }
+    periods_until_done(&mut r.master, 4.0, 200);
     assert_eq!(r.master.status(), DriveStatus::Disabled);
     for _ in 0..5 {
         period(&mut r.master, 4.0).unwrap();

@@ -8,11 +8,6 @@ use super::*;
 use crate::Transition;
 use crate::drive::{self, BLOCKING_PERIOD, BLOCKING_TIMEOUT};
 
-fn period(m: &mut CanMaster<RecordingBus>, torque: f64) -> Result<(), DriveError> {
-    m.read()?;
-    m.write(&[torque; AXES])
-}
-
 /// No RPDO of `sent` carries controlword *enable operation* or a non-zero torque.
 fn torque_off_all_along(sent: &[CanFrame]) -> bool {
     sent.iter()
@@ -77,24 +72,12 @@ fn request_disable_from_every_state_ends_torque_off_and_not_enabled() {
     assert!(torque_off_all_along(&r.sent()));
     // Fault: the fault stays latched, the torque off.
     r.faults.inject_emcy(1, 0x2310);
-    let mut faulted = false;
-    for _ in 0..50 {
-        if period(&mut r.master, 0.0).is_err() {
-            faulted = true;
-            break;
-        }
-    }
-    assert!(faulted);
+    assert!(first_error(&mut r.master, 50).is_some());
     r.master.request_disable().unwrap();
     assert!(matches!(r.master.status(), DriveStatus::Fault(_)));
     // And the fault reset ends not enabled.
     r.master.request_fault_reset().unwrap();
-    let mut periods = 0;
-    while r.master.poll_transition().unwrap() == Transition::Pending {
-        let _ = period(&mut r.master, 4.0);
-        periods += 1;
-        assert!(periods < 200, "bounded");
-    }
+    periods_until_done(&mut r.master, 4.0, 200);
     assert_eq!(r.master.status(), DriveStatus::Disabled);
 }
 
@@ -118,14 +101,7 @@ fn blocking_helpers_take_the_masters_own_sequences() {
     // The master's fault reset goes by SDO (0x6040), the stepped one never does.
     drive::enable_blocking(&mut r.master, BLOCKING_PERIOD, BLOCKING_TIMEOUT).unwrap();
     r.faults.inject_emcy(2, 0x2310);
-    let mut faulted = false;
-    for _ in 0..50 {
-        if period(&mut r.master, 0.0).is_err() {
-            faulted = true;
-            break;
-        }
-    }
-    assert!(faulted);
+    assert!(first_error(&mut r.master, 50).is_some());
     r.clear_sent();
     drive::fault_reset_blocking(&mut r.master, BLOCKING_PERIOD, BLOCKING_TIMEOUT).unwrap();
     assert_eq!(r.master.status(), DriveStatus::Disabled);

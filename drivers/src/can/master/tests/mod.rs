@@ -238,3 +238,32 @@ pub(crate) fn rig() -> Rig {
     let ecfg = EmulatorConfig::from(&cfg);
     rig_with(cfg, ecfg)
 }
+
+/// One service period on the master: read, then write `torque` (N·m) on every axis.
+pub(crate) fn period(m: &mut CanMaster<RecordingBus>, torque: f64) -> Result<(), DriveError> {
+    m.read()?;
+    m.write(&[torque; AXES])
+}
+
+/// Zero-torque periods until the master reports an error, at most `max_periods`: the
+/// error, `None` when every period went through.
+pub(crate) fn first_error(
+    m: &mut CanMaster<RecordingBus>,
+    max_periods: usize,
+) -> Option<DriveError> {
+    (0..max_periods).find_map(|_| period(m, 0.0).err())
+}
+
+/// Periods of `torque` (their errors ignored: a fault reset steps through them) until the
+/// pending transition is done; the number of periods. Panics past `bound` periods.
+pub(crate) fn periods_until_done(m: &mut CanMaster<RecordingBus>, torque: f64, bound: u32) -> u32 {
+    let mut periods = 0;
+    loop {
+        let _ = period(m, torque);
+        periods += 1;
+        match m.poll_transition().unwrap() {
+            crate::Transition::Done => return periods,
+            crate::Transition::Pending => assert!(periods < bound, "bounded"),
+        }
+    }
+}
