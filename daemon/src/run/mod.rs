@@ -2,11 +2,12 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Duration;
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
-use dualv_drivers::{Drive, FaultInjector, LoopbackDrive, Plant};
+#[cfg(feature = "fault-injection")]
+use dualv_drivers::FaultInjector;
+use dualv_drivers::{Drive, LoopbackDrive, Plant};
 
 use dualv_runtime::control::sequencer::{SequenceTiming, Sequencer};
 use dualv_runtime::control::{ControlStep, TelemetryRecord};
@@ -143,11 +144,14 @@ pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Res
         }
     }
     let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
-    let injector = drive.fault_injector();
+    #[cfg(feature = "fault-injection")]
+    let injector = Some(drive.fault_injector());
+    #[cfg(not(feature = "fault-injection"))]
+    let injector = None;
     tracing::warn!(
         "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
     );
-    run_on_drive(cfg, opts, drive, stop, Some(injector))
+    run_on_drive(cfg, opts, drive, stop, injector)
 }
 
 /// Everything `run` starts the loop with.
@@ -241,13 +245,21 @@ pub fn prepare<D: Drive + 'static>(
     })
 }
 
+/// The mock drive's fault injector, for `--inject-fault` (cargo feature `fault-injection`;
+/// a build without it has none).
+#[cfg(feature = "fault-injection")]
+pub type Injector = Option<Arc<FaultInjector>>;
+/// The mock drive's fault injector: none in a build without `fault-injection`.
+#[cfg(not(feature = "fault-injection"))]
+pub type Injector = Option<()>;
+
 /// Start-up, the loop, and the report, on any drive.
 pub fn run_on_drive<D: Drive + 'static>(
     cfg: &Config,
     opts: &RunOptions,
     drive: D,
     stop: Arc<StopRequests>,
-    injector: Option<Arc<FaultInjector>>,
+    #[cfg_attr(not(feature = "fault-injection"), allow(unused_variables))] injector: Injector,
 ) -> Result<u8, String> {
     let simulated = drive.steps_simulated_time();
     let prepared = prepare(cfg, opts, drive)?;
@@ -297,6 +309,7 @@ pub fn run_on_drive<D: Drive + 'static>(
             s.live = serde_json::to_value(src.snapshot()).ok();
         }));
     }
+    #[cfg(feature = "fault-injection")]
     if let Some((fault, at)) = opts.inject {
         spawn_injection(
             fault,
@@ -312,6 +325,7 @@ pub fn run_on_drive<D: Drive + 'static>(
 }
 
 /// Trigger an injected fault `at` seconds after the loop starts (counted in cycles).
+#[cfg(feature = "fault-injection")]
 fn spawn_injection(
     fault: InjectedFault,
     at: f64,
@@ -326,7 +340,7 @@ fn spawn_injection(
         .stack_size(rt::thread::SMALL_STACK)
         .spawn(move || {
             while heartbeat.cycles() < at_cycle {
-                std::thread::sleep(Duration::from_micros(200));
+                std::thread::sleep(std::time::Duration::from_micros(200));
             }
             // Bracket the injection between two heartbeat readings: the log line is
             // written after the fact, so its own delay does not blur the measurement.
