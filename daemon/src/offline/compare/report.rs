@@ -40,6 +40,36 @@ pub(super) fn report_markdown(
 ) -> String {
     let seeds = opts.seeds as usize;
     let mut r = String::new();
+    write_intro(&mut r, cfg, opts, timing);
+    for gains in gain_sets {
+        write_paper_tables(&mut r, ok, gains, seeds);
+    }
+    let _ = writeln!(
+        r,
+        "The paper's E (8.76e4 N·m over 40 s) only fits its ±5 N·m plots if summed at about 1 kHz; the simulation sums at the control rate, so compare E in %, not in absolute value.\n"
+    );
+    for gains in gain_sets {
+        write_all_laws_table(&mut r, ok, gains, seeds);
+    }
+    write_estimates_section(&mut r, ok, gain_sets, seeds);
+    write_expectations_section(&mut r, checks);
+    if !sweep.is_empty() {
+        write_sweep_section(&mut r, cfg, sweep, timing);
+    } else {
+        let _ = writeln!(
+            r,
+            "\n(The encoder-noise sweep was skipped: `--no-noise-sweep`.)"
+        );
+    }
+    let _ = writeln!(r, "\n## Reading the results\n");
+    let _ = writeln!(r, "{}", interpretation(ok));
+    write_failures_and_figures(&mut r, failures, figures);
+    r
+}
+
+/// The title and the two paragraphs saying what was run: rate, configuration, seeds, noise.
+fn write_intro(r: &mut String, cfg: &Config, opts: &CompareOptions, timing: &Timing) {
+    let seeds = opts.seeds as usize;
     let _ = writeln!(r, "# dualv comparison report (SIMULATION)\n");
     let _ = writeln!(
         r,
@@ -72,110 +102,119 @@ pub(super) fn report_markdown(
         timing.wall_s,
         opts.jobs
     );
-    for gains in gain_sets {
-        let _ = writeln!(
-            r,
-            "## Tables I–II: RISE vs RISE + adaptive, `{gains}` gains ({seeds} seed(s))\n"
-        );
-        table::head(
-            &mut r,
-            "| scenario | criterion | paper RISE | paper RISE+adaptive | paper impr. | sim RISE | sim law (11) | impr. | sim RISE-torque variant | impr. |",
-        );
-        for paper in &PAPER {
-            let s = paper.scenario;
-            let (Some(rise), Some(a11), Some(at)) = (
-                get(ok, gains, s, LawKind::Rise),
-                get(ok, gains, s, LawKind::RiseAdaptive),
-                get(ok, gains, s, LawKind::RiseAdaptiveTorque),
-            ) else {
-                continue;
+}
+
+/// Tables I–II for one gain set: the paper's RISE and RISE + adaptive beside the simulation's.
+fn write_paper_tables(r: &mut String, ok: &BTreeMap<Key, Group>, gains: &str, seeds: usize) {
+    let _ = writeln!(
+        r,
+        "## Tables I–II: RISE vs RISE + adaptive, `{gains}` gains ({seeds} seed(s))\n"
+    );
+    table::head(
+        r,
+        "| scenario | criterion | paper RISE | paper RISE+adaptive | paper impr. | sim RISE | sim law (11) | impr. | sim RISE-torque variant | impr. |",
+    );
+    for paper in &PAPER {
+        let s = paper.scenario;
+        let (Some(rise), Some(a11), Some(at)) = (
+            get(ok, gains, s, LawKind::Rise),
+            get(ok, gains, s, LawKind::RiseAdaptive),
+            get(ok, gains, s, LawKind::RiseAdaptiveTorque),
+        ) else {
+            continue;
+        };
+        let nominal = s == Scenario::Nominal;
+        type Pick = fn(&SeedSummary) -> Spread;
+        let rows: [(&str, f64, f64, Pick); 3] = [
+            (
+                "RMS_exy (mm)",
+                paper.rise_exy_mm,
+                paper.adaptive_exy_mm,
+                |m| m.rms_exy_mm,
+            ),
+            (
+                "RMS_eθ (deg)",
+                paper.rise_etheta_deg,
+                paper.adaptive_etheta_deg,
+                |m| m.rms_etheta_deg,
+            ),
+            (
+                "E (N·m)",
+                if nominal { 8.76e4 } else { f64::NAN },
+                if nominal { 8.50e4 } else { f64::NAN },
+                |m| m.energy_nm,
+            ),
+        ];
+        for (name, pr, pa, pick) in rows {
+            let paper_cells = if pr.is_nan() {
+                "| – | – | – ".to_owned()
+            } else {
+                format!(
+                    "| {} | {} | {:.2} % ",
+                    fmt_num(pr),
+                    fmt_num(pa),
+                    improvement_pct(pr, pa)
+                )
             };
-            let nominal = s == Scenario::Nominal;
-            type Pick = fn(&SeedSummary) -> Spread;
-            let rows: [(&str, f64, f64, Pick); 3] = [
-                (
-                    "RMS_exy (mm)",
-                    paper.rise_exy_mm,
-                    paper.adaptive_exy_mm,
-                    |m| m.rms_exy_mm,
-                ),
-                (
-                    "RMS_eθ (deg)",
-                    paper.rise_etheta_deg,
-                    paper.adaptive_etheta_deg,
-                    |m| m.rms_etheta_deg,
-                ),
-                (
-                    "E (N·m)",
-                    if nominal { 8.76e4 } else { f64::NAN },
-                    if nominal { 8.50e4 } else { f64::NAN },
-                    |m| m.energy_nm,
-                ),
-            ];
-            for (name, pr, pa, pick) in rows {
-                let paper_cells = if pr.is_nan() {
-                    "| – | – | – ".to_owned()
-                } else {
-                    format!(
-                        "| {} | {} | {:.2} % ",
-                        fmt_num(pr),
-                        fmt_num(pa),
-                        improvement_pct(pr, pa)
-                    )
-                };
-                let (sr, s11, st) = (pick(&rise.summary), pick(&a11.summary), pick(&at.summary));
+            let (sr, s11, st) = (pick(&rise.summary), pick(&a11.summary), pick(&at.summary));
+            let _ = writeln!(
+                r,
+                "| {} | {name} {paper_cells}| {} | {} | {:.2} % | {} | {:.2} % |",
+                s.name(),
+                pm(&sr, seeds, fmt_criterion),
+                pm(&s11, seeds, fmt_criterion),
+                improvement_pct(sr.mean, s11.mean),
+                pm(&st, seeds, fmt_criterion),
+                improvement_pct(sr.mean, st.mean)
+            );
+        }
+    }
+    let _ = writeln!(r);
+}
+
+/// One gain set's table of every law in both scenarios (criteria, torques, convergence).
+fn write_all_laws_table(r: &mut String, ok: &BTreeMap<Key, Group>, gains: &str, seeds: usize) {
+    let _ = writeln!(
+        r,
+        "## All laws, `{gains}` gains (mean ± sd over {seeds} seed(s); [min, max] of RMS_exy)\n"
+    );
+    table::head(
+        r,
+        "| scenario | law | RMS_exy (mm) | RMS_exy [min, max] | RMS_eθ (deg) | E (N·m) | mean \\|τ\\| (N·m) | peak \\|τ\\| (N·m) | RMS_exy first / last 5 cycles (mm) | real-time factor |",
+    );
+    for s in Scenario::ALL {
+        for l in LawKind::ALL {
+            if let Some(g) = get(ok, gains, s, l) {
+                let m = &g.summary;
                 let _ = writeln!(
                     r,
-                    "| {} | {name} {paper_cells}| {} | {} | {:.2} % | {} | {:.2} % |",
+                    "| {} | {} | {} | [{:.4}, {:.4}] | {} | {} | {} | {} | {:.4} / {:.4} | {:.0}× |",
                     s.name(),
-                    pm(&sr, seeds, fmt_criterion),
-                    pm(&s11, seeds, fmt_criterion),
-                    improvement_pct(sr.mean, s11.mean),
-                    pm(&st, seeds, fmt_criterion),
-                    improvement_pct(sr.mean, st.mean)
+                    pretty_law(l),
+                    pm(&m.rms_exy_mm, seeds, |v| format!("{v:.4}")),
+                    m.rms_exy_mm.min,
+                    m.rms_exy_mm.max,
+                    pm(&m.rms_etheta_deg, seeds, |v| format!("{v:.4}")),
+                    pm(&m.energy_nm, seeds, |v| format!("{v:.4e}")),
+                    pm(&m.mean_abs_torque_nm, seeds, |v| format!("{v:.3}")),
+                    pm(&m.peak_abs_torque_nm, seeds, |v| format!("{v:.3}")),
+                    m.rms_exy_first_cycles_mm.mean,
+                    m.rms_exy_last_cycles_mm.mean,
+                    m.realtime_factor.mean
                 );
             }
         }
-        let _ = writeln!(r);
     }
-    let _ = writeln!(
-        r,
-        "The paper's E (8.76e4 N·m over 40 s) only fits its ±5 N·m plots if summed at about 1 kHz; the simulation sums at the control rate, so compare E in %, not in absolute value.\n"
-    );
-    for gains in gain_sets {
-        let _ = writeln!(
-            r,
-            "## All laws, `{gains}` gains (mean ± sd over {seeds} seed(s); [min, max] of RMS_exy)\n"
-        );
-        table::head(
-            &mut r,
-            "| scenario | law | RMS_exy (mm) | RMS_exy [min, max] | RMS_eθ (deg) | E (N·m) | mean \\|τ\\| (N·m) | peak \\|τ\\| (N·m) | RMS_exy first / last 5 cycles (mm) | real-time factor |",
-        );
-        for s in Scenario::ALL {
-            for l in LawKind::ALL {
-                if let Some(g) = get(ok, gains, s, l) {
-                    let m = &g.summary;
-                    let _ = writeln!(
-                        r,
-                        "| {} | {} | {} | [{:.4}, {:.4}] | {} | {} | {} | {} | {:.4} / {:.4} | {:.0}× |",
-                        s.name(),
-                        pretty_law(l),
-                        pm(&m.rms_exy_mm, seeds, |v| format!("{v:.4}")),
-                        m.rms_exy_mm.min,
-                        m.rms_exy_mm.max,
-                        pm(&m.rms_etheta_deg, seeds, |v| format!("{v:.4}")),
-                        pm(&m.energy_nm, seeds, |v| format!("{v:.4e}")),
-                        pm(&m.mean_abs_torque_nm, seeds, |v| format!("{v:.3}")),
-                        pm(&m.peak_abs_torque_nm, seeds, |v| format!("{v:.3}")),
-                        m.rms_exy_first_cycles_mm.mean,
-                        m.rms_exy_last_cycles_mm.mean,
-                        m.realtime_factor.mean
-                    );
-                }
-            }
-        }
-        let _ = writeln!(r);
-    }
+    let _ = writeln!(r);
+}
+
+/// The adaptive laws' parameter estimates (final, last-cycle mean, swing, drift) against the truth.
+fn write_estimates_section(
+    r: &mut String,
+    ok: &BTreeMap<Key, Group>,
+    gain_sets: &[String],
+    seeds: usize,
+) {
     let _ = writeln!(r, "## Parameter estimates against the plant's truth\n");
     let _ = writeln!(
         r,
@@ -185,7 +224,7 @@ pub(super) fn report_markdown(
          Means over {seeds} seed(s) (± sd of the last-cycle mean).\n"
     );
     table::head(
-        &mut r,
+        r,
         "| gains | scenario | law | m̂ final (kg) | m̂ last-cycle mean (kg) | m̂ swing | m̂ drift / cycle | true m_tp (kg) | Î final (kg·m²) | Î last-cycle mean (kg·m²) | Î swing | Î drift / cycle | true I_tp (kg·m²) |",
     );
     let drift = |d: &Option<Spread>, decimals: usize| {
@@ -217,8 +256,12 @@ pub(super) fn report_markdown(
             }
         }
     }
+}
+
+/// The table of the spec's expectations with what was measured and whether each holds.
+fn write_expectations_section(r: &mut String, checks: &[Check]) {
     let _ = writeln!(r, "\n## The spec's expectations, measured\n");
-    table::head(&mut r, "| expectation | measured | result |");
+    table::head(r, "| expectation | measured | result |");
     for c in checks {
         let _ = writeln!(
             r,
@@ -228,16 +271,10 @@ pub(super) fn report_markdown(
             if c.pass { "holds" } else { "**does not hold**" }
         );
     }
-    if !sweep.is_empty() {
-        write_sweep_section(&mut r, cfg, sweep, timing);
-    } else {
-        let _ = writeln!(
-            r,
-            "\n(The encoder-noise sweep was skipped: `--no-noise-sweep`.)"
-        );
-    }
-    let _ = writeln!(r, "\n## Reading the results\n");
-    let _ = writeln!(r, "{}", interpretation(ok));
+}
+
+/// The failed runs (if any) and the list of figures with their files.
+fn write_failures_and_figures(r: &mut String, failures: &[String], figures: &[(String, PathBuf)]) {
     if !failures.is_empty() {
         let _ = writeln!(r, "\n## Failed runs\n");
         let _ = writeln!(
@@ -256,7 +293,6 @@ pub(super) fn report_markdown(
             .unwrap_or_default();
         let _ = writeln!(r, "### {title}\n\n![{title}]({file})\n");
     }
-    r
 }
 
 /// The sweep's table: one row per amplitude, mean ± sd of RMS_exy and RMS_eθ per law and
