@@ -389,6 +389,8 @@ fn simulate_and_finish(
     result
 }
 
+/// One run of `opts` with `variant`: checks, plant and law, files, the loop, then the
+/// metrics and the files committed (metrics.json only when `write_metrics`).
 fn simulate_into(
     cfg: &Config,
     opts: &SimulationOptions,
@@ -397,6 +399,105 @@ fn simulate_into(
     variant: &SeedVariant,
     write_metrics: bool,
 ) -> Result<SimulationResult, String> {
+    check_run_options(cfg, opts)?;
+    if let Some(dir) = &opts.out_dir {
+        prepare_output_dir(dir)?;
+    }
+    let rate_hz = cfg.control.rate_hz;
+    let period_s = 1.0 / rate_hz;
+    let kin = setup::kinematics(cfg)?;
+    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+    let (plant, lumped_truth) = seeded_plant(cfg, opts, variant, kin, &trajectory)?;
+    let mut drive = LoopbackDrive::new(plant);
+    let controller = setup::controller(cfg, opts.law, &opts.gains, rate_hz)?;
+    let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
+    drive.enable().map_err(|e| e.to_string())?;
+
+    let codes = (
+        crate::service::plan::law_code(opts.law),
+        setup::gain_set_index(cfg, &opts.gains),
+    );
+    let total = (opts.duration_s * rate_hz).round() as u64;
+    let mut acc = RunAccumulators::new(&trajectory, rate_hz, total);
+    let mut telemetry = open_telemetry_csv(opts)?;
+    let mut recording = open_recording(cfg, opts)?;
+    let progress = opts.progress.then(|| run_progress_bar(opts, total));
+    let mut records = Vec::new();
+    let started = Instant::now();
+    for k in 0..total {
+        let t_s = k as f64 * period_s;
+        let period = one_period(opts, &mut drive, &mut step, &trajectory, t_s, &mut acc, k)?;
+        if k % u64::from(opts.telemetry_every) == 0 {
+            let record = period.record(k, t_s, codes);
+            if !taps.is_empty() {
+                if paced {
+                    keep_to_wall_clock(t_s, started);
+                }
+                taps.record(&record, 0);
+            }
+            log_to_files(
+                record,
+                telemetry.as_mut(),
+                &mut recording,
+                opts,
+                &mut records,
+            )?;
+        }
+        if let Some(bar) = &progress
+            && k % 10_000 == 0
+        {
+            bar.set_position(k);
+        }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    if let Some(bar) = progress {
+        bar.finish_and_clear();
+    }
+    let summary = acc.criteria.summary();
+    let metrics = run_metrics(
+        cfg,
+        opts,
+        &step,
+        &acc,
+        &summary,
+        lumped_truth,
+        wall_s,
+        variant,
+    );
+    finish_files(opts, telemetry, recording, &metrics, write_metrics)?;
+    Ok(SimulationResult {
+        metrics,
+        records,
+        summary,
+    })
+}
+
+/// The scenario's plant with the variant's seed, at rest at the trajectory's (offset) first
+/// pose, and its lumped plate's (mass kg, inertia kg·m²): the truth the estimates face.
+fn seeded_plant(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    variant: &SeedVariant,
+    kin: dualv_controller::Kinematics,
+    trajectory: &dualv_controller::Trajectory,
+) -> Result<(Plant, (f64, f64)), String> {
+    let params = dualv_drivers::PlantParams {
+        seed: variant.plant_seed,
+        ..setup::plant_params(cfg, opts.scenario)
+    };
+    let lumped_truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
+    let plant = Plant::new(
+        kin,
+        params,
+        cfg.control.rate_hz,
+        variant.offset(trajectory.start()),
+    )
+    .map_err(|e| format!("seed {}: start pose: {e}", variant.index))?;
+    Ok((plant, lumped_truth))
+}
+
+/// The options' own checks and the law's linear stability at this rate, before any file.
+fn check_run_options(cfg: &Config, opts: &SimulationOptions) -> Result<(), String> {
     if !(opts.duration_s > 0.0 && opts.duration_s.is_finite()) {
         return Err(format!(
             "--duration must be a positive number of seconds, got {}",
@@ -411,53 +512,140 @@ fn simulate_into(
     // any file is created. `compare` goes through here too.
     cfg.check_gain_stability(&opts.gains, opts.law)
         .map_err(|e| e.to_string())?;
-    if let Some(dir) = &opts.out_dir {
-        prepare_output_dir(dir)?;
-    }
-    let rate_hz = cfg.control.rate_hz;
-    let period_s = 1.0 / rate_hz;
-    let kin = setup::kinematics(cfg)?;
-    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-    let params = dualv_drivers::PlantParams {
-        seed: variant.plant_seed,
-        ..setup::plant_params(cfg, opts.scenario)
-    };
-    let (m_true, i_true) = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant = Plant::new(kin, params, rate_hz, variant.offset(trajectory.start()))
-        .map_err(|e| format!("seed {}: start pose: {e}", variant.index))?;
-    let mut drive = LoopbackDrive::new(plant);
-    let controller = setup::controller(cfg, opts.law, &opts.gains, rate_hz)?;
-    let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
-    drive.enable().map_err(|e| e.to_string())?;
+    Ok(())
+}
 
-    let codes = (
-        crate::service::plan::law_code(opts.law),
-        setup::gain_set_index(cfg, &opts.gains),
-    );
-    let total = (opts.duration_s * rate_hz).round() as u64;
-    // Windows for "does the error grow": the first and the last five trajectory cycles
-    // (one cycle alone fluctuates by ~10 % with the soft gains), at most half the run each.
-    let cycle_samples = ((5.0 * trajectory.cycle_duration_s() * rate_hz).round() as u64)
-        .min(total / 2)
-        .max(1);
-    // Θ̂ per trajectory cycle (cycles start at t = 0, as the trajectory's).
-    let period_samples = (trajectory.cycle_duration_s() * rate_hz).round() as u64;
-    let (mut m_cycles, mut i_cycles) = (
-        CycleAccumulator::new(period_samples),
-        CycleAccumulator::new(period_samples),
-    );
-    let mut telemetry = match &opts.out_dir {
-        Some(dir) => {
-            let mut f = AtomicFile::create(&dir.join("telemetry.csv")).map_err(|e| {
-                format!("cannot write {}: {e}", dir.join("telemetry.csv").display())
-            })?;
-            TelemetryRecord::write_header(f.writer(), false).map_err(|e| e.to_string())?;
-            Some(f)
+/// What a run accumulates on every control sample: the criteria over the whole run, over
+/// its first and last windows, and Θ̂ per trajectory cycle.
+struct RunAccumulators {
+    criteria: Criteria,
+    first_cycle: Criteria,
+    last_cycle: Criteria,
+    m_cycles: CycleAccumulator,
+    i_cycles: CycleAccumulator,
+    /// Samples in each of the first and last windows.
+    window_samples: u64,
+    total: u64,
+}
+
+impl RunAccumulators {
+    /// Empty accumulators for a run of `total` samples on `trajectory` at `rate_hz`.
+    fn new(trajectory: &dualv_controller::Trajectory, rate_hz: f64, total: u64) -> Self {
+        // Windows for "does the error grow": the first and the last five trajectory cycles
+        // (one cycle alone fluctuates by ~10 % with the soft gains), at most half the run each.
+        let window_samples = ((5.0 * trajectory.cycle_duration_s() * rate_hz).round() as u64)
+            .min(total / 2)
+            .max(1);
+        // Θ̂ per trajectory cycle (cycles start at t = 0, as the trajectory's).
+        let period_samples = (trajectory.cycle_duration_s() * rate_hz).round() as u64;
+        Self {
+            criteria: Criteria::default(),
+            first_cycle: Criteria::default(),
+            last_cycle: Criteria::default(),
+            m_cycles: CycleAccumulator::new(period_samples),
+            i_cycles: CycleAccumulator::new(period_samples),
+            window_samples,
+            total,
         }
-        None => None,
+    }
+
+    /// Sample `k`'s desired pose, measured pose, torques and Θ̂ into every accumulator.
+    fn add(&mut self, k: u64, desired: &Pose, out: &crate::control::CycleOutput) {
+        self.criteria.add(desired, &out.pose, &out.torque_nm);
+        self.m_cycles.push(out.law.theta_hat.x);
+        self.i_cycles.push(out.law.theta_hat.y);
+        if k < self.window_samples {
+            self.first_cycle.add(desired, &out.pose, &out.torque_nm);
+        }
+        if self.total >= self.window_samples && k >= self.total - self.window_samples {
+            self.last_cycle.add(desired, &out.pose, &out.torque_nm);
+        }
+    }
+}
+
+/// Control period `k` at `t_s`: read the drive, run the step, accumulate the sample.
+fn one_period(
+    opts: &SimulationOptions,
+    drive: &mut LoopbackDrive,
+    step: &mut ControlStep,
+    trajectory: &dualv_controller::Trajectory,
+    t_s: f64,
+    acc: &mut RunAccumulators,
+    k: u64,
+) -> Result<crate::control::Period, String> {
+    let feedback = drive
+        .read()
+        .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
+    let desired = trajectory.sample(t_s);
+    let period = step
+        .period(drive, &feedback, &desired, 1.0, None)
+        .map_err(|e| match e {
+            PeriodError::Reference(e) => format!("reference at t = {t_s:.4} s: {e}"),
+            PeriodError::Law(fault) => {
+                format!("{} law faulted at t = {t_s:.4} s: {fault}", opts.law.name())
+            }
+            PeriodError::Drive(e) => format!("drive: {e} at t = {t_s:.4} s"),
+        })?;
+    acc.add(k, &desired.pose, &period.out);
+    Ok(period)
+}
+
+/// The bar of a run's `total` samples, labelled law / scenario / gain set.
+fn run_progress_bar(opts: &SimulationOptions, total: u64) -> indicatif::ProgressBar {
+    crate::progress::bar(
+        total,
+        &format!(
+            "{} / {} / {}",
+            opts.law.name(),
+            opts.scenario.name(),
+            opts.gains
+        ),
+    )
+}
+
+/// One logged record into telemetry.csv (if written), the files' taps and, with
+/// `opts.keep_records`, memory.
+fn log_to_files(
+    record: TelemetryRecord,
+    telemetry: Option<&mut AtomicFile>,
+    recording: &mut Taps,
+    opts: &SimulationOptions,
+    records: &mut Vec<TelemetryRecord>,
+) -> Result<(), String> {
+    if let Some(f) = telemetry {
+        record
+            .write_csv(f.writer(), false)
+            .map_err(|e| e.to_string())?;
+    }
+    recording.record(&record, 0);
+    if opts.keep_records {
+        records.push(record);
+    }
+    Ok(())
+}
+
+/// Sleeps until the wall clock since `started` reaches the simulated time `t_s`.
+fn keep_to_wall_clock(t_s: f64, started: Instant) {
+    let ahead = t_s - started.elapsed().as_secs_f64();
+    if ahead > 0.0 {
+        std::thread::sleep(std::time::Duration::from_secs_f64(ahead));
+    }
+}
+
+/// `telemetry.csv` in `opts.out_dir` (header written), or `None` without an output folder.
+fn open_telemetry_csv(opts: &SimulationOptions) -> Result<Option<AtomicFile>, String> {
+    let Some(dir) = &opts.out_dir else {
+        return Ok(None);
     };
-    // The files' taps (telemetry.mcap), finished with the CSV; `taps` (the live stream)
-    // belong to the caller.
+    let mut f = AtomicFile::create(&dir.join("telemetry.csv"))
+        .map_err(|e| format!("cannot write {}: {e}", dir.join("telemetry.csv").display()))?;
+    TelemetryRecord::write_header(f.writer(), false).map_err(|e| e.to_string())?;
+    Ok(Some(f))
+}
+
+/// The files' taps (telemetry.mcap with `opts.mcap`), finished with the CSV; the caller's
+/// `taps` (the live stream) are not among them.
+fn open_recording(cfg: &Config, opts: &SimulationOptions) -> Result<Taps, String> {
     let mut recording = Taps::new();
     if let (Some(dir), true) = (&opts.out_dir, opts.mcap) {
         let ctx = RunContext {
@@ -479,81 +667,26 @@ fn simulate_into(
         let m = McapRecording::create(&dir.join("telemetry.mcap"), ctx, metadata)?.remove_on_drop();
         recording.push(Box::new(m));
     }
-    let progress = opts.progress.then(|| {
-        crate::progress::bar(
-            total,
-            &format!(
-                "{} / {} / {}",
-                opts.law.name(),
-                opts.scenario.name(),
-                opts.gains
-            ),
-        )
-    });
-    let mut records = Vec::new();
-    let mut criteria = Criteria::default();
-    let mut first_cycle = Criteria::default();
-    let mut last_cycle = Criteria::default();
-    let started = Instant::now();
-    for k in 0..total {
-        let t_s = k as f64 * period_s;
-        let feedback = drive
-            .read()
-            .map_err(|e| format!("drive: {e} at t = {t_s:.4} s"))?;
-        let desired = trajectory.sample(t_s);
-        let period = step
-            .period(&mut drive, &feedback, &desired, 1.0, None)
-            .map_err(|e| match e {
-                PeriodError::Reference(e) => format!("reference at t = {t_s:.4} s: {e}"),
-                PeriodError::Law(fault) => {
-                    format!("{} law faulted at t = {t_s:.4} s: {fault}", opts.law.name())
-                }
-                PeriodError::Drive(e) => format!("drive: {e} at t = {t_s:.4} s"),
-            })?;
-        let out = &period.out;
-        criteria.add(&desired.pose, &out.pose, &out.torque_nm);
-        m_cycles.push(out.law.theta_hat.x);
-        i_cycles.push(out.law.theta_hat.y);
-        if k < cycle_samples {
-            first_cycle.add(&desired.pose, &out.pose, &out.torque_nm);
-        }
-        if total >= cycle_samples && k >= total - cycle_samples {
-            last_cycle.add(&desired.pose, &out.pose, &out.torque_nm);
-        }
-        if k % u64::from(opts.telemetry_every) == 0 {
-            let record = period.record(k, t_s, codes);
-            if !taps.is_empty() {
-                if paced {
-                    let ahead = t_s - started.elapsed().as_secs_f64();
-                    if ahead > 0.0 {
-                        std::thread::sleep(std::time::Duration::from_secs_f64(ahead));
-                    }
-                }
-                taps.record(&record, 0);
-            }
-            if let Some(f) = telemetry.as_mut() {
-                record
-                    .write_csv(f.writer(), false)
-                    .map_err(|e| e.to_string())?;
-            }
-            recording.record(&record, 0);
-            if opts.keep_records {
-                records.push(record);
-            }
-        }
-        if let Some(bar) = &progress
-            && k % 10_000 == 0
-        {
-            bar.set_position(k);
-        }
-    }
-    let wall_s = started.elapsed().as_secs_f64();
-    if let Some(bar) = progress {
-        bar.finish_and_clear();
-    }
-    let summary = criteria.summary();
+    Ok(recording)
+}
+
+/// The run's [`Metrics`] from its accumulators, the controller's final state and the truth.
+#[allow(clippy::too_many_arguments)]
+fn run_metrics(
+    cfg: &Config,
+    opts: &SimulationOptions,
+    step: &ControlStep,
+    acc: &RunAccumulators,
+    summary: &CriteriaSummary,
+    (m_true, i_true): (f64, f64),
+    wall_s: f64,
+    variant: &SeedVariant,
+) -> Metrics {
+    let rate_hz = cfg.control.rate_hz;
+    let period_s = 1.0 / rate_hz;
+    let total = acc.total;
     let theta = step.controller.theta_hat();
-    let metrics = Metrics {
+    Metrics {
         law: opts.law.name().into(),
         scenario: opts.scenario.name().into(),
         gains: opts.gains.clone(),
@@ -569,8 +702,8 @@ fn simulate_into(
         peak_abs_torque_nm: summary.peak_abs_torque_nm,
         m_tp_hat_final: theta.x,
         i_tp_hat_final: theta.y,
-        m_tp_hat_cycles: m_cycles.finish(),
-        i_tp_hat_cycles: i_cycles.finish(),
+        m_tp_hat_cycles: acc.m_cycles.finish(),
+        i_tp_hat_cycles: acc.i_cycles.finish(),
         m_tp_true_lumped: m_true,
         i_tp_true_lumped: i_true,
         joint_losses_final: step.controller.uses_joint_losses().then(|| {
@@ -579,15 +712,26 @@ fn simulate_into(
         }),
         joint_losses_true: cfg.plant_lumped_model(false).joint_losses.per_joint,
         rise_integral_final_nm: step.controller.rise_integral().amax(),
-        rms_exy_first_cycles_mm: first_cycle.summary().rms_exy_m * 1e3,
-        rms_exy_last_cycles_mm: last_cycle.summary().rms_exy_m * 1e3,
+        rms_exy_first_cycles_mm: acc.first_cycle.summary().rms_exy_m * 1e3,
+        rms_exy_last_cycles_mm: acc.last_cycle.summary().rms_exy_m * 1e3,
         wall_s,
         realtime_factor: total as f64 * period_s / wall_s.max(1e-9),
         plant: "simulated rigid-body Dual-V (loopback drive), not hardware",
         encoder_noise_model: cfg.plant.encoder_noise_model.name(),
         encoder_noise_counts: cfg.plant.encoder_noise_counts,
         seed: *variant,
-    };
+    }
+}
+
+/// Commits telemetry.csv, finishes the recording and (with `write_metrics`) writes
+/// metrics.json; nothing without an output folder.
+fn finish_files(
+    opts: &SimulationOptions,
+    telemetry: Option<AtomicFile>,
+    mut recording: Taps,
+    metrics: &Metrics,
+    write_metrics: bool,
+) -> Result<(), String> {
     if let (Some(dir), Some(f)) = (&opts.out_dir, telemetry) {
         f.commit()
             .map_err(|e| format!("cannot finish {}: {e}", dir.join("telemetry.csv").display()))?;
@@ -596,16 +740,12 @@ fn simulate_into(
             return Err(problems.join("; "));
         }
         if write_metrics {
-            let json = serde_json::to_vec_pretty(&metrics).map_err(|e| e.to_string())?;
+            let json = serde_json::to_vec_pretty(metrics).map_err(|e| e.to_string())?;
             write_atomic(&dir.join("metrics.json"), &json)
                 .map_err(|e| format!("cannot write {}: {e}", dir.join("metrics.json").display()))?;
         }
     }
-    Ok(SimulationResult {
-        metrics,
-        records,
-        summary,
-    })
+    Ok(())
 }
 
 #[cfg(test)]
