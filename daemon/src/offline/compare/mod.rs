@@ -66,8 +66,74 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
         .map(str::to_owned)
         .collect();
     let seeds = super::simulate::check_seeds(opts.seeds)?;
+    let levels = sweep_levels(cfg);
+    let (jobs, matrix_runs) = work_list(cfg, opts, &gain_sets, &levels, seeds);
+    // The sweep's configurations, one per amplitude.
+    let sweep_cfgs: Vec<Config> = levels
+        .iter()
+        .map(|&a| {
+            let mut c = cfg.clone();
+            c.plant.encoder_noise_counts = a;
+            c
+        })
+        .collect();
+    let total = jobs.len();
+    eprintln!(
+        "dualvd compare: {total} SIMULATED runs ({matrix_runs} = gain sets × scenarios × laws × {seeds} seed(s), {} of the noise sweep) of {:.1} s at {} Hz on {} thread(s) (simulated plant, no hardware)",
+        total - matrix_runs,
+        opts.duration_s,
+        cfg.control.rate_hz,
+        opts.jobs
+    );
+    let (results, wall_s, sweep_cpu_s) = run_jobs(cfg, opts, &jobs, &sweep_cfgs)?;
+    let (ok, sweep_groups, failures) = group_outcomes(results, seeds, &levels);
+    let sweep = if opts.noise_sweep {
+        sweep_points(cfg, &ok, &sweep_groups, &levels)
+    } else {
+        Vec::new()
+    };
+    let checks = expectations(&ok);
+    let mut figures = write_figures(&opts.out_dir, &ok, &gain_sets)?;
+    if !sweep.is_empty() {
+        figures.push(sweep_figure(&opts.out_dir, cfg, &sweep)?);
+    }
+    let timing = Timing {
+        wall_s,
+        sweep_cpu_s,
+        runs: total,
+        sweep_runs: total - matrix_runs,
+    };
+    let report = report_markdown(
+        cfg, opts, &ok, &gain_sets, &checks, &failures, &figures, &sweep, &timing,
+    );
+    write_atomic(&opts.out_dir.join("report.md"), report.as_bytes()).map_err(|e| {
+        format!(
+            "cannot write {}: {e}",
+            opts.out_dir.join("report.md").display()
+        )
+    })?;
+    write_comparison_json(cfg, opts, seeds, &ok, checks, sweep)?;
+    if !failures.is_empty() {
+        return Err(format!(
+            "{} run(s) failed (report written anyway):\n  {}",
+            failures.len(),
+            failures.join("\n  ")
+        ));
+    }
+    Ok(opts.out_dir.join("report.md"))
+}
+
+/// The work list: every gain set × scenario × law × seed, then (with the sweep) the
+/// payload runs of each amplitude but the configured one. Also the matrix's share.
+fn work_list(
+    cfg: &Config,
+    opts: &CompareOptions,
+    gain_sets: &[String],
+    levels: &[f64],
+    seeds: u32,
+) -> (Vec<Job>, usize) {
     let mut jobs: Vec<Job> = Vec::new();
-    for gains in &gain_sets {
+    for gains in gain_sets {
         for scenario in Scenario::ALL {
             for law in LawKind::ALL {
                 for seed in 0..seeds {
@@ -80,18 +146,9 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
             }
         }
     }
+    let matrix_runs = jobs.len();
     // The sweep: the configured gain set, payload scenario, every level but the
     // configured one (the matrix has it already).
-    let levels = sweep_levels(cfg);
-    let sweep_cfgs: Vec<Config> = levels
-        .iter()
-        .map(|&a| {
-            let mut c = cfg.clone();
-            c.plant.encoder_noise_counts = a;
-            c
-        })
-        .collect();
-    let matrix_runs = jobs.len();
     if opts.noise_sweep {
         for (i, &a) in levels.iter().enumerate() {
             if a == cfg.plant.encoder_noise_counts {
@@ -108,18 +165,22 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
             }
         }
     }
-    let total = jobs.len();
-    eprintln!(
-        "dualvd compare: {total} SIMULATED runs ({matrix_runs} = gain sets × scenarios × laws × {seeds} seed(s), {} of the noise sweep) of {:.1} s at {} Hz on {} thread(s) (simulated plant, no hardware)",
-        total - matrix_runs,
-        opts.duration_s,
-        cfg.control.rate_hz,
-        opts.jobs
-    );
+    (jobs, matrix_runs)
+}
+
+/// Every job on `opts.jobs` threads: the outcomes by slot, the wall time (s) and the
+/// sweep's summed run time (s).
+#[allow(clippy::type_complexity)]
+fn run_jobs(
+    cfg: &Config,
+    opts: &CompareOptions,
+    jobs: &[Job],
+    sweep_cfgs: &[Config],
+) -> Result<(BTreeMap<Slot, Vec<SeedOutcome>>, f64, f64), String> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<BTreeMap<Slot, Vec<SeedOutcome>>> = Mutex::new(BTreeMap::new());
-    let bar = crate::progress::bar(total as u64, "compare: runs done");
+    let bar = crate::progress::bar(jobs.len() as u64, "compare: runs done");
     let started = std::time::Instant::now();
     let sweep_wall_ns = std::sync::atomic::AtomicU64::new(0);
     std::thread::scope(|scope| {
@@ -130,32 +191,8 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
                     let Some(Job { key, sweep, seed }) = jobs.get(i).cloned() else {
                         break;
                     };
-                    let (gains, scenario, law) = key.clone();
-                    // Seed 0 of the matrix keeps its records (the figures) and, with
-                    // --keep-telemetry, its files.
-                    let first = seed == 0 && sweep.is_none();
-                    let run_dir = (opts.keep_telemetry && first).then(|| {
-                        opts.out_dir
-                            .join("runs")
-                            .join(&gains)
-                            .join(scenario.name())
-                            .join(law.name())
-                    });
-                    let sim = SimulationOptions {
-                        law,
-                        scenario,
-                        gains,
-                        duration_s: opts.duration_s,
-                        telemetry_every: opts.telemetry_every,
-                        out_dir: run_dir,
-                        keep_records: first,
-                        mcap: false,
-                        progress: false,
-                    };
-                    let run_cfg = sweep.map_or(cfg, |l| &sweep_cfgs[l]);
                     let t0 = std::time::Instant::now();
-                    let result =
-                        run_simulation_variant(run_cfg, &sim, &SeedVariant::of(run_cfg, seed));
+                    let result = run_job(cfg, opts, &key, sweep, seed, sweep_cfgs);
                     if sweep.is_some() {
                         sweep_wall_ns.fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
                     }
@@ -173,6 +210,55 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
         .into_inner()
         .map_err(|_| "a simulation thread panicked".to_owned())?;
     let wall_s = started.elapsed().as_secs_f64();
+    Ok((results, wall_s, sweep_wall_ns.into_inner() as f64 * 1e-9))
+}
+
+/// One job's simulation: seed 0 of the matrix keeps its records (the figures) and, with
+/// --keep-telemetry, its files; a sweep job runs on its amplitude's configuration.
+fn run_job(
+    cfg: &Config,
+    opts: &CompareOptions,
+    key: &Key,
+    sweep: Option<usize>,
+    seed: u32,
+    sweep_cfgs: &[Config],
+) -> Result<SimulationResult, String> {
+    let (gains, scenario, law) = key.clone();
+    let first = seed == 0 && sweep.is_none();
+    let run_dir = (opts.keep_telemetry && first).then(|| {
+        opts.out_dir
+            .join("runs")
+            .join(&gains)
+            .join(scenario.name())
+            .join(law.name())
+    });
+    let sim = SimulationOptions {
+        law,
+        scenario,
+        gains,
+        duration_s: opts.duration_s,
+        telemetry_every: opts.telemetry_every,
+        out_dir: run_dir,
+        keep_records: first,
+        mcap: false,
+        progress: false,
+    };
+    let run_cfg = sweep.map_or(cfg, |l| &sweep_cfgs[l]);
+    run_simulation_variant(run_cfg, &sim, &SeedVariant::of(run_cfg, seed))
+}
+
+/// The outcomes sorted into the matrix's groups and the sweep's, each with all its seeds,
+/// and one line per failed run.
+#[allow(clippy::type_complexity)]
+fn group_outcomes(
+    results: BTreeMap<Slot, Vec<SeedOutcome>>,
+    seeds: u32,
+    levels: &[f64],
+) -> (
+    BTreeMap<Key, Group>,
+    BTreeMap<(LawKind, usize), Group>,
+    Vec<String>,
+) {
     let mut ok: BTreeMap<Key, Group> = BTreeMap::new();
     let mut sweep_groups: BTreeMap<(LawKind, usize), Group> = BTreeMap::new();
     let mut failures = Vec::new();
@@ -205,31 +291,18 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
             }
         }
     }
-    let sweep = if opts.noise_sweep {
-        sweep_points(cfg, &ok, &sweep_groups, &levels)
-    } else {
-        Vec::new()
-    };
-    let checks = expectations(&ok);
-    let mut figures = write_figures(&opts.out_dir, &ok, &gain_sets)?;
-    if !sweep.is_empty() {
-        figures.push(sweep_figure(&opts.out_dir, cfg, &sweep)?);
-    }
-    let timing = Timing {
-        wall_s,
-        sweep_cpu_s: sweep_wall_ns.into_inner() as f64 * 1e-9,
-        runs: total,
-        sweep_runs: total - matrix_runs,
-    };
-    let report = report_markdown(
-        cfg, opts, &ok, &gain_sets, &checks, &failures, &figures, &sweep, &timing,
-    );
-    write_atomic(&opts.out_dir.join("report.md"), report.as_bytes()).map_err(|e| {
-        format!(
-            "cannot write {}: {e}",
-            opts.out_dir.join("report.md").display()
-        )
-    })?;
+    (ok, sweep_groups, failures)
+}
+
+/// OUT/comparison.json: every group's summary and per-seed metrics, the checks, the sweep.
+fn write_comparison_json(
+    cfg: &Config,
+    opts: &CompareOptions,
+    seeds: u32,
+    ok: &BTreeMap<Key, Group>,
+    checks: Vec<Check>,
+    sweep: Vec<SweepPoint>,
+) -> Result<(), String> {
     let comparison = Comparison {
         simulated: "every number comes from the simulated rigid-body plant (loopback drive), not from hardware",
         duration_s: opts.duration_s,
@@ -254,15 +327,7 @@ pub fn run_compare(cfg: &Config, opts: &CompareOptions) -> Result<PathBuf, Strin
             "cannot write {}: {e}",
             opts.out_dir.join("comparison.json").display()
         )
-    })?;
-    if !failures.is_empty() {
-        return Err(format!(
-            "{} run(s) failed (report written anyway):\n  {}",
-            failures.len(),
-            failures.join("\n  ")
-        ));
-    }
-    Ok(opts.out_dir.join("report.md"))
+    })
 }
 
 #[cfg(test)]
