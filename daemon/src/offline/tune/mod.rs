@@ -577,19 +577,7 @@ fn range_error(flag: &str, v: impl std::fmt::Display, allowed: &str) -> String {
 
 /// Check the flags against the configuration: [`TuneOptions`] or an error naming the flag.
 pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
-    let law = LawKind::from_name(&a.law)
-        .filter(|l| {
-            matches!(
-                l,
-                LawKind::Rise | LawKind::RiseAdaptive | LawKind::RiseAdaptiveTorque
-            )
-        })
-        .ok_or_else(|| {
-            format!(
-                "--law {} cannot be tuned: allowed rise, rise-adaptive, rise-adaptive-torque",
-                a.law
-            )
-        })?;
+    let law = tunable_law(&a.law)?;
     if !(1..=100_000).contains(&a.evaluations) {
         return Err(range_error("--evaluations", a.evaluations, "1 to 100000"));
     }
@@ -621,10 +609,51 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
     if !(a.min_damping.is_finite() && (-1.0..=1.0).contains(&a.min_damping)) {
         return Err(range_error("--min-damping", a.min_damping, "-1 to 1"));
     }
-    let rates_hz = if a.rates.is_empty() {
+    let rates_hz = checked_rates(cfg, &a.rates)?;
+    let weights = checked_weights(a)?;
+    let name = checked_set_name(cfg, a.name.as_deref())?;
+    Ok(TuneOptions {
+        law,
+        evaluations: a.evaluations,
+        jobs,
+        seeds: a.seeds,
+        search_seed: a.seed,
+        sigma: a.sigma,
+        duration_s,
+        report_duration_s,
+        min_damping: a.min_damping,
+        rates_hz,
+        weights,
+        name,
+        out_dir: a.out.clone(),
+        resume: a.resume,
+        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    })
+}
+
+/// `--law`: one of the laws with gains to tune (RISE and the two adaptive variants).
+fn tunable_law(name: &str) -> Result<LawKind, String> {
+    LawKind::from_name(name)
+        .filter(|l| {
+            matches!(
+                l,
+                LawKind::Rise | LawKind::RiseAdaptive | LawKind::RiseAdaptiveTorque
+            )
+        })
+        .ok_or_else(|| {
+            format!(
+                "--law {name} cannot be tuned: allowed rise, rise-adaptive, rise-adaptive-torque"
+            )
+        })
+}
+
+/// `--rates` (default: [`default_rates`]), each in range and fast enough for the
+/// configured velocity filter.
+fn checked_rates(cfg: &Config, rates: &[f64]) -> Result<Vec<f64>, String> {
+    let rates_hz = if rates.is_empty() {
         default_rates(cfg)
     } else {
-        a.rates.clone()
+        rates.to_vec()
     };
     for r in &rates_hz {
         if !(r.is_finite() && (100.0..=20_000.0).contains(r)) {
@@ -637,6 +666,11 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
             ));
         }
     }
+    Ok(rates_hz)
+}
+
+/// The objective's weights from `--weight-*`, `--combine` and `--energy-*`, checked.
+fn checked_weights(a: &TuneArgs) -> Result<Weights, String> {
     let combine = match a.combine.as_str() {
         "worst" => Combine::Worst,
         "mean" => Combine::Mean,
@@ -654,8 +688,13 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
         energy_penalty_per_pct: a.energy_penalty,
     };
     weights.check()?;
-    let name = match &a.name {
-        Some(n) => n.clone(),
+    Ok(weights)
+}
+
+/// `--name` (default: [`free_set_name`]): a usable name no gain set of the configuration has.
+fn checked_set_name(cfg: &Config, name: Option<&str>) -> Result<String, String> {
+    let name = match name {
+        Some(n) => n.to_owned(),
         None => free_set_name(cfg),
     };
     let name_ok = !name.is_empty()
@@ -680,23 +719,7 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
             }
         ));
     }
-    Ok(TuneOptions {
-        law,
-        evaluations: a.evaluations,
-        jobs,
-        seeds: a.seeds,
-        search_seed: a.seed,
-        sigma: a.sigma,
-        duration_s,
-        report_duration_s,
-        min_damping: a.min_damping,
-        rates_hz,
-        weights,
-        name,
-        out_dir: a.out.clone(),
-        resume: a.resume,
-        progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-    })
+    Ok(name)
 }
 
 /// The default --name: `tuned`, or `tuned2`, `tuned3`, … if the configuration has it (the
