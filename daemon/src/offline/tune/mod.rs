@@ -336,56 +336,10 @@ pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String>
         .cloned()
         .ok_or_else(|| format!("control.gains = \"{reference_set}\" is not a gain set"))?;
     let space = SearchSpace::for_law(opts.law, &base)?;
-    let base_seed = cfg.plant.seed;
-    let settings = TuneSettings {
-        law: opts.law.name().to_owned(),
-        reference_set: reference_set.clone(),
-        evaluations: opts.evaluations,
-        seeds: (0..opts.seeds as u64)
-            .map(|i| base_seed.wrapping_add(i))
-            .collect(),
-        search_seed: opts.search_seed,
-        sigma: opts.sigma,
-        duration_s: opts.duration_s,
-        min_damping: opts.min_damping,
-        rates_hz: opts.rates_hz.clone(),
-        weights: opts.weights,
-        bounds: space
-            .dims
-            .iter()
-            .map(|d| (d.param.key(), d.lo, d.hi))
-            .collect(),
-    };
+    let settings = tune_settings(cfg, opts, &space, &reference_set);
     let inertias = cfg.stability_inertias().map_err(|e| e.to_string())?;
     let log_path = opts.out_dir.join(LOG_FILE);
-    let mut replay = Vec::new();
-    let mut reference: Option<Evaluation> = None;
-    if log_path.exists() {
-        if !opts.resume {
-            return Err(format!(
-                "{} exists: pass --resume to continue that search, or choose another --out",
-                log_path.display()
-            ));
-        }
-        for line in read_log(&log_path)? {
-            match line {
-                LogLine::Settings(s) if !s.same_search(&settings) => {
-                    return Err(format!(
-                        "{} was written with other settings (law, seeds, duration, weights, rates, bounds or --seed differ): resume with the same flags and configuration, or choose another --out",
-                        log_path.display()
-                    ));
-                }
-                LogLine::Settings(_) => {}
-                LogLine::Reference(r) => reference = Some(r),
-                LogLine::Candidate(e) => replay.push(e),
-            }
-        }
-    } else if opts.resume {
-        return Err(format!(
-            "--resume: {} does not exist, there is nothing to resume",
-            log_path.display()
-        ));
-    }
+    let (replay, reference) = read_resumed_log(&log_path, opts, &settings)?;
     let file = OpenOptions::new()
         .create(true)
         .append(true)
@@ -404,71 +358,13 @@ pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String>
         inertias,
         reference: None,
     };
-    let mut simulated_s = 0.0;
-    let reference = match reference {
-        Some(r) => r,
-        None => {
-            eprintln!(
-                "dualvd tune: the reference set \"{reference_set}\" under {} ({} seeds x 2 scenarios)",
-                opts.law.name(),
-                settings.seeds.len()
-            );
-            let r = evaluator.evaluate_set(&base);
-            simulated_s += r.simulated_s;
-            log.write(&LogLine::Reference(r.clone()))?;
-            r
-        }
-    };
-    // The reference only normalises: its damping and torque do not matter, a fault does.
-    let Some(reference_criteria) = reference.criteria else {
-        return Err(format!(
-            "the reference set \"{reference_set}\" cannot be simulated under {}: {}",
-            opts.law.name(),
-            reference
-                .infeasible
-                .as_ref()
-                .map_or_else(|| "no criteria".to_owned(), Infeasible::describe)
-        ));
-    };
-    evaluator.reference = Some(reference_criteria);
+    let (reference, mut simulated_s) =
+        reference_evaluation(&evaluator, opts, &base, reference, &log)?;
+    evaluator.reference = reference.criteria;
 
-    let bar = opts
-        .progress
-        .then(|| crate::progress::bar(opts.evaluations as u64, "tune: evaluations"));
-    let search_settings = SearchSettings {
-        evaluations: opts.evaluations,
-        jobs: opts.jobs,
-        seed: opts.search_seed,
-        sigma: opts.sigma,
-    };
-    let sink = |e: &LogEntry| log.write(&LogLine::Candidate(e.clone()));
-    let progress = |n: usize| {
-        if let Some(b) = &bar {
-            b.set_position(n as u64);
-        }
-    };
-    let start_values = space.values_of(&base);
-    let outcome = search::search(
-        &space,
-        &start_values,
-        &evaluator,
-        &search_settings,
-        &replay,
-        &sink,
-        &progress,
-    )?;
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
+    let outcome = run_search(opts, &space, &base, &evaluator, &replay, &log)?;
     let search_wall_s = started.elapsed().as_secs_f64();
-    let replayed_indices: std::collections::BTreeSet<usize> =
-        replay.iter().map(|e| e.index).collect();
-    simulated_s += outcome
-        .entries
-        .iter()
-        .filter(|e| !replayed_indices.contains(&e.index))
-        .map(|e| e.evaluation.simulated_s)
-        .sum::<f64>();
+    simulated_s += fresh_simulated_s(&outcome, &replay);
     let throughput = simulated_s / search_wall_s.max(1e-9);
     let best = outcome.best.map(|i| &outcome.entries[i]);
     eprintln!(
@@ -504,6 +400,164 @@ pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String>
         throughput,
     };
     report::write_all(&ctx)
+}
+
+/// The reference set's evaluation (replayed from the log, or simulated now and logged) and
+/// the simulated seconds spent; refused when it has no criteria (it faulted).
+fn reference_evaluation(
+    evaluator: &SimEvaluator<'_>,
+    opts: &TuneOptions,
+    base: &GainSet,
+    logged: Option<Evaluation>,
+    log: &LogWriter,
+) -> Result<(Evaluation, f64), String> {
+    let reference_set = &evaluator.settings.reference_set;
+    let mut simulated_s = 0.0;
+    let reference = match logged {
+        Some(r) => r,
+        None => {
+            eprintln!(
+                "dualvd tune: the reference set \"{reference_set}\" under {} ({} seeds x 2 scenarios)",
+                opts.law.name(),
+                evaluator.settings.seeds.len()
+            );
+            let r = evaluator.evaluate_set(base);
+            simulated_s += r.simulated_s;
+            log.write(&LogLine::Reference(r.clone()))?;
+            r
+        }
+    };
+    // The reference only normalises: its damping and torque do not matter, a fault does.
+    if reference.criteria.is_none() {
+        return Err(format!(
+            "the reference set \"{reference_set}\" cannot be simulated under {}: {}",
+            opts.law.name(),
+            reference
+                .infeasible
+                .as_ref()
+                .map_or_else(|| "no criteria".to_owned(), Infeasible::describe)
+        ));
+    }
+    Ok((reference, simulated_s))
+}
+
+/// The search's settings as logged (a resumed search must match them).
+fn tune_settings(
+    cfg: &Config,
+    opts: &TuneOptions,
+    space: &SearchSpace,
+    reference_set: &str,
+) -> TuneSettings {
+    let base_seed = cfg.plant.seed;
+    TuneSettings {
+        law: opts.law.name().to_owned(),
+        reference_set: reference_set.to_owned(),
+        evaluations: opts.evaluations,
+        seeds: (0..opts.seeds as u64)
+            .map(|i| base_seed.wrapping_add(i))
+            .collect(),
+        search_seed: opts.search_seed,
+        sigma: opts.sigma,
+        duration_s: opts.duration_s,
+        min_damping: opts.min_damping,
+        rates_hz: opts.rates_hz.clone(),
+        weights: opts.weights,
+        bounds: space
+            .dims
+            .iter()
+            .map(|d| (d.param.key(), d.lo, d.hi))
+            .collect(),
+    }
+}
+
+/// With `--resume`, the existing log's candidates and reference (refused when written
+/// with other settings); without it, nothing, and an existing log is refused.
+fn read_resumed_log(
+    log_path: &Path,
+    opts: &TuneOptions,
+    settings: &TuneSettings,
+) -> Result<(Vec<LogEntry>, Option<Evaluation>), String> {
+    let mut replay = Vec::new();
+    let mut reference: Option<Evaluation> = None;
+    if log_path.exists() {
+        if !opts.resume {
+            return Err(format!(
+                "{} exists: pass --resume to continue that search, or choose another --out",
+                log_path.display()
+            ));
+        }
+        for line in read_log(log_path)? {
+            match line {
+                LogLine::Settings(s) if !s.same_search(settings) => {
+                    return Err(format!(
+                        "{} was written with other settings (law, seeds, duration, weights, rates, bounds or --seed differ): resume with the same flags and configuration, or choose another --out",
+                        log_path.display()
+                    ));
+                }
+                LogLine::Settings(_) => {}
+                LogLine::Reference(r) => reference = Some(r),
+                LogLine::Candidate(e) => replay.push(e),
+            }
+        }
+    } else if opts.resume {
+        return Err(format!(
+            "--resume: {} does not exist, there is nothing to resume",
+            log_path.display()
+        ));
+    }
+    Ok((replay, reference))
+}
+
+/// The CMA-ES search from the base set, every candidate logged, with a progress bar.
+fn run_search(
+    opts: &TuneOptions,
+    space: &SearchSpace,
+    base: &GainSet,
+    evaluator: &SimEvaluator<'_>,
+    replay: &[LogEntry],
+    log: &LogWriter,
+) -> Result<search::SearchOutcome, String> {
+    let bar = opts
+        .progress
+        .then(|| crate::progress::bar(opts.evaluations as u64, "tune: evaluations"));
+    let search_settings = SearchSettings {
+        evaluations: opts.evaluations,
+        jobs: opts.jobs,
+        seed: opts.search_seed,
+        sigma: opts.sigma,
+    };
+    let sink = |e: &LogEntry| log.write(&LogLine::Candidate(e.clone()));
+    let progress = |n: usize| {
+        if let Some(b) = &bar {
+            b.set_position(n as u64);
+        }
+    };
+    let start_values = space.values_of(base);
+    let outcome = search::search(
+        space,
+        &start_values,
+        evaluator,
+        &search_settings,
+        replay,
+        &sink,
+        &progress,
+    )?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    Ok(outcome)
+}
+
+/// Simulated seconds of the candidates evaluated now (not replayed from the log).
+fn fresh_simulated_s(outcome: &search::SearchOutcome, replay: &[LogEntry]) -> f64 {
+    let replayed_indices: std::collections::BTreeSet<usize> =
+        replay.iter().map(|e| e.index).collect();
+    outcome
+        .entries
+        .iter()
+        .filter(|e| !replayed_indices.contains(&e.index))
+        .map(|e| e.evaluation.simulated_s)
+        .sum::<f64>()
 }
 
 /// The `tune` subcommand's flags (main.rs forwards them).
