@@ -321,6 +321,45 @@ pub fn identify(
     settings: &Settings,
     runs: &[Run],
 ) -> Result<Identification, String> {
+    let period = check_runs(settings, runs)?;
+    let (summaries, stretches) = collect_stretches(kin, settings, runs, period)?;
+    let samples: usize = stretches.iter().map(|s| s.a.len()).sum();
+    let row_rate_hz = (1.0 / period) / ((1.0 / period / settings.max_row_rate_hz).floor()).max(1.0);
+    check_enough_samples(settings, &summaries, samples, row_rate_hz)?;
+    let (a, b) = stack_equations(&stretches, samples);
+    let (fit, aw) = weighted_fit(settings, &a, &b, samples)?;
+    let max_lag = (20.0 * row_rate_hz / settings.cutoff_hz).ceil() as usize;
+    let inflation = (0..3)
+        .map(|c| {
+            let x: Vec<f64> = (0..samples).map(|k| fit.residual[3 * k + c]).collect();
+            lsq::integrated_autocorrelation(&x, max_lag)
+        })
+        .fold(1.0, f64::max);
+    let cov = &fit.covariance * inflation;
+    let residual = &b - &a * &fit.theta;
+    let residual_rms = std::array::from_fn(|c| equation_rms(&residual, c, samples));
+    let measured_rms = std::array::from_fn(|c| equation_rms(&b, c, samples));
+    let estimates = judge(settings, &fit, &cov, &aw);
+    let prediction = &a * &fit.theta;
+    let trace = first_run_trace(&stretches, summaries[0].stretches, &b, &prediction);
+    Ok(Identification {
+        settings: *settings,
+        runs: summaries,
+        estimates,
+        condition_number: fit.condition_number,
+        singular_values: fit.singular_values.clone(),
+        residual_rms,
+        measured_rms,
+        std_error_inflation: inflation,
+        row_rate_hz,
+        samples,
+        trace,
+    })
+}
+
+/// The runs and settings fit together: at least one run, a usable cut-off, one sample
+/// period (returned, s) and one plant.
+fn check_runs(settings: &Settings, runs: &[Run]) -> Result<f64, String> {
     if runs.is_empty() {
         return Err("identify needs at least one RUN_DIR".into());
     }
@@ -343,6 +382,16 @@ pub fn identify(
         }
     }
     check_one_plant(runs)?;
+    Ok(period)
+}
+
+/// Every run's long-enough stretches as regression rows, and each run's summary.
+fn collect_stretches(
+    kin: &Kinematics,
+    settings: &Settings,
+    runs: &[Run],
+    period: f64,
+) -> Result<(Vec<RunSummary>, Vec<Stretch>), String> {
     let mut summaries = Vec::new();
     let mut stretches = Vec::new();
     let min_len = (2.0 * settings.trim_s() / period).ceil() as usize + 10;
@@ -375,9 +424,17 @@ pub fn identify(
             simulated: run.simulated,
         });
     }
-    let samples: usize = stretches.iter().map(|s| s.a.len()).sum();
-    let row_rate_hz = (1.0 / period) / ((1.0 / period / settings.max_row_rate_hz).floor()).max(1.0);
-    // At least 10 independent samples per parameter, counted at the filter's bandwidth.
+    Ok((summaries, stretches))
+}
+
+/// Refuses fewer than 10 independent samples per parameter, counted at the filter's
+/// bandwidth.
+fn check_enough_samples(
+    settings: &Settings,
+    summaries: &[RunSummary],
+    samples: usize,
+    row_rate_hz: f64,
+) -> Result<(), String> {
     let needed = ((10 * PARAMS) as f64 * row_rate_hz / (2.0 * settings.cutoff_hz)).ceil() as usize;
     if samples < needed {
         let which: Vec<String> = summaries
@@ -391,10 +448,15 @@ pub fn identify(
             which.join(", ")
         ));
     }
+    Ok(())
+}
+
+/// The stretches' rows stacked into the regression `a θ = b`, three equations per sample.
+fn stack_equations(stretches: &[Stretch], samples: usize) -> (DMatrix<f64>, DVector<f64>) {
     let mut a = DMatrix::zeros(3 * samples, PARAMS);
     let mut b = DVector::zeros(3 * samples);
     let mut k = 0;
-    for st in &stretches {
+    for st in stretches {
         for (rows, rhs) in st.a.iter().zip(&st.b) {
             for r in 0..3 {
                 a.row_mut(3 * k + r).copy_from(&rows.row(r));
@@ -403,15 +465,28 @@ pub fn identify(
             k += 1;
         }
     }
-    let first = lsq::solve(&a, &b, settings.rank_tolerance)
+    (a, b)
+}
+
+/// RMS over the samples of equation `c` (0 x, 1 y, 2 θ) of a stacked vector.
+fn equation_rms(r: &DVector<f64>, c: usize, samples: usize) -> f64 {
+    ((0..samples).map(|k| r[3 * k + c].powi(2)).sum::<f64>() / samples as f64).sqrt()
+}
+
+/// The fit of the equations weighted by 1 / the unweighted fit's residual RMS per
+/// equation, and the weighted matrix.
+fn weighted_fit(
+    settings: &Settings,
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    samples: usize,
+) -> Result<(lsq::Fit, DMatrix<f64>), String> {
+    let first = lsq::solve(a, b, settings.rank_tolerance)
         .ok_or("the regression has non-finite entries (bad telemetry?)")?;
     // Weight each equation by 1 / its residual RMS: x and y are in N, θ in N·m, and the
     // θ row would otherwise count for little.
-    let rms = |r: &DVector<f64>, c: usize| {
-        ((0..samples).map(|k| r[3 * k + c].powi(2)).sum::<f64>() / samples as f64).sqrt()
-    };
     let weights: [f64; 3] = std::array::from_fn(|c| {
-        let s = rms(&first.residual, c);
+        let s = equation_rms(&first.residual, c, samples);
         if s > 0.0 { 1.0 / s } else { 1.0 }
     });
     let mut aw = a.clone();
@@ -424,25 +499,23 @@ pub fn identify(
     }
     let fit = lsq::solve(&aw, &bw, settings.rank_tolerance)
         .ok_or("the weighted regression has non-finite entries")?;
-    let max_lag = (20.0 * row_rate_hz / settings.cutoff_hz).ceil() as usize;
-    let inflation = (0..3)
-        .map(|c| {
-            let x: Vec<f64> = (0..samples).map(|k| fit.residual[3 * k + c]).collect();
-            lsq::integrated_autocorrelation(&x, max_lag)
-        })
-        .fold(1.0, f64::max);
-    let cov = &fit.covariance * inflation;
-    let residual = &b - &a * &fit.theta;
-    let residual_rms = std::array::from_fn(|c| rms(&residual, c));
-    let measured_rms = std::array::from_fn(|c| rms(&b, c));
-    let estimates = judge(settings, &fit, &cov, &aw);
-    let prediction = &a * &fit.theta;
+    Ok((fit, aw))
+}
+
+/// The first run's measured and predicted equations over time (its first
+/// `first_stretches` stretches), for the residual figure.
+fn first_run_trace(
+    stretches: &[Stretch],
+    first_stretches: usize,
+    b: &DVector<f64>,
+    prediction: &DVector<f64>,
+) -> Vec<(f64, [f64; 3], [f64; 3])> {
     let first_len = stretches
         .iter()
-        .take(summaries[0].stretches)
+        .take(first_stretches)
         .map(|s| s.t_s.len())
         .sum::<usize>();
-    let trace = stretches
+    stretches
         .iter()
         .flat_map(|s| s.t_s.iter())
         .take(first_len)
@@ -458,20 +531,7 @@ pub fn identify(
                 ],
             )
         })
-        .collect();
-    Ok(Identification {
-        settings: *settings,
-        runs: summaries,
-        estimates,
-        condition_number: fit.condition_number,
-        singular_values: fit.singular_values.clone(),
-        residual_rms,
-        measured_rms,
-        std_error_inflation: inflation,
-        row_rate_hz,
-        samples,
-        trace,
-    })
+        .collect()
 }
 
 /// Which estimates the data determine. Rule 1: a parameter with a component > 0.1 in a
