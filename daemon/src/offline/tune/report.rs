@@ -340,6 +340,7 @@ fn cell(c: Option<&ScenarioCriteria>, r: Option<&ScenarioCriteria>) -> String {
     }
 }
 
+/// report.md: what was searched, the sets, their criteria, the linear screen and the verdict.
 fn markdown(
     ctx: &ReportContext,
     sets: &[(String, GainSet)],
@@ -348,6 +349,39 @@ fn markdown(
     checks: &[WinCheck],
 ) -> String {
     let mut s = String::new();
+    let o = ctx.opts;
+    let st = ctx.settings;
+    let reference = &st.reference_set;
+    write_search_summary(&mut s, ctx);
+    write_sets_table(&mut s, ctx, sets);
+    write_criteria_table(&mut s, ctx, sets, rows);
+    write_damping_table(&mut s, damping);
+    let wins = checks.iter().all(|c| c.pass);
+    let _ = writeln!(
+        s,
+        "\n## Does `{}` win against `{reference}`? **{}**\n",
+        o.name,
+        if wins { "yes" } else { "no" }
+    );
+    for c in checks {
+        let _ = writeln!(
+            s,
+            "- [{}] {}: {}",
+            if c.pass { "x" } else { " " },
+            c.what,
+            c.measured
+        );
+    }
+    let _ = writeln!(
+        s,
+        "\nThe search ran {:.1} s per evaluation run; the table above ran {:.1} s per run (docs/tuning.md: a short search horizon favours sets that settle fast).",
+        st.duration_s, o.report_duration_s
+    );
+    s
+}
+
+/// The title, the search's settings and objective, and the best evaluation with the throughput.
+fn write_search_summary(s: &mut String, ctx: &ReportContext) {
     let o = ctx.opts;
     let st = ctx.settings;
     let reference = &st.reference_set;
@@ -395,6 +429,10 @@ fn markdown(
         o.jobs,
         ctx.throughput
     );
+}
+
+/// The searched parameters of every set, one row per set.
+fn write_sets_table(s: &mut String, ctx: &ReportContext, sets: &[(String, GainSet)]) {
     let _ = writeln!(s, "## The sets\n");
     let keys: Vec<String> = ctx.space.dims.iter().map(|d| d.param.key()).collect();
     let _ = writeln!(s, "| set | {} |", keys.join(" | "));
@@ -408,6 +446,19 @@ fn markdown(
             .collect();
         let _ = writeln!(s, "| `{name}` | {} |", v.join(" | "));
     }
+}
+
+/// Every report law × set's criteria in both scenarios against the reference set, then
+/// the runs that failed.
+fn write_criteria_table(
+    s: &mut String,
+    ctx: &ReportContext,
+    sets: &[(String, GainSet)],
+    rows: &[Row],
+) {
+    let o = ctx.opts;
+    let st = ctx.settings;
+    let reference = &st.reference_set;
     let _ = writeln!(
         s,
         "\n## Criteria over {:.1} s, mean over {} seeds\n\nRMS_exy (mm), RMS_eθ (deg), E (N·m, summed at {} Hz), peak |τ| (N·m); in brackets the change against `{reference}` under the same law (RMS_exy / RMS_eθ / E, negative = smaller).\n",
@@ -437,6 +488,10 @@ fn markdown(
             let _ = writeln!(s, "\n- `{}` / {} / {}: {e}", r.set, r.law, r.scenario);
         }
     }
+}
+
+/// The linear screen: each set's least damping ζ at every checked rate.
+fn write_damping_table(s: &mut String, damping: &[Damping]) {
     let _ = writeln!(
         s,
         "\n## Linear screen (RISE loop, every RISE law), least damping ζ\n"
@@ -457,28 +512,6 @@ fn markdown(
             .collect();
         let _ = writeln!(s, "| `{}` | {} |", d.set, v.join(" | "));
     }
-    let wins = checks.iter().all(|c| c.pass);
-    let _ = writeln!(
-        s,
-        "\n## Does `{}` win against `{reference}`? **{}**\n",
-        o.name,
-        if wins { "yes" } else { "no" }
-    );
-    for c in checks {
-        let _ = writeln!(
-            s,
-            "- [{}] {}: {}",
-            if c.pass { "x" } else { " " },
-            c.what,
-            c.measured
-        );
-    }
-    let _ = writeln!(
-        s,
-        "\nThe search ran {:.1} s per evaluation run; the table above ran {:.1} s per run (docs/tuning.md: a short search horizon favours sets that settle fast).",
-        st.duration_s, o.report_duration_s
-    );
-    s
 }
 
 /// Write every output; the numbers for the command's summary.
