@@ -247,42 +247,13 @@ pub fn bar_chart(
         x_label: 70,
         y_label: 120,
     };
-    const GROUP_WIDTH: f64 = 0.8;
     let path = open(dir, file)?;
     let root = BitMapBackend::new(&path, SIZE).into_drawing_area();
     let body = titled(&root, title, &path)?;
 
-    // Bar names in order of first appearance fix the colours and the legend.
-    let mut names: Vec<&str> = Vec::new();
-    for (_, bars) in groups {
-        for (name, _) in bars {
-            if !names.contains(&name.as_str()) {
-                names.push(name);
-            }
-        }
-    }
-    // Bars as data rectangles [x0, x1, value].
-    let mut bars: Vec<(f64, f64, f64, usize)> = Vec::new();
-    for (g, (_, members)) in groups.iter().enumerate() {
-        let w = GROUP_WIDTH / members.len().max(1) as f64;
-        for (b, (name, value)) in members.iter().enumerate() {
-            if value.is_finite() {
-                let left = g as f64 - GROUP_WIDTH / 2.0 + b as f64 * w;
-                let idx = names.iter().position(|s| s == name).unwrap_or(0);
-                bars.push((left + 0.06 * w, left + 0.94 * w, *value, idx));
-            }
-        }
-    }
-    let (lo, hi) = bars
-        .iter()
-        .fold((0.0f64, 0.0f64), |(lo, hi), b| (lo.min(b.2), hi.max(b.2)));
-    let span = if hi - lo > 0.0 { hi - lo } else { 1.0 };
-    let y0 = if lo < 0.0 { lo - 0.1 * span } else { 0.0 };
-    let mut y1 = if hi > 0.0 {
-        hi + 0.1 * span
-    } else {
-        0.1 * span
-    };
+    let names = bar_names(groups);
+    let bars = bar_rects(groups, &names);
+    let (y0, mut y1) = bar_value_range(&bars);
     let x = (-0.5, groups.len().max(1) as f64 - 0.5);
 
     let mut pos = SeriesLabelPosition::UpperRight;
@@ -321,29 +292,7 @@ pub fn bar_chart(
         .draw()
         .map_err(on(&path))?;
 
-    let nudge = 0.008 * (y1 - y0);
-    for &(bx0, bx1, v, idx) in &bars {
-        chart
-            .draw_series(std::iter::once(Rectangle::new(
-                [(bx0, 0.0), (bx1, v)],
-                colour(idx).filled(),
-            )))
-            .map_err(on(&path))?;
-        let (v_pos, at) = if v >= 0.0 {
-            (VPos::Bottom, v + nudge)
-        } else {
-            (VPos::Top, v - nudge)
-        };
-        let style =
-            TextStyle::from((FONT, LEGEND_PX).into_font()).pos(Pos::new(HPos::Center, v_pos));
-        chart
-            .draw_series(std::iter::once(Text::new(
-                fmt_sig(v),
-                (0.5 * (bx0 + bx1), at),
-                style,
-            )))
-            .map_err(on(&path))?;
-    }
+    draw_bars(&mut chart, &bars, 0.008 * (y1 - y0), &path)?;
     // Legend entries: an empty series per bar name carries the label.
     for (i, name) in names.iter().enumerate() {
         let c = colour(i);
@@ -364,6 +313,86 @@ pub fn bar_chart(
             .map_err(on(&path))?;
     }
     present(&root, &path)
+}
+
+/// Bar names in order of first appearance: they fix the colours and the legend.
+fn bar_names(groups: &[(String, Vec<(String, f64)>)]) -> Vec<&str> {
+    let mut names: Vec<&str> = Vec::new();
+    for (_, bars) in groups {
+        for (name, _) in bars {
+            if !names.contains(&name.as_str()) {
+                names.push(name);
+            }
+        }
+    }
+    names
+}
+
+/// The finite bars as data rectangles (x0, x1, value, colour index), group `g` centred on x = g.
+fn bar_rects(
+    groups: &[(String, Vec<(String, f64)>)],
+    names: &[&str],
+) -> Vec<(f64, f64, f64, usize)> {
+    const GROUP_WIDTH: f64 = 0.8;
+    let mut bars: Vec<(f64, f64, f64, usize)> = Vec::new();
+    for (g, (_, members)) in groups.iter().enumerate() {
+        let w = GROUP_WIDTH / members.len().max(1) as f64;
+        for (b, (name, value)) in members.iter().enumerate() {
+            if value.is_finite() {
+                let left = g as f64 - GROUP_WIDTH / 2.0 + b as f64 * w;
+                let idx = names.iter().position(|s| s == name).unwrap_or(0);
+                bars.push((left + 0.06 * w, left + 0.94 * w, *value, idx));
+            }
+        }
+    }
+    bars
+}
+
+/// The value axis: from 0 (or 10 % below the lowest bar) to 10 % above the highest.
+fn bar_value_range(bars: &[(f64, f64, f64, usize)]) -> (f64, f64) {
+    let (lo, hi) = bars
+        .iter()
+        .fold((0.0f64, 0.0f64), |(lo, hi), b| (lo.min(b.2), hi.max(b.2)));
+    let span = if hi - lo > 0.0 { hi - lo } else { 1.0 };
+    let y0 = if lo < 0.0 { lo - 0.1 * span } else { 0.0 };
+    let y1 = if hi > 0.0 {
+        hi + 0.1 * span
+    } else {
+        0.1 * span
+    };
+    (y0, y1)
+}
+
+/// Every bar, filled in its colour, with its value written `nudge` beyond its end.
+fn draw_bars(
+    chart: &mut kit::Chart<'_, '_>,
+    bars: &[(f64, f64, f64, usize)],
+    nudge: f64,
+    path: &Path,
+) -> Result<(), String> {
+    for &(bx0, bx1, v, idx) in bars {
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(bx0, 0.0), (bx1, v)],
+                colour(idx).filled(),
+            )))
+            .map_err(on(path))?;
+        let (v_pos, at) = if v >= 0.0 {
+            (VPos::Bottom, v + nudge)
+        } else {
+            (VPos::Top, v - nudge)
+        };
+        let style =
+            TextStyle::from((FONT, LEGEND_PX).into_font()).pos(Pos::new(HPos::Center, v_pos));
+        chart
+            .draw_series(std::iter::once(Text::new(
+                fmt_sig(v),
+                (0.5 * (bx0 + bx1), at),
+                style,
+            )))
+            .map_err(on(path))?;
+    }
+    Ok(())
 }
 
 /// One law's criterion against the encoder-noise amplitude: (noise counts, mean over
