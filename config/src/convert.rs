@@ -7,36 +7,7 @@ use dualv_controller::{
 use crate::error::{ConfigError, ErrorKind, available_and_suggestion, closest};
 use crate::schema::{Config, GainSet};
 
-/// The safety limits in SI units (rad, m, N·m).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SafetyLimits {
-    /// Per axis (N·m).
-    pub torque_nm: f64,
-    pub joint_min_rad: [f64; 4],
-    pub joint_max_rad: [f64; 4],
-    /// `[min, max]`.
-    pub workspace_x_m: [f64; 2],
-    pub workspace_y_m: [f64; 2],
-    pub workspace_theta_rad: [f64; 2],
-    /// |qd − q| per axis before a fault.
-    pub following_error_rad: f64,
-    /// | |P1P2| − d | before a fault.
-    pub encoder_consistency_m: f64,
-    /// 1 / cond(Jm) below this is "near a singularity".
-    pub min_conditioning: f64,
-    /// Crank–coupler angle margin from 0 and π.
-    pub serial_margin_rad: f64,
-}
-
-impl SafetyLimits {
-    /// Whether a pose lies in the workspace box.
-    pub fn in_workspace(&self, pose: &Pose) -> bool {
-        let inside = |v: f64, r: [f64; 2]| r[0] <= v && v <= r[1];
-        inside(pose.x, self.workspace_x_m)
-            && inside(pose.y, self.workspace_y_m)
-            && inside(pose.z, self.workspace_theta_rad)
-    }
-}
+pub use dualv_controller::SafetyLimits;
 
 impl From<&GainSet> for Gains {
     fn from(g: &GainSet) -> Self {
@@ -261,13 +232,21 @@ impl Config {
             torque_nm: l.torque_nm,
             joint_min_rad: l.joint_min_deg.map(f64::to_radians),
             joint_max_rad: l.joint_max_deg.map(f64::to_radians),
-            workspace_x_m: l.workspace_x_m,
-            workspace_y_m: l.workspace_y_m,
-            workspace_theta_rad: l.workspace_theta_deg.map(f64::to_radians),
+            workspace_min: [
+                l.workspace_x_m[0],
+                l.workspace_y_m[0],
+                l.workspace_theta_deg[0].to_radians(),
+            ],
+            workspace_max: [
+                l.workspace_x_m[1],
+                l.workspace_y_m[1],
+                l.workspace_theta_deg[1].to_radians(),
+            ],
             following_error_rad: l.following_error_deg.to_radians(),
             encoder_consistency_m: l.encoder_consistency_mm / 1000.0,
             min_conditioning: l.min_conditioning,
             serial_margin_rad: l.serial_margin_deg.to_radians(),
+            corridor: None,
         }
     }
 

@@ -253,19 +253,8 @@ impl Config {
     }
 
     fn box_si(&self) -> ([f64; 3], [f64; 3]) {
-        let l = &self.limits;
-        (
-            [
-                l.workspace_x_m[0],
-                l.workspace_y_m[0],
-                l.workspace_theta_deg[0].to_radians(),
-            ],
-            [
-                l.workspace_x_m[1],
-                l.workspace_y_m[1],
-                l.workspace_theta_deg[1].to_radians(),
-            ],
-        )
+        let l = self.limits_si();
+        (l.workspace_min, l.workspace_max)
     }
 
     /// The workspace box shrunk by the pose error `limits.following_error_deg` allows

@@ -71,7 +71,7 @@ fn embedded_default_converts_to_the_controller_defaults() {
     let limits = cfg.limits_si();
     assert!((limits.following_error_rad - 2f64.to_radians()).abs() < 1e-15);
     assert!((limits.encoder_consistency_m - 0.5e-3).abs() < 1e-15);
-    assert!((limits.workspace_theta_rad[1] - 30f64.to_radians()).abs() < 1e-15);
+    assert!((limits.workspace_max[2] - 30f64.to_radians()).abs() < 1e-15);
     // The spec's lumped truth: m_tp = 1.8 kg, I_tp = 0.0195 kg·m²; 2.8 / 0.0235 with payload.
     let truth = cfg.plant_lumped_model(false);
     assert!((truth.plate_mass_kg - 1.8).abs() < 1e-12);
@@ -96,9 +96,9 @@ fn joint_ranges_and_conditioning_cover_the_whole_workspace_box() {
         for j in 0..=n {
             for k in 0..=n {
                 let pose = Pose::new(
-                    lerp(limits.workspace_x_m, i),
-                    lerp(limits.workspace_y_m, j),
-                    lerp(limits.workspace_theta_rad, k),
+                    lerp([limits.workspace_min[0], limits.workspace_max[0]], i),
+                    lerp([limits.workspace_min[1], limits.workspace_max[1]], j),
+                    lerp([limits.workspace_min[2], limits.workspace_max[2]], k),
                 );
                 let q = kin.inverse(&pose).expect("reachable");
                 for axis in 0..4 {

@@ -11,6 +11,7 @@ pub mod metrics;
 pub mod params;
 pub mod projector;
 pub mod reference;
+pub mod safety;
 pub mod stability;
 pub mod trajectory;
 
@@ -20,4 +21,5 @@ pub use metrics::{Criteria, CriteriaSummary};
 pub use params::{Gains, Geometry, JointLosses, LawKind, LawSettings, NominalModel};
 pub use projector::Projection;
 pub use reference::ReferenceState;
+pub use safety::{Corridor, SafetyLimits};
 pub use trajectory::{CartesianSample, FixedPoses, PastEnd, QuinticMove, Trajectory, Waypoints};

@@ -413,10 +413,7 @@ fn simulate_into(
     let mut step = ControlStep::new(controller, kin, setup::safety_limits(cfg));
     drive.request_enable().map_err(|e| e.to_string())?;
 
-    let codes = (
-        opts.law.code(),
-        setup::gain_set_index(cfg, &opts.gains),
-    );
+    let codes = (opts.law.code(), setup::gain_set_index(cfg, &opts.gains));
     let total = (opts.duration_s * rate_hz).round() as u64;
     let mut acc = RunAccumulators::new(&trajectory, rate_hz, total);
     let mut telemetry = open_telemetry_csv(opts)?;

@@ -1,6 +1,9 @@
 //! The offline lab's commands (cargo feature `lab`): `simulate`, `compare`, `identify`,
 //! `export` and `report`; `tune` goes straight to `dualv_lab::tune::run_cli`.
 
+use std::path::PathBuf;
+
+use dualv_config::Config;
 use dualv_lab::SimulationOptions;
 
 use super::{CompareArgs, ExportArgs, IdentifyArgs, ReportArgs, SimulateArgs, load_config};
@@ -20,12 +23,7 @@ pub fn simulate(a: SimulateArgs) -> Result<(), String> {
         out,
     } = a;
     let seeds = dualv_lab::simulate::check_seeds(seeds)?;
-    let cfg = load_config(config.as_ref())?;
-    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-    let duration_s = match duration {
-        Some(d) => dualv_runtime::setup::check_duration_s(d, cfg.control.rate_hz)?,
-        None => trajectory.duration_s(),
-    };
+    let (cfg, duration_s) = config_and_duration(config.as_ref(), duration)?;
     if telemetry_every == 0 {
         return Err("--telemetry-every must be at least 1 (one row every N samples)".into());
     }
@@ -136,6 +134,21 @@ fn print_simulation(all: &dualv_lab::SeedsResult, seeds: u32, out: &std::path::P
 /// The most parallel runs `compare` starts.
 const MAX_JOBS: usize = 256;
 
+/// The configuration (`--config`, else the embedded one; its trajectory must build) and
+/// the duration to run: `--duration` checked against the control rate, else the trajectory's.
+fn config_and_duration(
+    config: Option<&PathBuf>,
+    duration: Option<f64>,
+) -> Result<(Config, f64), String> {
+    let cfg = load_config(config)?;
+    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+    let duration_s = match duration {
+        Some(d) => dualv_runtime::setup::check_duration_s(d, cfg.control.rate_hz)?,
+        None => trajectory.duration_s(),
+    };
+    Ok((cfg, duration_s))
+}
+
 pub fn compare(a: CompareArgs) -> Result<(), String> {
     let CompareArgs {
         duration,
@@ -147,12 +160,7 @@ pub fn compare(a: CompareArgs) -> Result<(), String> {
         out,
     } = a;
     let seeds = dualv_lab::simulate::check_seeds(seeds)?;
-    let cfg = load_config(config.as_ref())?;
-    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-    let duration_s = match duration {
-        Some(d) => dualv_runtime::setup::check_duration_s(d, cfg.control.rate_hz)?,
-        None => trajectory.duration_s(),
-    };
+    let (cfg, duration_s) = config_and_duration(config.as_ref(), duration)?;
     let jobs = match jobs {
         Some(j) if (1..=MAX_JOBS).contains(&j) => j,
         Some(j) => {

@@ -22,6 +22,8 @@ use std::sync::atomic::Ordering;
 use dualv_controller::Joints;
 use dualv_drivers::{AXES, Drive};
 
+#[cfg(feature = "fault-injection")]
+use dualv_runtime::control::SafetyChecks;
 use dualv_runtime::control::sequencer::{RunState, Sequencer};
 use dualv_runtime::control::{ControlStep, FaultReason, TelemetryRecord};
 use dualv_runtime::rt::{

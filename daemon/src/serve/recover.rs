@@ -17,8 +17,8 @@ use super::protocol::ErrorKind;
 use super::status::Snapshot;
 use super::targets::{RECOVER_MIN_DURATION_S, RECOVER_SPEED_DEG_S, RECOVER_SPEED_M_S, pose_text};
 use super::validate::Validator;
-use dualv_runtime::control::FaultReason;
 use dualv_runtime::control::safety::Corridor;
+use dualv_runtime::control::{FaultReason, SafetyChecks};
 
 /// How long the reply waits for the move to begin (the drives reset and enable first).
 const START_TIMEOUT: Duration = Duration::from_secs(5);

@@ -232,12 +232,12 @@ impl Validator {
                 to.x * 1e3,
                 to.y * 1e3,
                 to.z.to_degrees(),
-                l.workspace_x_m[0] * 1e3,
-                l.workspace_x_m[1] * 1e3,
-                l.workspace_y_m[0] * 1e3,
-                l.workspace_y_m[1] * 1e3,
-                l.workspace_theta_rad[0].to_degrees(),
-                l.workspace_theta_rad[1].to_degrees()
+                l.workspace_min[0] * 1e3,
+                l.workspace_max[0] * 1e3,
+                l.workspace_min[1] * 1e3,
+                l.workspace_max[1] * 1e3,
+                l.workspace_min[2].to_degrees(),
+                l.workspace_max[2].to_degrees()
             ));
         }
         self.targets.check_target("move-to: the target", &to)?;

@@ -23,7 +23,7 @@ use super::plan::{Brake, Envelope, Mode, RunPlan, ServiceFault};
 use super::status::{ExperimentEnd, Outcome, ServiceRecord, Snapshot};
 use super::stopline::StopLine;
 use dualv_runtime::control::sequencer::RunState;
-use dualv_runtime::control::{ControlStep, FaultReason, TelemetryRecord};
+use dualv_runtime::control::{ControlStep, FaultReason, SafetyChecks, TelemetryRecord};
 use dualv_runtime::rt::triple::Writer;
 use dualv_runtime::rt::{
     CycleContext, CycleOutcome, CycleWork, LoopExit, TelemetryProducer, monotonic_ns,

@@ -7,5 +7,5 @@ pub mod sequencer;
 pub mod step;
 
 pub use record::TelemetryRecord;
-pub use safety::{FaultReason, SafetyLimits};
+pub use safety::{FaultReason, SafetyChecks, SafetyLimits};
 pub use step::{ControlStep, CycleOutput, Period, PeriodError};

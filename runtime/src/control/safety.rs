@@ -3,60 +3,9 @@
 
 use std::fmt;
 
+pub use dualv_controller::safety::{Corridor, SafetyLimits};
 use dualv_controller::{Joints, Pose};
 use dualv_drivers::DriveError;
-
-/// Limits checked every cycle, SI units.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SafetyLimits {
-    pub torque_nm: f64,
-    pub joint_min_rad: [f64; 4],
-    pub joint_max_rad: [f64; 4],
-    /// Workspace box [min, max] for x (m), y (m), θ (rad).
-    pub workspace_min: [f64; 3],
-    pub workspace_max: [f64; 3],
-    /// |qd − q| per axis (rad).
-    pub following_error_rad: f64,
-    /// | |P1P2| − d | (m): the redundant-encoder consistency check.
-    pub encoder_consistency_m: f64,
-    /// Poses outside the box the pose check accepts too: only while `recover` brings the
-    /// plate back in (`None` otherwise).
-    pub corridor: Option<Corridor>,
-}
-
-/// The straight corridor of a `recover`: the poses within `half_width` (per axis) of the
-/// segment from `from` (outside the box) to `to` (inside it).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Corridor {
-    pub from: Pose,
-    pub to: Pose,
-    /// Per axis x (m), y (m), θ (rad); all > 0.
-    pub half_width: [f64; 3],
-}
-
-impl Corridor {
-    /// Whether `pose` lies in the corridor: the closest point of the segment in
-    /// coordinates scaled by the half widths, then every axis within one half width of it
-    /// (a subset of the exact per-axis tube, never more).
-    pub fn contains(&self, pose: &Pose) -> bool {
-        let w = &self.half_width;
-        // Not `*v <= 0.0`: a NaN width must refuse too.
-        if !w.iter().all(|v| *v > 0.0) {
-            return false;
-        }
-        let scaled = |v: Pose| Pose::new(v.x / w[0], v.y / w[1], v.z / w[2]);
-        let d = scaled(self.to - self.from);
-        let r = scaled(pose - self.from);
-        let len2 = d.norm_squared();
-        let s = if len2 > 0.0 {
-            (r.dot(&d) / len2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        // A NaN pose compares false: never inside.
-        (r - d * s).amax() <= 1.0
-    }
-}
 
 /// Why the robot went to `Fault`. `Copy`, so recording it allocates nothing.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -143,8 +92,17 @@ impl fmt::Display for FaultReason {
     }
 }
 
-impl SafetyLimits {
-    pub fn check_feedback(&self, q: &Joints) -> Result<(), FaultReason> {
+/// The checks of one period against the limits, as [`FaultReason`]s.
+pub trait SafetyChecks {
+    fn check_feedback(&self, q: &Joints) -> Result<(), FaultReason>;
+    fn check_pose(&self, pose: &Pose, residual_m: f64) -> Result<(), FaultReason>;
+    fn check_following(&self, e1: &Joints) -> Result<(), FaultReason>;
+    /// Non-finite torque is a fault; finite torque is clamped at the limit.
+    fn clamp_torque(&self, torque: &Joints) -> Result<Joints, FaultReason>;
+}
+
+impl SafetyChecks for SafetyLimits {
+    fn check_feedback(&self, q: &Joints) -> Result<(), FaultReason> {
         if q.iter().any(|v| !v.is_finite()) {
             return Err(FaultReason::NonFinite {
                 what: NonFiniteSource::Feedback,
@@ -161,15 +119,12 @@ impl SafetyLimits {
         Ok(())
     }
 
-    pub fn check_pose(&self, pose: &Pose, residual_m: f64) -> Result<(), FaultReason> {
+    fn check_pose(&self, pose: &Pose, residual_m: f64) -> Result<(), FaultReason> {
         if residual_m.abs() > self.encoder_consistency_m {
             return Err(FaultReason::EncoderConsistency { residual_m });
         }
         // A NaN coordinate is outside.
-        let inside =
-            (0..3).all(|i| pose[i] >= self.workspace_min[i] && pose[i] <= self.workspace_max[i]);
-        let outside = !inside;
-        if outside && !self.corridor.is_some_and(|c| c.contains(pose)) {
+        if !self.in_workspace(pose) && !self.corridor.is_some_and(|c| c.contains(pose)) {
             return Err(FaultReason::Workspace {
                 pose: [pose.x, pose.y, pose.z],
             });
@@ -177,7 +132,7 @@ impl SafetyLimits {
         Ok(())
     }
 
-    pub fn check_following(&self, e1: &Joints) -> Result<(), FaultReason> {
+    fn check_following(&self, e1: &Joints) -> Result<(), FaultReason> {
         match e1.iamax() {
             axis if e1[axis].abs() > self.following_error_rad => Err(FaultReason::FollowingError {
                 axis,
@@ -187,8 +142,7 @@ impl SafetyLimits {
         }
     }
 
-    /// Non-finite torque is a fault; finite torque is clamped at the limit.
-    pub fn clamp_torque(&self, torque: &Joints) -> Result<Joints, FaultReason> {
+    fn clamp_torque(&self, torque: &Joints) -> Result<Joints, FaultReason> {
         if torque.iter().any(|v| !v.is_finite()) {
             return Err(FaultReason::NonFinite {
                 what: NonFiniteSource::Torque,
@@ -211,6 +165,8 @@ mod tests {
             workspace_max: [0.06, 0.08, 0.5],
             following_error_rad: 0.035,
             encoder_consistency_m: 5e-4,
+            min_conditioning: 0.0,
+            serial_margin_rad: 0.0,
             corridor: None,
         }
     }

@@ -10,7 +10,7 @@ use dualv_controller::{
 use dualv_drivers::{Drive, DriveError, JointFeedback};
 
 use super::record::TelemetryRecord;
-use super::safety::{FaultReason, SafetyLimits};
+use super::safety::{FaultReason, SafetyChecks, SafetyLimits};
 
 /// What a successful period produced.
 #[derive(Debug, Clone, Copy, PartialEq)]

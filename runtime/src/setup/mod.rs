@@ -101,25 +101,7 @@ pub fn encoder_noise(model: EncoderNoiseModel) -> EncoderNoise {
 /// The limits the control cycle checks, from the configuration's SI conversion (one
 /// place turns degrees and millimetres into radians and metres).
 pub fn safety_limits(cfg: &Config) -> SafetyLimits {
-    let l = cfg.limits_si();
-    SafetyLimits {
-        torque_nm: l.torque_nm,
-        joint_min_rad: l.joint_min_rad,
-        joint_max_rad: l.joint_max_rad,
-        workspace_min: [
-            l.workspace_x_m[0],
-            l.workspace_y_m[0],
-            l.workspace_theta_rad[0],
-        ],
-        workspace_max: [
-            l.workspace_x_m[1],
-            l.workspace_y_m[1],
-            l.workspace_theta_rad[1],
-        ],
-        following_error_rad: l.following_error_rad,
-        encoder_consistency_m: l.encoder_consistency_m,
-        corridor: None,
-    }
+    cfg.limits_si()
 }
 
 /// Kinematics of the configured geometry (validated at load, so this cannot fail for a
