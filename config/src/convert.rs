@@ -45,7 +45,7 @@ impl Config {
     }
 
     /// Line and column of a dotted key's value in the file, when known.
-    pub fn location_of(&self, key: &str) -> Option<crate::Location> {
+    pub fn location_of(&self, key: &str) -> Option<crate::source::Location> {
         self.source.location(key)
     }
 

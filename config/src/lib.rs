@@ -65,11 +65,7 @@ pub use semantics::{
 };
 pub use source::{LineIndex, Location};
 
-/// The shipped default configuration (`config/dual-v.toml`).
-pub const EMBEDDED_TOML: &str = include_str!("../dual-v.toml");
-
-/// The origin name errors use for [`EMBEDDED_TOML`].
-pub const EMBEDDED_ORIGIN: &str = "dual-v.toml (embedded default)";
+pub use schema::defaults::{EMBEDDED_ORIGIN, EMBEDDED_TOML};
 
 impl Config {
     /// Read, parse, range-check and semantically validate a file.

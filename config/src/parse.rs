@@ -14,10 +14,9 @@ use serde::Deserialize;
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
-use crate::EMBEDDED_TOML;
 use crate::error::{ConfigError, ConfigErrors, ErrorKind, closest, echo};
 use crate::schema::Config;
-use crate::schema::defaults::CAN_EXAMPLE_TOML;
+use crate::schema::defaults::{CAN_EXAMPLE_TOML, EMBEDDED_TOML};
 use crate::source::{LineIndex, Segment, SourceMap, join_key, locate, render_path};
 
 /// The trees of the shipped defaults, the source of repairs.

@@ -562,7 +562,7 @@ mod tests {
     }
 
     fn dualv_config_text() -> String {
-        crate::EMBEDDED_TOML.to_owned()
+        crate::schema::defaults::EMBEDDED_TOML.to_owned()
     }
 
     #[test]

@@ -26,10 +26,10 @@ pub use many::{
 
 pub(crate) use kit::open;
 use kit::{
-    DESC_PX, DESIRED_GREY, FONT, GRID_BOLD, GRID_LIGHT, LEGEND_PX, Layout, Line, MAX_POINTS, SIZE,
-    SIZE_STACKED, TICK_PX, colour, draw_legend, draw_line, draw_mesh, draw_time_panel, figure,
-    finite, fmt_sig, fmt_tick, legend_size, line_obstacles, on, padded_range, place_legend,
-    present, series_points, stride, tick_decimals, time_range, titled,
+    DESC_PX, DESIRED_GREY, FONT, LEGEND_PX, Layout, Line, MAX_POINTS, SIZE, SIZE_STACKED, colour,
+    draw_legend, draw_line, draw_mesh, draw_time_panel, figure, finite, fmt_sig, legend_size,
+    line_obstacles, lines_of, on, padded_range, place_legend, present, series_points, stride,
+    time_range, titled,
 };
 pub use kit::{PlotSeries, PlotTruth};
 
@@ -49,16 +49,12 @@ pub fn cartesian_errors(
             ("e_θ = θ_d − θ (deg)", 180.0 / std::f64::consts::PI),
         ];
         for (k, (panel, (desc, scale))) in panels.iter().zip(specs).enumerate() {
-            let lines: Vec<Line> = series
-                .iter()
-                .enumerate()
-                .map(|(i, s)| Line {
-                    label: s.label.clone(),
-                    colour: colour(i),
-                    points: series_points(s.records, |r| (r.pose_desired[k] - r.pose[k]) * scale),
-                    dashed: false,
-                })
-                .collect();
+            let lines = lines_of(series, |s| {
+                (
+                    s.label.clone(),
+                    series_points(s.records, |r| (r.pose_desired[k] - r.pose[k]) * scale),
+                )
+            });
             draw_time_panel(panel, path, desc, &lines, k == 0)?;
         }
         Ok(())
@@ -75,12 +71,11 @@ pub fn joint_torques(
     figure(dir, file, SIZE_STACKED, title, |body, path| {
         let panels = body.split_evenly((4, 1));
         for (j, panel) in panels.iter().enumerate() {
-            let line = Line {
-                label: format!("τ{} — {}", j + 1, series.label),
-                colour: colour(j),
-                points: series_points(series.records, |r| r.tau_nm[j]),
-                dashed: false,
-            };
+            let line = Line::solid(
+                format!("τ{} — {}", j + 1, series.label),
+                colour(j),
+                series_points(series.records, |r| r.tau_nm[j]),
+            );
             draw_time_panel(panel, path, &format!("τ{} (N·m)", j + 1), &[line], true)?;
         }
         Ok(())
@@ -116,16 +111,12 @@ pub fn parameter_estimates(
             ),
         ];
         for (k, (panel, (desc, true_value, name, unit))) in panels.iter().zip(specs).enumerate() {
-            let mut lines: Vec<Line> = series
-                .iter()
-                .enumerate()
-                .map(|(i, s)| Line {
-                    label: s.label.clone(),
-                    colour: colour(i),
-                    points: series_points(s.records, |r| r.theta_hat[k]),
-                    dashed: false,
-                })
-                .collect();
+            let mut lines = lines_of(series, |s| {
+                (
+                    s.label.clone(),
+                    series_points(s.records, |r| r.theta_hat[k]),
+                )
+            });
             if let Some(v) = true_value {
                 lines.push(Line {
                     label: format!("true lumped {name} = {} {unit}", fmt_sig(v)),
@@ -167,25 +158,16 @@ pub fn path_in_plane(
             .enumerate()
             .map(|(i, s)| {
                 let pts: Vec<(f64, f64)> = s.records.iter().map(|r| to_mm(&r.pose)).collect();
-                Line {
-                    label: format!("{} (measured)", s.label),
-                    colour: colour(i),
-                    points: stride(&pts, MAX_POINTS),
-                    dashed: false,
-                }
+                Line::solid(
+                    format!("{} (measured)", s.label),
+                    colour(i),
+                    stride(&pts, MAX_POINTS),
+                )
             })
             .collect();
         let has_desired = !desired.is_empty();
         if has_desired {
-            lines.insert(
-                0,
-                Line {
-                    label: "desired".into(),
-                    colour: DESIRED_GREY,
-                    points: desired,
-                    dashed: false,
-                },
-            );
+            lines.insert(0, Line::solid("desired".into(), DESIRED_GREY, desired));
         }
 
         let all = || lines.iter().flat_map(|l| l.points.iter());
@@ -277,20 +259,8 @@ pub fn bar_chart(
     }
 
     let mut chart = LAYOUT.build(&body, x, (y0, y1), &path)?;
-    let y_dec = tick_decimals(y1 - y0, 8);
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(0)
-        .y_desc(y_label)
-        .y_labels(8)
-        .y_label_formatter(&|v| fmt_tick(*v, y_dec))
-        .label_style((FONT, TICK_PX))
-        .axis_desc_style((FONT, DESC_PX))
-        .light_line_style(GRID_LIGHT)
-        .bold_line_style(GRID_BOLD)
-        .draw()
-        .map_err(on(&path))?;
+    // No x labels (the bars carry their names), hence no x grid either.
+    draw_mesh(&mut chart, &path, None, y_label, (0, 8))?;
 
     draw_bars(&mut chart, &bars, 0.008 * (y1 - y0), &path)?;
     // Legend entries: an empty series per bar name carries the label.
@@ -427,16 +397,12 @@ pub fn noise_sweep(
                     .flat_map(|s| s.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2])),
                 0.08,
             );
-            let lines: Vec<Line> = series
-                .iter()
-                .enumerate()
-                .map(|(i, s)| Line {
-                    label: s.label.clone(),
-                    colour: colour(i),
-                    points: finite(&s.points.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>()),
-                    dashed: false,
-                })
-                .collect();
+            let lines = lines_of(series, |s| {
+                (
+                    s.label.clone(),
+                    finite(&s.points.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>()),
+                )
+            });
             let mut pos = SeriesLabelPosition::UpperRight;
             if !lines.is_empty() {
                 let labels: Vec<&str> = lines.iter().map(|l| l.label.as_str()).collect();
@@ -482,7 +448,7 @@ pub fn noise_sweep(
 
 #[cfg(test)]
 mod tests {
-    use super::kit::decimate;
+    use super::kit::{decimate, fmt_tick, tick_decimals};
     use super::*;
     use dualv_runtime::control::TelemetryRecord;
 
@@ -550,34 +516,27 @@ mod tests {
         dir
     }
 
+    /// Two labelled series.
+    fn pair<'a>(
+        a: (&str, &'a [TelemetryRecord]),
+        b: (&str, &'a [TelemetryRecord]),
+    ) -> [PlotSeries<'a>; 2] {
+        [a, b].map(|(label, records)| PlotSeries {
+            label: label.into(),
+            records,
+        })
+    }
+
     #[test]
     fn every_figure_is_written() {
         let dir = out_dir("all");
         // 5 s at 10 kHz: 50 000 records per series, so decimation is exercised.
         let rise = synthetic(5.0, 10_000.0, 1.0, 0.0);
         let adaptive = synthetic(5.0, 10_000.0, 0.6, 0.7);
-        let series = [
-            PlotSeries {
-                label: "RISE".into(),
-                records: &rise,
-            },
-            PlotSeries {
-                label: "RISE + adaptive FF".into(),
-                records: &adaptive,
-            },
-        ];
+        let series = pair(("RISE", &rise), ("RISE + adaptive FF", &adaptive));
         let tiny_rise = synthetic(5.0, 10_000.0, 0.06, 0.0);
         let tiny_adaptive = synthetic(5.0, 10_000.0, 0.04, 0.7);
-        let small = [
-            PlotSeries {
-                label: "RISE".into(),
-                records: &tiny_rise,
-            },
-            PlotSeries {
-                label: "RISE + adaptive FF".into(),
-                records: &tiny_adaptive,
-            },
-        ];
+        let small = pair(("RISE", &tiny_rise), ("RISE + adaptive FF", &tiny_adaptive));
         let truth = PlotTruth {
             m_tp_kg: 1.8,
             i_tp_kgm2: 0.0165,
@@ -683,16 +642,7 @@ mod tests {
         let dir = out_dir("degenerate");
         let constant = vec![TelemetryRecord::default(); 10];
         let empty: Vec<TelemetryRecord> = Vec::new();
-        let series = [
-            PlotSeries {
-                label: "constant".into(),
-                records: &constant,
-            },
-            PlotSeries {
-                label: "empty".into(),
-                records: &empty,
-            },
-        ];
+        let series = pair(("constant", &constant), ("empty", &empty));
         assert_png(&cartesian_errors(&dir, "e0.png", "empty", &series).expect("drawn"));
         assert_png(&joint_torques(&dir, "t0.png", "empty", &series[1]).expect("drawn"));
         assert_png(&parameter_estimates(&dir, "p0.png", "empty", &[], None).expect("drawn"));

@@ -12,6 +12,12 @@
 //! serde's `default = "…"` takes a function, not a constant: the functions at the end
 //! return the constants and nothing else.
 
+/// The shipped default configuration (`config/dual-v.toml`).
+pub const EMBEDDED_TOML: &str = include_str!("../../dual-v.toml");
+
+/// The origin name errors use for [`EMBEDDED_TOML`].
+pub const EMBEDDED_ORIGIN: &str = "dual-v.toml (embedded default)";
+
 use super::names::{CycleLayoutName, EncoderNoiseModel, PdoObject, TelemetryErrorPolicy};
 
 // [model]: the paper's model has no joint losses.

@@ -320,6 +320,15 @@ fn pose_text(p: &Value) -> String {
 pub fn status_text(s: &Value) -> String {
     let mut out = String::new();
     let mut line = |k: &str, v: String| out.push_str(&format!("{k:<11}{v}\n"));
+    state_lines(s, &mut line);
+    motion_lines(s, &mut line);
+    loop_lines(s, &mut line);
+    recording_lines(s, &mut line);
+    out
+}
+
+/// The mode (with its phase, shutting down, recovering) and the fault.
+fn state_lines(s: &Value, line: &mut impl FnMut(&str, String)) {
     let state = s["state"].as_str().unwrap_or("?");
     let phase = s["phase"]
         .as_str()
@@ -358,6 +367,10 @@ pub fn status_text(s: &Value) -> String {
             }
         },
     );
+}
+
+/// Pose, desired pose, tracking error, torque, the law and the experiment in progress.
+fn motion_lines(s: &Value, line: &mut impl FnMut(&str, String)) {
     line("pose", pose_text(&s["pose"]));
     line("desired", pose_text(&s["desired_pose"]));
     if !s["tracking_error"].is_null() {
@@ -397,6 +410,10 @@ pub fn status_text(s: &Value) -> String {
             ),
         },
     );
+}
+
+/// The control loop's counters and the target box with its stable region.
+fn loop_lines(s: &Value, line: &mut impl FnMut(&str, String)) {
     let c = &s["cycle_stats"];
     line(
         "cycles",
@@ -443,6 +460,10 @@ pub fn status_text(s: &Value) -> String {
             ),
         );
     }
+}
+
+/// The plant, the recording's problems and the last experiment's outcome.
+fn recording_lines(s: &Value, line: &mut impl FnMut(&str, String)) {
     line("plant", s["plant"].as_str().unwrap_or("?").to_owned());
     let rec = &s["recording"];
     if let Some(problems) = rec["problems"].as_array().filter(|p| !p.is_empty()) {
@@ -459,7 +480,6 @@ pub fn status_text(s: &Value) -> String {
             ),
         );
     }
-    out
 }
 
 fn runs_text(runs: &Value) -> String {

@@ -474,6 +474,30 @@ pub(super) struct Line {
     pub(super) dashed: bool,
 }
 
+/// One solid line per item, coloured in order; `f` gives each its label and points.
+pub(super) fn lines_of<T>(items: &[T], f: impl Fn(&T) -> (String, Vec<(f64, f64)>)) -> Vec<Line> {
+    items
+        .iter()
+        .enumerate()
+        .map(|(i, item)| {
+            let (label, points) = f(item);
+            Line::solid(label, colour(i), points)
+        })
+        .collect()
+}
+
+impl Line {
+    /// A solid line.
+    pub(super) fn solid(label: String, colour: RGBColor, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            label,
+            colour,
+            points,
+            dashed: false,
+        }
+    }
+}
+
 pub(super) const TIME_LAYOUT: Layout = Layout {
     x_label: 62,
     y_label: 120,
