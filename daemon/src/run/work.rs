@@ -260,6 +260,7 @@ impl<D: Drive + 'static> CycleWork for ControlWork<D> {
         self.state = sample.state;
         record.state = sample.state as u8;
         record.pose_desired = sample.desired.pose.into();
+        #[cfg(feature = "fault-injection")]
         if self.sabotage.nan_torque.load(Ordering::Relaxed) {
             // Test hook: the law "returns" NaN; the safety clamp must catch it.
             let mut nan = self.last_torque;
