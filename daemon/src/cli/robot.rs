@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use dualv_runtime::rt::StopRequests;
+use dualvd::drive;
 
 use super::{
     CalibrateArgs, CtlArgs, DriveKind, EmulateArgs, RunArgs, ServeArgs, TimeBase, load_config,
@@ -19,13 +20,13 @@ pub fn emulate(a: EmulateArgs, stop: Arc<StopRequests>) -> Result<(), String> {
     let cfg = load_config(a.config.as_ref())?;
     #[cfg(all(target_os = "linux", feature = "emulator"))]
     {
-        dualvd::can_cmd::emulate(
+        dualvd::emulate::emulate(
             &cfg,
             &a.iface,
             a.scenario,
             parse_pose(&a.start_pose)?,
             a.control,
-            dualvd::can_cmd::EmulatedDrives {
+            dualvd::emulate::EmulatedDrives {
                 start_offset_increments: dualvd::calibrate::parse_counts(&a.encoder_offset_counts)?,
                 heartbeat_producer_default_ms: a.heartbeat_default_ms,
             },
@@ -63,13 +64,18 @@ pub fn run(a: RunArgs, stop: Arc<StopRequests>) -> Result<u8, String> {
             .transpose()?,
         cycle_time: a.time_base == TimeBase::Cycles,
     };
-    match a.drive {
-        DriveKind::Mock => dualvd::run::run_mock(&cfg, &opts, stop),
-        #[cfg(target_os = "linux")]
-        DriveKind::Can => dualvd::can_cmd::run_can(&cfg, &opts, a.iface.as_deref(), stop),
-        #[cfg(not(target_os = "linux"))]
-        DriveKind::Can => Err("the CAN backend needs Linux (SocketCAN)".into()),
-    }
+    let precheck = || dualvd::run::check_injection(&cfg, &opts);
+    let opened = drive::open(
+        &cfg,
+        &drive::DriveOptions {
+            kind: drive_kind(a.drive, a.iface.as_deref()),
+            command: drive::Command::Run,
+            scenario: opts.scenario,
+            mock_start_pose: opts.mock_start_pose,
+            mock_precheck: Some(&precheck),
+        },
+    )?;
+    dualvd::run::run(&cfg, &opts, opened, stop)
 }
 
 pub fn serve(a: ServeArgs, stop: Arc<StopRequests>) -> Result<u8, String> {
@@ -93,12 +99,23 @@ pub fn serve(a: ServeArgs, stop: Arc<StopRequests>) -> Result<u8, String> {
         },
         cycle_time: a.time_base == TimeBase::Cycles,
     };
-    match a.drive {
-        DriveKind::Mock => dualvd::serve::serve_mock(&cfg, &text, &opts, stop),
-        #[cfg(target_os = "linux")]
-        DriveKind::Can => dualvd::can_cmd::serve_can(&cfg, &text, &opts, a.iface.as_deref(), stop),
-        #[cfg(not(target_os = "linux"))]
-        DriveKind::Can => Err("the CAN backend needs Linux (SocketCAN)".into()),
+    let opened = drive::open(
+        &cfg,
+        &drive::DriveOptions {
+            kind: drive_kind(a.drive, a.iface.as_deref()),
+            command: drive::Command::Serve,
+            scenario: opts.scenario,
+            mock_start_pose: opts.mock_start_pose,
+            mock_precheck: None,
+        },
+    )?;
+    dualvd::serve::serve(&cfg, &text, &opts, opened, stop)
+}
+
+fn drive_kind(kind: DriveKind, interface: Option<&str>) -> drive::Kind<'_> {
+    match kind {
+        DriveKind::Mock => drive::Kind::Mock,
+        DriveKind::Can => drive::Kind::Can { interface },
     }
 }
 

@@ -1,4 +1,5 @@
 //! `dualvd run`: start-up, the real-time loop on a drive, controlled stop, statistics.
+//! The drive comes opened (`crate::drive`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -6,7 +7,7 @@ use std::time::Duration;
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
-use dualv_drivers::{Drive, FaultInjector, LoopbackDrive, Plant};
+use dualv_drivers::{Drive, FaultInjector};
 
 use dualv_runtime::control::sequencer::{SequenceTiming, Sequencer};
 use dualv_runtime::control::{ControlStep, TelemetryRecord};
@@ -115,39 +116,42 @@ impl RecordFormatter<TelemetryRecord> for CsvTelemetry {
     }
 }
 
-/// Run on the mock (loopback) drive. Returns the process exit status.
-pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Result<u8, String> {
-    let rate_hz = cfg.control.rate_hz;
-    let kin = setup::kinematics(cfg)?;
-    let params = setup::plant_params(cfg, opts.scenario);
-    let plant = Plant::new(kin, params, rate_hz, opts.mock_start_pose).map_err(|e| {
-        format!(
-            "mock start pose {:?} is not reachable: {e}",
-            opts.mock_start_pose
-        )
-    })?;
-    if let Some((fault, at)) = opts.inject {
-        // The mock's start pose is known: refuse an injection the run would never reach.
-        let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-        let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
-        let end_s = Sequencer::new(
-            trajectory,
-            sequence_timing(cfg, run_s),
-            opts.mock_start_pose,
-        )
-        .run_end_s();
-        if at >= end_s {
-            return Err(format!(
-                "--inject-fault {fault:?}@{at}: the run ends at {end_s:.3} s (hold, approach and trajectory), so it would never happen"
-            ));
-        }
+/// `dualvd run` on the drive [`crate::drive::open`] opened for it (the CAN drives already
+/// brought up and their encoders checked): the loop, the report, then the drive's
+/// session finished (the CAN counters, the identities in `rt-stats.json`) whatever the
+/// outcome. Returns the process exit status.
+pub fn run(
+    cfg: &Config,
+    opts: &RunOptions,
+    opened: crate::drive::Opened,
+    stop: Arc<StopRequests>,
+) -> Result<u8, String> {
+    let crate::drive::Opened { drive, session } = opened;
+    let status = run_on_drive(cfg, opts, drive, stop, session.injector());
+    session.finish(Some(&opts.out_dir));
+    status
+}
+
+/// On the mock, whose start pose is known: refuse an injection the run would never
+/// reach (`--inject-fault` later than the end of hold, approach and trajectory).
+pub fn check_injection(cfg: &Config, opts: &RunOptions) -> Result<(), String> {
+    let Some((fault, at)) = opts.inject else {
+        return Ok(());
+    };
+    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+    let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
+    let end_s = Sequencer::new(
+        trajectory,
+        sequence_timing(cfg, run_s),
+        opts.mock_start_pose,
+    )
+    .run_end_s();
+    if at >= end_s {
+        return Err(format!(
+            "--inject-fault {fault:?}@{at}: the run ends at {end_s:.3} s (hold, approach and trajectory), so it would never happen"
+        ));
     }
-    let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
-    let injector = drive.fault_injector();
-    tracing::warn!(
-        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
-    );
-    run_on_drive(cfg, opts, drive, stop, Some(injector))
+    Ok(())
 }
 
 /// Everything `run` starts the loop with.

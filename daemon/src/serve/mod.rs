@@ -36,7 +36,7 @@ use std::sync::{Arc, Mutex};
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
-use dualv_drivers::{Drive, LoopbackDrive, Plant};
+use dualv_drivers::Drive;
 
 use commands::{CommandSide, Queue};
 use dualv_runtime::control::ControlStep;
@@ -185,37 +185,35 @@ pub fn prepare<D: Drive + 'static>(
     })
 }
 
-/// `dualvd serve --drive mock`: the service on the simulated plant.
-pub fn serve_mock(
+/// `dualvd serve` on the drive [`crate::drive::open`] opened for it: the service
+/// prepared (state folder claimed, rings, work), then the CAN drives brought up and
+/// checked ([`crate::drive::serve_bring_up`]; nothing on the mock), the service, and
+/// the drive's session finished (the CAN counters) once it has served.
+pub fn serve(
     cfg: &Config,
     config_text: &str,
     opts: &ServeOptions,
+    opened: crate::drive::Opened,
     stop: Arc<StopRequests>,
 ) -> Result<u8, String> {
-    let kin = setup::kinematics(cfg)?;
-    let params = setup::plant_params(cfg, opts.scenario);
-    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant =
-        Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).map_err(|e| {
-            format!(
-                "mock start pose {:?} is not reachable: {e}",
-                opts.mock_start_pose
-            )
-        })?;
-    let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
-    tracing::warn!(
-        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
-    );
-    let prepared = prepare(
+    let crate::drive::Opened { drive, session } = opened;
+    let label = session.plant_label();
+    let mut prepared = prepare(
         cfg,
         config_text,
         opts,
         drive,
-        opts.scenario.name(),
-        "simulated (loopback drive)",
-        truth,
+        label.scenario,
+        label.plant,
+        label.truth,
     )?;
-    serve_prepared(prepared, opts, stop)
+    let identities = crate::drive::serve_bring_up(&mut prepared.work.drive, cfg)?;
+    if let Ok(mut d) = prepared.side.drives.lock() {
+        *d = identities;
+    }
+    let status = serve_prepared(prepared, opts, stop);
+    session.finish(None);
+    status
 }
 
 /// Space set aside in the state folder for `rt-stats.json` (written at exit, when the
