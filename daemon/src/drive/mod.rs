@@ -216,3 +216,51 @@ impl Drive for AnyDrive {
         delegate!(self, d => d.steps_simulated_time())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mock_options<'a>(
+        pose: Pose,
+        precheck: Option<&'a dyn Fn() -> Result<(), String>>,
+    ) -> DriveOptions<'a> {
+        DriveOptions {
+            kind: Kind::Mock,
+            command: Command::Run,
+            scenario: Scenario::Payload,
+            mock_start_pose: pose,
+            mock_precheck: precheck,
+        }
+    }
+
+    /// The enum must pass on what the loopback drive overrides: were `steps_simulated_time`
+    /// left to the trait's default, the mock would run on the wall clock.
+    #[test]
+    fn the_mock_opens_as_a_simulated_drive_with_its_injector_and_label() {
+        let cfg = Config::embedded_default();
+        let opened = open(&cfg, &mock_options(Pose::new(0.0, 0.0, 0.0), None)).expect("open");
+        assert!(opened.drive.steps_simulated_time());
+        assert_eq!(opened.drive.status(), DriveStatus::Disabled);
+        assert!(opened.session.injector().is_some());
+        let label = opened.session.plant_label();
+        assert_eq!(label.scenario, "payload");
+        assert_eq!(label.plant, "simulated (loopback drive)");
+    }
+
+    /// The plant is checked first, then the command's refusal (as `run` always did).
+    #[test]
+    fn an_unreachable_pose_is_refused_before_the_precheck_runs() {
+        let cfg = Config::embedded_default();
+        let refuse = || Err("precheck refused".to_owned());
+        let far = Pose::new(5.0, 5.0, 0.0);
+        let e = open(&cfg, &mock_options(far, Some(&refuse))).expect_err("unreachable");
+        assert!(
+            e.contains("mock start pose") && e.contains("not reachable"),
+            "{e}"
+        );
+        let e = open(&cfg, &mock_options(Pose::new(0.0, 0.0, 0.0), Some(&refuse)))
+            .expect_err("refused");
+        assert_eq!(e, "precheck refused");
+    }
+}
