@@ -19,9 +19,9 @@ use dualv_runtime::rt::{self, PeriodicRun, StopRequests, Telemetry};
 use dualv_runtime::setup::Scenario;
 use dualvd::serve::ServeOptions;
 use dualvd::serve::commands::CommandSide;
-use dualvd::serve::experiments::RecorderHandle;
 use dualvd::serve::plan::Mode;
 use dualvd::serve::protocol::Request;
+use dualvd::serve::recorder::RecorderHandle;
 use dualvd::serve::work::ServiceWork;
 
 mod service_harness;

@@ -18,9 +18,9 @@ use dualv_drivers::LoopbackDrive;
 use dualv_runtime::rt::{self, StopRequests, Telemetry};
 use dualv_runtime::setup::Scenario;
 use dualvd::serve::commands::CommandSide;
-use dualvd::serve::experiments::RecorderHandle;
 use dualvd::serve::plan::Mode;
 use dualvd::serve::protocol::Request;
+use dualvd::serve::recorder::RecorderHandle;
 use serde_json::Value;
 
 mod service_harness;

@@ -1,13 +1,12 @@
 //! `dualvd run`: start-up, the real-time loop on a drive, controlled stop, statistics.
+//! The drive comes opened (`crate::drive`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
-#[cfg(feature = "fault-injection")]
-use dualv_drivers::FaultInjector;
-use dualv_drivers::{Drive, LoopbackDrive, Plant};
+use dualv_drivers::Drive;
 
 use dualv_runtime::control::sequencer::{SequenceTiming, Sequencer};
 use dualv_runtime::control::{ControlStep, TelemetryRecord};
@@ -116,42 +115,42 @@ impl RecordFormatter<TelemetryRecord> for CsvTelemetry {
     }
 }
 
-/// Run on the mock (loopback) drive. Returns the process exit status.
-pub fn run_mock(cfg: &Config, opts: &RunOptions, stop: Arc<StopRequests>) -> Result<u8, String> {
-    let rate_hz = cfg.control.rate_hz;
-    let kin = setup::kinematics(cfg)?;
-    let params = setup::plant_params(cfg, opts.scenario);
-    let plant = Plant::new(kin, params, rate_hz, opts.mock_start_pose).map_err(|e| {
-        format!(
-            "mock start pose {:?} is not reachable: {e}",
-            opts.mock_start_pose
-        )
-    })?;
-    if let Some((fault, at)) = opts.inject {
-        // The mock's start pose is known: refuse an injection the run would never reach.
-        let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
-        let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
-        let end_s = Sequencer::new(
-            trajectory,
-            sequence_timing(cfg, run_s),
-            opts.mock_start_pose,
-        )
-        .run_end_s();
-        if at >= end_s {
-            return Err(format!(
-                "--inject-fault {fault:?}@{at}: the run ends at {end_s:.3} s (hold, approach and trajectory), so it would never happen"
-            ));
-        }
+/// `dualvd run` on the drive [`crate::drive::open`] opened for it (the CAN drives already
+/// brought up and their encoders checked): the loop, the report, then the drive's
+/// session finished (the CAN counters, the identities in `rt-stats.json`) whatever the
+/// outcome. Returns the process exit status.
+pub fn run(
+    cfg: &Config,
+    opts: &RunOptions,
+    opened: crate::drive::Opened,
+    stop: Arc<StopRequests>,
+) -> Result<u8, String> {
+    let crate::drive::Opened { drive, session } = opened;
+    let status = run_on_drive(cfg, opts, drive, stop, session.injector());
+    session.finish(Some(&opts.out_dir));
+    status
+}
+
+/// On the mock, whose start pose is known: refuse an injection the run would never
+/// reach (`--inject-fault` later than the end of hold, approach and trajectory).
+pub fn check_injection(cfg: &Config, opts: &RunOptions) -> Result<(), String> {
+    let Some((fault, at)) = opts.inject else {
+        return Ok(());
+    };
+    let trajectory = cfg.trajectory().map_err(|e| e.to_string())?;
+    let run_s = opts.duration_s.unwrap_or_else(|| trajectory.duration_s());
+    let end_s = Sequencer::new(
+        trajectory,
+        sequence_timing(cfg, run_s),
+        opts.mock_start_pose,
+    )
+    .run_end_s();
+    if at >= end_s {
+        return Err(format!(
+            "--inject-fault {fault:?}@{at}: the run ends at {end_s:.3} s (hold, approach and trajectory), so it would never happen"
+        ));
     }
-    let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
-    #[cfg(feature = "fault-injection")]
-    let injector = Some(drive.fault_injector());
-    #[cfg(not(feature = "fault-injection"))]
-    let injector = None;
-    tracing::warn!(
-        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
-    );
-    run_on_drive(cfg, opts, drive, stop, injector)
+    Ok(())
 }
 
 /// Everything `run` starts the loop with.
@@ -245,13 +244,7 @@ pub fn prepare<D: Drive + 'static>(
     })
 }
 
-/// The mock drive's fault injector, for `--inject-fault` (cargo feature `fault-injection`;
-/// a build without it has none).
-#[cfg(feature = "fault-injection")]
-pub type Injector = Option<Arc<FaultInjector>>;
-/// The mock drive's fault injector: none in a build without `fault-injection`.
-#[cfg(not(feature = "fault-injection"))]
-pub type Injector = Option<()>;
+pub use crate::drive::Injector;
 
 /// Start-up, the loop, and the report, on any drive.
 pub fn run_on_drive<D: Drive + 'static>(
@@ -329,7 +322,7 @@ pub fn run_on_drive<D: Drive + 'static>(
 fn spawn_injection(
     fault: InjectedFault,
     at: f64,
-    injector: Option<Arc<FaultInjector>>,
+    injector: Injector,
     sabotage: Arc<LawSabotage>,
     heartbeat: Arc<rt::Heartbeat>,
     rate_hz: f64,

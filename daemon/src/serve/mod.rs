@@ -36,7 +36,7 @@ use std::sync::{Arc, Mutex};
 
 use dualv_config::Config;
 use dualv_controller::{LawKind, Pose};
-use dualv_drivers::{Drive, LoopbackDrive, Plant};
+use dualv_drivers::Drive;
 
 use commands::{CommandSide, Queue};
 use dualv_runtime::control::ControlStep;
@@ -185,37 +185,35 @@ pub fn prepare<D: Drive + 'static>(
     })
 }
 
-/// `dualvd serve --drive mock`: the service on the simulated plant.
-pub fn serve_mock(
+/// `dualvd serve` on the drive [`crate::drive::open`] opened for it: the service
+/// prepared (state folder claimed, rings, work), then the CAN drives brought up and
+/// checked ([`crate::drive::serve_bring_up`]; nothing on the mock), the service, and
+/// the drive's session finished (the CAN counters) once it has served.
+pub fn serve(
     cfg: &Config,
     config_text: &str,
     opts: &ServeOptions,
+    opened: crate::drive::Opened,
     stop: Arc<StopRequests>,
 ) -> Result<u8, String> {
-    let kin = setup::kinematics(cfg)?;
-    let params = setup::plant_params(cfg, opts.scenario);
-    let truth = params.lumped_plate(cfg.geometry.plate_joint_spacing_m);
-    let plant =
-        Plant::new(kin, params, cfg.control.rate_hz, opts.mock_start_pose).map_err(|e| {
-            format!(
-                "mock start pose {:?} is not reachable: {e}",
-                opts.mock_start_pose
-            )
-        })?;
-    let drive = LoopbackDrive::new(plant).with_timeout_cycles(cfg.realtime.watchdog_timeout_cycles);
-    tracing::warn!(
-        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
-    );
-    let prepared = prepare(
+    let crate::drive::Opened { drive, session } = opened;
+    let label = session.plant_label();
+    let mut prepared = prepare(
         cfg,
         config_text,
         opts,
         drive,
-        opts.scenario.name(),
-        "simulated (loopback drive)",
-        truth,
+        label.scenario,
+        label.plant,
+        label.truth,
     )?;
-    serve_prepared(prepared, opts, stop)
+    let identities = crate::drive::serve_bring_up(&mut prepared.work.drive, cfg)?;
+    if let Ok(mut d) = prepared.side.drives.lock() {
+        *d = identities;
+    }
+    let status = serve_prepared(prepared, opts, stop);
+    session.finish(None);
+    status
 }
 
 /// Space set aside in the state folder for `rt-stats.json` (written at exit, when the
@@ -246,49 +244,12 @@ pub fn serve_prepared<D: Drive + 'static>(
     if let Ok(mut r) = registry.lock() {
         r.recording.last = recovered.last;
     }
-    let rt_stats_reserve = dualv_runtime::fsutil::Reserve::create(
-        &opts.state_dir.join(".rt-stats.reserve"),
-        RT_STATS_RESERVE_BYTES,
-    )
-    .map_err(|e| {
-        tracing::warn!(
-            "cannot set {} kB aside for rt-stats.json in {}: {e}",
-            RT_STATS_RESERVE_BYTES / 1024,
-            opts.state_dir.display()
-        )
-    })
-    .ok();
+    let rt_stats_reserve = rt_stats_reserve(&opts.state_dir);
     // The live stream, fed by the recorder thread with every logged record, idle included.
-    let cfg = &side.validator.cfg;
-    // The stream is not the robot's safety nor its record: a stream that cannot listen
-    // (address in use, or the unit's sandbox without live-telemetry.conf) is logged and
-    // the service runs without it, rather than a service that does not come up.
-    let live = match dualv_runtime::telemetry::live::start_if_enabled(
-        cfg,
-        false,
-        dualv_runtime::telemetry::live::run_context(cfg, "serve", side.scenario != "robot", true),
-    ) {
-        Ok(l) => l,
-        Err(e) => {
-            tracing::error!(
-                "live telemetry could not listen, serving without the live stream: {e} (under systemd: install systemd/dualvd.service.d/live-telemetry.conf, docs/telemetry.md)"
-            );
-            None
-        }
-    };
-    let mut taps = dualv_runtime::telemetry::Taps::new();
-    if let Some(l) = live {
-        let _ = side.live.set(l.stats());
-        taps.push(Box::new(l.feed()));
-    }
-    let recorder = experiments::spawn_recorder_tapped(
-        &opts.state_dir,
-        registry,
-        recorder_rx,
-        opts.rolling,
-        taps,
-    )
-    .map_err(|e| e.to_string())?;
+    let taps = live_taps(&side);
+    let recorder =
+        recorder::spawn_recorder_tapped(&opts.state_dir, registry, recorder_rx, opts.rolling, taps)
+            .map_err(|e| e.to_string())?;
     let listener = match socket::bind(&opts.socket) {
         Ok(l) => l,
         Err(e) => {
@@ -308,7 +269,7 @@ pub fn serve_prepared<D: Drive + 'static>(
     // drains the last records and closes its files, then the reserve makes room for
     // rt-stats.json, which lists the recorder's problems.
     let recorder = Arc::new(Mutex::new(Some(recorder)));
-    let report_slot: Arc<Mutex<Option<experiments::RecorderReport>>> = Arc::default();
+    let report_slot: Arc<Mutex<Option<recorder::RecorderReport>>> = Arc::default();
     {
         let (recorder, slot) = (Arc::clone(&recorder), Arc::clone(&report_slot));
         run.add_stats_hook(Box::new(move |stats| {
@@ -325,23 +286,20 @@ pub fn serve_prepared<D: Drive + 'static>(
             }
         }));
     }
-    let stop_recorder = move || -> experiments::RecorderReport {
+    let stop_recorder = move || -> recorder::RecorderReport {
         let from_hook = report_slot.lock().ok().and_then(|mut s| s.take());
         let left = recorder.lock().ok().and_then(|mut r| r.take());
         match (from_hook, left) {
             (Some(r), _) => r,
             (None, Some(h)) => h.stop(),
-            (None, None) => experiments::RecorderReport::default(),
+            (None, None) => recorder::RecorderReport::default(),
         }
     };
     // The first status a client reads is a period's (the encoders read, the checks run),
     // not the initial snapshot: connections wait in the listen backlog until the loop
     // has run once (as READY=1 does), bounded in case the loop never runs.
     let t0 = std::time::Instant::now();
-    while side.snapshot().cycle == 0
-        && !run.is_finished()
-        && t0.elapsed() < std::time::Duration::from_secs(5)
-    {
+    while side.snapshot().cycle == 0 && !run.is_finished() && t0.elapsed() < FIRST_PERIOD_WAIT {
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
     let commands = match socket::spawn_listener(listener, opts.socket.clone(), Arc::clone(&side)) {
@@ -380,6 +338,64 @@ pub fn serve_prepared<D: Drive + 'static>(
     let final_state = work.mode();
     drop(work);
     let report = stop_recorder();
+    Ok(ended(&output, final_state, &report, opts))
+}
+
+/// How long the command thread waits for the loop's first period before it listens.
+const FIRST_PERIOD_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Room set aside in the state folder for `rt-stats.json` (released when it is written,
+/// so that a full disk still gets the statistics); `None`, logged, when it cannot be.
+fn rt_stats_reserve(state_dir: &std::path::Path) -> Option<dualv_runtime::fsutil::Reserve> {
+    dualv_runtime::fsutil::Reserve::create(
+        &state_dir.join(".rt-stats.reserve"),
+        RT_STATS_RESERVE_BYTES,
+    )
+    .map_err(|e| {
+        tracing::warn!(
+            "cannot set {} kB aside for rt-stats.json in {}: {e}",
+            RT_STATS_RESERVE_BYTES / 1024,
+            state_dir.display()
+        )
+    })
+    .ok()
+}
+
+/// The recorder's taps: the live stream when the configuration asks for it.
+fn live_taps(side: &CommandSide) -> dualv_runtime::telemetry::Taps {
+    let cfg = &side.validator.cfg;
+    // The stream is not the robot's safety nor its record: a stream that cannot listen
+    // (address in use, or the unit's sandbox without live-telemetry.conf) is logged and
+    // the service runs without it, rather than a service that does not come up.
+    let live = match dualv_runtime::telemetry::live::start_if_enabled(
+        cfg,
+        false,
+        dualv_runtime::telemetry::live::run_context(cfg, "serve", side.scenario != "robot", true),
+    ) {
+        Ok(l) => l,
+        Err(e) => {
+            tracing::error!(
+                "live telemetry could not listen, serving without the live stream: {e} (under systemd: install systemd/dualvd.service.d/live-telemetry.conf, docs/telemetry.md)"
+            );
+            None
+        }
+    };
+    let mut taps = dualv_runtime::telemetry::Taps::new();
+    if let Some(l) = live {
+        let _ = side.live.set(l.stats());
+        taps.push(Box::new(l.feed()));
+    }
+    taps
+}
+
+/// The service's end: the summary, the recorder's errors, and the exit status (0, or
+/// [`crate::run::EXIT_INCOMPLETE`] when evidence was lost or the stop was cut short).
+fn ended(
+    output: &rt::RunOutput<work::ServiceWork<impl Drive>>,
+    final_state: plan::Mode,
+    report: &recorder::RecorderReport,
+    opts: &ServeOptions,
+) -> u8 {
     println!("{}", output.stats.summary_line());
     println!(
         "dualvd serve ended {} ({} experiment(s) recorded, {} rolling-log rows this session)",
@@ -421,7 +437,7 @@ pub fn serve_prepared<D: Drive + 'static>(
             report.rolling_rows_lost,
             report.errors.total()
         );
-        return Ok(crate::run::EXIT_INCOMPLETE);
+        return crate::run::EXIT_INCOMPLETE;
     }
-    Ok(0)
+    0
 }

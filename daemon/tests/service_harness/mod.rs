@@ -13,7 +13,8 @@ use dualv_runtime::fsutil::OutputLock;
 use dualv_runtime::rt::{RtConfig, RtMode};
 use dualv_runtime::setup::{self, Scenario};
 use dualvd::serve::commands::CommandSide;
-use dualvd::serve::experiments::{RecorderHandle, RollingLimits, spawn_recorder};
+use dualvd::serve::recorder::{RecorderHandle, spawn_recorder};
+use dualvd::serve::rolling::RollingLimits;
 use dualvd::serve::work::ServiceWork;
 use dualvd::serve::{ServeOptions, prepare};
 
