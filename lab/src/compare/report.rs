@@ -411,23 +411,19 @@ fn interpretation(ok: &BTreeMap<Key, Group>) -> String {
         LawKind::RiseAdaptive,
         LawKind::RiseAdaptiveTorque,
     );
-    if let (
-        Some(xr),
-        Some(x11),
-        Some(xt),
-        Some(tr),
-        Some(t11),
-        Some(tt),
-        Some(m11),
-        Some(mt),
-        Some(truth1),
-    ) = (
-        exy("soft", n, r),
-        exy("soft", n, a11),
-        exy("soft", n, at),
-        eth("soft", n, r),
-        eth("soft", n, a11),
-        eth("soft", n, at),
+    // RMS_exy, then RMS_eθ, of RISE, law (11) and the RISE-torque variant, soft gains.
+    let errors = |s: Scenario| -> Option<[f64; 6]> {
+        Some([
+            exy("soft", s, r)?,
+            exy("soft", s, a11)?,
+            exy("soft", s, at)?,
+            eth("soft", s, r)?,
+            eth("soft", s, a11)?,
+            eth("soft", s, at)?,
+        ])
+    };
+    if let (Some([xr, x11, xt, tr, t11, tt]), Some(m11), Some(mt), Some(truth1)) = (
+        errors(n),
         m_hat("soft", n, a11),
         m_hat("soft", n, at),
         truth("soft", n, a11),
@@ -444,16 +440,9 @@ fn interpretation(ok: &BTreeMap<Key, Group>) -> String {
             improvement_pct(tr, tt),
         );
     }
-    if let (Some(xr), Some(x11), Some(xt), Some(tr), Some(t11), Some(tt), Some(mt), Some(truth2)) = (
-        exy("soft", p, r),
-        exy("soft", p, a11),
-        exy("soft", p, at),
-        eth("soft", p, r),
-        eth("soft", p, a11),
-        eth("soft", p, at),
-        m_hat("soft", p, at),
-        truth("soft", p, at),
-    ) {
+    if let (Some([xr, x11, xt, tr, t11, tt]), Some(mt), Some(truth2)) =
+        (errors(p), m_hat("soft", p, at), truth("soft", p, at))
+    {
         let _ = write!(
             t,
             "In scenario 2 (soft gains) the adaptive laws improve RMS_eθ by {:.1} % / {:.1} % but RMS_exy by only {:.1} % / {:.1} %, \
