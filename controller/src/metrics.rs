@@ -12,6 +12,8 @@ pub struct Criteria {
     sum_etheta2: f64,
     energy_nm: f64,
     peak_abs_torque_nm: f64,
+    /// Largest |ex|, |ey| (m) and |eθ| (rad): the error envelopes of the paper's Figs. 4, 7.
+    peak_abs_error: [f64; 3],
 }
 
 /// The criteria's values at one point of a run.
@@ -27,6 +29,10 @@ pub struct CriteriaSummary {
     /// `E / (4 k)` (N·m).
     pub mean_abs_torque_nm: f64,
     pub peak_abs_torque_nm: f64,
+    /// Largest |ex| (m), |ey| (m) and |eθ| (rad) over the samples.
+    pub peak_abs_ex_m: f64,
+    pub peak_abs_ey_m: f64,
+    pub peak_abs_etheta_rad: f64,
 }
 
 impl Criteria {
@@ -39,6 +45,9 @@ impl Criteria {
         self.sum_etheta2 += e.z * e.z;
         self.energy_nm += torque_nm.abs().sum();
         self.peak_abs_torque_nm = self.peak_abs_torque_nm.max(torque_nm.amax());
+        for (peak, v) in self.peak_abs_error.iter_mut().zip([e.x, e.y, e.z]) {
+            *peak = peak.max(v.abs());
+        }
     }
 
     pub fn summary(&self) -> CriteriaSummary {
@@ -50,6 +59,9 @@ impl Criteria {
             energy_nm: self.energy_nm,
             mean_abs_torque_nm: self.energy_nm / (4.0 * k),
             peak_abs_torque_nm: self.peak_abs_torque_nm,
+            peak_abs_ex_m: self.peak_abs_error[0],
+            peak_abs_ey_m: self.peak_abs_error[1],
+            peak_abs_etheta_rad: self.peak_abs_error[2],
         }
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod compare;
 pub mod export;
+pub mod fit;
 pub mod identify;
 pub mod plots;
 pub mod progress;

@@ -114,6 +114,10 @@ pub struct Metrics {
     pub energy_summed_at_hz: f64,
     pub mean_abs_torque_nm: f64,
     pub peak_abs_torque_nm: f64,
+    /// The error envelopes (the paper's Figs. 4 and 7): largest |ex|, |ey| (mm), |eθ| (deg).
+    pub peak_abs_ex_mm: f64,
+    pub peak_abs_ey_mm: f64,
+    pub peak_abs_etheta_deg: f64,
     /// Θ̂ at the last sample (a phase sample: Θ̂ swings within each cycle).
     pub m_tp_hat_final: f64,
     pub i_tp_hat_final: f64,
@@ -697,6 +701,9 @@ fn run_metrics(
         energy_summed_at_hz: rate_hz,
         mean_abs_torque_nm: summary.mean_abs_torque_nm,
         peak_abs_torque_nm: summary.peak_abs_torque_nm,
+        peak_abs_ex_mm: summary.peak_abs_ex_m * 1e3,
+        peak_abs_ey_mm: summary.peak_abs_ey_m * 1e3,
+        peak_abs_etheta_deg: summary.peak_abs_etheta_rad.to_degrees(),
         m_tp_hat_final: theta.x,
         i_tp_hat_final: theta.y,
         m_tp_hat_cycles: acc.m_cycles.finish(),

@@ -47,6 +47,12 @@ fn rate_is_valid(rate_hz: f64) -> bool {
 }
 
 impl Config {
+    /// Every range and cross-key rule of the schema, for a configuration changed in
+    /// memory after parsing (e.g. a fit's candidate plant): empty when it is valid.
+    pub fn range_errors(&self) -> Vec<ConfigError> {
+        self.check_ranges()
+    }
+
     /// Every range and cross-key rule of the schema (no kinematics).
     pub(crate) fn check_ranges(&self) -> Vec<ConfigError> {
         let mut c = Checker::new(&self.source);

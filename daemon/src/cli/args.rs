@@ -319,6 +319,7 @@ mod lab_args {
         pub out: PathBuf,
     }
 
+    pub use dualv_lab::fit::FitPlantArgs;
     pub use dualv_lab::tune::TuneArgs;
 }
 
@@ -344,4 +345,5 @@ mod no_lab_args {
     pub type ExportArgs = WithoutLab;
     pub type CompareArgs = WithoutLab;
     pub type TuneArgs = WithoutLab;
+    pub type FitPlantArgs = WithoutLab;
 }

@@ -66,6 +66,11 @@ pub enum Command {
     /// Search a gain set for a law (CMA-ES, stability-constrained) on the simulated
     /// plant: OUT/best.toml, report.md, convergence.png, tune.json (docs/tuning.md).
     Tune(TuneArgs),
+    /// Fit the simulated plant's effects (CMA-ES, within plausible ranges) to measured
+    /// results (a targets file, or serve's experiment folders), validated on targets it
+    /// was not fitted to: OUT/twin.toml, plant.toml, report.md, fit.json, figures
+    /// (docs/fit-plant.md).
+    FitPlant(FitPlantArgs),
 }
 
 /// Runs `command`. `stop`: the stop handler `main` installed before parsing (only for
@@ -121,6 +126,7 @@ fn lab(command: Command) -> Result<(), String> {
         Command::Compare(a) => lab::compare(a),
         Command::Export(a) => lab::export(a),
         Command::Tune(a) => dualv_lab::tune::run_cli(&a),
+        Command::FitPlant(a) => dualv_lab::fit::run_cli(&a),
         Command::Report(a) => lab::report(a),
         Command::Identify(a) => lab::identify(a),
         _ => Err("not a command of the lab".into()),
