@@ -114,6 +114,10 @@ pub struct Metrics {
     pub energy_summed_at_hz: f64,
     pub mean_abs_torque_nm: f64,
     pub peak_abs_torque_nm: f64,
+    /// Per-period torque steps |τ_k − τ_(k−1)| over every axis after the first trajectory
+    /// cycle (steady tracking), RMS and 99th percentile (N·m): chatter.
+    pub torque_step_rms_nm: f64,
+    pub torque_step_p99_nm: f64,
     /// The error envelopes (the paper's Figs. 4 and 7): largest |ex|, |ey| (mm), |eθ| (deg).
     pub peak_abs_ex_mm: f64,
     pub peak_abs_ey_mm: f64,
@@ -527,6 +531,70 @@ struct RunAccumulators {
     /// Samples in each of the first and last windows.
     window_samples: u64,
     total: u64,
+    /// The per-period torque steps |τ_k − τ_(k−1)| of every axis after the first
+    /// trajectory cycle (steady tracking): chatter, and what the service's bumpless
+    /// switch bounds.
+    steps: StepHistogram,
+    last_torque_nm: Option<dualv_controller::Joints>,
+    steady_from: u64,
+}
+
+/// A log-spaced histogram of torque steps: RMS exact, percentiles to one bin (2.3 %), in
+/// fixed memory whatever the run's length.
+struct StepHistogram {
+    counts: Vec<u64>,
+    /// Steps below the first bin's edge (including exact zeros).
+    below: u64,
+    n: u64,
+    sum_sq: f64,
+}
+
+impl StepHistogram {
+    /// Lowest bin edge (N·m), bins per decade, decades.
+    const LO_NM: f64 = 1e-7;
+    const PER_DECADE: f64 = 100.0;
+    const DECADES: usize = 10;
+
+    fn new() -> Self {
+        Self {
+            counts: vec![0; Self::DECADES * Self::PER_DECADE as usize],
+            below: 0,
+            n: 0,
+            sum_sq: 0.0,
+        }
+    }
+
+    fn push(&mut self, step_nm: f64) {
+        self.n += 1;
+        self.sum_sq += step_nm * step_nm;
+        if !(step_nm >= Self::LO_NM) {
+            self.below += 1;
+            return;
+        }
+        let bin = ((step_nm / Self::LO_NM).log10() * Self::PER_DECADE) as usize;
+        let last = self.counts.len() - 1;
+        self.counts[bin.min(last)] += 1;
+    }
+
+    /// (RMS, 99th percentile) in N·m; the percentile is its bin's upper edge.
+    fn rms_p99(&self) -> (f64, f64) {
+        if self.n == 0 {
+            return (0.0, 0.0);
+        }
+        let rms = (self.sum_sq / self.n as f64).sqrt();
+        let want = (0.99 * self.n as f64).ceil() as u64;
+        let mut seen = self.below;
+        if seen >= want {
+            return (rms, Self::LO_NM);
+        }
+        for (i, c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= want {
+                return (rms, Self::LO_NM * 10f64.powf((i + 1) as f64 / Self::PER_DECADE));
+            }
+        }
+        (rms, f64::INFINITY)
+    }
 }
 
 impl RunAccumulators {
@@ -547,12 +615,24 @@ impl RunAccumulators {
             i_cycles: CycleAccumulator::new(period_samples),
             window_samples,
             total,
+            steps: StepHistogram::new(),
+            last_torque_nm: None,
+            steady_from: period_samples.min(total / 2),
         }
     }
+
 
     /// Sample `k`'s desired pose, measured pose, torques and Θ̂ into every accumulator.
     fn add(&mut self, k: u64, desired: &Pose, out: &dualv_runtime::control::CycleOutput) {
         self.criteria.add(desired, &out.pose, &out.torque_nm);
+        if k >= self.steady_from
+            && let Some(last) = self.last_torque_nm
+        {
+            for d in (out.torque_nm - last).iter() {
+                self.steps.push(d.abs());
+            }
+        }
+        self.last_torque_nm = Some(out.torque_nm);
         self.m_cycles.push(out.law.theta_hat.x);
         self.i_cycles.push(out.law.theta_hat.y);
         if k < self.window_samples {
@@ -687,6 +767,7 @@ fn run_metrics(
     let period_s = 1.0 / rate_hz;
     let total = acc.total;
     let theta = step.controller.theta_hat();
+    let (step_rms_nm, step_p99_nm) = acc.steps.rms_p99();
     Metrics {
         law: opts.law.name().into(),
         scenario: opts.scenario.name().into(),
@@ -701,6 +782,8 @@ fn run_metrics(
         energy_summed_at_hz: rate_hz,
         mean_abs_torque_nm: summary.mean_abs_torque_nm,
         peak_abs_torque_nm: summary.peak_abs_torque_nm,
+        torque_step_rms_nm: step_rms_nm,
+        torque_step_p99_nm: step_p99_nm,
         peak_abs_ex_mm: summary.peak_abs_ex_m * 1e3,
         peak_abs_ey_mm: summary.peak_abs_ey_m * 1e3,
         peak_abs_etheta_deg: summary.peak_abs_etheta_rad.to_degrees(),
@@ -755,6 +838,32 @@ fn finish_files(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_torque_step_histogram_gives_the_exact_rms_and_the_p99_to_one_bin() {
+        let mut h = StepHistogram::new();
+        // 990 small steps of 0.01 N·m, 10 large of 1 N·m, and 1 of exactly 0.
+        for _ in 0..990 {
+            h.push(0.01);
+        }
+        for _ in 0..10 {
+            h.push(1.0);
+        }
+        h.push(0.0);
+        let (rms, p99) = h.rms_p99();
+        let exact = ((990.0 * 1e-4 + 10.0) / 1001.0_f64).sqrt();
+        assert!((rms - exact).abs() < 1e-12, "{rms} vs {exact}");
+        // The 99th percentile of 1001 steps is the 991st smallest: 1 zero + 990 small
+        // steps, so 0.01 N·m within a bin.
+        assert!(p99 >= 0.01 && p99 <= 0.01 * 1.024, "{p99}");
+        let mut h = StepHistogram::new();
+        for i in 0..100 {
+            h.push(if i < 98 { 0.001 } else { 0.5 });
+        }
+        let (_, p99) = h.rms_p99();
+        assert!(p99 >= 0.5 && p99 <= 0.5 * 1.024, "{p99}");
+        assert_eq!(StepHistogram::new().rms_p99(), (0.0, 0.0));
+    }
 
     #[test]
     fn an_unstable_law_and_gain_set_are_refused_before_any_file() {
