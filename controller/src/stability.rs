@@ -92,6 +92,9 @@ pub struct JointLoop {
     pub velocity_filter_hz: f64,
     /// Whole periods between sampling q and the period in which the resulting torque acts.
     pub delay_periods: u32,
+    /// Bandwidth of a first-order current loop between the held command and the torque
+    /// (Hz; 0 = none, the torque follows the command at once).
+    pub current_loop_hz: f64,
 }
 
 /// Stability of one closed loop.
@@ -127,11 +130,14 @@ pub fn closed_loop_matrix(law: &LinearFeedback, plant: &JointLoop) -> DMatrix<f6
     let j = plant.inertia_kgm2;
     let a = 1.0 - (-2.0 * std::f64::consts::PI * plant.velocity_filter_hz * ts).exp();
     let nd = plant.delay_periods as usize;
-    let n = 5 + nd;
+    // A current loop adds one state, the torque produced (τa), after the delay line.
+    let lag = plant.current_loop_hz > 0.0;
+    let n = 5 + nd + usize::from(lag);
     // State indices.
     let (iq, iv) = (0, 1);
     let iu = |i: usize| 2 + i; // delay line, i = 0 is the torque acting now
     let (iqp, idp, iip) = (2 + nd, 3 + nd, 4 + nd);
+    let ia = 5 + nd;
 
     // Controller outputs as row vectors over the state (reference at zero: e1 = −q).
     let mut d_row = vec![0.0; n];
@@ -153,7 +159,7 @@ pub fn closed_loop_matrix(law: &LinearFeedback, plant: &JointLoop) -> DMatrix<f6
         .map(|k| law.proportional * e2_row[k] + i_row[k])
         .collect();
 
-    // The torque acting during this period: the oldest in the delay line, or τ_k itself.
+    // The command held during this period: the oldest in the delay line, or τ_k itself.
     let mut u_row = vec![0.0; n];
     if nd == 0 {
         u_row.copy_from_slice(&tau_row);
@@ -162,13 +168,32 @@ pub fn closed_loop_matrix(law: &LinearFeedback, plant: &JointLoop) -> DMatrix<f6
     }
 
     let mut m = DMatrix::zeros(n, n);
-    // Zero-order hold on the double integrator.
+    // The double integrator over one period. Without a current loop the torque is the
+    // held command (zero-order hold). With one, τ(s) = u + (τa − u) e^(−ω s) over the
+    // period, integrated exactly: Δv = (u Ts + (τa − u) g1) / J and
+    // Δq = v Ts + (u Ts²/2 + (τa − u) g2) / J, g1 = (1 − e^(−ωTs))/ω,
+    // g2 = Ts/ω − (1 − e^(−ωTs))/ω²; and τa' = u + (τa − u) e^(−ωTs).
     m[(iq, iq)] = 1.0;
     m[(iq, iv)] = ts;
     m[(iv, iv)] = 1.0;
+    let (g1, g2, decay) = if lag {
+        let w = 2.0 * std::f64::consts::PI * plant.current_loop_hz;
+        let e = (-w * ts).exp();
+        ((1.0 - e) / w, ts / w - (1.0 - e) / (w * w), e)
+    } else {
+        (0.0, 0.0, 0.0)
+    };
     for k in 0..n {
-        m[(iq, k)] += ts * ts / (2.0 * j) * u_row[k];
-        m[(iv, k)] += ts / j * u_row[k];
+        m[(iq, k)] += (ts * ts / 2.0 - g2) / j * u_row[k];
+        m[(iv, k)] += (ts - g1) / j * u_row[k];
+    }
+    if lag {
+        m[(iq, ia)] += g2 / j;
+        m[(iv, ia)] += g1 / j;
+        for k in 0..n {
+            m[(ia, k)] = (1.0 - decay) * u_row[k];
+        }
+        m[(ia, ia)] += decay;
     }
     // Delay line shifts, the newest entry is τ_k.
     for i in 0..nd {
@@ -308,6 +333,26 @@ pub fn analyse_worst(
     velocity_filter_hz: f64,
     delay_periods: u32,
 ) -> Option<StabilityReport> {
+    analyse_worst_with_lag(
+        law_for,
+        inertias_kgm2,
+        rate_hz,
+        velocity_filter_hz,
+        delay_periods,
+        0.0,
+    )
+}
+
+/// [`analyse_worst`] with a first-order current loop of `current_loop_hz` (0 = none)
+/// between the command and the torque.
+pub fn analyse_worst_with_lag(
+    law_for: impl Fn(f64) -> LinearFeedback,
+    inertias_kgm2: &[f64],
+    rate_hz: f64,
+    velocity_filter_hz: f64,
+    delay_periods: u32,
+    current_loop_hz: f64,
+) -> Option<StabilityReport> {
     let reports: Vec<StabilityReport> = inertias_kgm2
         .iter()
         .map(|&inertia_kgm2| {
@@ -316,6 +361,7 @@ pub fn analyse_worst(
                 rate_hz,
                 velocity_filter_hz,
                 delay_periods,
+                current_loop_hz,
             };
             analyse(&law_for(inertia_kgm2), &plant)
         })
@@ -524,6 +570,7 @@ mod tests {
                 rate_hz: rate,
                 velocity_filter_hz: 200.0,
                 delay_periods: 1,
+                current_loop_hz: 0.0,
             };
             let law = LinearFeedback::rise(&gains);
             let report = analyse(&law, &plant);
@@ -543,6 +590,7 @@ mod tests {
             rate_hz: 1000.0,
             velocity_filter_hz: 200.0,
             delay_periods: 0,
+            current_loop_hz: 0.0,
         };
         let zero = LinearFeedback {
             alpha1: 0.0,
@@ -558,6 +606,76 @@ mod tests {
             ..plant
         };
         assert!(!analyse(&LinearFeedback::rise(&Gains::soft()), &nan).stable);
+    }
+
+    #[test]
+    fn a_fast_current_loop_changes_nothing_and_a_1_khz_one_costs_damping() {
+        let j = home_inertias();
+        let g = Gains::paper();
+        let none =
+            analyse_worst(|_| LinearFeedback::rise(&g), &j, 10_000.0, 200.0, 1).expect("non-empty");
+        let fast =
+            analyse_worst_with_lag(|_| LinearFeedback::rise(&g), &j, 10_000.0, 200.0, 1, 1e8)
+                .expect("non-empty");
+        assert!(
+            (fast.spectral_radius - none.spectral_radius).abs() < 1e-6,
+            "{fast:?} vs {none:?}"
+        );
+        assert!(
+            (fast.min_damping_ratio - none.min_damping_ratio).abs() < 1e-4,
+            "{fast:?} vs {none:?}"
+        );
+        let slow =
+            analyse_worst_with_lag(|_| LinearFeedback::rise(&g), &j, 10_000.0, 200.0, 1, 1000.0)
+                .expect("non-empty");
+        assert!(
+            slow.min_damping_ratio < none.min_damping_ratio - 1e-3,
+            "{slow:?} vs {none:?}"
+        );
+        // A lag is nearly a delay of 1/ω: 1 kHz ≈ 1.6 periods at 10 kHz, so it costs
+        // about as much damping as one or two more periods of delay.
+        let delayed = |d| {
+            analyse_worst(|_| LinearFeedback::rise(&g), &j, 10_000.0, 200.0, d)
+                .expect("non-empty")
+                .min_damping_ratio
+        };
+        assert!(
+            slow.min_damping_ratio < delayed(2) && slow.min_damping_ratio > delayed(4),
+            "{} in ({}, {})",
+            slow.min_damping_ratio,
+            delayed(4),
+            delayed(2)
+        );
+    }
+
+    #[test]
+    fn the_current_loop_state_follows_a_held_command_exactly() {
+        // Open loop (no feedback): one period from rest with τa = 0 and the command held
+        // in the delay line: Δv = (Ts − g1)/J per unit command, against the closed form.
+        let plant = JointLoop {
+            inertia_kgm2: 0.5,
+            rate_hz: 1000.0,
+            velocity_filter_hz: 100.0,
+            delay_periods: 1,
+            current_loop_hz: 200.0,
+        };
+        let zero = LinearFeedback {
+            alpha1: 0.0,
+            proportional: 0.0,
+            integral: 0.0,
+        };
+        let m = closed_loop_matrix(&zero, &plant);
+        let (ts, jj) = (1e-3, 0.5);
+        let w = 2.0 * std::f64::consts::PI * 200.0;
+        let e = (-w * ts).exp();
+        // Column of the held command u (delay slot 0) into v, and into τa.
+        let dv_du = m[(1, 2)];
+        assert!((dv_du - (ts - (1.0 - e) / w) / jj).abs() < 1e-12, "{dv_du}");
+        assert!((m[(6, 2)] - (1.0 - e)).abs() < 1e-12);
+        assert!((m[(6, 6)] - e).abs() < 1e-12);
+        // The torque's impulse over many periods tends to u·t: Δv from u and from τa
+        // sum to Ts/J per period once τa has reached u.
+        assert!((m[(1, 2)] + m[(1, 6)] - ts / jj).abs() < 1e-12);
     }
 
     #[test]
@@ -586,6 +704,7 @@ mod tests {
             rate_hz: 1000.0,
             velocity_filter_hz: 200.0,
             delay_periods: 1,
+            current_loop_hz: 0.0,
         };
         let law = LinearFeedback {
             alpha1: 40.0,

@@ -97,6 +97,26 @@ impl SeedVariant {
     }
 }
 
+/// What `metrics.json` says the plant was: the rigid-body model, or that model with
+/// effects of a real robot switched on (`[plant]`'s drive, sensing, friction or joint
+/// keys, e.g. the fitted twin of docs/fit-plant.md).
+pub const PLANT_RIGID: &str = "simulated rigid-body Dual-V (loopback drive), not hardware";
+pub const PLANT_WITH_EFFECTS: &str = "simulated Dual-V with effects of a real robot (compliance, play, drive, sensing or friction beyond Coulomb + viscous; loopback drive), not hardware";
+
+/// [`PLANT_RIGID`] or [`PLANT_WITH_EFFECTS`] for `cfg`.
+pub fn plant_label(cfg: &Config) -> &'static str {
+    let p = setup::plant_params(cfg, Scenario::Nominal);
+    let rigid = p.drive == dualv_drivers::DriveParams::OFF
+        && p.sensing == dualv_drivers::SensingParams::OFF
+        && p.friction == dualv_drivers::FrictionParams::OFF
+        && p.joint == dualv_drivers::JointParams::OFF;
+    if rigid {
+        PLANT_RIGID
+    } else {
+        PLANT_WITH_EFFECTS
+    }
+}
+
 /// `metrics.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Metrics {
@@ -567,7 +587,7 @@ impl StepHistogram {
     fn push(&mut self, step_nm: f64) {
         self.n += 1;
         self.sum_sq += step_nm * step_nm;
-        if !(step_nm >= Self::LO_NM) {
+        if step_nm.is_nan() || step_nm < Self::LO_NM {
             self.below += 1;
             return;
         }
@@ -590,7 +610,10 @@ impl StepHistogram {
         for (i, c) in self.counts.iter().enumerate() {
             seen += c;
             if seen >= want {
-                return (rms, Self::LO_NM * 10f64.powf((i + 1) as f64 / Self::PER_DECADE));
+                return (
+                    rms,
+                    Self::LO_NM * 10f64.powf((i + 1) as f64 / Self::PER_DECADE),
+                );
             }
         }
         (rms, f64::INFINITY)
@@ -620,7 +643,6 @@ impl RunAccumulators {
             steady_from: period_samples.min(total / 2),
         }
     }
-
 
     /// Sample `k`'s desired pose, measured pose, torques and Θ̂ into every accumulator.
     fn add(&mut self, k: u64, desired: &Pose, out: &dualv_runtime::control::CycleOutput) {
@@ -803,7 +825,7 @@ fn run_metrics(
         rms_exy_last_cycles_mm: acc.last_cycle.summary().rms_exy_m * 1e3,
         wall_s,
         realtime_factor: total as f64 * period_s / wall_s.max(1e-9),
-        plant: "simulated rigid-body Dual-V (loopback drive), not hardware",
+        plant: plant_label(cfg),
         encoder_noise_model: cfg.plant.encoder_noise_model.name(),
         encoder_noise_counts: cfg.plant.encoder_noise_counts,
         seed: *variant,
@@ -855,13 +877,13 @@ mod tests {
         assert!((rms - exact).abs() < 1e-12, "{rms} vs {exact}");
         // The 99th percentile of 1001 steps is the 991st smallest: 1 zero + 990 small
         // steps, so 0.01 N·m within a bin.
-        assert!(p99 >= 0.01 && p99 <= 0.01 * 1.024, "{p99}");
+        assert!((0.01..=0.01 * 1.024).contains(&p99), "{p99}");
         let mut h = StepHistogram::new();
         for i in 0..100 {
             h.push(if i < 98 { 0.001 } else { 0.5 });
         }
         let (_, p99) = h.rms_p99();
-        assert!(p99 >= 0.5 && p99 <= 0.5 * 1.024, "{p99}");
+        assert!((0.5..=0.5 * 1.024).contains(&p99), "{p99}");
         assert_eq!(StepHistogram::new().rms_p99(), (0.0, 0.0));
     }
 

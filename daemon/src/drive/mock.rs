@@ -41,7 +41,7 @@ pub fn open(cfg: &Config, opts: &DriveOptions<'_>) -> Result<Opened, String> {
     #[cfg(feature = "fault-injection")]
     let injector = drive.fault_injector();
     tracing::warn!(
-        "drive = mock: the robot is SIMULATED (rigid-body plant advanced in real time); no hardware is driven"
+        "drive = mock: the robot is SIMULATED (the configured plant advanced in real time); no hardware is driven"
     );
     Ok(Opened {
         drive: AnyDrive::Mock(drive),

@@ -286,7 +286,7 @@ pub fn run_on_drive<D: Drive + 'static>(
         &prepared.gains,
         cfg.realtime.telemetry_every,
         if simulated {
-            "the drives and the robot: the loopback (mock) drive on the rigid-body plant, advanced in real time"
+            "the drives and the robot: the loopback (mock) drive on the configured simulated plant, advanced in real time"
         } else {
             "nothing that dualvd knows of: real (or externally emulated) CiA 402 drives"
         },

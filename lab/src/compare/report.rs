@@ -391,7 +391,25 @@ fn interpretation(ok: &BTreeMap<Key, Group>) -> String {
     let m_hat = |g: &str, s, l| mean_of(ok, g, s, l, |m| m.m_tp_hat_last_cycle_mean.mean);
     let truth = |g: &str, s, l| get(ok, g, s, l).map(|g| g.runs[0].metrics.m_tp_true_lumped);
     let mut t = String::new();
-    if let (Some(rise), Some(a)) = (
+    let with_effects = ok
+        .values()
+        .next()
+        .and_then(|g| g.runs.first())
+        .is_some_and(|r| r.metrics.plant == crate::simulate::PLANT_WITH_EFFECTS);
+    if let (Some(rise), Some(a), true) = (
+        exy("paper", Scenario::Nominal, LawKind::Rise),
+        exy("paper", Scenario::Nominal, LawKind::RiseAdaptiveTorque),
+        with_effects,
+    ) {
+        let _ = write!(
+            t,
+            "With the `paper` gains, RISE alone tracks to {:.4} mm on this plant with effects of a real robot (the real robot: \
+             0.2515 mm), and the best feedforward changes RMS_exy by {:.1} %: what remains is mostly the limit cycles of play, \
+             friction and the sensing, which no plate-inertia feedforward removes (docs/fit-plant.md). ",
+            rise,
+            improvement_pct(rise, a)
+        );
+    } else if let (Some(rise), Some(a)) = (
         exy("paper", Scenario::Nominal, LawKind::Rise),
         exy("paper", Scenario::Nominal, LawKind::RiseAdaptiveTorque),
     ) {

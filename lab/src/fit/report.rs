@@ -129,7 +129,7 @@ pub fn set_in_section(text: &str, section: &str, key: &str, value: &str) -> Resu
         }
         None => out.insert(
             start + 1,
-            format!("{key} = {value}  # fitted by dualvd fit-plant"),
+            format!("{key} = {value}  # set by dualvd fit-plant"),
         ),
     }
     let mut s = out.join("\n");

@@ -334,3 +334,21 @@ fn a_known_friction_is_recovered_from_its_own_simulated_measurements_and_predict
     assert_eq!(log.lines().count(), 80);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_shipped_twin_is_the_default_configuration_with_only_the_fitted_keys_changed() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config");
+    let twin = Config::load(&dir.join("dual-v-twin.toml")).expect("dual-v-twin.toml loads");
+    let mut expected = Config::embedded_default();
+    // What fit-plant writes: the [plant] effects and inertias, and the encoder check.
+    expected.plant = twin.plant.clone();
+    expected.limits.encoder_consistency_mm = twin.limits.encoder_consistency_mm;
+    assert_eq!(twin.gains, expected.gains);
+    assert_eq!(twin.control, expected.control);
+    assert_eq!(twin.limits, expected.limits);
+    assert_eq!(twin.trajectory, expected.trajectory);
+    assert_eq!(twin.geometry, expected.geometry);
+    assert_eq!(twin.model, expected.model);
+    // And it is not the rigid plant.
+    assert!(twin.plant.joint_clearance_mrad > 0.0 && twin.plant.joint_stiffness_nm_per_rad > 0.0);
+}

@@ -61,6 +61,23 @@ pub struct TuneArgs {
     /// Continue the search logged in OUT/tune-log.jsonl.
     #[arg(long)]
     pub resume: bool,
+    /// Score each candidate by its worst case over an ensemble of plants: the configured
+    /// one, masses x0.7 and x1.3, two more periods of delay, 2 counts of encoder noise.
+    #[arg(long)]
+    pub ensemble: bool,
+    /// Refuse candidates whose per-period torque steps at steady tracking have a 99th
+    /// percentile above this (N·m, worst scenario and member).
+    #[arg(long)]
+    pub max_step_p99: Option<f64>,
+    /// Likewise for the steps' RMS (N·m).
+    #[arg(long)]
+    pub max_step_rms: Option<f64>,
+    /// Periods of delay in the linear screen (default: the configuration's).
+    #[arg(long)]
+    pub screen_delay: Option<u32>,
+    /// A first-order current loop in the linear screen (Hz; default none).
+    #[arg(long)]
+    pub screen_current_loop_hz: Option<f64>,
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -108,6 +125,29 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
     }
     let rates_hz = checked_rates(cfg, &a.rates)?;
     let weights = checked_weights(a)?;
+    for (flag, v) in [
+        ("--max-step-p99", a.max_step_p99),
+        ("--max-step-rms", a.max_step_rms),
+    ] {
+        if let Some(v) = v
+            && !(v.is_finite() && v > 0.0 && v <= 127.0)
+        {
+            return Err(range_error(flag, v, "(0, 127] N·m"));
+        }
+    }
+    if let Some(d) = a.screen_delay
+        && d > 16
+    {
+        return Err(range_error("--screen-delay", d, "0 to 16 periods"));
+    }
+    let screen_current_loop_hz = a.screen_current_loop_hz.unwrap_or(0.0);
+    if !(screen_current_loop_hz.is_finite() && (0.0..=1e6).contains(&screen_current_loop_hz)) {
+        return Err(range_error(
+            "--screen-current-loop-hz",
+            screen_current_loop_hz,
+            "0 to 1e6 Hz",
+        ));
+    }
     let name = checked_set_name(cfg, a.name.as_deref())?;
     Ok(TuneOptions {
         law,
@@ -125,6 +165,11 @@ pub fn options(cfg: &Config, a: &TuneArgs) -> Result<TuneOptions, String> {
         out_dir: a.out.clone(),
         resume: a.resume,
         progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        ensemble: a.ensemble,
+        max_step_p99_nm: a.max_step_p99,
+        max_step_rms_nm: a.max_step_rms,
+        screen_delay_periods: a.screen_delay,
+        screen_current_loop_hz,
     })
 }
 

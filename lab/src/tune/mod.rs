@@ -55,6 +55,20 @@ pub struct TuneSettings {
     pub weights: Weights,
     /// The searched keys and their bounds.
     pub bounds: Vec<(String, f64, f64)>,
+    /// The plants every candidate is scored on, worst case (empty: the configured one).
+    #[serde(default)]
+    pub ensemble: Vec<String>,
+    /// Chatter bounds at steady tracking (N·m): per-period torque steps' p99 and RMS.
+    #[serde(default)]
+    pub max_step_p99_nm: Option<f64>,
+    #[serde(default)]
+    pub max_step_rms_nm: Option<f64>,
+    /// The linear screen's delay (periods; `None`: the configuration's) and current
+    /// loop (Hz; 0: none).
+    #[serde(default)]
+    pub screen_delay_periods: Option<u32>,
+    #[serde(default)]
+    pub screen_current_loop_hz: f64,
 }
 
 impl TuneSettings {
@@ -83,13 +97,33 @@ pub enum LogLine {
 /// The least damping and stability of the RISE loop (all three RISE laws share it) of
 /// `gains` at `rate_hz`, over the configuration's extreme joint inertias.
 pub fn screen(cfg: &Config, gains: &GainSet, rate_hz: f64, inertias: &[f64]) -> (f64, bool) {
+    screen_with(
+        cfg,
+        gains,
+        rate_hz,
+        inertias,
+        cfg.analysis_delay_periods(),
+        0.0,
+    )
+}
+
+/// [`screen`] with `delay_periods` of delay and a current loop of `current_loop_hz`.
+pub fn screen_with(
+    cfg: &Config,
+    gains: &GainSet,
+    rate_hz: f64,
+    inertias: &[f64],
+    delay_periods: u32,
+    current_loop_hz: f64,
+) -> (f64, bool) {
     let g = Gains::from(gains);
-    match stability::analyse_worst(
+    match stability::analyse_worst_with_lag(
         |_| LinearFeedback::rise(&g),
         inertias,
         rate_hz,
         cfg.control.velocity_filter_hz,
-        cfg.analysis_delay_periods(),
+        delay_periods,
+        current_loop_hz,
     ) {
         Some(r) if r.min_damping_ratio.is_finite() => (r.min_damping_ratio, r.stable),
         _ => (f64::NAN, false),
@@ -131,7 +165,33 @@ pub fn simulate_set(
         rms_etheta_deg: m.rms_etheta_deg,
         energy_nm: m.energy_nm,
         peak_abs_torque_nm: m.peak_abs_torque_nm,
+        torque_step_p99_nm: m.torque_step_p99_nm,
+        torque_step_rms_nm: m.torque_step_rms_nm,
     })
+}
+
+/// The robust ensemble (issue 21): the configured plant, its masses ×0.7 and ×1.3, two
+/// more periods of actuation delay, and 2 counts of encoder noise; each with its name.
+pub fn robust_ensemble(cfg: &Config) -> Result<Vec<(String, Config)>, String> {
+    use crate::fit::space::set_key;
+    let mut out = vec![("as configured".to_owned(), cfg.clone())];
+    let delay = f64::from(cfg.plant.actuation_delay_periods) + 2.0;
+    for (name, key, v) in [
+        ("masses x0.7", "masses.scale", 0.7),
+        ("masses x1.3", "masses.scale", 1.3),
+        ("delay +2 periods", "plant.actuation_delay_periods", delay),
+        ("encoder noise 2 counts", "plant.encoder_noise_counts", 2.0),
+    ] {
+        let mut c = cfg.clone();
+        set_key(&mut c, cfg, key, v)?;
+        if let Some(e) = c.range_errors().first() {
+            return Err(format!(
+                "ensemble member \"{name}\" is not a valid plant: {e}"
+            ));
+        }
+        out.push((name.to_owned(), c));
+    }
+    Ok(out)
 }
 
 /// The simulation evaluator: screen, then both scenarios × every seed.
@@ -145,6 +205,8 @@ pub struct SimEvaluator<'a> {
     pub inertias: Vec<f64>,
     /// `None` while evaluating the reference itself.
     pub reference: Option<Criteria>,
+    /// The plants scored, worst case; the configuration alone when empty.
+    pub members: Vec<(String, Config)>,
 }
 
 impl SimEvaluator<'_> {
@@ -153,8 +215,18 @@ impl SimEvaluator<'_> {
         let s = self.settings;
         let mut least_damping = Vec::with_capacity(s.rates_hz.len());
         let mut infeasible = None;
+        let delay = s
+            .screen_delay_periods
+            .unwrap_or_else(|| self.cfg.analysis_delay_periods());
         for &rate in &s.rates_hz {
-            let (zeta, stable) = screen(self.cfg, gains, rate, &self.inertias);
+            let (zeta, stable) = screen_with(
+                self.cfg,
+                gains,
+                rate,
+                &self.inertias,
+                delay,
+                s.screen_current_loop_hz,
+            );
             least_damping.push(zeta);
             if infeasible.is_none() && !(stable && zeta >= s.min_damping) {
                 infeasible = Some(Infeasible::Damping {
@@ -175,32 +247,49 @@ impl SimEvaluator<'_> {
             };
         }
         let mut simulated_s = 0.0;
+        let own = [("as configured".to_owned(), self.cfg.clone())];
+        let members: &[(String, Config)] = if self.members.is_empty() {
+            &own
+        } else {
+            &self.members
+        };
         let mut per_scenario = Vec::with_capacity(2);
         for scenario in Scenario::ALL {
-            let mut runs = Vec::with_capacity(s.seeds.len());
-            for &seed in &s.seeds {
-                match simulate_set(self.cfg, gains, self.law, scenario, seed, s.duration_s) {
-                    Ok(c) => runs.push(c),
-                    Err(message) => {
-                        let why = Infeasible::Fault {
-                            message: format!("{} seed {seed}: {message}", scenario.name()),
-                        };
-                        return Evaluation {
-                            objective: why.value(),
-                            infeasible: Some(why),
-                            criteria: None,
-                            least_damping,
-                            simulated_s: simulated_s + s.duration_s,
-                        };
+            let mut worst = Vec::with_capacity(members.len());
+            for (name, cfg) in members {
+                let mut runs = Vec::with_capacity(s.seeds.len());
+                for &seed in &s.seeds {
+                    match simulate_set(cfg, gains, self.law, scenario, seed, s.duration_s) {
+                        Ok(c) => runs.push(c),
+                        Err(message) => {
+                            let on = if members.len() > 1 {
+                                format!(" ({name})")
+                            } else {
+                                String::new()
+                            };
+                            let why = Infeasible::Fault {
+                                message: format!("{} seed {seed}{on}: {message}", scenario.name()),
+                            };
+                            return Evaluation {
+                                objective: why.value(),
+                                infeasible: Some(why),
+                                criteria: None,
+                                least_damping,
+                                simulated_s: simulated_s + s.duration_s,
+                            };
+                        }
                     }
+                    simulated_s += s.duration_s;
                 }
-                simulated_s += s.duration_s;
+                worst.extend(ScenarioCriteria::mean(&runs));
             }
-            per_scenario.push(ScenarioCriteria::mean(&runs).unwrap_or(ScenarioCriteria {
+            per_scenario.push(ScenarioCriteria::worst(&worst).unwrap_or(ScenarioCriteria {
                 rms_exy_mm: f64::NAN,
                 rms_etheta_deg: f64::NAN,
                 energy_nm: f64::NAN,
                 peak_abs_torque_nm: f64::NAN,
+                torque_step_p99_nm: f64::NAN,
+                torque_step_rms_nm: f64::NAN,
             }));
         }
         let criteria: Criteria = [per_scenario[0], per_scenario[1]];
@@ -215,6 +304,9 @@ impl SimEvaluator<'_> {
                 limit_nm: limit,
             });
         }
+        if infeasible.is_none() {
+            infeasible = chatter(&criteria, s);
+        }
         let objective = match (&infeasible, &self.reference) {
             (Some(why), _) => why.value(),
             (None, Some(r)) => objective::objective(&criteria, r, &s.weights),
@@ -228,6 +320,26 @@ impl SimEvaluator<'_> {
             simulated_s,
         }
     }
+}
+
+/// The chatter bounds' verdict on the worst scenario, if any bound is set and passed.
+fn chatter(criteria: &Criteria, s: &TuneSettings) -> Option<Infeasible> {
+    let p99 = criteria[0]
+        .torque_step_p99_nm
+        .max(criteria[1].torque_step_p99_nm);
+    let rms = criteria[0]
+        .torque_step_rms_nm
+        .max(criteria[1].torque_step_rms_nm);
+    let (max_p99, max_rms) = (
+        s.max_step_p99_nm.unwrap_or(f64::INFINITY),
+        s.max_step_rms_nm.unwrap_or(f64::INFINITY),
+    );
+    (!(p99 <= max_p99 && rms <= max_rms)).then_some(Infeasible::Chatter {
+        p99_nm: p99,
+        rms_nm: rms,
+        max_p99_nm: max_p99,
+        max_rms_nm: max_rms,
+    })
 }
 
 impl Evaluate for SimEvaluator<'_> {
@@ -254,6 +366,12 @@ pub struct TuneOptions {
     pub out_dir: PathBuf,
     pub resume: bool,
     pub progress: bool,
+    /// Score every candidate by its worst case over [`robust_ensemble`].
+    pub ensemble: bool,
+    pub max_step_p99_nm: Option<f64>,
+    pub max_step_rms_nm: Option<f64>,
+    pub screen_delay_periods: Option<u32>,
+    pub screen_current_loop_hz: f64,
 }
 
 /// What a finished tune measured (also in tune.json).
@@ -357,6 +475,11 @@ pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String>
         settings: &settings,
         inertias,
         reference: None,
+        members: if opts.ensemble {
+            robust_ensemble(cfg)?
+        } else {
+            Vec::new()
+        },
     };
     let (reference, mut simulated_s) =
         reference_evaluation(&evaluator, opts, &base, reference, &log)?;
@@ -467,6 +590,17 @@ fn tune_settings(
             .iter()
             .map(|d| (d.param.key(), d.lo, d.hi))
             .collect(),
+        ensemble: if opts.ensemble {
+            robust_ensemble(cfg)
+                .map(|m| m.into_iter().map(|(n, _)| n).collect())
+                .unwrap_or_default()
+        } else {
+            Vec::new()
+        },
+        max_step_p99_nm: opts.max_step_p99_nm,
+        max_step_rms_nm: opts.max_step_rms_nm,
+        screen_delay_periods: opts.screen_delay_periods,
+        screen_current_loop_hz: opts.screen_current_loop_hz,
     }
 }
 

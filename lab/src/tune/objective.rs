@@ -11,6 +11,11 @@ pub struct ScenarioCriteria {
     pub rms_etheta_deg: f64,
     pub energy_nm: f64,
     pub peak_abs_torque_nm: f64,
+    /// Per-period torque steps at steady tracking (N·m), the largest over the runs.
+    #[serde(default)]
+    pub torque_step_p99_nm: f64,
+    #[serde(default)]
+    pub torque_step_rms_nm: f64,
 }
 
 impl ScenarioCriteria {
@@ -28,7 +33,29 @@ impl ScenarioCriteria {
                 .iter()
                 .map(|r| r.peak_abs_torque_nm)
                 .fold(0.0, f64::max),
+            torque_step_p99_nm: runs
+                .iter()
+                .map(|r| r.torque_step_p99_nm)
+                .fold(0.0, f64::max),
+            torque_step_rms_nm: runs
+                .iter()
+                .map(|r| r.torque_step_rms_nm)
+                .fold(0.0, f64::max),
         })
+    }
+
+    /// The worst of several ensemble members, criterion by criterion (the largest of
+    /// each); `None` for none.
+    pub fn worst(members: &[ScenarioCriteria]) -> Option<ScenarioCriteria> {
+        let first = *members.first()?;
+        Some(members[1..].iter().fold(first, |w, m| ScenarioCriteria {
+            rms_exy_mm: w.rms_exy_mm.max(m.rms_exy_mm),
+            rms_etheta_deg: w.rms_etheta_deg.max(m.rms_etheta_deg),
+            energy_nm: w.energy_nm.max(m.energy_nm),
+            peak_abs_torque_nm: w.peak_abs_torque_nm.max(m.peak_abs_torque_nm),
+            torque_step_p99_nm: w.torque_step_p99_nm.max(m.torque_step_p99_nm),
+            torque_step_rms_nm: w.torque_step_rms_nm.max(m.torque_step_rms_nm),
+        }))
     }
 }
 
@@ -138,6 +165,13 @@ pub enum Infeasible {
     },
     /// The clamp was reached (peak |τ| at the limit).
     Torque { peak_nm: f64, limit_nm: f64 },
+    /// The per-period torque steps at steady tracking exceed a bound (chatter).
+    Chatter {
+        p99_nm: f64,
+        rms_nm: f64,
+        max_p99_nm: f64,
+        max_rms_nm: f64,
+    },
     /// A run faulted or was refused.
     Fault { message: String },
 }
@@ -153,6 +187,16 @@ impl Infeasible {
                 ..
             } => INFEASIBLE + 100.0 * (required - least_damping).clamp(0.0, 10.0),
             Infeasible::Torque { .. } => INFEASIBLE + 2000.0,
+            // Ordered by how far the worse of the two steps is over its bound.
+            Infeasible::Chatter {
+                p99_nm,
+                rms_nm,
+                max_p99_nm,
+                max_rms_nm,
+            } => {
+                let over = (p99_nm / max_p99_nm).max(rms_nm / max_rms_nm);
+                INFEASIBLE + 100.0 * (over - 1.0).clamp(0.0, 10.0)
+            }
             Infeasible::Fault { .. } => INFEASIBLE + 3000.0,
         }
     }
@@ -176,6 +220,14 @@ impl Infeasible {
             Infeasible::Torque { peak_nm, limit_nm } => {
                 format!("peak |τ| {peak_nm:.2} N·m reaches the limit {limit_nm} N·m")
             }
+            Infeasible::Chatter {
+                p99_nm,
+                rms_nm,
+                max_p99_nm,
+                max_rms_nm,
+            } => format!(
+                "torque steps p99 {p99_nm:.3} N·m (at most {max_p99_nm}), RMS {rms_nm:.4} N·m (at most {max_rms_nm})"
+            ),
             Infeasible::Fault { message } => format!("run failed: {message}"),
         }
     }
@@ -191,6 +243,8 @@ mod tests {
             rms_etheta_deg: eth,
             energy_nm: e,
             peak_abs_torque_nm: 1.0,
+            torque_step_p99_nm: 0.0,
+            torque_step_rms_nm: 0.0,
         }
     }
 
@@ -265,6 +319,24 @@ mod tests {
             (2.0, 3.0, 4.0)
         );
         assert!(ScenarioCriteria::mean(&[]).is_none());
+        let w = ScenarioCriteria::worst(&[sc(1.0, 4.0, 3.0), sc(3.0, 2.0, 5.0)]).expect("two");
+        assert_eq!(
+            (w.rms_exy_mm, w.rms_etheta_deg, w.energy_nm),
+            (3.0, 4.0, 5.0)
+        );
+        assert!(ScenarioCriteria::worst(&[]).is_none());
+        let chatter = |p99| Infeasible::Chatter {
+            p99_nm: p99,
+            rms_nm: 0.01,
+            max_p99_nm: 0.1,
+            max_rms_nm: 0.025,
+        };
+        assert!(chatter(0.12).value() < chatter(0.5).value());
+        assert!(
+            chatter(0.5)
+                .describe()
+                .contains("p99 0.500 N·m (at most 0.1)")
+        );
         let bad = Weights {
             exy: -1.0,
             ..Weights::default()

@@ -284,6 +284,8 @@ mod tests {
             rms_etheta_deg: value,
             energy_nm: 1.0,
             peak_abs_torque_nm: 1.0,
+            torque_step_p99_nm: 0.0,
+            torque_step_rms_nm: 0.0,
         };
         Evaluation {
             objective: infeasible.as_ref().map_or(value, Infeasible::value),

@@ -212,3 +212,97 @@ fn a_tiny_tune_writes_a_gain_set_the_config_crate_accepts_and_resumes_from_its_l
     assert!(e.contains("other settings"), "{e}");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_robust_ensemble_is_five_valid_plants_each_changed_as_named() {
+    let cfg = Config::embedded_default();
+    let members = robust_ensemble(&cfg).expect("valid");
+    let names: Vec<&str> = members.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "as configured",
+            "masses x0.7",
+            "masses x1.3",
+            "delay +2 periods",
+            "encoder noise 2 counts"
+        ]
+    );
+    let p = |i: usize| &members[i].1.plant;
+    assert_eq!(p(0), &cfg.plant);
+    assert!((p(1).plate_mass_kg - 0.7 * cfg.plant.plate_mass_kg).abs() < 1e-12);
+    assert!((p(2).crank_inertia_kgm2 - 1.3 * cfg.plant.crank_inertia_kgm2).abs() < 1e-12);
+    assert_eq!(
+        p(3).actuation_delay_periods,
+        cfg.plant.actuation_delay_periods + 2
+    );
+    assert_eq!(p(4).encoder_noise_counts, 2.0);
+    for (name, c) in &members {
+        assert!(c.range_errors().is_empty(), "{name}");
+    }
+}
+
+#[test]
+fn chatter_beyond_either_bound_is_infeasible_and_no_bound_means_none() {
+    let cfg = Config::embedded_default();
+    let base = cfg.gains[&cfg.control.gains].clone();
+    let space = SearchSpace::for_law(LawKind::Rise, &base).expect("space");
+    let a = args(&[
+        "--law",
+        "rise",
+        "--out",
+        "/tmp/x",
+        "--max-step-p99",
+        "0.1",
+        "--max-step-rms",
+        "0.025",
+    ])
+    .expect("parses");
+    let opts = options(&cfg, &a).expect("valid");
+    let s = tune_settings(&cfg, &opts, &space, "soft");
+    let c = |p99, rms| objective::ScenarioCriteria {
+        rms_exy_mm: 0.1,
+        rms_etheta_deg: 0.01,
+        energy_nm: 1.0,
+        peak_abs_torque_nm: 1.0,
+        torque_step_p99_nm: p99,
+        torque_step_rms_nm: rms,
+    };
+    assert!(chatter(&[c(0.05, 0.01), c(0.09, 0.02)], &s).is_none());
+    assert!(chatter(&[c(0.05, 0.01), c(0.11, 0.02)], &s).is_some());
+    assert!(chatter(&[c(0.05, 0.03), c(0.05, 0.02)], &s).is_some());
+    let none = tune_settings(
+        &cfg,
+        &options(
+            &cfg,
+            &args(&["--law", "rise", "--out", "/tmp/x"]).expect("parses"),
+        )
+        .expect("valid"),
+        &space,
+        "soft",
+    );
+    assert!(chatter(&[c(5.0, 5.0), c(5.0, 5.0)], &none).is_none());
+    for (flags, expected) in [
+        (
+            vec!["--max-step-p99", "0"],
+            "--max-step-p99 = 0 is out of range",
+        ),
+        (
+            vec!["--max-step-rms=-1"],
+            "--max-step-rms = -1 is out of range",
+        ),
+        (
+            vec!["--screen-delay", "17"],
+            "--screen-delay = 17 is out of range",
+        ),
+        (
+            vec!["--screen-current-loop-hz=-5"],
+            "--screen-current-loop-hz = -5 is out of range",
+        ),
+    ] {
+        let mut all = vec!["--law", "rise", "--out", "/tmp/x"];
+        all.extend(flags);
+        let e = options(&cfg, &args(&all).expect("parses")).expect_err(expected);
+        assert!(e.contains(expected), "{e}");
+    }
+}
