@@ -70,7 +70,8 @@ def main() -> None:
                          "--telemetry-every", "1000", "--out", str(d)],
                         capture_output=True, text=True)
                     if r.returncode != 0:
-                        row[sc] = {"failed": r.stderr.strip().splitlines()[-1]}
+                        lines = (r.stderr or r.stdout or "").strip().splitlines()
+                        row[sc] = {"failed": lines[-1] if lines else f"exit status {r.returncode}"}
                         continue
                     runs = json.loads((d / "metrics.json").read_text()).get("per_seed")
                     if not runs:

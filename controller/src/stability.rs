@@ -178,8 +178,16 @@ pub fn closed_loop_matrix(law: &LinearFeedback, plant: &JointLoop) -> DMatrix<f6
     m[(iv, iv)] = 1.0;
     let (g1, g2, decay) = if lag {
         let w = 2.0 * std::f64::consts::PI * plant.current_loop_hz;
-        let e = (-w * ts).exp();
-        ((1.0 - e) / w, ts / w - (1.0 - e) / (w * w), e)
+        let x = w * ts;
+        // 1 − e^(−x) without cancellation; g2 = Ts²·(x − (1 − e^(−x)))/x², by its series
+        // for a slow loop (x < 1e-3), where the difference cancels.
+        let one_minus_e = -(-x).exp_m1();
+        let g2 = if x < 1e-3 {
+            ts * ts * (0.5 - x / 6.0 + x * x / 24.0)
+        } else {
+            ts * ts * (x - one_minus_e) / (x * x)
+        };
+        (one_minus_e / w, g2, 1.0 - one_minus_e)
     } else {
         (0.0, 0.0, 0.0)
     };

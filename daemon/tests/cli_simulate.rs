@@ -262,3 +262,53 @@ fn identify_refuses_unusable_and_mixed_runs_without_leaving_an_output_folder() {
     let _ = std::fs::remove_dir_all(&nominal);
     let _ = std::fs::remove_dir_all(&payload);
 }
+
+#[test]
+fn fit_plant_refuses_missing_or_bad_targets_naming_the_flag_or_the_file_and_writes_nothing() {
+    let dir = temp_dir("fit-bad");
+    let out_dir = dir.join("out");
+    let out = out_dir.to_str().expect("utf8");
+    let o = dualvd(&["fit-plant", "--out", out]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("give --targets FILE or one or more --experiment DIR"),
+        "{}",
+        stderr(&o)
+    );
+    std::fs::create_dir_all(&dir).expect("dir");
+    let bad = dir.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "[source]\nname = \"x\"\ngains = \"paper\"\n[[target]]\nname = \"a\"\nlaw = \"rise\"\nscenario = \"nominal\"\nmetric = \"rms_exy_mm\"\nvalue = 0.25\nrole = \"fitted\"\n",
+    )
+    .expect("write");
+    let o = dualvd(&[
+        "fit-plant",
+        "--targets",
+        bad.to_str().expect("utf8"),
+        "--out",
+        out,
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(
+        e.contains("bad.toml: target[0] (\"a\"): role = \"fitted\": allowed fit, held-out, check"),
+        "{e}"
+    );
+    let o = dualvd(&[
+        "fit-plant",
+        "--targets",
+        "../config/targets/iros2014.toml",
+        "--evaluations",
+        "0",
+        "--out",
+        out,
+    ]);
+    assert!(
+        stderr(&o).contains("--evaluations = 0 is out of range: allowed 1 to 100000"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out_dir.exists(), "a refused fit created its output folder");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -103,6 +103,15 @@ impl SeedVariant {
 pub const PLANT_RIGID: &str = "simulated rigid-body Dual-V (loopback drive), not hardware";
 pub const PLANT_WITH_EFFECTS: &str = "simulated Dual-V with effects of a real robot (compliance, play, drive, sensing or friction beyond Coulomb + viscous; loopback drive), not hardware";
 
+/// What a JSON summary of runs on `cfg`'s plant says about its numbers.
+pub fn simulated_note(cfg: &Config) -> &'static str {
+    if plant_label(cfg) == PLANT_RIGID {
+        "every number comes from the simulated rigid-body plant (loopback drive), not from hardware"
+    } else {
+        "every number comes from the simulated plant with effects of a real robot (loopback drive), not from hardware"
+    }
+}
+
 /// [`PLANT_RIGID`] or [`PLANT_WITH_EFFECTS`] for `cfg`.
 pub fn plant_label(cfg: &Config) -> &'static str {
     let p = setup::plant_params(cfg, Scenario::Nominal);
@@ -587,7 +596,13 @@ impl StepHistogram {
     fn push(&mut self, step_nm: f64) {
         self.n += 1;
         self.sum_sq += step_nm * step_nm;
-        if step_nm.is_nan() || step_nm < Self::LO_NM {
+        if !step_nm.is_finite() {
+            // Never hidden below the smallest bin: a non-finite step is the worst.
+            let last = self.counts.len() - 1;
+            self.counts[last] += 1;
+            return;
+        }
+        if step_nm < Self::LO_NM {
             self.below += 1;
             return;
         }

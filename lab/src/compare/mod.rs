@@ -304,7 +304,7 @@ fn write_comparison_json(
     sweep: Vec<SweepPoint>,
 ) -> Result<(), String> {
     let comparison = Comparison {
-        simulated: "every number comes from the simulated rigid-body plant (loopback drive), not from hardware",
+        simulated: crate::simulate::simulated_note(cfg),
         duration_s: opts.duration_s,
         rate_hz: cfg.control.rate_hz,
         seeds,

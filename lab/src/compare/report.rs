@@ -73,9 +73,14 @@ fn write_intro(r: &mut String, cfg: &Config, opts: &CompareOptions, timing: &Tim
     let _ = writeln!(r, "# dualv comparison report (SIMULATION)\n");
     let _ = writeln!(
         r,
-        "Every number below comes from the simulated rigid-body Dual-V plant (loopback drive), not from the robot. \
+        "Every number below comes from the {} (loopback drive), not from the robot. \
          Runs of {:.1} s at {} Hz; criteria (18)–(20) on every control sample, so E is summed at {} Hz. \
          Configuration: `{}`.\n",
+        if crate::simulate::plant_label(cfg) == crate::simulate::PLANT_RIGID {
+            "simulated rigid-body Dual-V plant"
+        } else {
+            "simulated Dual-V plant with effects of a real robot (`[plant]`: compliance, play, drive, sensing or extra friction)"
+        },
         opts.duration_s,
         cfg.control.rate_hz,
         cfg.control.rate_hz,

@@ -98,15 +98,19 @@ pub fn analyse(
             points.push((j, k as f64 / (slice_points.max(2) - 1) as f64));
         }
     }
+    // Central differences in the unit cube, one-sided at a bound. A whole-number key
+    // steps by one whole value (a smaller step would round back onto the fit), and the
+    // difference is divided by the unit distance of the values actually simulated.
     let steps: Vec<(f64, f64)> = space
         .iter()
         .zip(&u_best)
-        .map(|(s, &u)| {
-            let h = match s.scale {
-                Scale::Integer => (0.5 / (s.hi - s.lo)).max(0.05),
-                _ => 0.05,
-            };
-            ((u - h).max(0.0), (u + h).min(1.0))
+        .zip(best)
+        .map(|((s, &u), &v)| match s.scale {
+            Scale::Integer => (
+                s.to_unit((v - 1.0).max(s.lo)),
+                s.to_unit((v + 1.0).min(s.hi)),
+            ),
+            _ => ((u - 0.05).max(0.0), (u + 0.05).min(1.0)),
         })
         .collect();
     for (j, &(a, b)) in steps.iter().enumerate() {

@@ -78,7 +78,10 @@ fn read_targets(cfg: &Config, a: &FitPlantArgs) -> Result<Targets, String> {
         _ => return Err("give --targets FILE or one or more --experiment DIR".into()),
     };
     if t.parameters.is_empty() {
+        // The built-in space, without what the targets file fixes.
         t.parameters = plausible_space();
+        t.parameters
+            .retain(|p| !t.fixed.iter().any(|(k, _)| k == &p.key));
         let mut fixed = plausible_fixed();
         fixed.retain(|(k, _)| !t.fixed.iter().any(|(f, _)| f == k));
         t.fixed.extend(fixed);

@@ -18,7 +18,7 @@ use crate::stats;
 pub const FAULT_OBJECTIVE: f64 = 1.0e4;
 
 /// Prefix of the gain sets a fit inserts (the measured set in the fit's convention).
-const FIT_GAINS_PREFIX: &str = "fit-convention-";
+pub const FIT_GAINS_PREFIX: &str = "fit-convention-";
 
 /// What is fitted, to what, and how it is simulated.
 #[derive(Debug, Clone)]

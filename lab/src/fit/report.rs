@@ -106,7 +106,7 @@ pub fn set_in_section(text: &str, section: &str, key: &str, value: &str) -> Resu
     let header = format!("[{section}]");
     let start = lines
         .iter()
-        .position(|l| l.trim() == header)
+        .position(|l| l.split('#').next().unwrap_or("").trim() == header)
         .ok_or_else(|| format!("the configuration has no {header} section"))?;
     let end = lines[start + 1..]
         .iter()
@@ -147,10 +147,62 @@ fn twin_text(ctx: &ReportContext<'_>) -> Result<(String, Option<String>), String
     for (section, key, v) in entries(ctx) {
         text = set_in_section(&text, &section, &key, &toml_number(&key, v))?;
     }
+    text.push_str(&converted_sets(ctx));
     let refused = Config::from_str(&text, TWIN_FILE)
         .err()
         .map(|e| e.to_string());
     Ok((text, refused))
+}
+
+/// With a non-SI convention, the measured gain sets as the fit simulated them, as
+/// `[gains.fit-convention-NAME]` sections (the raw sets would not reproduce report.md).
+fn converted_sets(ctx: &ReportContext<'_>) -> String {
+    let p = ctx.problem;
+    if p.convention == super::space::Convention::SI {
+        return String::new();
+    }
+    let mut names: Vec<&str> = p.targets.targets.iter().map(|t| t.gains.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    let mut s = String::new();
+    for name in names {
+        let Some(g) = p.base.gains.get(name) else {
+            continue;
+        };
+        let c = p.convention.apply(g, p.base.limits.torque_nm);
+        let _ = writeln!(
+            s,
+            "\n# `{name}` as the fit read it ({}): simulate with --gains {}{name}.\n[gains.{}{name}]\nalpha1 = {}\nks = {}\nalpha2 = {}\nbeta = {}\nadapt_gain = [{}, {}]\nadapt_gain_torque = [{}, {}]\ntheta_hat_initial = [{}, {}]\ntheta_hat_min = [{}, {}]\ntheta_hat_max = [{}, {}]\nproject_theta_hat = {}\nadapt_joint_losses = {}\nadapt_gain_losses = [{}]\nadapt_gain_losses_torque = [{}]\npd_kp = {}\npd_kd = {}\nct_natural_frequency_hz = {}\nct_damping = {}",
+            p.convention.describe(),
+            super::model::FIT_GAINS_PREFIX,
+            super::model::FIT_GAINS_PREFIX,
+            toml_number("", c.alpha1),
+            toml_number("", c.ks),
+            toml_number("", c.alpha2),
+            toml_number("", c.beta),
+            toml_number("", c.adapt_gain[0]),
+            toml_number("", c.adapt_gain[1]),
+            toml_number("", c.adapt_gain_torque[0]),
+            toml_number("", c.adapt_gain_torque[1]),
+            toml_number("", c.theta_hat_initial[0]),
+            toml_number("", c.theta_hat_initial[1]),
+            toml_number("", c.theta_hat_min[0]),
+            toml_number("", c.theta_hat_min[1]),
+            toml_number("", c.theta_hat_max[0]),
+            toml_number("", c.theta_hat_max[1]),
+            c.project_theta_hat,
+            c.adapt_joint_losses,
+            c.adapt_gain_losses.map(|v| toml_number("", v)).join(", "),
+            c.adapt_gain_losses_torque
+                .map(|v| toml_number("", v))
+                .join(", "),
+            toml_number("", c.pd_kp),
+            toml_number("", c.pd_kd),
+            toml_number("", c.ct_natural_frequency_hz),
+            toml_number("", c.ct_damping),
+        );
+    }
+    s
 }
 
 fn plant_toml(ctx: &ReportContext<'_>) -> String {
@@ -383,6 +435,14 @@ fn report_md(ctx: &ReportContext<'_>) -> String {
         s,
         "**{met_fit} of {n_fit} fitted targets met.** Held-out targets were never in the objective: they are the validation.\n"
     );
+    if p.convention != super::space::Convention::SI {
+        let _ = writeln!(
+            s,
+            "The measured gains were simulated as read in this convention: twin.toml holds them as `[gains.{}NAME]`; run the twin with `--gains {}NAME` to reproduce these numbers (the plain sets are the SI reading).\n",
+            super::model::FIT_GAINS_PREFIX,
+            super::model::FIT_GAINS_PREFIX
+        );
+    }
     let _ = writeln!(s, "## Targets\n\n{}", target_rows(ctx));
     let imp = improvements(ctx);
     if !imp.is_empty() {

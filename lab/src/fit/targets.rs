@@ -328,6 +328,28 @@ pub fn parse(text: &str, origin: &str) -> Result<Targets, String> {
             .map_err(|e| format!("{origin}: parameter[{i}] (key \"{}\"): {e}", p.key))
         })
         .collect::<Result<Vec<_>, _>>()?;
+    for (i, p) in parameters.iter().enumerate() {
+        if parameters[..i].iter().any(|q| q.key == p.key) {
+            return Err(format!(
+                "{origin}: parameter[{i}]: key \"{}\" is searched twice",
+                p.key
+            ));
+        }
+        if fixed.iter().any(|(k, _)| k == &p.key) {
+            return Err(format!(
+                "{origin}: key \"{}\" is both in [fixed] and a [[parameter]]: fix it or search it",
+                p.key
+            ));
+        }
+    }
+    for (k, _) in &fixed {
+        super::space::ParamSpec::new(k, 0.0, 1.0, "linear", "").map_err(|e| {
+            format!(
+                "{origin}: fixed.\"{k}\": {}",
+                e.replacen("not a fittable key", "not a key fit-plant can set", 1)
+            )
+        })?;
+    }
     Ok(Targets {
         origin: origin.to_owned(),
         description: file.source.name,
@@ -464,7 +486,7 @@ pub fn from_experiments(
     tolerance: f64,
 ) -> Result<Targets, String> {
     let mut targets = Vec::new();
-    let mut duration: Option<f64> = None;
+    let mut duration: Option<(f64, String)> = None;
     for dir in dirs {
         let path = dir.join("metrics.json");
         let origin = path.display().to_string();
@@ -503,7 +525,14 @@ pub fn from_experiments(
             ));
         }
         if let Some(d) = number("duration_s") {
-            duration = Some(duration.map_or(d, |x: f64| x.min(d)));
+            if let Some((x, first)) = &duration
+                && (d - x).abs() > 1e-6 * x.abs().max(1.0)
+            {
+                return Err(format!(
+                    "{origin}: duration_s = {d} s, but {first} ran {x} s: every experiment is simulated for one duration, so fit experiments of the same length together"
+                ));
+            }
+            duration.get_or_insert((d, origin.clone()));
         }
         for metric in EXPERIMENT_METRICS {
             let Some(value) = number(metric.name()).filter(|x| x.is_finite() && *x > 0.0) else {
@@ -538,7 +567,7 @@ pub fn from_experiments(
             .collect::<Vec<_>>()
             .join(", "),
         description: format!("{} experiment(s) recorded by serve", dirs.len()),
-        duration_s: duration,
+        duration_s: duration.map(|(d, _)| d),
         targets,
         fixed: Vec::new(),
         parameters: Vec::new(),

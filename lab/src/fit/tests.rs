@@ -104,6 +104,22 @@ fn bad_targets_are_refused_naming_the_file_the_target_and_what_is_allowed() {
         e.contains("parameter[0] (key \"plant.nope\"): not a fittable key"),
         "{e}"
     );
+    let param = "\n[[parameter]]\nkey = \"plant.coulomb_friction_nm\"\nlo = 0.1\nhi = 1.0\nscale = \"log\"\n";
+    let twice = format!("{MINIMAL}{param}{param}");
+    let e = parse(&twice, "t.toml").expect_err("twice");
+    assert!(
+        e.contains("parameter[1]: key \"plant.coulomb_friction_nm\" is searched twice"),
+        "{e}"
+    );
+    let both = format!("{MINIMAL}\n[fixed]\n\"plant.coulomb_friction_nm\" = 0.5\n{param}");
+    let e = parse(&both, "t.toml").expect_err("both");
+    assert!(e.contains("is both in [fixed] and a [[parameter]]"), "{e}");
+    let unknown_fixed = format!("{MINIMAL}\n[fixed]\n\"plant.nope\" = 0.5\n");
+    let e = parse(&unknown_fixed, "t.toml").expect_err("unknown fixed");
+    assert!(
+        e.contains("fixed.\"plant.nope\": not a key fit-plant can set"),
+        "{e}"
+    );
     let log_zero = format!(
         "{MINIMAL}\n[[parameter]]\nkey = \"plant.coulomb_friction_nm\"\nlo = 0.0\nhi = 1.0\nscale = \"log\"\n"
     );
@@ -351,4 +367,156 @@ fn the_shipped_twin_is_the_default_configuration_with_only_the_fitted_keys_chang
     assert_eq!(twin.model, expected.model);
     // And it is not the rigid plant.
     assert!(twin.plant.joint_clearance_mrad > 0.0 && twin.plant.joint_stiffness_nm_per_rad > 0.0);
+}
+
+#[test]
+fn experiment_folders_become_targets_and_only_completed_runs_at_the_configured_rate_count() {
+    let root = temp("experiments");
+    let write = |name: &str, outcome: &str, rate: f64| {
+        let d = root.join(name);
+        std::fs::create_dir_all(&d).expect("dir");
+        let m = serde_json::json!({
+            "law": "rise", "scenario": "payload", "gains": "soft", "outcome": outcome,
+            "rate_hz": rate, "duration_s": 12.8, "rms_exy_mm": 0.3, "rms_etheta_deg": 0.05,
+            "mean_abs_torque_nm": 0.9, "peak_abs_torque_nm": 4.0, "energy_nm": 1.0e5,
+        });
+        std::fs::write(d.join("metrics.json"), m.to_string()).expect("write");
+        d
+    };
+    let ok = write("exp-1", "completed", 10_000.0);
+    let t = targets::from_experiments(std::slice::from_ref(&ok), 10_000.0, 0.1).expect("reads");
+    assert_eq!(t.duration_s, Some(12.8));
+    let fit: Vec<Metric> = t
+        .targets
+        .iter()
+        .filter(|x| x.role == Role::Fit)
+        .map(|x| x.metric)
+        .collect();
+    assert_eq!(
+        fit,
+        [
+            Metric::RmsExyMm,
+            Metric::RmsEthetaDeg,
+            Metric::MeanAbsTorqueNm
+        ]
+    );
+    let energy = t
+        .targets
+        .iter()
+        .find(|x| x.metric == Metric::EnergyNm)
+        .expect("E");
+    assert_eq!(
+        (energy.role, energy.summed_at_hz),
+        (Role::Check, Some(10_000.0))
+    );
+    assert!(
+        t.targets
+            .iter()
+            .all(|x| x.scenario == Scenario::Payload && x.gains == "soft")
+    );
+    assert_eq!(
+        t.targets[0].goal,
+        Goal::Equal {
+            value: 0.3,
+            tolerance: 0.1
+        }
+    );
+
+    let stopped = write("exp-2", "stopped", 10_000.0);
+    let e = targets::from_experiments(&[ok.clone(), stopped], 10_000.0, 0.1).expect_err("stopped");
+    assert!(
+        e.contains("exp-2/metrics.json: outcome = \"stopped\": only a completed experiment"),
+        "{e}"
+    );
+    let lost = write("exp-3", "recording-failed", 10_000.0);
+    assert!(targets::from_experiments(&[lost], 10_000.0, 0.1).is_err());
+    let slow = write("exp-4", "completed", 500.0);
+    let e = targets::from_experiments(&[slow], 10_000.0, 0.1).expect_err("rate");
+    assert!(
+        e.contains("recorded at 500 Hz, but the configuration runs at 10000 Hz"),
+        "{e}"
+    );
+    let e = targets::from_experiments(&[root.join("missing")], 10_000.0, 0.1).expect_err("missing");
+    assert!(e.contains("missing/metrics.json: cannot read"), "{e}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn a_twin_fitted_in_another_convention_carries_the_gains_as_the_fit_read_them() {
+    let cfg = Config::embedded_default();
+    let duration_s = 0.2;
+    let m = measured(&cfg, Scenario::Nominal, 0.2, duration_s);
+    let targets = Targets {
+        origin: "test".into(),
+        description: "convention".into(),
+        duration_s: Some(duration_s),
+        targets: vec![Target {
+            name: "mean |τ|".into(),
+            law: LawKind::Rise,
+            scenario: Scenario::Nominal,
+            gains: "soft".into(),
+            metric: Metric::MeanAbsTorqueNm,
+            goal: Goal::Equal {
+                value: m.mean_abs_torque_nm,
+                tolerance: 0.1,
+            },
+            role: Role::Fit,
+            summed_at_hz: None,
+            source: "simulated".into(),
+        }],
+        fixed: Vec::new(),
+        parameters: vec![
+            ParamSpec::new("plant.coulomb_friction_nm", 0.05, 1.5, "log", "test").expect("valid"),
+        ],
+    };
+    let convention = Convention {
+        error: ErrorUnit::Rad,
+        torque: TorqueUnit::Percent,
+    };
+    let problem = Problem {
+        base: &cfg,
+        original: &cfg,
+        targets: &targets,
+        space: &targets.parameters,
+        convention,
+        seeds: 1,
+        duration_s,
+    };
+    let dir = temp("convention");
+    let opts = FitOptions {
+        evaluations: 4,
+        jobs: 2,
+        seeds: 1,
+        search_seed: 1,
+        sigma: 0.3,
+        duration_s,
+        convention,
+        slice_points: 2,
+        out_dir: dir.clone(),
+        progress: false,
+    };
+    let outcome = run_fit(&problem, &opts).expect("fits");
+    let ctx = ReportContext {
+        problem: &problem,
+        opts: &opts,
+        outcome: &outcome,
+        config_text: dualv_config::EMBEDDED_TOML,
+        config_origin: dualv_config::EMBEDDED_ORIGIN,
+    };
+    let written = write_all(&ctx).expect("writes");
+    assert!(written.twin_refused.is_none(), "{:?}", written.twin_refused);
+    let twin = Config::load(&written.twin).expect("loads");
+    let read = &twin.gains["fit-convention-soft"];
+    let expected = convention.apply(&cfg.gains["soft"], cfg.limits.torque_nm);
+    assert!(
+        (read.ks - expected.ks).abs() < 1e-9 * expected.ks.abs().max(1.0),
+        "{} vs {}",
+        read.ks,
+        expected.ks
+    );
+    assert!((read.beta - expected.beta).abs() < 1e-12);
+    assert_eq!(twin.gains["soft"], cfg.gains["soft"]);
+    let report = std::fs::read_to_string(&written.report).expect("report");
+    assert!(report.contains("--gains fit-convention-NAME"), "{report}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -454,7 +454,12 @@ pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String>
         .cloned()
         .ok_or_else(|| format!("control.gains = \"{reference_set}\" is not a gain set"))?;
     let space = SearchSpace::for_law(opts.law, &base)?;
-    let settings = tune_settings(cfg, opts, &space, &reference_set);
+    let members = if opts.ensemble {
+        robust_ensemble(cfg)?
+    } else {
+        Vec::new()
+    };
+    let settings = tune_settings(cfg, opts, &space, &reference_set, &members);
     let inertias = cfg.stability_inertias().map_err(|e| e.to_string())?;
     let log_path = opts.out_dir.join(LOG_FILE);
     let (replay, reference) = read_resumed_log(&log_path, opts, &settings)?;
@@ -475,11 +480,7 @@ pub fn run_tune(cfg: &Config, opts: &TuneOptions) -> Result<TuneOutcome, String>
         settings: &settings,
         inertias,
         reference: None,
-        members: if opts.ensemble {
-            robust_ensemble(cfg)?
-        } else {
-            Vec::new()
-        },
+        members,
     };
     let (reference, mut simulated_s) =
         reference_evaluation(&evaluator, opts, &base, reference, &log)?;
@@ -570,6 +571,7 @@ fn tune_settings(
     opts: &TuneOptions,
     space: &SearchSpace,
     reference_set: &str,
+    members: &[(String, Config)],
 ) -> TuneSettings {
     let base_seed = cfg.plant.seed;
     TuneSettings {
@@ -590,13 +592,7 @@ fn tune_settings(
             .iter()
             .map(|d| (d.param.key(), d.lo, d.hi))
             .collect(),
-        ensemble: if opts.ensemble {
-            robust_ensemble(cfg)
-                .map(|m| m.into_iter().map(|(n, _)| n).collect())
-                .unwrap_or_default()
-        } else {
-            Vec::new()
-        },
+        ensemble: members.iter().map(|(n, _)| n.clone()).collect(),
         max_step_p99_nm: opts.max_step_p99_nm,
         max_step_rms_nm: opts.max_step_rms_nm,
         screen_delay_periods: opts.screen_delay_periods,

@@ -13,7 +13,7 @@ use serde::Serialize;
 use super::objective::{ScenarioCriteria, energy_excess_pct};
 use super::search::{self, Evaluation, LogEntry, SearchOutcome, parallel_map};
 use super::space::SearchSpace;
-use super::{TuneOptions, TuneOutcome, TuneSettings, screen, simulate_set};
+use super::{TuneOptions, TuneOutcome, TuneSettings, screen_with, simulate_set};
 use crate::compare::improvement_pct;
 use dualv_runtime::fsutil::write_atomic;
 use dualv_runtime::setup::Scenario;
@@ -234,7 +234,18 @@ fn dampings(ctx: &ReportContext, sets: &[(String, GainSet)], rates: &[f64]) -> V
         .map(|(name, g)| {
             let s: Vec<(f64, bool)> = rates
                 .iter()
-                .map(|&r| screen(ctx.cfg, g, r, &inertias))
+                .map(|&r| {
+                    screen_with(
+                        ctx.cfg,
+                        g,
+                        r,
+                        &inertias,
+                        ctx.settings
+                            .screen_delay_periods
+                            .unwrap_or_else(|| ctx.cfg.analysis_delay_periods()),
+                        ctx.settings.screen_current_loop_hz,
+                    )
+                })
                 .collect();
             Damping {
                 set: name.clone(),
@@ -388,8 +399,39 @@ fn write_search_summary(s: &mut String, ctx: &ReportContext) {
     let _ = writeln!(s, "# dualvd tune: law {}, set `{}`\n", st.law, o.name);
     let _ = writeln!(
         s,
-        "Every number below comes from the SIMULATED rigid-body plant (loopback drive), not from hardware.\n"
+        "Every number below comes from the {} (loopback drive), not from hardware.{}\n",
+        if crate::simulate::plant_label(ctx.cfg) == crate::simulate::PLANT_RIGID {
+            "SIMULATED rigid-body plant"
+        } else {
+            "SIMULATED plant with effects of a real robot"
+        },
+        if st.ensemble.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " The search scored each candidate on its worst case over {} plants: {}.",
+                st.ensemble.len(),
+                st.ensemble.join(", ")
+            )
+        }
     );
+    if st.max_step_p99_nm.is_some()
+        || st.max_step_rms_nm.is_some()
+        || st.screen_current_loop_hz > 0.0
+        || st.screen_delay_periods.is_some()
+    {
+        let _ = writeln!(
+            s,
+            "Robustness constraints: per-period torque steps at steady tracking p99 ≤ {} N·m and RMS ≤ {} N·m; the linear screen with {} period(s) of delay and a current loop of {} Hz (0 = none).\n",
+            st.max_step_p99_nm.map_or("∞".to_owned(), |v| v.to_string()),
+            st.max_step_rms_nm.map_or("∞".to_owned(), |v| v.to_string()),
+            st.screen_delay_periods.map_or_else(
+                || ctx.cfg.analysis_delay_periods().to_string(),
+                |d| d.to_string()
+            ),
+            st.screen_current_loop_hz
+        );
+    }
     let _ = writeln!(
         s,
         "Search: CMA-ES (seed {}, σ₀ = {} in the unit cube of the log-scaled bounds) from `{reference}`, {} evaluations ({} evaluated in this run, {} replayed from the log), each both scenarios × {} seeds (plant.seed {:?}) × {:.1} s at {} Hz. Objective: {:?} of the weighted ratios RMS_exy / `{reference}`'s (weight {}) and RMS_eθ / `{reference}`'s (weight {}), + {} per % of E above +{} %. Constraints: least damping ≥ {} at {:?} Hz, peak |τ| below {} N·m, no fault.\n",
@@ -553,7 +595,7 @@ pub fn write_all(ctx: &ReportContext) -> Result<TuneOutcome, String> {
         markdown(ctx, &sets, &rows, &damping, &checks).as_bytes(),
     )?;
     let json = TuneJson {
-        simulated: "every number comes from the simulated rigid-body plant (loopback drive), not from hardware",
+        simulated: crate::simulate::simulated_note(ctx.cfg),
         settings: ctx.settings,
         name: &ctx.opts.name,
         best_index: ctx.best.index,

@@ -259,7 +259,7 @@ fn chatter_beyond_either_bound_is_infeasible_and_no_bound_means_none() {
     ])
     .expect("parses");
     let opts = options(&cfg, &a).expect("valid");
-    let s = tune_settings(&cfg, &opts, &space, "soft");
+    let s = tune_settings(&cfg, &opts, &space, "soft", &[]);
     let c = |p99, rms| objective::ScenarioCriteria {
         rms_exy_mm: 0.1,
         rms_etheta_deg: 0.01,
@@ -280,6 +280,7 @@ fn chatter_beyond_either_bound_is_infeasible_and_no_bound_means_none() {
         .expect("valid"),
         &space,
         "soft",
+        &[],
     );
     assert!(chatter(&[c(5.0, 5.0), c(5.0, 5.0)], &none).is_none());
     for (flags, expected) in [
