@@ -216,6 +216,12 @@ pub fn run_cli(a: &FitPlantArgs) -> Result<(), String> {
         config_origin: &config_origin,
     };
     let written = report::write_all(&ctx)?;
+    if let Some((key, value, obj)) = report::better_on_a_slice(&outcome) {
+        eprintln!(
+            "dualvd fit-plant: warning: not converged: {key} = {value} gives objective {obj:.3} < {:.3}; rerun with more --evaluations",
+            outcome.best_eval.objective
+        );
+    }
     if let Some(why) = &written.twin_refused {
         eprintln!(
             "dualvd fit-plant: warning: the fitted configuration does not load back, written as {}: {why}",

@@ -10,7 +10,7 @@ use dualv_config::Config;
 use serde_json::json;
 
 use super::model::{Prediction, Problem};
-use super::targets::{Metric, Role, Target};
+use super::targets::{Role, Target};
 use super::{FitOptions, FitOutcome};
 use crate::plots::{self, SweepSeries};
 
@@ -289,19 +289,21 @@ fn pred_text(p: Option<&Prediction>) -> String {
 
 fn target_rows(ctx: &ReportContext<'_>) -> String {
     let mut s = String::from(
-        "| target | role | law | scenario | criterion | measured | twin (mean ± sd over seeds) | twin / measured | residual | met |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| # | target | role | law | scenario | criterion | measured | twin (mean ± sd over seeds) | twin / measured | residual | met |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    for (t, p) in ctx
+    for (i, (t, p)) in ctx
         .problem
         .targets
         .targets
         .iter()
         .zip(&ctx.outcome.best_eval.predictions)
+        .enumerate()
     {
         let ratio = p.map_or(f64::NAN, |p| p.mean / t.goal.reference());
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            i + 1,
             t.name,
             t.role.name(),
             t.law.name(),
@@ -396,6 +398,21 @@ fn param_rows(ctx: &ReportContext<'_>) -> String {
     s
 }
 
+/// The slice point with the lowest objective, if it is below the fit's (by more than
+/// rounding): the search stopped before the optimum.
+pub fn better_on_a_slice(o: &FitOutcome) -> Option<(String, f64, f64)> {
+    o.analysis
+        .params
+        .iter()
+        .flat_map(|r| {
+            r.slice
+                .iter()
+                .map(move |&(_, v, obj)| (r.key.clone(), v, obj))
+        })
+        .filter(|(_, _, obj)| *obj < o.best_eval.objective * (1.0 - 1e-6))
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+}
+
 fn report_md(ctx: &ReportContext<'_>) -> String {
     let o = ctx.outcome;
     let p = ctx.problem;
@@ -464,6 +481,14 @@ fn report_md(ctx: &ReportContext<'_>) -> String {
         s.push('\n');
     }
     let _ = writeln!(s, "## Parameters\n\n{}", param_rows(ctx));
+    if let Some((key, value, obj)) = better_on_a_slice(o) {
+        let _ = writeln!(
+            s,
+            "**The search had not converged:** the slice of {key} reaches objective {obj:.3} at {} (the fit: {:.3}). Rerun with more --evaluations; the intervals above are around a point that is not the optimum.\n",
+            sig(value),
+            o.best_eval.objective
+        );
+    }
     let id = &o.analysis.identifiability;
     let _ = writeln!(
         s,
@@ -517,6 +542,7 @@ fn fit_json(ctx: &ReportContext<'_>) -> serde_json::Value {
         "evaluations": o.search.entries.len(),
         "best_index": o.search.best,
         "objective": o.best_eval.objective,
+        "converged_along_every_slice": better_on_a_slice(o).is_none(),
         "fixed": ctx.problem.targets.fixed,
         "targets": targets,
         "parameters": o.analysis.params,
@@ -530,30 +556,17 @@ fn fit_json(ctx: &ReportContext<'_>) -> serde_json::Value {
 
 fn figures(ctx: &ReportContext<'_>, dir: &Path) -> Result<(), String> {
     let mut groups: Vec<(String, Vec<(String, f64)>)> = Vec::new();
-    for (t, p) in ctx
+    for (i, (t, p)) in ctx
         .problem
         .targets
         .targets
         .iter()
         .zip(&ctx.outcome.best_eval.predictions)
+        .enumerate()
     {
         let Some(p) = p else { continue };
-        let short = match t.metric {
-            Metric::RmsExyMm => "exy",
-            Metric::RmsEthetaDeg => "eθ",
-            Metric::EnergyNm => "E",
-            Metric::MeanAbsTorqueNm => "mean|τ|",
-            Metric::PeakAbsTorqueNm => "peak|τ|",
-            Metric::PeakAbsExMm => "peak|ex|",
-            Metric::PeakAbsEyMm => "peak|ey|",
-            Metric::PeakAbsEthetaDeg => "peak|eθ|",
-        };
-        let label = format!(
-            "{} {} {}",
-            short,
-            t.scenario.name(),
-            t.law.name().replace("rise-adaptive", "adapt")
-        );
+        // Numbered as report.md's table: sixteen names side by side do not fit an axis.
+        let label = format!("{}", i + 1);
         groups.push((
             label,
             vec![(t.role.name().to_owned(), p.mean / t.goal.reference())],
@@ -562,7 +575,7 @@ fn figures(ctx: &ReportContext<'_>, dir: &Path) -> Result<(), String> {
     plots::bar_chart(
         dir,
         "residuals.png",
-        "twin / measured per target (1 = met; SIMULATED twin)",
+        "twin / measured per target, numbered as in report.md (SIMULATED twin)",
         "twin / measured",
         &groups,
     )?;

@@ -327,6 +327,8 @@ fn a_known_friction_is_recovered_from_its_own_simulated_measurements_and_predict
         config_text: dualv_config::EMBEDDED_TOML,
         config_origin: dualv_config::EMBEDDED_ORIGIN,
     };
+    // Converged: no slice point beats the fit.
+    assert!(super::report::better_on_a_slice(&outcome).is_none());
     let written = write_all(&ctx).expect("writes");
     assert!(written.twin_refused.is_none(), "{:?}", written.twin_refused);
     let twin = Config::load(&written.twin).expect("twin.toml loads");
